@@ -1,0 +1,77 @@
+"""Real-time factor of the MuJoCo task loop against raw ``mj_step``, both tyre modes.
+
+All figures are measured side by side in this one run on the same model; the
+ratios are what to compare across machines. Each figure is the median of
+``--repeats`` timings.
+
+    python benchmarks/task_loop.py [--seconds 20] [--repeats 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+import tasks  # noqa: E402
+from tasks.car import TYRE_MODES  # noqa: E402
+
+
+def _median_time(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per timing")
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+    spec = tasks.TRAINING_CURVES[8]
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
+          f"python {platform.python_version()}, mujoco {mujoco.__version__}")
+    print(f"road {spec.name}, {args.seconds:g} s simulated per timing, median of {args.repeats}\n")
+    print(f"{'tyres':>14} {'raw mj_step RTF':>16} {'Physics.step RTF':>17} {'task loop RTF':>14} "
+          f"{'task/raw':>9}")
+    for mode in TYRE_MODES:
+        env = tasks.load(spec.name, tyres=mode)
+        physics = env.physics
+        n_control = int(round(args.seconds / env.control_timestep()))
+        n_physics = n_control * 10
+
+        def raw():
+            with physics.reset_context():
+                physics.place(0.0, 0.0, 0.0, spec.speed)
+            mujoco.mj_step(physics.model.ptr, physics.data.ptr, n_physics)
+
+        def stepped():
+            with physics.reset_context():
+                physics.place(0.0, 0.0, 0.0, spec.speed)
+            physics.set_command(0.0, 0.0)
+            physics.step(n_physics)
+
+        def task_loop():
+            env.reset()
+            action = np.zeros(2)
+            for _ in range(n_control):
+                env.step(action)
+
+        rtf = {name: args.seconds / _median_time(fn, args.repeats)
+               for name, fn in (("raw", raw), ("physics", stepped), ("task", task_loop))}
+        print(f"{mode:>14} {rtf['raw']:16.0f} {rtf['physics']:17.1f} {rtf['task']:14.1f} "
+              f"{rtf['task'] / rtf['raw']:9.3f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""The method: surrogate, identification, costs, TSK controller and critic, DHP, validation, CLI."""

@@ -1,0 +1,357 @@
+"""The MuJoCo car on a road: model composition and the ``Physics`` with its actuation.
+
+Physics: 2 ms step, ``implicitfast`` integrator, elliptic friction cones (see
+``mjcf/car.xml``). Each physics step runs, vectorised over the four wheels:
+
+1. the steering target slews towards the command at ``STEER_RATE`` and is split
+   into left and right angles by Ackermann geometry;
+2. wheel-speed servos get their targets: front wheels ``(1 + kappa) v_x / r``
+   (so they hold the commanded longitudinal slip), rear wheels ``v_x / r``
+   (free rolling);
+3. external forces are written to ``xfrc_applied`` (world frame, at each body's
+   centre of mass): aerodynamic drag ``-c_d |v| v`` on the chassis, rolling
+   resistance ``f_r Fz`` at each hub, and, in ``magic_formula`` mode, the tyre
+   forces at each contact point with their moment about the hub;
+4. ``mj_step2`` integrates; the wheels' normal loads are read from the contact
+   solution for the next step (a one-step, 2 ms lag); ``mj_step1`` brings
+   positions and velocities up to date, as dm_control's legacy stepping does.
+
+Any new MuJoCo warning during a step raises ``dm_control.rl.control.PhysicsError``
+naming it: a divergence never passes as data.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import mujoco
+import numpy as np
+from dm_control import mjcf
+from dm_control.mujoco import engine
+from dm_control.rl import control
+
+from tasks import tyre as tyre_lib
+from tasks.track import Track
+from tasks.tyre import TyreParams
+
+MJCF_DIR = Path(__file__).resolve().parent.parent / "mjcf"
+CAR_XML = MJCF_DIR / "car.xml"
+
+TYRE_MODES = ("contact", "magic_formula")
+WHEELS = ("fl", "fr", "rl", "rr")
+# Every MJCF element the code reads or drives, by kind (a test checks they exist).
+NAMES = {
+    "body": ("chassis", *(f"upright_{w}" for w in WHEELS), *(f"wheel_{w}" for w in WHEELS)),
+    "joint": ("root", *(f"susp_{w}" for w in WHEELS), *(f"spin_{w}" for w in WHEELS), "steer_fl", "steer_fr"),
+    "geom": ("ground", *(f"tyre_{w}" for w in WHEELS)),
+    "site": ("cg", *(f"hub_{w}" for w in WHEELS)),
+    "camera": ("chase", "top"),
+    "actuator": ("steer_fl", "steer_fr", "drive_fl", "drive_fr", "roll_rl", "roll_rr"),
+    "sensor": ("cg_pos", "cg_vel", "cg_acc", "cg_angvel", "speed_local", "gyro", "accelerometer",
+               *(f"hub_vel_{w}" for w in WHEELS), *(f"wheel_speed_{w}" for w in WHEELS),
+               "steer_angle_fl", "steer_angle_fr"),
+}
+STEER_LIMIT = 0.5  # rad, front wheel angle of the equivalent single-track model
+STEER_RATE = 1.0  # rad/s, road-wheel slew limit (about 16 rad/s at a 16:1 steering wheel)
+KAPPA_LIMITS = (-1.0, 1.0)  # -1 is a locked wheel, 0 free rolling
+DRAG_COEFFICIENT = 0.4  # N s^2/m^2: 0.5 * 1.2 kg/m^3 * Cd 0.32 * 2.0 m^2 frontal area
+SETTLE_TIME = 1.5  # s of simulation to find the static ride height
+
+# Road markings (visual only; the driving surface is the ground plane).
+LANE_HALF_WIDTH = 1.75  # m, lane edges drawn at +/- this
+ROAD_HALF_WIDTH = 2.5  # m, asphalt surface
+_MAX_CHORD_ERROR = 0.02  # m, sagitta of the straight boxes that draw an arc
+
+
+def build_model(track: Track, tyres: str = "magic_formula") -> mjcf.RootElement:
+    """Car MJCF with the road's markings added and the wheel contacts set for ``tyres``."""
+    if tyres not in TYRE_MODES:
+        raise ValueError(f"tyres must be one of {TYRE_MODES}, got {tyres!r}")
+    root = mjcf.from_path(str(CAR_XML))
+    condim = 3 if tyres == "contact" else 1
+    for wheel in WHEELS:
+        root.find("geom", f"tyre_{wheel}").condim = condim
+        if tyres == "contact":  # the wheels are torque-driven there (see Physics._actuate)
+            root.find("actuator", f"{'drive' if wheel[0] == 'f' else 'roll'}_{wheel}").kv = 0.0
+    _add_road(root.worldbody, track)
+    return root
+
+
+def _add_road(worldbody, track: Track) -> None:
+    pieces = []  # (s_start, s_end) of each straight box
+    for s0, length, k in zip(track.s0, track.lengths, track.curvatures):
+        chord = length if k == 0 else math.sqrt(8.0 * _MAX_CHORD_ERROR / abs(k))
+        n = max(1, math.ceil(length / chord))
+        edges = s0 + np.linspace(0.0, length, n + 1)
+        pieces.extend(zip(edges[:-1], edges[1:]))
+    a = np.array([p[0] for p in pieces])
+    b = np.array([p[1] for p in pieces])
+    mid_heading = 0.5 * (track.heading_at(a) + track.heading_at(b))
+    # (half width, lateral offset, z, half thickness, material, dashed)
+    strips = [
+        (ROAD_HALF_WIDTH, 0.0, 0.002, 0.002, "asphalt", False),
+        (0.06, LANE_HALF_WIDTH, 0.005, 0.001, "paint_white", False),
+        (0.06, -LANE_HALF_WIDTH, 0.005, 0.001, "paint_white", False),
+        (0.05, 0.0, 0.005, 0.001, "paint_yellow", True),
+    ]
+    for half_width, offset, z, half_thick, material, dashed in strips:
+        for i, (s_a, s_b, h) in enumerate(zip(a, b, mid_heading)):
+            if dashed and i % 2:
+                continue
+            ends = track.point_at(np.array([s_a, s_b]))
+            centre = ends.mean(axis=0) + offset * np.array([-math.sin(h), math.cos(h)])
+            half_len = 0.5 * float(np.linalg.norm(ends[1] - ends[0])) + (0.0 if dashed else 0.05)
+            worldbody.add(
+                "geom", type="box", contype=0, conaffinity=0, group=0, material=material,
+                size=[half_len, half_width, half_thick], pos=[centre[0], centre[1], z],
+                euler=[0.0, 0.0, h],
+            )
+
+
+class Physics(engine.Physics):
+    """The car's physics with named accessors (all return copies) and its actuation."""
+
+    @classmethod
+    def build(
+        cls,
+        track: Track,
+        tyres: str = "magic_formula",
+        front_tyre: TyreParams = tyre_lib.FRONT,
+        rear_tyre: TyreParams = tyre_lib.REAR,
+        drag_coefficient: float = DRAG_COEFFICIENT,
+    ) -> Physics:
+        if not (math.isfinite(drag_coefficient) and 0.0 <= drag_coefficient <= 5.0):
+            raise ValueError(f"drag_coefficient must be in [0, 5] N s^2/m^2, got {drag_coefficient}")
+        root = build_model(track, tyres)
+        physics = cls.from_xml_string(root.to_xml_string(), assets=root.get_assets())
+        physics._configure(tyres, front_tyre, rear_tyre, drag_coefficient)
+        return physics
+
+    def _configure(self, tyres: str, front: TyreParams, rear: TyreParams, drag_coefficient: float) -> None:
+        m = self.model
+        self.tyres = tyres
+        self.front_tyre, self.rear_tyre = front, rear
+        self._wheelset = tyre_lib.WheelSet.of([front, front, rear, rear])
+        self.drag_coefficient = drag_coefficient
+        ids = lambda kind, names: np.array([mujoco.mj_name2id(m.ptr, kind, n) for n in names])  # noqa: E731
+        self._wheel_body = ids(mujoco.mjtObj.mjOBJ_BODY, [f"wheel_{w}" for w in WHEELS])
+        self._tyre_geom = ids(mujoco.mjtObj.mjOBJ_GEOM, [f"tyre_{w}" for w in WHEELS])
+        self._chassis = mujoco.mj_name2id(m.ptr, mujoco.mjtObj.mjOBJ_BODY, "chassis")
+        self._spin_dof = m.jnt_dofadr[ids(mujoco.mjtObj.mjOBJ_JOINT, [f"spin_{w}" for w in WHEELS])]
+        self._steer_act = ids(mujoco.mjtObj.mjOBJ_ACTUATOR, ["steer_fl", "steer_fr"])
+        self._drive_act = ids(mujoco.mjtObj.mjOBJ_ACTUATOR, ["drive_fl", "drive_fr", "roll_rl", "roll_rr"])
+        sensor = lambda name: m.sensor_adr[mujoco.mj_name2id(m.ptr, mujoco.mjtObj.mjOBJ_SENSOR, name)]  # noqa: E731
+        self._hub_vel = np.array([sensor(f"hub_vel_{w}") + np.arange(3) for w in WHEELS])
+        self.wheel_radius = float(m.geom_size[self._tyre_geom[0], 0])
+        fl, rl = (m.body_pos[m.body(f"upright_{w}").id] for w in ("fl", "rl"))
+        self.wheelbase = float(fl[0] - rl[0])
+        self.track_width = float(2 * fl[1])
+        self.l_front = float(fl[0])  # chassis origin is the CG
+        self.total_mass = float(m.body_subtreemass[self._chassis])
+        self._wheel_of_geom = np.full(m.ngeom, -1)
+        self._wheel_of_geom[self._tyre_geom] = np.arange(4)
+        # Views into mjData's memory (valid for this Physics' lifetime), so the 2 ms
+        # hot path skips dm_control's attribute wrappers.
+        raw = self.data.ptr
+        self._ctrl, self._xmat, self._xpos = raw.ctrl, raw.xmat, raw.xpos
+        self._sensordata, self._qvel = raw.sensordata, raw.qvel
+        self._xfrc, self._qfrc_applied = raw.xfrc_applied, raw.qfrc_applied
+        self._timestep = float(m.opt.timestep)
+        self._settle()
+
+    # -- commands -----------------------------------------------------------------------
+
+    def set_command(self, delta_f: float, kappa: float) -> None:
+        """Front wheel angle (rad) and front longitudinal slip; clipped to their limits."""
+        if not (math.isfinite(delta_f) and math.isfinite(kappa)):
+            raise ValueError(f"command must be finite, got delta_f={delta_f}, kappa={kappa}")
+        self._command = (
+            float(np.clip(delta_f, -STEER_LIMIT, STEER_LIMIT)),
+            float(np.clip(kappa, *KAPPA_LIMITS)),
+        )
+
+    def ackermann(self, delta_f: float) -> tuple[float, float]:
+        """Left and right road-wheel angles for the single-track angle ``delta_f``."""
+        # Both wheels' axles meet on the rear axle line at the turn centre; the
+        # inner wheel steers more. Exact for either sign of delta_f.
+        t = math.tan(delta_f)
+        half = 0.5 * self.track_width * t
+        return (
+            math.atan(self.wheelbase * t / (self.wheelbase - half)),
+            math.atan(self.wheelbase * t / (self.wheelbase + half)),
+        )
+
+    # -- stepping -----------------------------------------------------------------------
+
+    def step(self, nstep: int = 1) -> None:
+        m, d = self.model.ptr, self.data.ptr
+        with self.check_invalid_state():
+            for _ in range(nstep):
+                self._actuate()
+                mujoco.mj_step2(m, d)
+                self._read_loads()
+                mujoco.mj_step1(m, d)
+                if np.any(self._warnings > self._warnings_before):  # stop at the first bad step
+                    break
+
+    def _actuate(self) -> None:
+        # Hot path (every 2 ms): four-element numpy ops on cached views of mjData.
+        tp, r, ctrl, xfrc = self._wheelset, self.wheel_radius, self._ctrl, self._xfrc
+        delta_cmd, kappa_cmd = self._command
+        step = STEER_RATE * self._timestep
+        self._steer_target += min(max(delta_cmd - self._steer_target, -step), step)
+        ctrl[self._steer_act] = self.ackermann(self._steer_target)
+
+        axle = self._xmat[self._wheel_body]  # (4, 9) row-major; column 1 is the axle (local y)
+        norm = np.hypot(axle[:, 1], axle[:, 4])
+        fx, fy = axle[:, 4] / norm, -axle[:, 1] / norm  # horizontal forward unit vector
+        hub = self._sensordata[self._hub_vel]
+        v_x = hub[:, 0] * fx + hub[:, 1] * fy
+        v_y = hub[:, 1] * fx - hub[:, 0] * fy
+        spin = self._qvel[self._spin_dof]
+        load = self._loads
+        f_long = -tp.rolling_resistance * load * np.tanh(v_x / 0.5)
+        if self.tyres == "magic_formula":
+            # Rim speed that makes the measured slip (tasks.tyre) equal the command; a
+            # brake only slows the wheel (never spins it backwards), so near standstill a
+            # locked wheel's force fades with speed and the car comes to rest.
+            slip = np.array([kappa_cmd, kappa_cmd, 0.0, 0.0])
+            if kappa_cmd < 0:
+                speed = np.abs(v_x)
+                rim = np.sign(v_x) * np.maximum(speed + slip * np.maximum(speed, tp.low_speed), 0.0)
+            else:
+                rim = v_x + slip * np.maximum(np.abs(v_x), tp.low_speed)
+            ctrl[self._drive_act] = rim / r
+            kappa, alpha = tp.slips(v_x, v_y, spin * r)
+            tx, ty = tp.forces(kappa, alpha, load)
+            height = self._xpos[self._wheel_body, 2]  # the contact point is on the flat ground below the hub
+            xfrc[self._wheel_body, 3] = height * (tx * fy + ty * fx)
+            xfrc[self._wheel_body, 4] = -height * (tx * fx - ty * fy)
+            f_long, f_lat = f_long + tx, ty
+        else:
+            # MuJoCo friction is the tyre: the slip command becomes the front wheel
+            # torque that the configured slip curve asks for; braking fades as the
+            # wheel stops so it never spins backwards. Rear wheels roll free.
+            tyre = self.front_tyre
+            force = tyre.longitudinal(kappa_cmd, tyre.peak(load[:2]))
+            if kappa_cmd < 0:
+                force = force * np.tanh(np.maximum(spin[:2], 0.0) / 2.0)
+            self._qfrc_applied[self._spin_dof[:2]] = force * r
+            f_lat = np.zeros(4)
+        xfrc[self._wheel_body, 0] = f_long * fx - f_lat * fy
+        xfrc[self._wheel_body, 1] = f_long * fy + f_lat * fx
+        vel = self._qvel[:2]  # free joint: world-frame linear velocity of the chassis origin (the CG)
+        xfrc[self._chassis, :2] = -self.drag_coefficient * math.hypot(vel[0], vel[1]) * vel
+        self.tyre_forces = (f_long, f_lat)
+
+    def _read_loads(self) -> None:
+        raw = self.data.ptr  # contact and efc arrays change size every step: no cached views
+        con = raw.contact
+        wheel = self._wheel_of_geom[con.geom].max(axis=1)
+        ok = (wheel >= 0) & (con.efc_address >= 0)
+        # First efc row of a contact is its normal force (elliptic cones).
+        self._loads = np.bincount(wheel[ok], weights=raw.efc_force[con.efc_address[ok]], minlength=4)
+
+    def _settle(self) -> None:
+        """Find the static ride position once, at rest, for every later episode start."""
+        with self.reset_context():
+            pass
+        self._reset_actuation(np.full(4, self.total_mass * 9.81 / 4))
+        mujoco.mj_step1(self.model.ptr, self.data.ptr)
+        self.step(int(round(SETTLE_TIME / self.model.opt.timestep)))
+        self._rest_qpos = self.data.qpos.copy()
+        self._rest_loads = self._loads.copy()
+
+    def _reset_actuation(self, loads: np.ndarray) -> None:
+        self._command = (0.0, 0.0)
+        self._steer_target = 0.0
+        self._loads = np.array(loads, dtype=float)
+        self.tyre_forces = (np.zeros(4), np.zeros(4))
+
+    def place(self, x: float, y: float, heading: float, speed: float,
+              lateral_speed: float = 0.0, yaw_rate: float = 0.0) -> None:
+        """Put the car at rest height on the ground, moving at ``speed`` along ``heading``.
+
+        Call inside ``reset_context()`` (the task's ``initialize_episode`` is).
+        """
+        d = self.data
+        d.qpos[:] = self._rest_qpos
+        d.qpos[:2] = x, y
+        d.qpos[3:7] = math.cos(heading / 2), 0.0, 0.0, math.sin(heading / 2)
+        d.qvel[:] = 0.0
+        c, s = math.cos(heading), math.sin(heading)
+        d.qvel[:3] = speed * c - lateral_speed * s, speed * s + lateral_speed * c, 0.0
+        d.qvel[5] = yaw_rate  # free joint angular velocity is in the body frame
+        d.qvel[self._spin_dof] = speed / self.wheel_radius
+        d.ctrl[:] = 0.0
+        if self.tyres == "magic_formula":
+            d.ctrl[self._drive_act] = speed / self.wheel_radius  # servos already rolling
+        d.xfrc_applied[:] = 0.0
+        d.qfrc_applied[:] = 0.0
+        self._reset_actuation(self._rest_loads)
+
+    # -- named accessors (copies) ---------------------------------------------------------
+
+    def position(self) -> np.ndarray:
+        """CG position in the world, m (3,)."""
+        return self.named.data.sensordata["cg_pos"].copy()
+
+    def velocity(self) -> np.ndarray:
+        """CG velocity in the world, m/s (3,)."""
+        return self.named.data.sensordata["cg_vel"].copy()
+
+    def acceleration(self) -> np.ndarray:
+        """CG acceleration in the world, m/s^2 (3,), gravity included on z (as MuJoCo reports)."""
+        return self.named.data.sensordata["cg_acc"].copy()
+
+    def heading(self) -> float:
+        """Yaw angle of the body x axis, rad, in (-pi, pi]."""
+        xmat = self.named.data.xmat["chassis"]
+        return math.atan2(xmat[3], xmat[0])
+
+    def speed(self) -> float:
+        """Horizontal speed of the CG, m/s."""
+        return float(np.hypot(*self.velocity()[:2]))
+
+    def yaw_rate(self) -> float:
+        """World z angular velocity of the chassis, rad/s."""
+        return float(self.named.data.sensordata["cg_angvel"][2])
+
+    def sideslip(self) -> float:
+        """Angle from the body x axis to the horizontal CG velocity, rad."""
+        v = self.velocity()
+        h = self.heading()
+        return math.atan2(-math.sin(h) * v[0] + math.cos(h) * v[1], math.cos(h) * v[0] + math.sin(h) * v[1])
+
+    def path_accelerations(self) -> tuple[float, float]:
+        """(tangential, normal) horizontal acceleration along the CG's velocity, m/s^2.
+
+        The tangential one is ``v_dot``; the normal one (positive to the left) is the
+        lateral acceleration ``v (beta_dot + rho)`` of the single-track model.
+        """
+        v = self.velocity()[:2]
+        a = self.acceleration()[:2]
+        speed = float(np.hypot(*v))
+        if speed < 1e-6:
+            return 0.0, 0.0
+        t = v / speed
+        return float(a @ t), float(t[0] * a[1] - t[1] * a[0])
+
+    def wheel_speeds(self) -> np.ndarray:
+        """Wheel spin rates fl, fr, rl, rr, rad/s."""
+        return np.array([self.named.data.sensordata[f"wheel_speed_{w}"][0] for w in WHEELS])
+
+    def steering_angles(self) -> np.ndarray:
+        """Road-wheel angles fl, fr, rad."""
+        return np.array([self.named.data.sensordata[f"steer_angle_{w}"][0] for w in ("fl", "fr")])
+
+    def wheel_loads(self) -> np.ndarray:
+        """Normal loads fl, fr, rl, rr from the contact solution, N."""
+        return self._loads.copy()
+
+    def command(self) -> tuple[float, float]:
+        return self._command
+
+
+PhysicsError = control.PhysicsError

@@ -1,0 +1,49 @@
+"""The paper's primary costs U1 and U2 (values; ``dhp.cost`` adds their gradients).
+
+With the augmented state ``R = [beta, v, rho, y_e, psi_e, v_e, v_dot]``:
+
+    U1 = y_e^2 + 13 psi_e^2 + v_e^2 / 20 + v_dot^2 / 20
+    U2 = U1 + 5 (|rho_hat v| - 4.5)^2   where |rho_hat v| >= 4.5, else U1
+
+``rho_hat * v`` is the lateral acceleration the road asks for at the current
+speed (m/s^2); taking its magnitude treats left and right turns alike. Both are
+vectorised over any leading batch shape of ``R`` (last axis 7).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+STATE_NAMES = ("beta", "v", "rho", "y_e", "psi_e", "v_e", "v_dot")
+ACTION_NAMES = ("delta_f", "kappa")
+COSTS = ("U1", "U2")
+
+# Weights on R (zero where U1 does not look).
+U1_WEIGHTS = np.array([0.0, 0.0, 0.0, 1.0, 13.0, 1.0 / 20.0, 1.0 / 20.0])
+LAT_ACC_LIMIT = 4.5  # m/s^2: above this U2 adds its penalty
+LAT_ACC_WEIGHT = 5.0
+
+
+def check_cost(name: str) -> str:
+    if name not in COSTS:
+        raise ValueError(f"cost must be one of {COSTS}, got {name!r}")
+    return name
+
+
+def lateral_excess(rho_hat: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``max(|rho_hat v| - 4.5, 0)``, m/s^2."""
+    return np.maximum(np.abs(rho_hat * v) - LAT_ACC_LIMIT, 0.0)
+
+
+def primary_cost(name: str, R: np.ndarray, rho_hat: np.ndarray) -> np.ndarray:
+    """U1 or U2 for states ``R`` (..., 7) and target yaw rates ``rho_hat`` (...)."""
+    R = np.asarray(R, dtype=float)
+    u = (R * R) @ U1_WEIGHTS
+    if check_cost(name) == "U2":
+        u = u + LAT_ACC_WEIGHT * lateral_excess(rho_hat, R[..., 1]) ** 2
+    return u
+
+
+def reward_from_cost(cost: np.ndarray) -> np.ndarray:
+    """dm_control-style reward in (0, 1]: ``1 / (1 + U)``, 1 at zero cost, monotone."""
+    return 1.0 / (1.0 + np.asarray(cost, dtype=float))

@@ -1,0 +1,58 @@
+"""Named roads: the paper's 10 training s-curves.
+
+The paper gives only the ranges (target yaw rates -0.2 to 0.2 rad/s at 20 to
+40 m/s). Our choice: ten (rho_hat, speed) pairs covering the grid of the
+controller's rule centres, first turn alternating left/right, from gentle
+(1.5 m/s^2 asked) to the sharp, fast curve that exceeds the 4.5 m/s^2 comfort
+limit (7 m/s^2 asked), so U2 has something to slow down for.
+
+Lengths are set by time at the nominal speed: 2 s of straight, each turn 5 s
+(so a turn's heading change is ``5 rho_hat``: 0.25 to 1 rad), 2 s of straight.
+One pass over all ten is 140 s of nominal driving.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from tasks.track import Track, s_curve
+
+STRAIGHT_TIME = 2.0  # s at nominal speed, before and after the turns
+TURN_TIME = 5.0  # s at nominal speed, each of the two turns
+
+
+@dataclass(frozen=True)
+class CurveSpec:
+    """An s-curve named by its first turn's target yaw rate and its nominal speed."""
+
+    name: str
+    rho_hat: float  # rad/s, signed: > 0 turns left first
+    speed: float  # m/s, nominal (the target v_hat)
+
+    @property
+    def radius(self) -> float:
+        return self.speed / abs(self.rho_hat)
+
+    @property
+    def lateral_acceleration(self) -> float:
+        """What the turn asks for at nominal speed, m/s^2."""
+        return abs(self.rho_hat) * self.speed
+
+    @property
+    def track(self) -> Track:
+        return s_curve(
+            self.radius,
+            direction=1 if self.rho_hat > 0 else -1,
+            straight=STRAIGHT_TIME * self.speed,
+            arc=TURN_TIME * self.speed,
+        )
+
+
+_PAIRS = (  # (first-turn rho_hat rad/s, speed m/s)
+    (0.05, 40.0), (-0.05, 30.0), (0.10, 20.0), (-0.10, 30.0), (0.10, 40.0),
+    (-0.15, 25.0), (0.15, 35.0), (-0.20, 20.0), (0.20, 30.0), (-0.20, 35.0),
+)
+
+TRAINING_CURVES: tuple[CurveSpec, ...] = tuple(
+    CurveSpec(f"s_curve_{i:02d}", rho, v) for i, (rho, v) in enumerate(_PAIRS, start=1)
+)

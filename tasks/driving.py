@@ -1,0 +1,161 @@
+"""The guidance task: drive a road at a target speed, in dm_control's suite style."""
+
+from __future__ import annotations
+
+import collections
+import math
+
+import numpy as np
+from dm_control.rl import control
+from dm_control.suite import base
+from dm_env import specs
+
+from tasks import car
+from tasks import cost as cost_lib
+from tasks import guidance as guidance_lib
+from tasks.track import Track
+
+CONTROL_TIMESTEP = 0.02  # s: 50 Hz, one period for both plants (10 physics steps of 2 ms)
+SPEED_RANGE = (5.0, 45.0)  # m/s, nominal speeds the car is built and tested for
+DEFAULT_PREVIEW_TIME = 0.5  # s, see tasks.guidance
+_INIT_NOISE = np.array([0.2, 0.02, 1.0])  # std of y_e (m), psi_e (rad), v (m/s) at init_noise=1
+_MAX_INIT_NOISE = 3.0
+
+
+def make_environment(
+    track: Track,
+    speed: float,
+    cost: str = "U2",
+    tyres: str = "magic_formula",
+    preview_time: float = DEFAULT_PREVIEW_TIME,
+    init_noise: float = 0.0,
+    random=None,
+    physics: car.Physics | None = None,
+    environment_kwargs: dict | None = None,
+) -> control.Environment:
+    """An Environment driving ``track`` at nominal ``speed``; see :class:`Drive`."""
+    task = Drive(track, speed, cost=cost, preview_time=preview_time, init_noise=init_noise, random=random)
+    physics = physics or car.Physics.build(track, tyres=tyres)
+    nominal = track.length / speed
+    kwargs = dict(time_limit=2.5 * nominal + 10.0, control_timestep=CONTROL_TIMESTEP)
+    kwargs.update(environment_kwargs or {})
+    return control.Environment(physics, task, **kwargs)
+
+
+class Drive(base.Task):
+    """Follow a road's centreline at its nominal speed (Schultz, Shannon, Lendaris 2001).
+
+    Action, shape (2,): ``[delta_f, kappa]``: front wheel angle of the single-track
+    model (rad, [-0.5, 0.5]; Ackermann per wheel, slewed at 1 rad/s) and front
+    longitudinal slip (-, [-1, 1]; -1 locked, 0 free rolling). Finite values outside
+    the bounds are clipped; NaN/Inf or a wrong shape raises ``ValueError``.
+
+    Observation (OrderedDict, float64 copies):
+      * ``state`` (7,): ``R = [beta rad, v m/s, rho rad/s, y_e m, psi_e rad, v_e m/s, v_dot m/s^2]``
+      * ``road`` (4,): ``[rho_hat rad/s, psi_hat rad, v_hat m/s, curvature 1/m]``
+      * ``pose`` (3,): ``[x0 m, y0 m, psi rad]`` of the CG
+      * ``lateral_acceleration`` (1,): m/s^2, positive to the left
+      * ``progress`` (2,): ``[s m, s / road length]``
+
+    Reward: ``1 / (1 + U)`` in (0, 1] with ``U`` the paper's U1 or U2 (``cost``);
+    the raw cost of the last step is :attr:`cost`.
+
+    Start: on the centreline at the road's start, heading along it, at the nominal
+    speed, wheels rolling, suspension at its static ride height; with
+    ``init_noise > 0`` the lateral offset, heading and speed get Gaussian
+    perturbations from the task's seed (std 0.2 m, 0.02 rad, 1 m/s per unit).
+
+    Termination: a crash (``|y_e| > 1.5 m``) ends the episode with discount 0, the
+    end of the road with discount 1. :attr:`status` says which.
+    """
+
+    def __init__(self, track: Track, speed: float, cost: str = "U2",
+                 preview_time: float = DEFAULT_PREVIEW_TIME, init_noise: float = 0.0, random=None):
+        lo, hi = SPEED_RANGE
+        if not (math.isfinite(speed) and lo <= speed <= hi):
+            raise ValueError(f"speed must be in [{lo}, {hi}] m/s, got {speed}")
+        if not (math.isfinite(init_noise) and 0.0 <= init_noise <= _MAX_INIT_NOISE):
+            raise ValueError(f"init_noise must be in [0, {_MAX_INIT_NOISE}], got {init_noise}")
+        if not isinstance(track, Track):
+            raise TypeError(f"track must be a tasks.track.Track, got {type(track).__name__}")
+        self.track = track
+        self.speed = float(speed)
+        self.cost_name = cost_lib.check_cost(cost)
+        self.preview_time = guidance_lib.check_preview_time(preview_time)
+        self.init_noise = float(init_noise)
+        self.status = "running"
+        self.cost = 0.0
+        super().__init__(random=random)
+
+    def action_spec(self, physics):
+        return specs.BoundedArray(
+            shape=(2,), dtype=np.float64,
+            minimum=[-car.STEER_LIMIT, car.KAPPA_LIMITS[0]],
+            maximum=[car.STEER_LIMIT, car.KAPPA_LIMITS[1]],
+            name="delta_f,kappa",
+        )
+
+    def observation_spec(self, physics):
+        shapes = (("state", 7), ("road", 4), ("pose", 3), ("lateral_acceleration", 1), ("progress", 2))
+        return collections.OrderedDict(
+            (name, specs.Array(shape=(n,), dtype=np.float64, name=name)) for name, n in shapes
+        )
+
+    def initialize_episode(self, physics):
+        noise = self.random.normal(size=3) * _INIT_NOISE * self.init_noise
+        x, y = self.track.point_at(0.0)
+        h = float(self.track.heading_at(0.0))
+        x, y = x - math.sin(h) * noise[0], y + math.cos(h) * noise[0]
+        physics.place(x, y, h + noise[1], max(self.speed + noise[2], 0.0))
+        self.status = "running"
+        super().initialize_episode(physics)
+        physics.forward()  # the first observation needs positions and sensors of this state
+        self._update(physics)
+
+    def before_step(self, action, physics):
+        action = np.asarray(action, dtype=float)
+        if action.shape != (2,):
+            raise ValueError(f"action must have shape (2,) [delta_f, kappa], got shape {action.shape}")
+        if not np.all(np.isfinite(action)):
+            raise ValueError(f"action must be finite, got {action.tolist()}")
+        physics.set_command(action[0], action[1])
+
+    def after_step(self, physics):
+        self._update(physics)
+
+    def _update(self, physics) -> None:
+        x, y, _ = physics.position()
+        psi, v = physics.heading(), physics.speed()
+        g = guidance_lib.guidance(self.track, x, y, psi, v, self.preview_time)
+        v_dot, lat_acc = physics.path_accelerations()
+        self._state = np.array([
+            physics.sideslip(), v, physics.yaw_rate(), float(g.y_e), float(g.psi_e), v - self.speed, v_dot,
+        ])
+        self._road = np.array([float(g.rho_hat), float(g.psi_road), self.speed, float(g.curvature)])
+        self._pose = np.array([x, y, psi])
+        self._lat_acc = lat_acc
+        self._s = float(g.s)
+        self.cost = float(cost_lib.primary_cost(self.cost_name, self._state, self._road[0]))
+        if abs(g.y_e) > guidance_lib.CRASH_LATERAL_ERROR:
+            self.status = "crashed"
+        elif self._s >= self.track.length - 0.1:
+            self.status = "finished"
+
+    def get_observation(self, physics):
+        obs = collections.OrderedDict()
+        obs["state"] = self._state.copy()
+        obs["road"] = self._road.copy()
+        obs["pose"] = self._pose.copy()
+        obs["lateral_acceleration"] = np.array([self._lat_acc])
+        obs["progress"] = np.array([self._s, self._s / self.track.length])
+        return obs
+
+    def get_reward(self, physics):
+        return float(cost_lib.reward_from_cost(self.cost))
+
+    def get_termination(self, physics):
+        if self.status == "crashed":
+            return 0.0
+        if self.status == "finished":
+            return 1.0
+        return None

@@ -1,0 +1,59 @@
+"""What the paper's vision system gives the controller: road terms for a car pose.
+
+Shared by the MuJoCo task and the surrogate so both plants see the road the same
+way. For a car at ``(x, y)`` with heading ``psi`` and speed ``v``:
+
+* ``s, y_e, psi_road, curvature``: exact projection onto the centreline;
+* ``psi_e = wrap(psi - psi_road)``, the heading error (rad, in (-pi, pi]);
+* ``rho_hat = v * k_ahead``, the target yaw rate (rad/s), where ``k_ahead`` is the
+  mean curvature over the next ``preview_time * v`` metres. ``preview_time = 0``
+  is the paper (the curvature under the car); a camera sees ahead, and a short
+  preview lets the speed law slow down *before* a sharp turn rather than in it.
+  ``rho_hat * v`` is then the lateral acceleration the road asks for (U2).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from tasks.track import Track
+
+CRASH_LATERAL_ERROR = 1.5  # m: the paper's "off the road"
+MAX_PREVIEW_TIME = 3.0  # s
+
+
+class Guidance(NamedTuple):
+    s: np.ndarray
+    y_e: np.ndarray
+    psi_e: np.ndarray
+    psi_road: np.ndarray
+    curvature: np.ndarray
+    rho_hat: np.ndarray
+
+
+def check_preview_time(preview_time: float) -> float:
+    if not 0.0 <= preview_time <= MAX_PREVIEW_TIME:
+        raise ValueError(f"preview_time must be in [0, {MAX_PREVIEW_TIME}] s, got {preview_time}")
+    return float(preview_time)
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Angle wrapped to (-pi, pi]."""
+    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
+
+
+def guidance(track: Track, x, y, psi, v, preview_time: float = 0.0) -> Guidance:
+    """Road terms for cars at ``(x, y, psi)`` moving at ``v`` (all broadcastable)."""
+    p = track.project(x, y)
+    v = np.asarray(v, dtype=float)
+    k_ahead = track.mean_curvature(p.s, preview_time * np.abs(v)) if preview_time > 0 else p.curvature
+    return Guidance(
+        s=p.s,
+        y_e=p.y_e,
+        psi_e=wrap_angle(np.asarray(psi) - p.psi_road),
+        psi_road=p.psi_road,
+        curvature=p.curvature,
+        rho_hat=v * k_ahead,
+    )

@@ -1,0 +1,230 @@
+"""Planar roads built from segments of constant curvature.
+
+Conventions (tested in ``tests/test_track.py``):
+
+* The road starts at the origin heading along +x unless told otherwise.
+* Curvature ``k > 0`` turns left (counter-clockwise), ``k < 0`` right, ``k = 0``
+  is a straight. Units: metres, radians, 1/m.
+* Arc length ``s`` runs from 0 at the start to ``Track.length`` at the end.
+* The lateral error ``y_e`` is positive to the *left* of the centreline,
+  measured perpendicular to it.
+* ``psi_road`` is the centreline heading at ``s`` (continuous, not wrapped).
+
+Projection onto the centreline is exact: every point is projected onto every
+segment in closed form (line or circle) and the nearest foot point wins. Points
+beyond either end are clamped to that end.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+_MIN_SEGMENT_M = 1e-3  # shorter segments are almost certainly a mistake
+_MAX_ABS_CURVATURE = 1.0  # 1/m: a 1 m radius is already far beyond a car's turning circle
+
+
+class Projection(NamedTuple):
+    """Result of :meth:`Track.project`; each field has the input's batch shape."""
+
+    s: np.ndarray  # arc length of the foot point, m
+    y_e: np.ndarray  # signed lateral offset, m, positive to the left
+    psi_road: np.ndarray  # centreline heading at s, rad
+    curvature: np.ndarray  # centreline curvature at s, 1/m
+
+
+@dataclass(frozen=True)
+class Track:
+    """A centreline of constant-curvature segments, with exact geometry queries.
+
+    Build with :meth:`from_segments`; the arrays below are derived there.
+    """
+
+    lengths: np.ndarray  # (M,) m
+    curvatures: np.ndarray  # (M,) 1/m
+    s0: np.ndarray  # (M,) arc length at each segment start
+    x0: np.ndarray  # (M,) segment start x, m
+    y0: np.ndarray  # (M,) segment start y, m
+    h0: np.ndarray  # (M,) heading at segment start, rad
+
+    @classmethod
+    def from_segments(
+        cls,
+        segments: Iterable[tuple[float, float]],
+        start: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    ) -> Track:
+        """Road from ``[(length_m, curvature_1_per_m), ...]`` starting at ``(x, y, heading)``."""
+        segs = [tuple(seg) for seg in segments]
+        if not segs:
+            raise ValueError("a track needs at least one segment, got none")
+        lengths, curvatures = [], []
+        for i, seg in enumerate(segs):
+            if len(seg) != 2:
+                raise ValueError(f"segment {i} must be (length_m, curvature_1_per_m), got {seg!r}")
+            length, k = float(seg[0]), float(seg[1])
+            if not math.isfinite(length) or length < _MIN_SEGMENT_M:
+                raise ValueError(f"segment {i} length must be finite and >= {_MIN_SEGMENT_M} m, got {length}")
+            if not math.isfinite(k) or abs(k) > _MAX_ABS_CURVATURE:
+                raise ValueError(
+                    f"segment {i} curvature must be finite with |k| <= {_MAX_ABS_CURVATURE} 1/m, got {k}"
+                )
+            lengths.append(length)
+            curvatures.append(k)
+        x, y, h = (float(v) for v in start)
+        if not all(math.isfinite(v) for v in (x, y, h)):
+            raise ValueError(f"start must be finite (x, y, heading), got {start!r}")
+        s0, x0, y0, h0 = [], [], [], []
+        s = 0.0
+        for length, k in zip(lengths, curvatures):
+            s0.append(s), x0.append(x), y0.append(y), h0.append(h)
+            x, y = _advance(x, y, h, k, length)
+            h += k * length
+            s += length
+        arr = lambda v: np.asarray(v, dtype=float)  # noqa: E731
+        return cls(arr(lengths), arr(curvatures), arr(s0), arr(x0), arr(y0), arr(h0))
+
+    # -- queries along the centreline -------------------------------------------------
+
+    @property
+    def length(self) -> float:
+        return float(self.s0[-1] + self.lengths[-1])
+
+    @property
+    def segments(self) -> list[tuple[float, float]]:
+        return [(float(L), float(k)) for L, k in zip(self.lengths, self.curvatures)]
+
+    def segment_index(self, s: np.ndarray) -> np.ndarray:
+        """Index of the segment holding arc length ``s`` (clamped to the road)."""
+        idx = np.searchsorted(self.s0, np.asarray(s, dtype=float), side="right") - 1
+        return np.clip(idx, 0, len(self.lengths) - 1)
+
+    def curvature_at(self, s: np.ndarray) -> np.ndarray:
+        return self.curvatures[self.segment_index(s)]
+
+    def heading_at(self, s: np.ndarray) -> np.ndarray:
+        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
+        i = self.segment_index(s)
+        return self.h0[i] + self.curvatures[i] * (s - self.s0[i])
+
+    def mean_curvature(self, s: np.ndarray, ahead: np.ndarray) -> np.ndarray:
+        """Mean curvature over ``[s, s + ahead]``: heading change over distance (exact).
+
+        With ``ahead <= 0`` this is the curvature at ``s``.
+        """
+        s = np.asarray(s, dtype=float)
+        ahead = np.broadcast_to(np.asarray(ahead, dtype=float), s.shape)
+        point = self.curvature_at(s)
+        far = np.minimum(s + np.maximum(ahead, 0.0), self.length)
+        span = far - np.minimum(s, self.length)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = (self.heading_at(far) - self.heading_at(s)) / span
+        return np.where(span > 1e-9, mean, point)
+
+    def point_at(self, s: np.ndarray) -> np.ndarray:
+        """Centreline points ``(..., 2)`` at arc lengths ``s`` (clamped to the road)."""
+        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
+        i = self.segment_index(s)
+        px, py = _advance(self.x0[i], self.y0[i], self.h0[i], self.curvatures[i], s - self.s0[i])
+        return np.stack([px, py], axis=-1)
+
+    def sample(self, spacing: float = 1.0, offset: float = 0.0) -> np.ndarray:
+        """Points ``(N, 2)`` every ``spacing`` metres, shifted ``offset`` metres to the left."""
+        if not spacing > 0:
+            raise ValueError(f"spacing must be > 0 m, got {spacing}")
+        s = np.linspace(0.0, self.length, max(2, int(math.ceil(self.length / spacing)) + 1))
+        h = self.heading_at(s)
+        return self.point_at(s) + offset * np.stack([-np.sin(h), np.cos(h)], axis=-1)
+
+    # -- projection ---------------------------------------------------------------------
+
+    def project(self, x: np.ndarray, y: np.ndarray) -> Projection:
+        """Exact projection of points ``(x, y)`` (any matching shapes) onto the centreline."""
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        if x.shape != y.shape:
+            raise ValueError(f"x and y must have the same shape, got {x.shape} and {y.shape}")
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+            raise ValueError("cannot project a non-finite point onto the track")
+        shape = x.shape
+        qx, qy = x.reshape(-1, 1), y.reshape(-1, 1)  # (N, 1) against (M,) segments
+        local = _foot_on_segments(self, qx, qy)  # (N, M) arc length within each segment
+        fx, fy = _advance(self.x0, self.y0, self.h0, self.curvatures, local)
+        dist2 = (qx - fx) ** 2 + (qy - fy) ** 2
+        best = np.argmin(dist2, axis=1)
+        rows = np.arange(qx.shape[0])
+        s_local = local[rows, best]
+        heading = self.h0[best] + self.curvatures[best] * s_local
+        dx, dy = qx[:, 0] - fx[rows, best], qy[:, 0] - fy[rows, best]
+        y_e = np.cos(heading) * dy - np.sin(heading) * dx  # cross(tangent, q - foot)
+        return Projection(
+            s=(self.s0[best] + s_local).reshape(shape),
+            y_e=y_e.reshape(shape),
+            psi_road=heading.reshape(shape),
+            curvature=self.curvatures[best].reshape(shape),
+        )
+
+
+def _advance(x, y, h, k, ds):
+    """Position after driving ``ds`` along a constant-curvature arc (vectorised).
+
+    Uses ``sin(k ds)/k`` and ``(1 - cos(k ds))/k`` written with half angles so that
+    ``k -> 0`` is exact without a branch.
+    """
+    x, y, h, k, ds = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (x, y, h, k, ds)))
+    half = 0.5 * k * ds
+    sinc = np.sinc(half / np.pi)  # sin(half)/half, 1 at 0
+    chord = ds * sinc  # chord length of the arc
+    mid = h + half  # the chord points along the mid-arc heading
+    return x + chord * np.cos(mid), y + chord * np.sin(mid)
+
+
+def _foot_on_segments(track: Track, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
+    """Arc length (within each segment, clamped to it) of the foot point of q."""
+    k, h0, L = track.curvatures, track.h0, track.lengths
+    dx, dy = qx - track.x0, qy - track.y0
+    along = dx * np.cos(h0) + dy * np.sin(h0)  # straight: projection on the tangent
+    curved = np.abs(k) > 0
+    safe_k = np.where(curved, k, 1.0)
+    # Circle centre is 1/k along the left normal; the foot point's heading follows
+    # from the angle of q seen from the centre.
+    cx = track.x0 - np.sin(h0) / safe_k
+    cy = track.y0 + np.cos(h0) / safe_k
+    phi = np.arctan2(qy - cy, qx - cx)
+    turned = (phi + np.sign(safe_k) * np.pi / 2 - h0) * np.sign(safe_k)  # >= 0 along the arc
+    mid = 0.5 * np.abs(k) * L
+    turned = np.mod(turned - mid + np.pi, 2 * np.pi) + mid - np.pi  # nearest to the arc middle
+    arc = turned / np.abs(safe_k)
+    return np.clip(np.where(curved, arc, along), 0.0, L)
+
+
+def s_curve(
+    radius: float,
+    direction: int = +1,
+    straight: float = 50.0,
+    arc: float | None = None,
+    exit_straight: float | None = None,
+) -> Track:
+    """The paper's s-curve: straight, turn of ``radius``, equal opposite turn, straight.
+
+    ``direction`` +1 turns left first, -1 right first. ``arc`` is each turn's length
+    (default: a quarter of the circle's circumference times 1/2, i.e. 45 degrees).
+    """
+    if not (math.isfinite(radius) and radius > 0):
+        raise ValueError(f"radius must be > 0 m and finite, got {radius}")
+    if radius < 1.0 / _MAX_ABS_CURVATURE:
+        raise ValueError(f"radius must be >= {1.0 / _MAX_ABS_CURVATURE} m, got {radius}")
+    if direction not in (-1, 1):
+        raise ValueError(f"direction must be +1 (left first) or -1 (right first), got {direction}")
+    arc = radius * math.pi / 4 if arc is None else float(arc)
+    exit_straight = straight if exit_straight is None else exit_straight
+    k = direction / radius
+    return Track.from_segments([(straight, 0.0), (arc, k), (arc, -k), (exit_straight, 0.0)])
+
+
+def concatenate(tracks: Sequence[Track]) -> Track:
+    """One road that drives ``tracks`` one after the other (headings continue)."""
+    return Track.from_segments([seg for t in tracks for seg in t.segments])

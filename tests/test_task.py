@@ -1,0 +1,176 @@
+"""dm_control conformance of every registered task, and the task's contract."""
+
+import numpy as np
+import pytest
+from dm_control.rl import control
+
+import tasks
+from tasks.cost import primary_cost
+from tasks.track import Track
+
+SHORT = Track.from_segments([(60.0, 0.0), (40.0, 0.01)])
+
+
+@pytest.fixture(scope="module", params=tasks.TASK_NAMES)
+def env(request):
+    if request.param == "drive":
+        return tasks.load("drive", track=SHORT, speed=20.0, init_noise=1.0, random=3)
+    return tasks.load(request.param, init_noise=1.0, random=3)
+
+
+def _rollout(env, steps, action=(0.0, 0.0)):
+    ts = env.reset()
+    out = [ts]
+    for _ in range(steps):
+        ts = env.step(np.array(action))
+        out.append(ts)
+        if ts.last():
+            break
+    return out
+
+
+def test_observation_specs_match_observations(env):
+    spec = env.observation_spec()
+    ts = env.reset()
+    assert list(spec) == list(ts.observation) == ["state", "road", "pose", "lateral_acceleration", "progress"]
+    for name, value in ts.observation.items():
+        assert value.shape == spec[name].shape and value.dtype == spec[name].dtype, name
+
+
+def test_values_are_finite_and_rewards_in_unit_range(env):
+    for ts in _rollout(env, 25)[1:]:
+        for value in ts.observation.values():
+            assert np.all(np.isfinite(value))
+        assert 0.0 <= ts.reward <= 1.0
+
+
+def test_same_seed_gives_the_same_episode(env):
+    task = env.task
+    make = (lambda: tasks.load("drive", track=task.track, speed=task.speed, init_noise=1.0, random=7)) \
+        if task.track is SHORT else (lambda: tasks.load(
+            next(c.name for c in tasks.TRAINING_CURVES if c.speed == task.speed and
+                 np.allclose(c.track.curvatures, task.track.curvatures)), init_noise=1.0, random=7))
+    a, b = _rollout(make(), 10, (0.01, 0.02)), _rollout(make(), 10, (0.01, 0.02))
+    for ta, tb in zip(a, b):
+        for name in ta.observation:
+            np.testing.assert_array_equal(ta.observation[name], tb.observation[name])
+    c = _rollout(tasks.load("drive", track=task.track, speed=task.speed, init_noise=1.0, random=8), 0)
+    assert not np.array_equal(a[0].observation["state"], c[0].observation["state"])
+
+
+def test_observation_arrays_do_not_share_memory(env):
+    ts = env.reset()
+    arrays = list(ts.observation.values())
+    again = env.step(np.zeros(2)).observation
+    for i, x in enumerate(arrays):
+        for y in arrays[i + 1:] + list(again.values()):
+            assert not np.shares_memory(x, y)
+
+
+def test_action_spec_has_real_bounds(env):
+    spec = env.action_spec()
+    assert spec.shape == (2,)
+    assert np.all(np.isfinite(spec.minimum)) and np.all(np.isfinite(spec.maximum))
+    assert np.all(spec.minimum < 0) and np.all(spec.maximum > 0)
+
+
+def test_state_road_and_cost_agree_with_the_paper_definitions():
+    env = tasks.load("drive", track=SHORT, speed=20.0, cost="U2")
+    ts = env.reset()
+    for _ in range(60):
+        ts = env.step(np.array([0.005, 0.05]))
+    R, road = ts.observation["state"], ts.observation["road"]
+    assert R[1] == pytest.approx(env.physics.speed())
+    assert R[5] == pytest.approx(R[1] - 20.0)  # v_e = v - v_hat
+    assert road[2] == 20.0
+    assert env.task.cost == pytest.approx(float(primary_cost("U2", R, road[0])))
+    assert ts.reward == pytest.approx(1.0 / (1.0 + env.task.cost))
+
+
+def test_start_is_on_the_centreline_at_nominal_speed_with_wheels_rolling():
+    env = tasks.load("s_curve_04")
+    R = env.reset().observation["state"]
+    assert R[1] == pytest.approx(30.0, abs=1e-6) and R[3] == pytest.approx(0.0, abs=1e-9)
+    spin = env.physics.wheel_speeds() * env.physics.wheel_radius
+    np.testing.assert_allclose(spin, 30.0, rtol=1e-6)
+    ts = env.step(np.zeros(2))
+    assert abs(ts.observation["state"][6]) < 1.0  # no start-up jolt in v_dot
+
+
+def test_crash_ends_the_episode_with_discount_zero():
+    env = tasks.load("drive", track=Track.from_segments([(400.0, 0.0)]), speed=20.0)
+    steps = _rollout(env, 500, action=(0.05, 0.0))
+    assert steps[-1].last() and steps[-1].discount == 0.0
+    assert env.task.status == "crashed"
+    assert abs(steps[-1].observation["state"][3]) > 1.5
+
+
+def test_end_of_road_ends_the_episode_with_discount_one():
+    env = tasks.load("drive", track=Track.from_segments([(50.0, 0.0)]), speed=25.0)
+    steps = _rollout(env, 500)
+    assert steps[-1].last() and steps[-1].discount == 1.0 and env.task.status == "finished"
+    assert len(steps) - 1 == pytest.approx(50.0 / 25.0 / 0.02, abs=3)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(speed=50.0), "speed"),
+    (dict(speed=2.0), "speed"),
+    (dict(speed=float("nan")), "speed"),
+    (dict(speed=20.0, cost="U9"), "cost"),
+    (dict(speed=20.0, tyres="slicks"), "tyres"),
+    (dict(speed=20.0, preview_time=-1.0), "preview_time"),
+    (dict(speed=20.0, init_noise=-0.5), "init_noise"),
+])
+def test_bad_task_arguments_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        tasks.load("drive", track=SHORT, **kwargs)
+
+
+def test_unknown_names_and_missing_roads_are_refused():
+    with pytest.raises(ValueError, match="unknown task 'nope'"):
+        tasks.load("nope")
+    with pytest.raises(ValueError, match="track= and speed="):
+        tasks.load("drive", speed=20.0)
+    with pytest.raises(ValueError, match="fixes its own speed"):
+        tasks.load("s_curve_01", speed=20.0)
+
+
+@pytest.mark.parametrize("action, match", [
+    (np.zeros(3), "shape"),
+    (np.array([np.nan, 0.0]), "finite"),
+    (np.array([0.0, np.inf]), "finite"),
+])
+def test_bad_actions_are_refused_before_reaching_mujoco(action, match):
+    env = tasks.load("drive", track=SHORT, speed=20.0)
+    env.reset()
+    ctrl = env.physics.data.ctrl.copy()
+    with pytest.raises(ValueError, match=match):
+        env.step(action)
+    np.testing.assert_array_equal(env.physics.data.ctrl, ctrl)
+    assert np.all(np.isfinite(env.physics.data.ctrl))
+
+
+def test_out_of_range_actions_are_clipped():
+    env = tasks.load("drive", track=SHORT, speed=20.0)
+    env.reset()
+    env.step(np.array([3.0, -7.0]))
+    assert env.physics.command() == (0.5, -1.0)
+
+
+def test_a_physics_divergence_surfaces_as_an_error():
+    env = tasks.load("drive", track=SHORT, speed=20.0)
+    env.reset()
+    env.physics.data.qvel[2] = 1e12
+    with pytest.raises(control.PhysicsError):
+        env.step(np.zeros(2))
+
+
+def test_a_rendered_frame_shows_the_car_on_the_road():
+    env = tasks.load("s_curve_01")
+    env.reset()
+    frame = env.physics.render(240, 320, camera_id="chase")
+    assert frame.shape == (240, 320, 3) and frame.std() > 10  # not blank
+    r, g, b = (frame[..., i].astype(int) for i in range(3))
+    assert np.mean((r > 120) & (g < 60) & (b < 60)) > 0.004  # the red car body (~0.8 % of the frame)
+    asphalt = (abs(r - g) < 10) & (abs(g - b) < 12) & (r > 40) & (r < 110)
+    assert asphalt.mean() > 0.05  # the grey road surface

@@ -1,0 +1,151 @@
+"""Road geometry: exact projection, continuity, sign conventions, bad input."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tasks.track import Track, concatenate, s_curve
+
+
+def _offset_points(track, s, offset):
+    h = track.heading_at(s)
+    return track.point_at(s) + offset[:, None] * np.stack([-np.sin(h), np.cos(h)], axis=-1)
+
+
+@pytest.mark.parametrize("segments", [
+    [(100.0, 0.0)],
+    [(150.0, 1 / 80.0)],
+    [(150.0, -1 / 60.0)],
+    [(50.0, 0.0), (80.0, 0.01), (80.0, -0.02), (40.0, 0.0)],
+])
+def test_projection_is_exact_on_straights_and_arcs(segments):
+    track = Track.from_segments(segments)
+    rng = np.random.default_rng(0)
+    s = rng.uniform(0.5, track.length - 0.5, 200)
+    offset = rng.uniform(-2.0, 2.0, 200)
+    q = _offset_points(track, s, offset)
+    p = track.project(q[:, 0], q[:, 1])
+    np.testing.assert_allclose(p.s, s, atol=1e-9)
+    np.testing.assert_allclose(p.y_e, offset, atol=1e-9)
+    np.testing.assert_allclose(p.psi_road, track.heading_at(s), atol=1e-12)
+    np.testing.assert_array_equal(p.curvature, track.curvature_at(s))
+
+
+def test_arc_geometry_matches_the_circle():
+    r = 100.0
+    track = Track.from_segments([(r * math.pi / 2, 1 / r)])  # quarter circle, left
+    end = track.point_at(track.length)
+    np.testing.assert_allclose(end, [r, r], atol=1e-9)
+    assert track.heading_at(track.length) == pytest.approx(math.pi / 2)
+    # Every sampled point is at distance r from the centre (0, r).
+    pts = track.sample(spacing=1.0)
+    np.testing.assert_allclose(np.hypot(pts[:, 0], pts[:, 1] - r), r, atol=1e-9)
+
+
+def test_sign_conventions():
+    track = Track.from_segments([(100.0, 0.01)])  # a left turn
+    assert track.heading_at(50.0) > 0  # heading grows counter-clockwise
+    p = track.project(np.array([10.0]), np.array([1.0]))  # left of the start
+    assert p.y_e[0] > 0
+    assert s_curve(100.0, +1).curvatures[1] > 0 and s_curve(100.0, -1).curvatures[1] < 0
+
+
+def test_heading_and_position_are_continuous_across_segments():
+    track = s_curve(120.0, direction=-1, straight=30.0, arc=90.0)
+    for boundary in track.s0[1:]:
+        eps = 1e-7
+        a, b = track.point_at(np.array([boundary - eps, boundary + eps]))
+        assert np.linalg.norm(a - b) < 1e-5
+        assert abs(track.heading_at(boundary - eps) - track.heading_at(boundary + eps)) < 1e-7
+    # An s-curve of equal opposite turns ends heading where it started.
+    assert track.heading_at(track.length) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_vectorised_projection_agrees_with_scalar_calls():
+    track = s_curve(80.0)
+    rng = np.random.default_rng(1)
+    x = rng.uniform(-5, 200, (4, 5))
+    y = rng.uniform(-20, 60, (4, 5))
+    batch = track.project(x, y)
+    for i in np.ndindex(x.shape):
+        one = track.project(np.array(x[i]), np.array(y[i]))
+        for field in batch._fields:
+            assert getattr(batch, field)[i] == pytest.approx(float(getattr(one, field)), abs=1e-12)
+
+
+def test_points_beyond_the_ends_clamp_to_them():
+    track = Track.from_segments([(100.0, 0.0)])
+    p = track.project(np.array([-10.0, 130.0]), np.array([0.5, -0.5]))
+    np.testing.assert_allclose(p.s, [0.0, 100.0])
+    np.testing.assert_allclose(p.y_e, [0.5, -0.5])
+
+
+def test_mean_curvature_is_the_heading_change_over_distance():
+    track = Track.from_segments([(100.0, 0.0), (100.0, 0.02)])
+    # [80, 120]: half straight, half arc.
+    assert track.mean_curvature(np.array(80.0), np.array(40.0)) == pytest.approx(0.01)
+    assert track.mean_curvature(np.array(150.0), np.array(0.0)) == pytest.approx(0.02)
+
+
+def test_concatenate_continues_headings():
+    a, b = s_curve(100.0), s_curve(200.0, -1)
+    both = concatenate([a, b])
+    assert both.length == pytest.approx(a.length + b.length)
+    assert both.heading_at(both.length) == pytest.approx(0.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("radius", [0.0, -5.0, float("nan"), float("inf"), 0.5])
+def test_bad_radius_is_refused(radius):
+    with pytest.raises(ValueError, match="radius"):
+        s_curve(radius)
+
+
+@pytest.mark.parametrize("segments, match", [
+    ([], "at least one"),
+    ([(0.0, 0.0)], "length"),
+    ([(10.0, float("nan"))], "curvature"),
+    ([(-3.0, 0.0)], "length"),
+    ([(10.0, 2.0)], "curvature"),
+    ([(10.0,)], "segment 0"),
+])
+def test_bad_segments_are_refused(segments, match):
+    with pytest.raises(ValueError, match=match):
+        Track.from_segments(segments)
+
+
+def test_bad_direction_and_points_are_refused():
+    with pytest.raises(ValueError, match="direction"):
+        s_curve(100.0, direction=0)
+    with pytest.raises(ValueError, match="non-finite"):
+        s_curve(100.0).project(np.array([np.nan]), np.array([0.0]))
+    with pytest.raises(ValueError, match="same shape"):
+        s_curve(100.0).project(np.zeros(3), np.zeros(2))
+
+
+segment = st.tuples(
+    st.floats(5.0, 200.0),
+    st.one_of(st.just(0.0), st.floats(-0.02, 0.02).filter(lambda k: abs(k) > 1e-4)),
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(segment, min_size=1, max_size=6), st.floats(0.0, 1.0), st.floats(-1.0, 1.0))
+def test_projection_property_on_random_roads(segments, frac, offset):
+    track = Track.from_segments(segments)
+    s = np.array([frac * track.length])
+    q = _offset_points(track, s, np.array([offset]))
+    p = track.project(q[:, 0], q[:, 1])
+    # The foot point found is at least as close as the one we offset from, and
+    # |y_e| is the distance to it.
+    foot = track.point_at(p.s)
+    dist = np.linalg.norm(q - foot, axis=-1)
+    assert dist[0] <= abs(offset) + 1e-9
+    assert abs(p.y_e[0]) == pytest.approx(dist[0], abs=1e-9)
+    # Roads that turn little in total cannot come back near themselves: there the
+    # projection recovers the exact arc length and offset.
+    if np.sum(np.abs(track.curvatures) * track.lengths) < math.pi / 2:
+        assert p.s[0] == pytest.approx(s[0], abs=1e-6)
+        assert p.y_e[0] == pytest.approx(offset, abs=1e-6)
