@@ -45,32 +45,36 @@ def main():
     print(f"{'tyres':>14} {'raw mj_step RTF':>16} {'Physics.step RTF':>17} {'task loop RTF':>14} "
           f"{'task/raw':>9}")
     for mode in TYRE_MODES:
-        env = tasks.load(spec.name, tyres=mode)
-        physics = env.physics
-        n_control = int(round(args.seconds / env.control_timestep()))
-        n_physics = n_control * 10
-
-        def raw():
-            with physics.reset_context():
-                physics.place(0.0, 0.0, 0.0, spec.speed)
-            mujoco.mj_step(physics.model.ptr, physics.data.ptr, n_physics)
-
-        def stepped():
-            with physics.reset_context():
-                physics.place(0.0, 0.0, 0.0, spec.speed)
-            physics.set_command(0.0, 0.0)
-            physics.step(n_physics)
-
-        def task_loop():
-            env.reset()
-            action = np.zeros(2)
-            for _ in range(n_control):
-                env.step(action)
-
-        rtf = {name: args.seconds / _median_time(fn, args.repeats)
-               for name, fn in (("raw", raw), ("physics", stepped), ("task", task_loop))}
+        rtf = measure(tasks.load(spec.name, tyres=mode), spec.speed, args.seconds, args.repeats)
         print(f"{mode:>14} {rtf['raw']:16.0f} {rtf['physics']:17.1f} {rtf['task']:14.1f} "
               f"{rtf['task'] / rtf['raw']:9.3f}")
+
+
+def measure(env, speed, seconds, repeats):
+    """Real-time factors of raw mj_step, Physics.step (tyres and actuation) and the task loop."""
+    physics = env.physics
+    n_control = int(round(seconds / env.control_timestep()))
+    n_physics = n_control * 10
+
+    def raw():
+        with physics.reset_context():
+            physics.place(0.0, 0.0, 0.0, speed)
+        mujoco.mj_step(physics.model.ptr, physics.data.ptr, n_physics)
+
+    def stepped():
+        with physics.reset_context():
+            physics.place(0.0, 0.0, 0.0, speed)
+        physics.set_command(0.0, 0.0)
+        physics.step(n_physics)
+
+    def task_loop():
+        env.reset()
+        action = np.zeros(2)
+        for _ in range(n_control):
+            env.step(action)
+
+    return {name: seconds / _median_time(fn, repeats)
+            for name, fn in (("raw", raw), ("physics", stepped), ("task", task_loop))}
 
 
 if __name__ == "__main__":

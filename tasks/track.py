@@ -124,6 +124,26 @@ class Track:
             mean = (self.heading_at(far) - self.heading_at(s)) / span
         return np.where(span > 1e-9, mean, point)
 
+    def mean_curvature_derivatives(self, s: np.ndarray, ahead: np.ndarray):
+        """:meth:`mean_curvature` and its partial derivatives w.r.t. ``s`` and ``ahead``.
+
+        With ``far = min(s + ahead, L)`` and ``span = far - s`` the mean is
+        ``(psi(far) - psi(s)) / span``; where ``far`` is clamped to the road's end it
+        no longer moves with ``s`` or ``ahead``. Zero span gives zero derivatives.
+        """
+        s = np.asarray(s, dtype=float)
+        ahead = np.broadcast_to(np.asarray(ahead, dtype=float), s.shape)
+        mean = self.mean_curvature(s, ahead)
+        far = np.minimum(s + np.maximum(ahead, 0.0), self.length)
+        span = far - np.minimum(s, self.length)
+        free = (s + ahead < self.length) & (ahead > 0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            k_s = self.curvature_at(s)
+            d_s = np.where(free, self.curvature_at(far) - k_s, mean - k_s) / span
+            d_ahead = np.where(free, (self.curvature_at(far) - mean) / span, 0.0)
+        ok = span > 1e-9
+        return mean, np.where(ok, d_s, 0.0), np.where(ok, d_ahead, 0.0)
+
     def point_at(self, s: np.ndarray) -> np.ndarray:
         """Centreline points ``(..., 2)`` at arc lengths ``s`` (clamped to the road)."""
         s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)

@@ -1,0 +1,410 @@
+"""The paper's single-track ("bicycle") model as a batched surrogate with exact Jacobians.
+
+Dynamics (Schultz et al. 2001 after Ackermann 1994; ``PAPER.md`` section 2), in
+the body's velocity frame::
+
+    m v (beta_dot + rho) = F_Lf cos(delta - beta) + F_Lb cos(beta) + F_D sin(delta - beta)
+    m v_dot              = F_Lf sin(beta - delta) + F_Lb sin(beta) + F_D cos(delta - beta) - F_drag
+    I rho_dot            = l_f cos(delta) F_Lf - l_b F_Lb + l_f sin(delta) F_D
+
+which is the paper's matrix product written out. Forces:
+
+* ``F_Lf = MF_front(alpha_f)``, ``F_Lb = MF_rear(alpha_b)`` (Magic Formula, N per axle),
+  perpendicular to each wheel, with slip angles
+  ``alpha_f = delta - atan((v sin(beta) + l_f rho) / u_x)`` and
+  ``alpha_b = -atan((v sin(beta) - l_b rho) / u_x)``, ``u_x = max(v cos(beta), v_low)``;
+* ``F_D = MF_drive(kappa)`` along the front wheel heading (front-wheel drive/brake);
+* ``F_drag = c_d v^2 + F_roll tanh(v / 0.5 m/s)`` along the velocity (drag and rolling
+  resistance; ``F_roll = 0`` is the paper's model).
+
+Low speed: the ``1/v`` of the sideslip equation uses ``max(v, v_low)`` and the slip
+angles ``max(v cos(beta), v_low)`` (default ``v_low = 3 m/s``). Below ``v_low`` the
+model is regularised, not physical; it stays finite down to standstill. The
+testbed drives 15-45 m/s.
+
+Kinematics, two flavours of the same 6-state ODE:
+
+* ``"frenet"`` (driving along a road): ``X = [beta, v, rho, s, y_e, psi_e]`` with
+  ``s_dot = v cos(beta + psi_e) / (1 - k y_e)``, ``y_e_dot = v sin(beta + psi_e)``,
+  ``psi_e_dot = rho - k s_dot`` and ``k`` the road curvature at ``s`` (piecewise constant,
+  so it contributes no derivative);
+* ``"world"`` (the plant alone): ``X = [beta, v, rho, psi, x0, y0]`` with
+  ``psi_dot = rho``, ``x0_dot = v cos(beta + psi)``, ``y0_dot = v sin(beta + psi)``.
+
+Discrete step: classical RK4 over the 20 ms control period with the action held
+(zero-order hold). The road curvature is held over the step at its mean over the
+``v dt`` metres ahead, so the road's heading change during the step is exact even
+where a segment boundary falls inside it (a per-stage lookup of a piecewise
+constant curvature would make the step only first-order accurate there). The Jacobians
+of the discrete map are exact: the tangent is propagated through the four stages
+(forward mode, :mod:`dhp.dual`). ``tests/test_bicycle.py`` shows the step's error
+against a 0.1 ms reference.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, fields
+
+import numpy as np
+
+from dhp import dual
+from dhp.dual import Dual
+from tasks.driving import CONTROL_TIMESTEP
+from tasks.guidance import wrap_angle
+from tasks.track import Track
+from tasks.tyre import MagicFormula
+
+STATE_FRENET = ("beta", "v", "rho", "s", "y_e", "psi_e")
+STATE_WORLD = ("beta", "v", "rho", "psi", "x0", "y0")
+ACTION = ("delta_f", "kappa")
+_G = 9.81
+_STATIC_AXLE_LOAD = 650.0 * _G / 2  # N: what the default peaks are scaled by
+
+
+def _axle(B, C, E):
+    return field(default_factory=lambda: MagicFormula(B=B, C=C, D=_STATIC_AXLE_LOAD, E=E))
+
+
+@dataclass(frozen=True)
+class BicycleParams:
+    """Single-track parameters (SI units); Magic Formula ``D`` is the axle's peak force in N.
+
+    Defaults: the MuJoCo car's geometry and tyres summed per axle at static load
+    (the paper's nominal car with this testbed's tyres); ``dhp.identify`` fits them.
+    """
+
+    mass: float = 650.0  # kg
+    l_f: float = 1.25  # m, CG to front axle
+    l_b: float = 1.25  # m, CG to rear axle
+    yaw_inertia: float | None = None  # kg m^2; None means m l_f l_b (Ackermann's lumped form)
+    front: MagicFormula = _axle(14.0, 1.3, -1.0)  # F_Lf(alpha_f)
+    rear: MagicFormula = _axle(21.0, 1.3, -1.0)  # F_Lb(alpha_b)
+    drive: MagicFormula = _axle(12.0, 1.65, -0.5)  # F_D(kappa)
+    drag: float = 0.4  # c_d, N s^2/m^2
+    rolling: float = 0.012 * 650.0 * _G  # F_roll, N
+    low_speed: float = 3.0  # m/s, v_low
+
+    def __post_init__(self):
+        if self.yaw_inertia is None:
+            object.__setattr__(self, "yaw_inertia", self.mass * self.l_f * self.l_b)
+        checks = {
+            "mass": (50.0, 10000.0), "l_f": (0.1, 5.0), "l_b": (0.1, 5.0), "yaw_inertia": (1.0, 1e5),
+            "drag": (0.0, 10.0), "rolling": (0.0, 5000.0), "low_speed": (0.1, 10.0),
+        }
+        for name, (lo, hi) in checks.items():
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and lo <= value <= hi):
+                raise ValueError(f"{name} must be in [{lo}, {hi}], got {value!r}")
+        for name in ("front", "rear", "drive"):
+            if not isinstance(getattr(self, name), MagicFormula):
+                raise ValueError(f"{name} must be a MagicFormula, got {getattr(self, name)!r}")
+
+    @property
+    def wheelbase(self) -> float:
+        return self.l_f + self.l_b
+
+    @property
+    def understeer_gradient(self) -> float:
+        """``K_us = m/l (l_b/C_f - l_f/C_r)`` in rad s^2/m, from the linear cornering stiffnesses."""
+        return self.mass / self.wheelbase * (self.l_b / self.front.stiffness - self.l_f / self.rear.stiffness)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> BicycleParams:
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown bicycle parameters {sorted(unknown)}; known: {sorted(known)}")
+        d = dict(d)
+        for name in ("front", "rear", "drive"):
+            if name in d:
+                d[name] = MagicFormula(**d[name])
+        return cls(**d)
+
+
+# -- continuous dynamics --------------------------------------------------------------
+
+
+def _vehicle(p: BicycleParams, beta, v, rho, delta, kappa):
+    """(beta_dot, v_dot, rho_dot) from Duals (or arrays, via the same code path)."""
+    sb, cb = dual.sin(beta), dual.cos(beta)
+    ux = dual.floor_at(v * cb, p.low_speed)
+    vs = v * sb
+    alpha_f = delta - dual.arctan((vs + p.l_f * rho) / ux)
+    alpha_b = -dual.arctan((vs - p.l_b * rho) / ux)
+    f_lf = dual.apply(p.front, p.front.derivative, alpha_f)
+    f_lb = dual.apply(p.rear, p.rear.derivative, alpha_b)
+    f_d = dual.apply(p.drive, p.drive.derivative, kappa)
+    f_drag = p.drag * v * v + p.rolling * dual.tanh(v / 0.5)
+    d_b = delta - beta
+    cdb, sdb = dual.cos(d_b), dual.sin(d_b)
+    lateral = f_lf * cdb + f_lb * cb + f_d * sdb
+    beta_dot = lateral / (p.mass * dual.floor_at(v, p.low_speed)) - rho
+    v_dot = (f_d * cdb - f_lf * sdb + f_lb * sb - f_drag) / p.mass
+    rho_dot = (p.l_f * dual.cos(delta) * f_lf - p.l_b * f_lb + p.l_f * dual.sin(delta) * f_d) / p.yaw_inertia
+    return beta_dot, v_dot, rho_dot
+
+
+def _as_duals(columns, jac):
+    cols = np.column_stack(columns)
+    return Dual.seeds(cols) if jac else list(cols.T)
+
+
+def _stack(outputs, jac):
+    if not jac:
+        return np.stack(outputs, axis=1), None
+    xdot = np.stack([o.val for o in outputs], axis=1)
+    k = outputs[0].grad.shape[0]
+    grads = np.stack([np.broadcast_to(o.grad, (k, xdot.shape[0])) for o in outputs])  # (6, K, N)
+    return xdot, np.moveaxis(grads, 2, 0)  # (N, 6, K): [dxdot/dX | dxdot/du | dxdot/dextra]
+
+
+def frenet_derivatives(p: BicycleParams, X, u, curvature, jac=False):
+    """``X_dot`` (N, 6) along a road of curvature ``k`` (N,); with ``jac`` also the
+    Jacobian (N, 6, 9) w.r.t. ``[X, u, k]``."""
+    beta, v, rho, _s, y_e, psi_e, delta, kappa, curvature = _as_duals((X, u, curvature), jac)
+    beta_dot, v_dot, rho_dot = _vehicle(p, beta, v, rho, delta, kappa)
+    theta = beta + psi_e
+    s_dot = v * dual.cos(theta) / (1.0 - curvature * y_e)
+    outputs = (beta_dot, v_dot, rho_dot, s_dot, v * dual.sin(theta), rho - curvature * s_dot)
+    return _stack(outputs, jac)
+
+
+def world_derivatives(p: BicycleParams, X, u, jac=False):
+    """``X_dot`` (N, 6) for ``X = [beta, v, rho, psi, x0, y0]``; with ``jac`` also (N, 6, 8)."""
+    beta, v, rho, psi, _x, _y, delta, kappa = _as_duals((X, u), jac)
+    beta_dot, v_dot, rho_dot = _vehicle(p, beta, v, rho, delta, kappa)
+    heading = beta + psi
+    outputs = (beta_dot, v_dot, rho_dot, rho, v * dual.cos(heading), v * dual.sin(heading))
+    return _stack(outputs, jac)
+
+
+def rk4(f, X, u, dt, jac=False, extra=None):
+    """One RK4 step of ``X_dot = f(X, u, *extra)`` with ``u`` and ``extra`` held.
+
+    ``extra`` is ``(values (N, E), tangent (N, E, 8))``: inputs fixed over the step
+    (the road's curvature) and their derivatives w.r.t. ``[X, u]`` at the step's
+    start. With ``jac``, ``f`` returns its Jacobian w.r.t. ``[x, u, extra]`` and this
+    returns the exact ``dX_next/dX`` (N, 6, 6) and ``dX_next/du`` (N, 6, 2) of the
+    discrete map, by propagating the tangent through the four stages.
+    """
+    n = X.shape[0]
+    values, extra_tangent = extra if extra is not None else (np.zeros((n, 0)), np.zeros((n, 0, 8)))
+    args = tuple(values.T)
+    weights = (1.0, 2.0, 2.0, 1.0)
+    offsets = (0.5, 0.5, 1.0)
+    total = np.zeros_like(X)
+    if jac:
+        base = np.zeros((n, 8 + values.shape[1], 8))  # d[x_stage, u, extra]/d[X, u]
+        base[:, 6:8, 6:8] = np.eye(2)
+        base[:, 8:, :] = extra_tangent
+        tangent = base.copy()
+        tangent[:, :6, :6] = np.eye(6)
+        d_total = np.zeros((n, 6, 8))
+    x_stage = X
+    for i, w in enumerate(weights):
+        k, J = f(x_stage, u, *args, jac)
+        total = total + w * k
+        if jac:
+            dk = J @ tangent  # (N, 6, 8)
+            d_total += w * dk
+        if i < 3:
+            x_stage = X + offsets[i] * dt * k
+            if jac:
+                tangent = base.copy()
+                tangent[:, :6, :] = offsets[i] * dt * dk
+                tangent[:, :6, :6] += np.eye(6)
+    X_next = X + (dt / 6.0) * total
+    if not jac:
+        return X_next
+    d_next = (dt / 6.0) * d_total
+    d_next[:, :, :6] += np.eye(6)
+    return X_next, d_next[:, :, :6], d_next[:, :, 6:]
+
+
+def _check_batch(X, u):
+    X = np.asarray(X, dtype=float)
+    u = np.asarray(u, dtype=float)
+    if X.ndim != 2 or X.shape[1] != 6:
+        raise ValueError(f"state must have shape (N, 6), got {X.shape}")
+    if u.shape != (X.shape[0], 2):
+        raise ValueError(f"action must have shape ({X.shape[0]}, 2) [delta_f, kappa], got {u.shape}")
+    if not (np.all(np.isfinite(X)) and np.all(np.isfinite(u))):
+        raise ValueError("state and action must be finite (NaN or Inf found)")
+    return X, u
+
+
+def step_world(p: BicycleParams, X, u, dt: float = CONTROL_TIMESTEP, jac: bool = False):
+    """The plant alone: one control period for ``X = [beta, v, rho, psi, x0, y0]``."""
+    X, u = _check_batch(X, u)
+    return rk4(lambda x, a, j: world_derivatives(p, x, a, j), X, u, dt, jac)
+
+
+# -- along roads: the paper's augmented state -----------------------------------------
+
+
+class Roads:
+    """Roads for a batch of cars: car ``i`` drives ``tracks[index[i]]``."""
+
+    def __init__(self, tracks: Sequence[Track], index: np.ndarray | None = None):
+        self.tracks = list(tracks)
+        if not self.tracks:
+            raise ValueError("need at least one track")
+        self.index = np.zeros(1, dtype=int) if index is None else np.asarray(index, dtype=int)
+        if self.index.min() < 0 or self.index.max() >= len(self.tracks):
+            raise ValueError(f"road index must be in [0, {len(self.tracks) - 1}], got {self.index}")
+        self._groups = [(t, np.flatnonzero(self.index == i)) for i, t in enumerate(self.tracks)]
+        self._groups = [(t, g) for t, g in self._groups if g.size]
+
+    def _per_track(self, fn, *arrays, out_shape=()):
+        n = len(self.index)
+        out = np.empty((n, *out_shape))
+        for track, rows in self._groups:
+            out[rows] = fn(track, *(a[rows] for a in arrays))
+        return out
+
+    def curvature(self, s):
+        return self._per_track(lambda t, s: t.curvature_at(s), np.broadcast_to(s, self.index.shape))
+
+    def heading(self, s):
+        return self._per_track(lambda t, s: t.heading_at(s), np.broadcast_to(s, self.index.shape))
+
+    def point(self, s):
+        s = np.broadcast_to(s, self.index.shape)
+        return self._per_track(lambda t, s: t.point_at(s), s, out_shape=(2,))
+
+    def mean_curvature(self, s, ahead):
+        s, ahead = np.broadcast_arrays(s, ahead)
+        return self._per_track(lambda t, s, a: t.mean_curvature(s, a), s, ahead)
+
+    def mean_curvature_derivatives(self, s, ahead):
+        """(mean, d/ds, d/dahead), each (N,): see ``Track.mean_curvature_derivatives``."""
+        s, ahead = np.broadcast_arrays(s, ahead)
+        out = self._per_track(lambda t, s, a: np.stack(t.mean_curvature_derivatives(s, a), axis=-1),
+                              s, ahead, out_shape=(3,))
+        return out[:, 0], out[:, 1], out[:, 2]
+
+    def length(self):
+        return np.array([self.tracks[i].length for i in self.index])
+
+
+@dataclass(frozen=True)
+class Transition:
+    """One control period along roads for N cars (DHP's view of the plant)."""
+
+    X: np.ndarray  # (N, 6) Frenet state after the step
+    R: np.ndarray  # (N, 7) augmented state after the step
+    dR_dR: np.ndarray | None  # (N, 7, 7) dR[t+1]/dR[t]
+    dR_du: np.ndarray | None  # (N, 7, 2) dR[t+1]/du[t]
+
+
+class Surrogate:
+    """The bicycle model driving roads: ``R = [beta, v, rho, y_e, psi_e, v_e, v_dot]``.
+
+    ``R`` omits the arc length ``s`` (the road is an exogenous input) and its
+    ``v_e = v - v_hat`` and ``v_dot`` are outputs, not independent coordinates:
+    ``dR[t+1]/dR[t]`` takes ``beta, v, rho, y_e, psi_e`` as the coordinates of the state
+    (its columns for ``v_e`` and ``v_dot`` are zero). ``v_dot`` after a step is the
+    model's ``v_dot`` at the new state under the held action, as MuJoCo's
+    accelerometer reports it.
+    """
+
+    def __init__(self, params: BicycleParams, roads: Roads, v_hat, preview_time: float = 0.5,
+                 dt: float = CONTROL_TIMESTEP):
+        self.params = params
+        self.roads = roads
+        self.v_hat = np.broadcast_to(np.asarray(v_hat, dtype=float), roads.index.shape).copy()
+        self.preview_time = float(preview_time)
+        self.dt = float(dt)
+
+    def _road_over_step(self, X):
+        """Curvature held over a step: the road's mean over the ``v dt`` metres ahead
+        (its heading change over the step is then exact), with its tangent."""
+        k, d_s, d_ahead = self.roads.mean_curvature_derivatives(X[:, 3], np.abs(X[:, 1]) * self.dt)
+        tangent = np.zeros((X.shape[0], 1, 8))
+        tangent[:, 0, 3] = d_s
+        tangent[:, 0, 1] = d_ahead * self.dt * np.sign(X[:, 1])
+        return k[:, None], tangent
+
+    def _f(self, X, u, k, jac):
+        return frenet_derivatives(self.params, X, u, k, jac)
+
+    def start(self, s=0.0, y_e=0.0, psi_e=0.0, speed=None) -> np.ndarray:
+        """Frenet states (N, 6) on the roads' centrelines at ``v_hat`` (or ``speed``)."""
+        n = len(self.v_hat)
+        X = np.zeros((n, 6))
+        X[:, 1] = self.v_hat if speed is None else speed
+        X[:, 3], X[:, 4], X[:, 5] = s, y_e, psi_e
+        return X
+
+    def augmented(self, X, u_prev) -> np.ndarray:
+        """``R`` (N, 7) for Frenet states ``X`` with ``u_prev`` the action being held."""
+        xdot, _ = self._f(X, u_prev, self.roads.curvature(X[:, 3]), False)
+        return np.stack([X[:, 0], X[:, 1], X[:, 2], X[:, 4], wrap_angle(X[:, 5]), X[:, 1] - self.v_hat,
+                         xdot[:, 1]], axis=1)
+
+    def road(self, X) -> np.ndarray:
+        """``[rho_hat, psi_hat, v_hat, curvature]`` (N, 4), as the MuJoCo task observes it."""
+        s, v = X[:, 3], X[:, 1]
+        k_ahead = self.roads.mean_curvature(s, self.preview_time * np.abs(v)) if self.preview_time > 0 \
+            else self.roads.curvature(s)
+        return np.stack([v * k_ahead, self.roads.heading(s), self.v_hat, self.roads.curvature(s)], axis=1)
+
+    def pose(self, X) -> np.ndarray:
+        """``[x0, y0, psi]`` (N, 3) of the CG in the world."""
+        psi_road = self.roads.heading(X[:, 3])
+        p = self.roads.point(X[:, 3])
+        normal = np.stack([-np.sin(psi_road), np.cos(psi_road)], axis=1)
+        return np.column_stack([p + X[:, 4:5] * normal, psi_road + X[:, 5]])
+
+    def observation(self, X, u_prev) -> dict:
+        """The task's observation dict (``state``, ``road``, ``pose``) for cars ``X``."""
+        return {"state": self.augmented(X, u_prev), "road": self.road(X), "pose": self.pose(X)}
+
+    def step(self, X, u, jac: bool = False) -> Transition:
+        X, u = _check_batch(X, u)
+        road = self._road_over_step(X)
+        if not jac:
+            X_next = rk4(self._f, X, u, self.dt, extra=road)
+            return Transition(X_next, self.augmented(X_next, u), None, None)
+        X_next, dX, dU = rk4(self._f, X, u, self.dt, jac=True, extra=road)
+        xdot, J = self._f(X_next, u, self.roads.curvature(X_next[:, 3]), True)  # v_dot row of R
+        n = X.shape[0]
+        H = np.zeros((n, 7, 6))  # dR/dX_next
+        for r, c in ((0, 0), (1, 1), (2, 2), (3, 4), (4, 5), (5, 1)):
+            H[:, r, c] = 1.0
+        H[:, 6, :] = J[:, 1, :6]
+        S = np.zeros((6, 7))  # dX/dR (s is held by the road, not by R)
+        for r, c in ((0, 0), (1, 1), (2, 2), (4, 3), (5, 4)):
+            S[r, c] = 1.0
+        dR_dR = H @ dX @ S
+        dR_du = H @ dU
+        dR_du[:, 6, :] += J[:, 1, 6:8]
+        R_next = np.stack([X_next[:, 0], X_next[:, 1], X_next[:, 2], X_next[:, 4], wrap_angle(X_next[:, 5]),
+                           X_next[:, 1] - self.v_hat, xdot[:, 1]], axis=1)
+        return Transition(X_next, R_next, dR_dR, dR_du)
+
+    def finite_difference_jacobians(self, X, u, eps: float = 1e-6):
+        """The paper's "perturbation through the plant model": central differences of
+        ``R[t+1]`` with respect to the coordinates of ``R[t]`` and to ``u[t]``."""
+        X, u = _check_batch(X, u)
+        n = X.shape[0]
+        coords = {0: 0, 1: 1, 2: 2, 3: 4, 4: 5}  # R index -> X index
+        dR_dR = np.zeros((n, 7, 7))
+        for r, c in coords.items():
+            h = eps * max(1.0, float(np.max(np.abs(X[:, c]))))
+            plus, minus = X.copy(), X.copy()
+            plus[:, c] += h
+            minus[:, c] -= h
+            dR_dR[:, :, r] = (self.step(plus, u).R - self.step(minus, u).R) / (2 * h)
+        dR_du = np.zeros((n, 7, 2))
+        for j in range(2):
+            plus, minus = u.copy(), u.copy()
+            plus[:, j] += eps
+            minus[:, j] -= eps
+            dR_du[:, :, j] = (self.step(X, plus).R - self.step(X, minus).R) / (2 * eps)
+        return dR_dR, dR_du
