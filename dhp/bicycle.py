@@ -361,6 +361,15 @@ class Surrogate:
         normal = np.stack([-np.sin(psi_road), np.cos(psi_road)], axis=1)
         return np.column_stack([p + X[:, 4:5] * normal, psi_road + X[:, 5]])
 
+    def observe(self, X, u_prev):
+        """``(R, road)`` for cars ``X`` holding ``u_prev``: what the controller sees."""
+        return self.augmented(X, u_prev), self.road(X)
+
+    def lateral_acceleration(self, X, u) -> np.ndarray:
+        """``v (beta_dot + rho)`` (N,), m/s^2, positive to the left."""
+        xdot, _ = self._f(X, u, self.roads.curvature(X[:, 3]), False)
+        return X[:, 1] * (xdot[:, 0] + X[:, 2])
+
     def observation(self, X, u_prev) -> dict:
         """The task's observation dict (``state``, ``road``, ``pose``) for cars ``X``."""
         return {"state": self.augmented(X, u_prev), "road": self.road(X), "pose": self.pose(X)}
@@ -408,3 +417,21 @@ class Surrogate:
             minus[:, j] -= eps
             dR_du[:, :, j] = (self.step(X, plus).R - self.step(X, minus).R) / (2 * eps)
         return dR_dR, dR_du
+
+
+def steady_turn(p: BicycleParams, rho: float, v: float) -> tuple[float, float, float]:
+    """``(delta_f, kappa, beta)`` that hold yaw rate ``rho`` at speed ``v`` (the paper's
+    pre-structuring experiment), solved on the model with ``scipy.optimize.least_squares``."""
+    from scipy.optimize import least_squares
+
+    def residual(z):
+        beta, delta, kappa = z
+        X = np.array([[beta, v, rho, 0.0, 0.0, 0.0]])
+        xdot, _ = world_derivatives(p, X, np.array([[delta, kappa]]))
+        return xdot[0, :3] * np.array([1.0, 1.0, 1.0])
+
+    sol = least_squares(residual, x0=[0.0, p.wheelbase * rho / v, 0.01], xtol=1e-14, ftol=1e-14)
+    if not sol.success or np.max(np.abs(sol.fun)) > 1e-9:
+        raise ValueError(f"no steady turn at rho={rho} rad/s, v={v} m/s on this model ({sol.message})")
+    beta, delta, kappa = sol.x
+    return float(delta), float(kappa), float(beta)

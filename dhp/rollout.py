@@ -22,19 +22,27 @@ class Trace:
     action: np.ndarray  # (T, 2) action applied *after* row t (last row repeats)
     cost: np.ndarray  # (T,) primary cost U at row t
     status: str  # "finished", "crashed" or "timeout"
+    bodies: dict | None = None  # MuJoCo only: body name -> (T, 7) [x, y, z, qw, qx, qy, qz]
 
     def __len__(self) -> int:
         return len(self.time)
 
 
+RECORDED_BODIES = ("chassis", "wheel_fl", "wheel_fr", "wheel_rl", "wheel_rr")
+
+
 def drive(env, policy: Policy, max_steps: int | None = None) -> Trace:
-    """Run one episode of ``env`` (a ``tasks`` environment) under ``policy``."""
+    """Run one episode of ``env`` (a ``tasks`` environment) under ``policy``; the poses of
+    the chassis and wheels are kept for the 3D recording."""
     ts = env.reset()
     task = env.task
     dt = env.control_timestep()
     rows = {k: [] for k in ("state", "road", "pose", "lateral_acceleration", "action", "cost")}
+    data = env.physics.named.data
+    poses = []
 
     def record(obs, cost):
+        poses.append(np.concatenate([data.xpos[list(RECORDED_BODIES)], data.xquat[list(RECORDED_BODIES)]], axis=1))
         rows["state"].append(obs["state"])
         rows["road"].append(obs["road"])
         rows["pose"].append(obs["pose"])
@@ -52,4 +60,48 @@ def drive(env, policy: Policy, max_steps: int | None = None) -> Trace:
     rows["action"].append(rows["action"][-1] if rows["action"] else np.zeros(2))
     status = task.status if task.status != "running" else "timeout"
     arrays = {k: np.asarray(v, dtype=float) for k, v in rows.items()}
-    return Trace(time=dt * np.arange(len(arrays["cost"])), status=status, **arrays)
+    stacked = np.asarray(poses)  # (T, bodies, 7)
+    bodies = {name: stacked[:, i] for i, name in enumerate(RECORDED_BODIES)}
+    return Trace(time=dt * np.arange(len(arrays["cost"])), status=status, bodies=bodies, **arrays)
+
+
+def drive_surrogate(surrogate, policy_forward, cost, max_time: float = 60.0) -> list[Trace]:
+    """Drive every car of ``surrogate`` once along its road (no learning), batched.
+
+    ``policy_forward(R, road) -> u`` (N, 2); ``cost`` is a ``dhp.cost`` object. A car's
+    episode ends at the end of its road or on a crash, as in the MuJoCo task.
+    """
+    from tasks.guidance import CRASH_LATERAL_ERROR
+
+    dt = surrogate.dt
+    X = surrogate.start()
+    n = X.shape[0]
+    u = np.zeros((n, 2))
+    length = surrogate.roads.length()
+    rows = {k: [] for k in ("state", "road", "pose", "lateral_acceleration", "action", "cost")}
+    status = np.array(["running"] * n, dtype=object)
+    last = np.zeros(n, dtype=int)
+    for k in range(int(round(max_time / dt)) + 1):
+        R, road = surrogate.observe(X, u)
+        u_next = np.asarray(policy_forward(R, road), dtype=float)
+        rows["state"].append(R)
+        rows["road"].append(road)
+        rows["pose"].append(surrogate.pose(X))
+        rows["lateral_acceleration"].append(surrogate.lateral_acceleration(X, u))
+        rows["cost"].append(cost.evaluate(R, u, road)[0])
+        rows["action"].append(u_next)
+        running = status == "running"
+        crashed = running & (np.abs(X[:, 4]) > CRASH_LATERAL_ERROR)
+        finished = running & ~crashed & (X[:, 3] >= length - 0.1)
+        status[crashed], status[finished] = "crashed", "finished"
+        last[running] = k
+        if not np.any(status == "running"):
+            break
+        X, u = surrogate.step(X, u_next).X, u_next
+    arrays = {key: np.asarray(v, dtype=float) for key, v in rows.items()}
+    traces = []
+    for i in range(n):
+        T = last[i] + 1
+        traces.append(Trace(time=dt * np.arange(T), status=str(status[i]) if status[i] != "running" else "timeout",
+                            **{key: a[:T, i] for key, a in arrays.items()}))
+    return traces

@@ -15,7 +15,7 @@ import os
 # EGL works headless. Must happen before dm_control is imported.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from tasks.curves import TRAINING_CURVES, CurveSpec  # noqa: E402
+from tasks.curves import HELD_OUT_ROADS, TRAINING_CURVES, CurveSpec, RoadSpec  # noqa: E402
 from tasks.driving import CONTROL_TIMESTEP, Drive, make_environment  # noqa: E402
 from tasks.track import Track, s_curve  # noqa: E402
 
@@ -23,7 +23,8 @@ _CURVES = {c.name: c for c in TRAINING_CURVES}
 TASK_NAMES = ("drive", *_CURVES)
 
 __all__ = [
-    "CONTROL_TIMESTEP", "TASK_NAMES", "TRAINING_CURVES", "CurveSpec", "Drive", "Track", "load",
+    "CONTROL_TIMESTEP", "HELD_OUT_ROADS", "TASK_NAMES", "TRAINING_CURVES", "CurveSpec", "Drive", "RoadSpec",
+    "Track", "load",
     "make_environment", "s_curve",
 ]
 

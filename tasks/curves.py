@@ -56,3 +56,34 @@ _PAIRS = (  # (first-turn rho_hat rad/s, speed m/s)
 TRAINING_CURVES: tuple[CurveSpec, ...] = tuple(
     CurveSpec(f"s_curve_{i:02d}", rho, v) for i, (rho, v) in enumerate(_PAIRS, start=1)
 )
+
+
+@dataclass(frozen=True)
+class RoadSpec:
+    """Any named road with a nominal speed (held-out validation roads)."""
+
+    name: str
+    track: Track
+    speed: float  # m/s
+
+
+def _held_out() -> tuple[RoadSpec, ...]:
+    def s(radius, direction, speed):
+        return s_curve(radius, direction, straight=STRAIGHT_TIME * speed, arc=TURN_TIME * speed)
+
+    multi = Track.from_segments([
+        (60.0, 0.0), (150.0, 1 / 300.0), (40.0, 0.0), (120.0, -1 / 150.0), (200.0, 1 / 400.0),
+        (60.0, 0.0), (150.0, -1 / 200.0), (60.0, 0.0),
+    ])
+    return (
+        RoadSpec("held_left_r250_v32", s(250.0, +1, 32.0), 32.0),
+        RoadSpec("held_right_r180_v28", s(180.0, -1, 28.0), 28.0),
+        RoadSpec("held_left_r500_v38", s(500.0, +1, 38.0), 38.0),
+        RoadSpec("held_right_r120_v22", s(120.0, -1, 22.0), 22.0),
+        RoadSpec("held_multi_curve_v30", multi, 30.0),
+    )
+
+
+# Roads never used in training: other radii and speeds, both directions, and a longer
+# road of several curves of different radii (up to 6 m/s^2 asked at 30 m/s).
+HELD_OUT_ROADS: tuple[RoadSpec, ...] = _held_out()

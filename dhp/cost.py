@@ -1,0 +1,49 @@
+"""Primary costs with their analytic gradients, as DHP needs them.
+
+The values are ``tasks.cost`` (the task reports the same numbers). Gradients with
+``R`` components taken as independent coordinates (see ``dhp.train``)::
+
+    dU1/dR = 2 * U1_WEIGHTS * R
+    dU2/dR = dU1/dR + [0, 20 e |rho_hat|, 0, 0, 0, 0, 0],   e = max(|rho_hat v| - 4.5, 0)
+
+because ``rho_hat = v k`` moves with ``v`` (``d(rho_hat v)/dv = 2 rho_hat`` at a fixed
+previewed curvature ``k``). Neither cost looks at ``u`` directly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tasks.cost import LAT_ACC_WEIGHT, U1_WEIGHTS, check_cost, lateral_excess, primary_cost
+
+
+@dataclass(frozen=True)
+class PaperCost:
+    """U1 or U2: ``evaluate(R, u, road) -> (U, dU/dR, dU/du)`` for a batch."""
+
+    name: str = "U2"
+
+    def __post_init__(self):
+        check_cost(self.name)
+
+    def evaluate(self, R: np.ndarray, u: np.ndarray, road: np.ndarray):
+        rho_hat = road[:, 0]
+        value = primary_cost(self.name, R, rho_hat)
+        grad = 2.0 * U1_WEIGHTS * R
+        if self.name == "U2":
+            grad[:, 1] += 4.0 * LAT_ACC_WEIGHT * lateral_excess(rho_hat, R[:, 1]) * np.abs(rho_hat)
+        return value, grad, np.zeros_like(u)
+
+
+@dataclass(frozen=True)
+class QuadraticCost:
+    """``U = R^T Q R + u^T S u`` (the textbook check against the Riccati solution)."""
+
+    Q: np.ndarray
+    S: np.ndarray
+
+    def evaluate(self, R: np.ndarray, u: np.ndarray, road: np.ndarray):
+        value = np.einsum("ni,ij,nj->n", R, self.Q, R) + np.einsum("ni,ij,nj->n", u, self.S, u)
+        return value, 2.0 * R @ self.Q, 2.0 * u @ self.S

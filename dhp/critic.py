@@ -1,0 +1,63 @@
+"""The TSK critic (section 6): ``lambda = dJ/dR`` with the controller's antecedents.
+
+Each of the 25 rules has a linear consequent without bias, ``lambda_r = W_r (R / R_scale)``
+(``W_r`` is 7 x 7, zero at start); the output is ``lambda = sum_r w_r lambda_r``.
+``R_scale`` divides each component of ``R`` by a typical magnitude: with raw ``R``
+(30 m/s beside hundredths of a radian) the critic diverged in a prototype.
+
+Training is normalised least mean squares towards DHP's target ``lambda*``::
+
+    W_r += lr * (lambda* - lambda) phi_r^T / (|phi|^2 + eps),   phi_r = w_r R / R_scale
+
+summed over the batch (cars on different roads), as in DESIGN.md's prototype.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dhp.fuzzy import N_RULES, Antecedents
+
+R_SCALE = np.array([0.05, 30.0, 0.2, 1.0, 0.1, 5.0, 2.0])  # beta, v, rho, y_e, psi_e, v_e, v_dot
+
+
+class TSKCritic:
+    def __init__(self, antecedents: Antecedents | None = None, r_scale: np.ndarray = R_SCALE):
+        self.antecedents = antecedents or Antecedents()
+        self.r_scale = np.asarray(r_scale, dtype=float)
+        self.weights = np.zeros((N_RULES, 7, 7))
+
+    def features(self, R: np.ndarray, road: np.ndarray) -> np.ndarray:
+        """``phi`` (N, 25, 7): firing strength times scaled state."""
+        w, _ = self.antecedents(road[:, 0], R[:, 1])
+        return w[:, :, None] * (R / self.r_scale)[:, None, :]
+
+    def __call__(self, R: np.ndarray, road: np.ndarray) -> np.ndarray:
+        """``lambda`` (N, 7)."""
+        return np.einsum("nrj,rij->ni", self.features(R, road), self.weights)
+
+    def update(self, R: np.ndarray, road: np.ndarray, target: np.ndarray, lr: float,
+               eps: float = 1e-3) -> np.ndarray:
+        """One normalised step towards ``target`` (N, 7); returns the weight change."""
+        phi = self.features(R, road)
+        error = target - np.einsum("nrj,rij->ni", phi, self.weights)
+        norm = np.sum(phi * phi, axis=(1, 2)) + eps  # (N,)
+        delta = lr * np.einsum("ni,nrj->rij", error / norm[:, None], phi)
+        self.weights += delta
+        return delta
+
+    def to_dict(self) -> dict:
+        return {"r_scale": self.r_scale.tolist(), "weights": self.weights.tolist()}
+
+    @classmethod
+    def from_metadata(cls, metadata: dict) -> TSKCritic | None:
+        """The critic a controller file carries (``metadata["critic"]``), or ``None``."""
+        d = metadata.get("critic")
+        if d is None:
+            return None
+        critic = cls(r_scale=np.asarray(d["r_scale"], dtype=float))
+        weights = np.asarray(d["weights"], dtype=float)
+        if weights.shape != critic.weights.shape or not np.all(np.isfinite(weights)):
+            raise ValueError(f"critic weights must be {critic.weights.shape} finite numbers, got {weights.shape}")
+        critic.weights = weights
+        return critic

@@ -1,0 +1,94 @@
+"""The paper's figures regenerated from our runs (PNG, written atomically)."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from dhp.fuzzy import RHO_CENTRES, V_CENTRES  # noqa: E402
+
+
+def _save(fig, path: Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".png")
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight")
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        Path(tmp).unlink(missing_ok=True)
+    return path
+
+
+def training_lateral_error(histories: dict[str, np.ndarray], dt: float, path: Path) -> Path:
+    """Lateral error against simulated training time (paper Figs 3-4), one panel per cost.
+
+    ``histories[cost]`` is ``y_e`` of shape (steps, cars); the time axis is the total
+    simulated driving of all cars, comparable with the paper's sequential driving.
+    """
+    fig, axes = plt.subplots(len(histories), 1, figsize=(9, 3.2 * len(histories)), squeeze=False)
+    for ax, (name, y) in zip(axes[:, 0], histories.items()):
+        steps, cars = y.shape
+        t = np.arange(steps) * dt * cars
+        for i in range(cars):
+            ax.plot(t, y[:, i], lw=0.5, alpha=0.7)
+        for level in (-1.0, 1.0):
+            ax.axhline(level, color="k", ls="--", lw=0.8)
+        ax.axhline(0.5, color="grey", ls=":", lw=0.8)
+        ax.axhline(-0.5, color="grey", ls=":", lw=0.8)
+        ax.set_ylim(-1.7, 1.7)
+        ax.set_ylabel("y_e (m)")
+        ax.set_title(f"{name}: lateral error during DHP training (10 curves in parallel)")
+    axes[-1, 0].set_xlabel("simulated training time, all cars (s)")
+    return _save(fig, path)
+
+
+def kpsi_by_velocity(gains: dict[str, np.ndarray], path: Path) -> Path:
+    """Learned heading gain ``Kpsi`` per rule against its velocity centre (paper Fig 5)."""
+    fig, axes = plt.subplots(1, len(gains), figsize=(5 * len(gains), 3.6), squeeze=False, sharey=True)
+    for ax, (name, g) in zip(axes[0], gains.items()):
+        kpsi = np.asarray(g)[:, 2].reshape(len(V_CENTRES), len(RHO_CENTRES))  # rows: v, cols: rho
+        for j, rho in enumerate(RHO_CENTRES):
+            ax.plot(V_CENTRES, kpsi[:, j], "o-", label=f"rho_hat {rho:+.1f}")
+        ax.set_xlabel("rule velocity centre (m/s)")
+        ax.set_title(f"{name}: Kpsi per rule")
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("Kpsi (rad/rad)")
+    axes[0, -1].legend(fontsize=7)
+    return _save(fig, path)
+
+
+def lateral_acceleration(traces: dict[str, dict[str, object]], path: Path) -> Path:
+    """Lateral acceleration (1 s mean) on curves, one line per cost (paper Figs 6-7).
+
+    ``traces[curve][cost]`` is a :class:`dhp.rollout.Trace`.
+    """
+    from dhp.metrics import moving_average
+
+    fig, axes = plt.subplots(len(traces), 2, figsize=(11, 3.2 * len(traces)), squeeze=False)
+    for row, (curve, by_cost) in zip(axes, traces.items()):
+        for name, tr in by_cost.items():
+            dt = tr.time[1] - tr.time[0]
+            window = int(round(1.0 / dt))
+            avg = moving_average(np.abs(tr.lateral_acceleration), window)
+            row[0].plot(tr.time[window - 1:], avg, label=name)
+            row[1].plot(tr.time, tr.state[:, 1], label=name)
+        row[0].axhline(4.5, color="k", ls="--", lw=0.8)
+        row[0].set_ylabel("|a_y| 1 s mean (m/s^2)")
+        row[0].set_title(f"{curve}: sustained lateral acceleration")
+        row[1].set_ylabel("v (m/s)")
+        row[1].set_title(f"{curve}: speed")
+        row[0].legend()
+    axes[-1, 0].set_xlabel("time (s)")
+    axes[-1, 1].set_xlabel("time (s)")
+    return _save(fig, path)

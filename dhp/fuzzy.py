@@ -1,0 +1,167 @@
+"""The paper's 25-rule TSK fuzzy controller (section 4), batched, with its derivatives.
+
+Antecedents: Gaussians on ``(rho_hat, v)`` centred on the grid
+``rho_hat_i in {-0.2, -0.1, 0, 0.1, 0.2}`` rad/s x ``v_i in {20, 25, 30, 35, 40}`` m/s::
+
+    m_i = exp(-(rho_hat - rho_hat_i)^2 / (2 sigma_rho^2) - (v - v_i)^2 / (2 sigma_v^2))
+
+with ``sigma_rho = 0.05`` rad/s and ``sigma_v = 2.5`` m/s (half the grid spacing; the
+paper does not give them), normalised ``w_i = m_i / sum_j m_j``. Consequents, per rule::
+
+    delta_f_i = K0_i   + Ky_i * y_e + Kpsi_i * psi_e
+    kappa_i   = Kkap_i + Kv_i  * v_e + Kvdot_i * v_dot
+
+Output ``u = sum_i w_i u_i``. Parameters are stored in the paper's units (rad per m,
+rad per rad, slip per m/s, ...) as ``gains`` of shape (25, 6) in the column order
+``K0, Ky, Kpsi, Kkap, Kv, Kvdot``.
+
+Derivatives (analytic, tested against finite differences): ``du/dgains`` is
+``w_i`` times the consequent's regressor ``[1, y_e, psi_e]`` or ``[1, v_e, v_dot]``;
+``du/dR`` has the consequents' gains and the antecedents' dependence on ``v``
+(directly and through ``rho_hat = v k``, with the previewed curvature ``k`` held).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from dhp import io
+
+RHO_CENTRES = np.array([-0.2, -0.1, 0.0, 0.1, 0.2])  # rad/s
+V_CENTRES = np.array([20.0, 25.0, 30.0, 35.0, 40.0])  # m/s
+SIGMA_RHO = 0.05  # rad/s
+SIGMA_V = 2.5  # m/s
+GAIN_NAMES = ("K0", "Ky", "Kpsi", "Kkap", "Kv", "Kvdot")
+N_RULES = 25
+
+
+class Antecedents:
+    """The 25 normalised firing strengths and their derivative w.r.t. ``v``."""
+
+    def __init__(self, sigma_rho: float = SIGMA_RHO, sigma_v: float = SIGMA_V):
+        if not (sigma_rho > 0 and sigma_v > 0):
+            raise ValueError(f"sigmas must be > 0, got sigma_rho={sigma_rho}, sigma_v={sigma_v}")
+        self.sigma_rho, self.sigma_v = float(sigma_rho), float(sigma_v)
+        rho, v = np.meshgrid(RHO_CENTRES, V_CENTRES, indexing="xy")  # rule r = 5 * iv + irho
+        self.rho_c, self.v_c = rho.ravel(), v.ravel()
+
+    def __call__(self, rho_hat: np.ndarray, v: np.ndarray):
+        """``(w (N, 25), dw/dv (N, 25))``, ``rho_hat = v k`` moving with ``v``."""
+        rho_hat = np.asarray(rho_hat, dtype=float)[:, None]
+        v = np.asarray(v, dtype=float)[:, None]
+        z_rho = (rho_hat - self.rho_c) / self.sigma_rho
+        z_v = (v - self.v_c) / self.sigma_v
+        log_m = -0.5 * (z_rho ** 2 + z_v ** 2)
+        m = np.exp(log_m - log_m.max(axis=1, keepdims=True))  # scaled: w is unchanged, no underflow
+        w = m / m.sum(axis=1, keepdims=True)
+        k = np.divide(rho_hat, v, out=np.zeros_like(rho_hat), where=np.abs(v) > 1e-9)
+        dlog_dv = -z_rho / self.sigma_rho * k - z_v / self.sigma_v
+        dw_dv = w * (dlog_dv - np.sum(w * dlog_dv, axis=1, keepdims=True))
+        return w, dw_dv
+
+
+class TSKController:
+    """Maps the task's observation to ``u = [delta_f, kappa]``; see the module docstring."""
+
+    def __init__(self, gains: np.ndarray | None = None, antecedents: Antecedents | None = None,
+                 metadata: dict | None = None):
+        self.antecedents = antecedents or Antecedents()
+        self.gains = np.zeros((N_RULES, 6)) if gains is None else np.array(gains, dtype=float)
+        if self.gains.shape != (N_RULES, 6):
+            raise ValueError(f"gains must have shape ({N_RULES}, 6), got {self.gains.shape}")
+        if not np.all(np.isfinite(self.gains)):
+            raise ValueError("controller gains must be finite")
+        self.metadata = dict(metadata or {})
+
+    # -- evaluation ------------------------------------------------------------------
+
+    def forward(self, R: np.ndarray, road: np.ndarray):
+        """Batched: ``R`` (N, 7), ``road`` (N, 4) -> ``u`` (N, 2), ``du/dR`` (N, 2, 7),
+        and the regressors ``phi`` (N, 2, 25, 3) with ``du_j / dgains[:, 3j:3j+3] = phi_j``."""
+        R = np.asarray(R, dtype=float)
+        road = np.asarray(road, dtype=float)
+        w, dw_dv = self.antecedents(road[:, 0], R[:, 1])
+        ones = np.ones(len(R))
+        reg = np.stack([np.stack([ones, R[:, 3], R[:, 4]], axis=1),
+                        np.stack([ones, R[:, 5], R[:, 6]], axis=1)], axis=1)  # (N, 2, 3)
+        g = self.gains.reshape(N_RULES, 2, 3)
+        rule_u = np.einsum("njc,rjc->nrj", reg, g)  # (N, 25, 2)
+        u = np.einsum("nr,nrj->nj", w, rule_u)
+        du_dR = np.zeros((len(R), 2, 7))
+        eff = np.einsum("nr,rjc->njc", w, g)  # effective gains (N, 2, 3)
+        du_dR[:, 0, 3], du_dR[:, 0, 4] = eff[:, 0, 1], eff[:, 0, 2]
+        du_dR[:, 1, 5], du_dR[:, 1, 6] = eff[:, 1, 1], eff[:, 1, 2]
+        du_dR[:, :, 1] = np.einsum("nr,nrj->nj", dw_dv, rule_u)
+        phi = w[:, None, :, None] * reg[:, :, None, :]  # (N, 2, 25, 3)
+        return u, du_dR, phi
+
+    def act(self, observation: dict) -> np.ndarray:
+        """One task observation (``state`` (7,), ``road`` (4,)) -> ``[delta_f, kappa]``."""
+        u, _, _ = self.forward(np.asarray(observation["state"])[None], np.asarray(observation["road"])[None])
+        return u[0]
+
+    __call__ = act
+
+    def firing(self, road: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return self.antecedents(np.asarray(road)[:, 0], v)[0]
+
+    def effective_gains(self, rho_hat: float, v: float) -> np.ndarray:
+        """The firing-weighted gains (6,) at one operating point."""
+        w, _ = self.antecedents(np.array([rho_hat]), np.array([v]))
+        return w[0] @ self.gains
+
+    # -- files -----------------------------------------------------------------------
+
+    def to_dict(self) -> dict:
+        return {
+            "kind": "TSKController",
+            "sigma_rho": self.antecedents.sigma_rho,
+            "sigma_v": self.antecedents.sigma_v,
+            "rho_centres": RHO_CENTRES.tolist(),
+            "v_centres": V_CENTRES.tolist(),
+            "gain_names": list(GAIN_NAMES),
+            "gains": self.gains.tolist(),
+            "metadata": self.metadata,
+        }
+
+    def save(self, path: str | Path) -> Path:
+        if not np.all(np.isfinite(self.gains)):
+            raise ValueError("refusing to write a controller with non-finite gains")
+        return io.write_json(path, self.to_dict())
+
+    @classmethod
+    def from_dict(cls, d: dict, source: str = "controller") -> TSKController:
+        if d.get("kind") != "TSKController":
+            raise ValueError(f"{source}: not a TSK controller file (kind={d.get('kind')!r})")
+        try:
+            gains = np.asarray(d["gains"], dtype=float)
+            ante = Antecedents(float(d["sigma_rho"]), float(d["sigma_v"]))
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"{source}: malformed controller ({e})") from None
+        if gains.shape != (N_RULES, 6) or not np.all(np.isfinite(gains)):
+            raise ValueError(f"{source}: gains must be {N_RULES}x6 finite numbers, got shape {gains.shape}")
+        return cls(gains, ante, d.get("metadata"))
+
+    @classmethod
+    def load(cls, path: str | Path) -> TSKController:
+        return cls.from_dict(io.read_json(path), source=str(path))
+
+
+def prestructure(delta_star: float, kappa_star: float, rho_star: float = 0.1, v_star: float = 30.0,
+                 antecedents: Antecedents | None = None) -> TSKController:
+    """The paper's initialisation: biases scaled linearly by the rule centres, gains zero.
+
+    ``delta_star, kappa_star`` hold a ``rho_star`` turn at ``v_star``. Our reading of
+    "scale linearly by each rule's centre": the steering bias is proportional to the
+    rule's ``rho_hat_i`` (``delta_i = delta* rho_i / rho*``) and the slip bias to its
+    ``v_i`` (``kappa_i = kappa* v_i / v*``).
+    """
+    if not all(math.isfinite(x) for x in (delta_star, kappa_star)):
+        raise ValueError(f"pre-structure values must be finite, got {delta_star}, {kappa_star}")
+    ctrl = TSKController(antecedents=antecedents)
+    ctrl.gains[:, 0] = delta_star * ctrl.antecedents.rho_c / rho_star
+    ctrl.gains[:, 3] = kappa_star * ctrl.antecedents.v_c / v_star
+    return ctrl

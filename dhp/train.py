@@ -1,0 +1,132 @@
+"""DHP training of the TSK controller and critic on a differentiable model (section 1, 7).
+
+One step for a batch of cars (all ten training curves at once; gradients summed)::
+
+    u        = pi(R)                                  controller, with du/dR
+    R'       = F(R, u)                                model, with dR'/dR and dR'/du
+    lambda'  = critic(R')
+    lambda*  = dU/dR + dU/du du/dR + gamma lambda' (dR'/dR + dR'/du du/dR)    Bellman on derivatives
+    dJ/du    = dU/du + gamma lambda' dR'/du                                   controller signal
+    critic  <- normalised LMS step towards lambda*
+    gains   <- gains - lr_actor * precond * sum_cars dJ/du du/dgains
+
+``R``'s seven components are taken as independent coordinates of ``J``: the model's
+``dR'/dR`` has zero columns for ``v_e`` and ``v_dot`` (outputs of the state), while
+``U`` and the controller still depend on them. Only consequent parameters are
+trained (antecedents fixed), as in the paper. ``precond`` divides each gain's
+gradient by the square of its input's typical magnitude (gradient descent in
+normalised inputs: ``y_e`` 1 m, ``psi_e`` 0.1 rad, ``v_e`` 5 m/s, ``v_dot`` 2 m/s^2).
+
+Faults: a non-finite value anywhere, or a gain update larger than
+``max_gain_step``, stops training at once with :class:`TrainingDiverged` naming the
+step and the quantity; nothing is written from a diverged run.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from dhp.critic import TSKCritic
+from dhp.fuzzy import TSKController
+
+PRECONDITION = 1.0 / np.array([1.0, 1.0, 0.1, 1.0, 5.0, 2.0]) ** 2  # K0 Ky Kpsi Kkap Kv Kvdot
+ACTION_LOW = np.array([-0.5, -1.0])
+ACTION_HIGH = np.array([0.5, 1.0])
+
+
+class TrainingDiverged(RuntimeError):
+    """Raised when a training quantity turns non-finite or an update explodes."""
+
+
+class Model(Protocol):
+    def observe(self, X: np.ndarray, u_prev: np.ndarray): ...
+    def step(self, X: np.ndarray, u: np.ndarray, jac: bool = False): ...
+    def road(self, X: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class DHPConfig:
+    """Learner settings (frozen; one line each)."""
+
+    gamma: float = 0.98  # discount per 20 ms step (about a 1 s horizon)
+    critic_lr: float = 0.05  # normalised LMS rate, per car (updates are summed over the batch)
+    actor_lr: float = 1e-3  # controller gradient step (times PRECONDITION)
+    max_gain_step: float = 0.5  # largest allowed change of any gain in one step
+    clip_actions: bool = True  # clip u to the task's bounds (gradient zero where clipped)
+
+    def __post_init__(self):
+        if not 0.0 < self.gamma < 1.0:
+            raise ValueError(f"gamma must be in (0, 1), got {self.gamma}")
+        for name in ("critic_lr", "actor_lr", "max_gain_step"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _check_finite(step: int, **arrays):
+    for name, a in arrays.items():
+        if not np.all(np.isfinite(a)):
+            raise TrainingDiverged(f"step {step}: {name} is not finite")
+
+
+@dataclass
+class StepResult:
+    transition: object
+    u: np.ndarray
+    cost: np.ndarray
+    critic_error: np.ndarray = field(default=None)
+
+
+def dhp_step(controller: TSKController, critic: TSKCritic, cost, model: Model, X: np.ndarray,
+             u_prev: np.ndarray, config: DHPConfig, step: int = 0, learn: bool = True) -> StepResult:
+    """One DHP update for the batch ``X`` (see the module docstring); returns the transition."""
+    R, road = model.observe(X, u_prev)
+    u, du_dR, phi = controller.forward(R, road)
+    if config.clip_actions:
+        clipped = (u < ACTION_LOW) | (u > ACTION_HIGH)
+        u = np.clip(u, ACTION_LOW, ACTION_HIGH)
+        du_dR = np.where(clipped[:, :, None], 0.0, du_dR)
+        phi = np.where(clipped[:, :, None, None], 0.0, phi)
+    tr = model.step(X, u, jac=True)
+    value, dU_dR, dU_du = cost.evaluate(R, u, road)
+    if not learn:
+        return StepResult(tr, u, value)
+    lam_next = critic(tr.R, model.road(tr.X))
+    total = tr.dR_dR + tr.dR_du @ du_dR  # dR'/dR along the policy
+    target = dU_dR + np.einsum("nj,nji->ni", dU_du, du_dR) + config.gamma * np.einsum("nk,nki->ni", lam_next, total)
+    dJ_du = dU_du + config.gamma * np.einsum("nk,nkj->nj", lam_next, tr.dR_du)
+    grad = np.einsum("nj,njrc->rjc", dJ_du, phi).reshape(controller.gains.shape)
+    delta = -config.actor_lr * PRECONDITION * grad
+    _check_finite(step, state=tr.R, critic_target=target, controller_gradient=grad)
+    worst = float(np.max(np.abs(delta)))
+    if worst > config.max_gain_step:
+        raise TrainingDiverged(f"step {step}: a gain update of {worst:.3g} exceeds max_gain_step "
+                               f"{config.max_gain_step}")
+    before = np.einsum("nrj,rij->ni", critic.features(R, road), critic.weights)
+    critic.update(R, road, target, config.critic_lr)
+    _check_finite(step, critic_weights=critic.weights)
+    controller.gains += delta
+    return StepResult(tr, u, value, critic_error=target - before)
+
+
+def train_loop(controller, critic, cost, model, X0: np.ndarray, steps: int, config: DHPConfig,
+               reset: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None,
+               on_step: Callable[[int, StepResult, np.ndarray], None] | None = None) -> np.ndarray:
+    """Run ``steps`` DHP updates from ``X0``; ``reset(X, u, step)`` may restart cars (crash,
+    end of road) and ``on_step(step, result, X_before)`` observes each step."""
+    X = X0.copy()
+    u_prev = np.zeros((X.shape[0], 2))
+    for k in range(steps):
+        res = dhp_step(controller, critic, cost, model, X, u_prev, config, step=k)
+        if on_step is not None:
+            on_step(k, res, X)
+        X, u_prev = res.transition.X, res.u
+        if reset is not None:
+            X, u_prev = reset(X, u_prev)
+    return X

@@ -1,0 +1,141 @@
+"""The tuning stage: DHP on the surrogate over the paper's ten training curves.
+
+All ten curves are driven at once, one car each (gradients summed over the
+batch). A car that crashes (``|y_e| > 1.5 m``) restarts at the start of its curve;
+one that reaches the end starts the curve again (the next pass). Every restart
+draws a small random offset from the seeded generator (exploration).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from dhp.bicycle import BicycleParams, Roads, Surrogate, steady_turn
+from dhp.cost import PaperCost
+from dhp.critic import TSKCritic
+from dhp.fuzzy import TSKController, prestructure
+from dhp.metrics import SUSTAIN_WINDOW, moving_average
+from dhp.train import DHPConfig, dhp_step
+from tasks.curves import TRAINING_CURVES
+from tasks.driving import CONTROL_TIMESTEP, DEFAULT_PREVIEW_TIME
+from tasks.guidance import CRASH_LATERAL_ERROR
+
+CONVERGED_LATERAL_ERROR = 0.5  # m: the paper's "within +/-0.5 m in the latter stages"
+
+
+@dataclass(frozen=True)
+class TuneConfig:
+    """What a tuning run does (frozen; recorded in controller.json)."""
+
+    cost: str = "U2"  # "U1" or "U2"
+    passes: float = 12.0  # simulated time per car, in nominal curve durations (14 s)
+    seed: int = 0  # owner of all randomness (restart offsets)
+    preview_time: float = DEFAULT_PREVIEW_TIME  # s, as the MuJoCo task
+    restart_noise: tuple[float, float] = (0.2, 0.02)  # std of y_e (m), psi_e (rad) at each restart
+    dhp: DHPConfig = field(default_factory=DHPConfig)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["restart_noise"] = list(self.restart_noise)
+        return d
+
+
+@dataclass
+class Episode:
+    car: int
+    start: float  # s of simulated time (per car)
+    end: float
+    max_abs_ye: float
+    max_sustained_lat_acc: float
+    crashed: bool
+
+
+@dataclass
+class TuneResult:
+    controller: TSKController
+    critic: TSKCritic
+    episodes: list[Episode]
+    y_e: np.ndarray  # (steps, cars)
+    lat_acc: np.ndarray  # (steps, cars)
+    speed: np.ndarray  # (steps, cars)
+    kpsi_history: np.ndarray  # (snapshots, 25)
+    wall_time: float
+
+    def sim_seconds_to_converge(self, n_cars: int) -> float | None:
+        """Total simulated driving (all cars) until every later episode stays within
+        0.5 m without a crash; ``None`` if training never got there."""
+        bad = [e.end for e in self.episodes if e.crashed or e.max_abs_ye > CONVERGED_LATERAL_ERROR]
+        last = max(bad, default=0.0)
+        after = [e for e in self.episodes if e.start >= last]
+        if len({e.car for e in after}) < n_cars:  # some curve was never driven clean after that
+            return None
+        return last * n_cars
+
+
+def make_surrogate(params: BicycleParams, preview_time: float, curves=TRAINING_CURVES) -> Surrogate:
+    roads = Roads([c.track for c in curves], np.arange(len(curves)))
+    return Surrogate(params, roads, [c.speed for c in curves], preview_time=preview_time)
+
+
+def initial_controller(params: BicycleParams) -> TSKController:
+    """Pre-structuring on the surrogate: hold 0.1 rad/s at 30 m/s, scale by rule centres."""
+    delta, kappa, _ = steady_turn(params, 0.1, 30.0)
+    ctrl = prestructure(delta, kappa)
+    ctrl.metadata["prestructure"] = {"rho": 0.1, "v": 30.0, "delta_f": delta, "kappa": kappa}
+    return ctrl
+
+
+def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
+         controller: TSKController | None = None,
+         progress: Callable[[float], None] | None = None) -> TuneResult:
+    """Train a controller on ``params``' surrogate; ``progress(fraction)`` is called as it goes."""
+    rng = np.random.default_rng(config.seed)
+    sur = make_surrogate(params, config.preview_time)
+    n = len(sur.v_hat)
+    controller = controller or initial_controller(params)
+    critic = TSKCritic(controller.antecedents)
+    cost = PaperCost(config.cost)
+    dt = CONTROL_TIMESTEP
+    steps = int(round(config.passes * 14.0 / dt))
+    length = sur.roads.length()
+
+    X = sur.start()
+    u_prev = np.zeros((n, 2))
+    y_hist, lat_hist, v_hist = (np.zeros((steps, n)) for _ in range(3))
+    kpsi = []
+    episodes: list[Episode] = []
+    ep_start = np.zeros(n, dtype=int)
+    t0 = time.perf_counter()
+    for k in range(steps):
+        res = dhp_step(controller, critic, cost, sur, X, u_prev, config.dhp, step=k)
+        X, u_prev = res.transition.X, res.u
+        y_hist[k], v_hist[k] = X[:, 4], X[:, 1]
+        lat_hist[k] = sur.lateral_acceleration(X, u_prev)
+        crashed = np.abs(X[:, 4]) > CRASH_LATERAL_ERROR
+        done = crashed | (X[:, 3] >= length - 0.1)
+        for i in np.flatnonzero(done):
+            sl = slice(ep_start[i], k + 1)
+            window = max(1, int(round(SUSTAIN_WINDOW / dt)))
+            episodes.append(Episode(
+                car=int(i), start=ep_start[i] * dt, end=(k + 1) * dt,
+                max_abs_ye=float(np.max(np.abs(y_hist[sl, i]))),
+                max_sustained_lat_acc=float(np.max(np.abs(moving_average(lat_hist[sl, i], window)))),
+                crashed=bool(crashed[i]),
+            ))
+            ep_start[i] = k + 1
+        if done.any():
+            noise = rng.normal(size=(n, 2)) * np.array(config.restart_noise)
+            X[done] = sur.start(y_e=noise[:, 0], psi_e=noise[:, 1])[done]
+            u_prev[done] = 0.0
+        if k % 50 == 0:
+            kpsi.append(controller.gains[:, 2].copy())
+            if progress is not None:
+                progress(k / steps)
+    if progress is not None:
+        progress(1.0)
+    return TuneResult(controller, critic, episodes, y_hist, lat_hist, v_hist, np.array(kpsi),
+                      time.perf_counter() - t0)

@@ -1,0 +1,133 @@
+"""Controller, critic and cost derivatives against finite differences; controller files."""
+
+import json
+
+import numpy as np
+import pytest
+
+from dhp.cost import PaperCost
+from dhp.critic import TSKCritic
+from dhp.fuzzy import N_RULES, TSKController, prestructure
+
+
+def _batch(n=40, seed=0):
+    rng = np.random.default_rng(seed)
+    R = np.column_stack([rng.normal(0, 0.03, n), rng.uniform(15, 45, n), rng.normal(0, 0.2, n),
+                         rng.normal(0, 0.8, n), rng.normal(0, 0.1, n), rng.normal(0, 4, n),
+                         rng.normal(0, 2, n)])
+    k = rng.uniform(-0.01, 0.01, n)
+    road = np.column_stack([R[:, 1] * k, rng.uniform(-3, 3, n), np.full(n, 30.0), k])
+    return R, road
+
+
+def _controller(seed=1):
+    return TSKController(np.random.default_rng(seed).normal(0, 0.3, (N_RULES, 6)))
+
+
+def _road_moving_with_v(road, R, dv):
+    """rho_hat = v k: the previewed curvature k is held when v moves."""
+    out = road.copy()
+    out[:, 0] = road[:, 0] / R[:, 1] * (R[:, 1] + dv)
+    return out
+
+
+def test_controller_derivative_wrt_state_matches_finite_differences():
+    ctrl = _controller()
+    R, road = _batch()
+    _, du_dR, _ = ctrl.forward(R, road)
+    eps = 1e-6
+    for j in range(7):
+        e = np.zeros(7)
+        e[j] = eps
+        rp = _road_moving_with_v(road, R, eps) if j == 1 else road
+        rm = _road_moving_with_v(road, R, -eps) if j == 1 else road
+        fd = (ctrl.forward(R + e, rp)[0] - ctrl.forward(R - e, rm)[0]) / (2 * eps)
+        np.testing.assert_allclose(du_dR[:, :, j], fd, rtol=1e-6, atol=1e-8)
+
+
+def test_controller_derivative_wrt_gains_matches_finite_differences():
+    ctrl = _controller()
+    R, road = _batch(8)
+    _, _, phi = ctrl.forward(R, road)
+    eps = 1e-6
+    for r, c in [(0, 0), (7, 1), (12, 2), (3, 3), (24, 4), (18, 5)]:
+        plus, minus = TSKController(ctrl.gains.copy()), TSKController(ctrl.gains.copy())
+        plus.gains[r, c] += eps
+        minus.gains[r, c] -= eps
+        fd = (plus.forward(R, road)[0] - minus.forward(R, road)[0]) / (2 * eps)
+        analytic = phi[:, c // 3, r, c % 3]
+        np.testing.assert_allclose(fd[:, c // 3], analytic, rtol=1e-6, atol=1e-10)
+        np.testing.assert_allclose(fd[:, 1 - c // 3], 0.0, atol=1e-10)
+
+
+def test_firing_strengths_normalise_and_peak_at_their_centres():
+    ctrl = TSKController()
+    road = np.array([[0.1 * 35.0 / 35.0, 0.0, 30.0, 0.0]])
+    w = ctrl.firing(road, np.array([35.0]))
+    assert w.sum() == pytest.approx(1.0)
+    rho_c, v_c = ctrl.antecedents.rho_c, ctrl.antecedents.v_c
+    best = np.argmax(w[0])
+    assert (rho_c[best], v_c[best]) == (0.1, 35.0)
+
+
+@pytest.mark.parametrize("name", ["U1", "U2"])
+def test_cost_gradients_match_finite_differences(name):
+    cost = PaperCost(name)
+    R, road = _batch(seed=3)
+    road[:, 0] = 0.2 * np.sign(road[:, 0] + 1e-9)  # well above the limit at most speeds
+    u = np.zeros((len(R), 2))
+    _, grad, grad_u = cost.evaluate(R, u, road)
+    eps = 1e-6
+    for j in range(7):
+        e = np.zeros(7)
+        e[j] = eps
+        rp = _road_moving_with_v(road, R, eps) if j == 1 else road
+        rm = _road_moving_with_v(road, R, -eps) if j == 1 else road
+        fd = (cost.evaluate(R + e, u, rp)[0] - cost.evaluate(R - e, u, rm)[0]) / (2 * eps)
+        np.testing.assert_allclose(grad[:, j], fd, rtol=1e-6, atol=1e-6)
+    assert np.all(grad_u == 0)
+
+
+def test_critic_learns_a_linear_map_by_normalised_lms():
+    critic = TSKCritic()
+    R, road = _batch(200, seed=4)
+    M = np.random.default_rng(5).normal(0, 1, (7, 7))
+    target = (R / critic.r_scale) @ M.T
+    for _ in range(3000):  # updates are summed over the batch: lr * N must stay below ~2
+        critic.update(R, road, target, lr=0.008)
+    err = np.abs(critic(R, road) - target).max() / np.abs(target).max()
+    assert err < 0.02
+
+
+def test_prestructure_scales_biases_by_rule_centres():
+    ctrl = prestructure(0.02, 0.03)
+    a = ctrl.antecedents
+    np.testing.assert_allclose(ctrl.gains[:, 0], 0.02 * a.rho_c / 0.1)
+    np.testing.assert_allclose(ctrl.gains[:, 3], 0.03 * a.v_c / 30.0)
+    assert np.all(ctrl.gains[:, [1, 2, 4, 5]] == 0)
+
+
+def test_controller_file_round_trip_and_bad_files(tmp_path):
+    ctrl = _controller()
+    ctrl.metadata["seed"] = 3
+    path = ctrl.save(tmp_path / "controller.json")
+    back = TSKController.load(path)
+    np.testing.assert_array_equal(back.gains, ctrl.gains)
+    assert back.metadata == {"seed": 3}
+    obs = {"state": np.array([0.0, 30.0, 0.0, 0.5, 0.02, 1.0, 0.0]), "road": np.array([0.05, 0.0, 30.0, 0.0])}
+    np.testing.assert_array_equal(back.act(obs), ctrl.act(obs))
+    (tmp_path / "broken.json").write_text('{"kind": "TSKController", "gains": [[1, 2]]')
+    with pytest.raises(ValueError, match="broken.json: not valid JSON"):
+        TSKController.load(tmp_path / "broken.json")
+    d = ctrl.to_dict()
+    d["gains"][0][0] = "x"
+    (tmp_path / "bad.json").write_text(json.dumps(d))
+    with pytest.raises(ValueError, match="bad.json: malformed"):
+        TSKController.load(tmp_path / "bad.json")
+    with pytest.raises(FileNotFoundError, match="missing.json"):
+        TSKController.load(tmp_path / "missing.json")
+    nan = TSKController(ctrl.gains.copy())
+    nan.gains[0, 0] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        nan.save(tmp_path / "nan.json")
+    assert not (tmp_path / "nan.json").exists()
