@@ -55,8 +55,50 @@ def clear_errors():
     try:
         yield
     except (FileNotFoundError, ValueError, TrainingDiverged, PermissionError) as e:
-        console.print(f"[bold red]error:[/] {e}")
+        console.print(f"[bold red]error:[/] {e}", soft_wrap=True)
         raise typer.Exit(code=2) from None
+
+
+def identify_command(out: Path, seed: int, quick: bool, tyres: str) -> Path:
+    from dhp.identify import identify
+
+    with progress_bar("identify (MuJoCo manoeuvres, then the fit)") as update:
+        result, doc = identify(seed=seed, quick=quick, tyres=tyres, progress=update)
+    path = io.write_json(out / "surrogate.json", doc)
+    table = Table(title="Identified surrogate (95 % intervals)")
+    for col in ("parameter", "value", "ci95", "nominal", "identified"):
+        table.add_column(col, justify="right")
+    for name, e in result.estimates.items():
+        table.add_row(name, f"{e['value']:.4g}", f"[{e['ci95'][0]:.4g}, {e['ci95'][1]:.4g}]", f"{e['nominal']:.4g}",
+                      "yes" if e["identified"] else "[yellow]no[/]")
+    console.print(table)
+    rep = doc["report"]
+    scores = Table(title="Held-out open-loop NRMSE (fit vs the paper's nominal model)")
+    for col in ("signal", "fit", "paper nominal", "target"):
+        scores.add_column(col, justify="right")
+    targets = rep["targets"]
+    for sig in ("rho", "v", "beta", "lat_acc"):
+        target = f"<= {targets[sig]:.0%}" if sig in targets else ""
+        scores.add_row(sig, f"{rep['held_out_nrmse'][sig]:.1%}", f"{rep['held_out_nrmse_paper_nominal'][sig]:.1%}",
+                       target)
+    console.print(scores)
+    console.print(f"identification time {result.wall_time:.1f} s for the fit, "
+                  f"{doc['provenance']['simulated_seconds']:.0f} s of MuJoCo driving")
+    return path
+
+
+@app.command()
+def identify(
+    out: Out = None,
+    seed: int = 0,
+    tyres: Annotated[str, typer.Option(help="MuJoCo tyre mode: magic_formula or contact.")] = "magic_formula",
+    quick: Quick = False,
+):
+    """Identify the surrogate from MuJoCo manoeuvres; writes surrogate.json."""
+    out = out or default_run_dir()
+    with clear_errors():
+        path = identify_command(out, seed, quick, tyres)
+    console.print(f"wrote {path}")
 
 
 def tune_command(out: Path, surrogate: Path | None, cost: str, passes: float, seed: int, quick: bool):
@@ -109,7 +151,8 @@ def run(
     tyres: Annotated[str, typer.Option(help="MuJoCo tyre mode: magic_formula or contact.")] = "magic_formula",
     quick: Quick = False,
 ):
-    """The whole pipeline on embedded defaults: tune (U1 and U2) and validate in MuJoCo."""
+    """The whole pipeline on embedded defaults: identify, tune (U2, and U1 for comparison),
+    validate in MuJoCo, record for Rerun."""
     from dhp.stages import tuning_figures
 
     out = out or default_run_dir()
@@ -117,10 +160,11 @@ def run(
     with clear_errors():
         io.write_json(out / "config.json", {"tyres": tyres, "quick": quick, "versions": versions(),
                                              "argv": sys.argv})
+        surrogate = identify_command(out, 0, quick, tyres)
         results = {}
         for cost in ("U2", "U1"):
             sub = out if cost == "U2" else out / "U1"
-            results[cost] = tune_command(sub, None, cost, 12.0, 0, quick)
+            results[cost] = tune_command(sub, surrogate, cost, 12.0, 0, quick)
             print_tuning(cost, results[cost])
         tuning_figures(results, out)
         from dhp.validate import validate_stage
@@ -130,6 +174,40 @@ def run(
         curves = {c: (r[1].y_e, r[1].kpsi_history, names, CONTROL_TIMESTEP) for c, r in results.items()}
         validate_stage(results["U2"][0], out, tyres=tyres, quick=quick, console=console, training_curves=curves)
     console.print(f"run finished in {time.perf_counter() - start:.0f} s; wrote {out}")
+
+
+@app.command()
+def validate(
+    controller: Annotated[Path, typer.Option(help="controller.json from tune")],
+    out: Out = None,
+    tyres: Annotated[str, typer.Option(help="MuJoCo tyre mode: magic_formula or contact.")] = "magic_formula",
+    quick: Quick = False,
+):
+    """Drive the tuned controller in MuJoCo and on its surrogate; writes metrics.json and run.rrd."""
+    from dhp.fuzzy import TSKController
+    from dhp.validate import validate_stage
+
+    out = out or controller.parent
+    with clear_errors():
+        ctrl = TSKController.load(controller)
+        validate_stage(ctrl, out, tyres=tyres, quick=quick, console=console)
+    console.print(f"wrote {out / 'metrics.json'} and {out / 'run.rrd'}")
+
+
+@app.command()
+def view(recording: Annotated[Path, typer.Argument(help="a run.rrd")]):
+    """Open a recording in the Rerun viewer."""
+    import shutil
+    import subprocess
+
+    if not recording.is_file():
+        console.print(f"[bold red]error:[/] {recording}: no such file")
+        raise typer.Exit(code=2)
+    viewer = shutil.which("rerun")
+    if viewer is None:
+        console.print("[bold red]error:[/] the 'rerun' viewer is not on PATH (it comes with rerun-sdk)")
+        raise typer.Exit(code=2)
+    raise typer.Exit(code=subprocess.call([viewer, str(recording)]))
 
 
 @app.command()

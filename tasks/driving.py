@@ -30,11 +30,13 @@ def make_environment(
     preview_time: float = DEFAULT_PREVIEW_TIME,
     init_noise: float = 0.0,
     random=None,
+    crash_lateral_error: float | None = guidance_lib.CRASH_LATERAL_ERROR,
     physics: car.Physics | None = None,
     environment_kwargs: dict | None = None,
 ) -> control.Environment:
     """An Environment driving ``track`` at nominal ``speed``; see :class:`Drive`."""
-    task = Drive(track, speed, cost=cost, preview_time=preview_time, init_noise=init_noise, random=random)
+    task = Drive(track, speed, cost=cost, preview_time=preview_time, init_noise=init_noise, random=random,
+                 crash_lateral_error=crash_lateral_error)
     physics = physics or car.Physics.build(track, tyres=tyres)
     nominal = track.length / speed
     kwargs = dict(time_limit=2.5 * nominal + 10.0, control_timestep=CONTROL_TIMESTEP)
@@ -66,11 +68,13 @@ class Drive(base.Task):
     perturbations from the task's seed (std 0.2 m, 0.02 rad, 1 m/s per unit).
 
     Termination: a crash (``|y_e| > 1.5 m``) ends the episode with discount 0, the
-    end of the road with discount 1. :attr:`status` says which.
+    end of the road with discount 1. :attr:`status` says which. ``crash_lateral_error=None``
+    drives on off the road (open-loop identification manoeuvres).
     """
 
     def __init__(self, track: Track, speed: float, cost: str = "U2",
-                 preview_time: float = DEFAULT_PREVIEW_TIME, init_noise: float = 0.0, random=None):
+                 preview_time: float = DEFAULT_PREVIEW_TIME, init_noise: float = 0.0, random=None,
+                 crash_lateral_error: float | None = guidance_lib.CRASH_LATERAL_ERROR):
         lo, hi = SPEED_RANGE
         if not (math.isfinite(speed) and lo <= speed <= hi):
             raise ValueError(f"speed must be in [{lo}, {hi}] m/s, got {speed}")
@@ -83,6 +87,9 @@ class Drive(base.Task):
         self.cost_name = cost_lib.check_cost(cost)
         self.preview_time = guidance_lib.check_preview_time(preview_time)
         self.init_noise = float(init_noise)
+        if crash_lateral_error is not None and not crash_lateral_error > 0:
+            raise ValueError(f"crash_lateral_error must be > 0 m or None, got {crash_lateral_error}")
+        self.crash_lateral_error = crash_lateral_error
         self.status = "running"
         self.cost = 0.0
         super().__init__(random=random)
@@ -136,7 +143,7 @@ class Drive(base.Task):
         self._lat_acc = lat_acc
         self._s = float(g.s)
         self.cost = float(cost_lib.primary_cost(self.cost_name, self._state, self._road[0]))
-        if abs(g.y_e) > guidance_lib.CRASH_LATERAL_ERROR:
+        if self.crash_lateral_error is not None and abs(g.y_e) > self.crash_lateral_error:
             self.status = "crashed"
         elif self._s >= self.track.length - 0.1:
             self.status = "finished"

@@ -1,0 +1,3 @@
+from dhp.cli import main
+
+main()

@@ -1,0 +1,342 @@
+"""Identify the surrogate's parameters from MuJoCo data, and prove the fit on unseen data.
+
+1. Excitation manoeuvres in the MuJoCo task (a long straight road, crash
+   termination off): steering steps and ramps to tyre saturation, sine sweeps,
+   throttle and brake steps, coast-down, 15-45 m/s, both directions; amplitudes and
+   frequencies drawn from a seeded generator. Recorded: R, the commanded actions,
+   the lateral acceleration.
+2. Fit (``scipy.optimize.least_squares``, bounded, trust-region reflective) of the
+   axle Magic Formula coefficients (B, C, D front and rear; B, D drive), drag,
+   rolling resistance and yaw inertia. Residual: *multiple shooting*: every record
+   is cut into 1 s windows; each window is simulated open-loop from its measured
+   initial state with the recorded actions and compared with MuJoCo in sideslip,
+   speed, yaw rate and lateral acceleration (each divided by a typical magnitude).
+   Mass and axle positions are the car's, known from its model; the E shape
+   factors stay at their nominal values (the data hardly constrain them).
+3. Confidence intervals (95 %) from the residual Jacobian at the solution,
+   ``cov = s^2 (J^T J)^-1``; a parameter is flagged *unidentified* when its interval's
+   half-width exceeds half its value or it lies in a direction whose singular value
+   is below 1e-6 of the largest.
+4. Held-out manoeuvres (another seed, random multi-step inputs, never fitted):
+   open-loop predictions over each whole 8 s record, NRMSE per signal
+   (``RMSE / (max - min)`` of the MuJoCo signal), for the fit and for the nominal
+   parameters.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.optimize import least_squares
+
+import tasks
+from dhp.bicycle import BicycleParams, step_world, world_derivatives
+from tasks.car import CAR_XML
+from tasks.driving import CONTROL_TIMESTEP
+from tasks.track import Track
+from tasks.tyre import FRONT, REAR
+
+SIGNALS = ("beta", "v", "rho", "lat_acc")
+SIGNAL_SCALE = np.array([0.01, 0.1, 0.01, 0.2])  # residual weights: rad, m/s, rad/s, m/s^2
+WINDOW = 1.0  # s, multiple-shooting horizon
+MIN_RECORD = 2.0  # s: shorter records cannot hold a window and its start-up
+# (name, lower, upper) of each fitted parameter; see ``_with``.
+FITTED = (
+    ("front.B", 3.0, 40.0), ("front.C", 1.0, 1.9), ("front.D", 1000.0, 6000.0),
+    ("rear.B", 3.0, 40.0), ("rear.C", 1.0, 1.9), ("rear.D", 1000.0, 6000.0),
+    ("drive.B", 3.0, 40.0), ("drive.C", 1.0, 1.9), ("drive.D", 1000.0, 6000.0), ("drive.E", -3.0, 0.9),
+    ("drag", 0.05, 2.0), ("rolling", 0.0, 400.0), ("yaw_inertia", 300.0, 3000.0),
+)
+
+
+@dataclass(frozen=True)
+class Record:
+    """One manoeuvre's data at the control period; ``u[t]`` is applied after row ``t``."""
+
+    name: str
+    R: np.ndarray  # (T, 7)
+    u: np.ndarray  # (T, 2)
+    lat_acc: np.ndarray  # (T,)
+
+    def check(self) -> Record:
+        T = len(self.R)
+        if T == 0:
+            raise ValueError(f"record {self.name!r} is empty")
+        if self.R.shape != (T, 7) or self.u.shape != (T, 2) or self.lat_acc.shape != (T,):
+            raise ValueError(f"record {self.name!r}: inconsistent shapes R {self.R.shape}, u {self.u.shape}, "
+                             f"lat_acc {self.lat_acc.shape}")
+        if T * CONTROL_TIMESTEP < MIN_RECORD:
+            raise ValueError(f"record {self.name!r} is {T * CONTROL_TIMESTEP:.2f} s long; need >= {MIN_RECORD} s")
+        for field in ("R", "u", "lat_acc"):
+            if not np.all(np.isfinite(getattr(self, field))):
+                raise ValueError(f"record {self.name!r}: {field} has NaN or Inf")
+        return self
+
+    @property
+    def measured(self) -> np.ndarray:
+        """(T, 4) sideslip, speed, yaw rate, lateral acceleration."""
+        return np.column_stack([self.R[:, 0], self.R[:, 1], self.R[:, 2], self.lat_acc])
+
+
+@dataclass(frozen=True)
+class Manoeuvre:
+    name: str
+    speed: float  # m/s at the start
+    duration: float  # s
+    inputs: Callable[[float, dict], np.ndarray]  # (t, observation) -> [delta_f, kappa]
+
+
+def _hold(v_target: float):
+    """Slip that holds ``v_target`` (a P-law; the recorded actions include it)."""
+    return lambda obs: float(np.clip(0.008 + 0.03 * (v_target - obs["state"][1]), -0.1, 0.1))
+
+
+def excitation_set(seed: int = 0, quick: bool = False) -> list[Manoeuvre]:
+    """The fitting manoeuvres (see module docstring); ``quick`` keeps a reduced set."""
+    rng = np.random.default_rng(seed)
+    out: list[Manoeuvre] = []
+    speeds = (20.0, 35.0) if quick else (15.0, 25.0, 35.0, 45.0)
+    for v in speeds:
+        hold = _hold(v)
+        for sign in (+1, -1):
+            amp = sign * rng.uniform(0.6, 1.0) * min(0.06, 2.5 * 6.0 / v ** 2)  # up to ~6 m/s^2 asked
+            out.append(Manoeuvre(f"step_{v:.0f}_{sign:+d}", v, 5.0,
+                                 lambda t, o, a=amp, h=hold: np.array([a if t > 0.5 else 0.0, h(o)])))
+        top = rng.uniform(0.9, 1.2) * 2.5 * 12.0 / v ** 2  # ramps well past saturation
+        out.append(Manoeuvre(f"ramp_{v:.0f}", v, 6.0,
+                             lambda t, o, a=top, h=hold: np.array([a * min(t / 5.0, 1.0), h(o)])))
+        f1 = rng.uniform(1.5, 2.5)
+        amp = 0.5 * 2.5 * 4.0 / v ** 2
+        out.append(Manoeuvre(f"sweep_{v:.0f}", v, 8.0, lambda t, o, a=amp, f=f1, h=hold: np.array(
+            [a * np.sin(2 * np.pi * (0.1 + (f - 0.1) * t / 16.0) * t), h(o)])))
+    for v in ((25.0,) if quick else (20.0, 30.0, 40.0)):
+        for kappa in (0.05, -0.05, -0.15):
+            k = kappa * rng.uniform(0.8, 1.2)
+            out.append(Manoeuvre(f"slip_{v:.0f}_{kappa:+.2f}", v, 3.0,
+                                 lambda t, o, k=k: np.array([0.0, k if t > 0.3 else 0.008])))
+    out.append(Manoeuvre("coast_45", 45.0, 6.0 if quick else 12.0, lambda t, o: np.array([0.0, 0.0])))
+    return out
+
+
+def validation_set(seed: int = 1000, count: int = 6) -> list[Manoeuvre]:
+    """Held-out manoeuvres: random multi-step steering and slip sequences, 8 s each."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(count):
+        v = rng.uniform(18.0, 42.0)
+        times = np.sort(rng.uniform(0.5, 7.5, 6))
+        deltas = rng.uniform(-1, 1, 6) * 2.5 * 5.0 / v ** 2
+        kappas = rng.uniform(-0.06, 0.05, 6)
+
+        def inputs(t, o, times=times, deltas=deltas, kappas=kappas):
+            j = np.searchsorted(times, t) - 1
+            return np.array([0.0, 0.008]) if j < 0 else np.array([deltas[j], kappas[j]])
+
+        out.append(Manoeuvre(f"held_out_{i}", float(v), 8.0, inputs))
+    return out
+
+
+def run_manoeuvre(m: Manoeuvre, tyres: str = "magic_formula") -> Record:
+    """Drive ``m`` in the MuJoCo task on a straight road (no crash termination)."""
+    track = Track.from_segments([(max(60.0 * m.duration, 100.0), 0.0)])
+    env = tasks.load("drive", track=track, speed=float(np.clip(m.speed, 5.0, 45.0)), tyres=tyres,
+                     crash_lateral_error=None, environment_kwargs={"time_limit": m.duration + 1.0})
+    ts = env.reset()
+    R, U, A = [], [], []
+    steps = int(round(m.duration / CONTROL_TIMESTEP))
+    for k in range(steps):
+        u = np.asarray(m.inputs(k * CONTROL_TIMESTEP, ts.observation), dtype=float)
+        R.append(ts.observation["state"])
+        A.append(ts.observation["lateral_acceleration"][0])
+        U.append(u)
+        ts = env.step(u)
+        if ts.last():
+            break
+    return Record(m.name, np.array(R), np.array(U), np.array(A)).check()
+
+
+# -- the fit ---------------------------------------------------------------------------
+
+
+def _get(p: BicycleParams, name: str) -> float:
+    obj, _, attr = name.rpartition(".")
+    return float(getattr(getattr(p, obj), attr) if obj else getattr(p, attr))
+
+
+def _with(p: BicycleParams, theta: np.ndarray) -> BicycleParams:
+    changes: dict = {}
+    for (name, _, _), value in zip(FITTED, theta):
+        obj, _, attr = name.rpartition(".")
+        if obj:
+            changes[obj] = replace(changes.get(obj, getattr(p, obj)), **{attr: float(value)})
+        else:
+            changes[attr] = float(value)
+    return replace(p, **changes)
+
+
+def simulate(p: BicycleParams, X0: np.ndarray, U: np.ndarray) -> np.ndarray:
+    """Open-loop predictions (W, H, 4) of sideslip, speed, yaw rate, lateral acceleration
+    for W starts ``X0`` (W, 3: beta, v, rho) under actions ``U`` (W, H, 2)."""
+    W, H, _ = U.shape
+    X = np.zeros((W, 6))
+    X[:, :3] = X0
+    out = np.empty((W, H, 4))
+    for k in range(H):
+        xdot, _ = world_derivatives(p, X, U[:, k])
+        out[:, k] = np.column_stack([X[:, 0], X[:, 1], X[:, 2], X[:, 1] * (xdot[:, 0] + X[:, 2])])
+        X = step_world(p, X, U[:, k])
+    return out
+
+
+def _windows(records: list[Record], steps: int):
+    X0, U, Y = [], [], []
+    for r in records:
+        for start in range(0, len(r.R) - steps + 1, steps):
+            sl = slice(start, start + steps)
+            X0.append(r.R[start, :3])
+            U.append(r.u[sl])
+            Y.append(r.measured[sl])
+    if not X0:
+        raise ValueError("no record is long enough for one fitting window")
+    return np.array(X0), np.array(U), np.array(Y)
+
+
+def nrmse(predicted: np.ndarray, measured: np.ndarray) -> np.ndarray:
+    """Per signal (last axis): RMSE over everything else / range of the measured signal."""
+    axes = tuple(range(measured.ndim - 1))
+    err = np.sqrt(np.mean((predicted - measured) ** 2, axis=axes))
+    span = np.ptp(measured.reshape(-1, measured.shape[-1]), axis=0)
+    return err / np.maximum(span, 1e-9)
+
+
+def held_out_nrmse(p: BicycleParams, records: list[Record]) -> dict:
+    """Open-loop prediction of each whole record from its first state."""
+    pred = [simulate(p, r.R[:1, :3], r.u[None])[0] for r in records]
+    meas = np.concatenate([r.measured for r in records])
+    scores = nrmse(np.concatenate(pred), meas)
+    return {name: float(s) for name, s in zip(SIGNALS, scores)}
+
+
+@dataclass
+class FitResult:
+    params: BicycleParams
+    estimates: dict  # name -> {value, ci95, nominal, identified}
+    fit_nrmse: dict
+    held_out_nrmse: dict
+    held_out_nrmse_nominal: dict  # the paper's nominal model (paper_nominal) on the same data
+    cost: float
+    nfev: int
+    wall_time: float
+
+
+def fit(records: list[Record], held_out: list[Record], initial: BicycleParams | None = None) -> FitResult:
+    """Fit ``FITTED`` parameters by multiple shooting; score on ``held_out``."""
+    if not records:
+        raise ValueError("no fitting records")
+    if not held_out:
+        raise ValueError("no held-out records")
+    for r in (*records, *held_out):
+        r.check()
+    start = time.perf_counter()
+    initial = initial or BicycleParams()
+    steps = int(round(WINDOW / CONTROL_TIMESTEP))
+    X0, U, Y = _windows(records, steps)
+    lo = np.array([b[1] for b in FITTED])
+    hi = np.array([b[2] for b in FITTED])
+    theta0 = np.clip([_get(initial, n) for n, _, _ in FITTED], lo, hi)
+    scale = np.abs(theta0) + 1e-3  # optimise in relative units
+
+    def residual(z):
+        pred = simulate(_with(initial, z * scale), X0, U)
+        r = ((pred - Y) / SIGNAL_SCALE).ravel()
+        return np.nan_to_num(r, nan=1e6, posinf=1e6, neginf=-1e6)
+
+    sol = least_squares(residual, theta0 / scale, bounds=(lo / scale, hi / scale), x_scale="jac", method="trf",
+                        max_nfev=60)
+    theta = sol.x * scale
+    params = _with(initial, theta)
+    # Intervals from the residual Jacobian (in relative units, then back).
+    J = sol.jac
+    dof = max(len(sol.fun) - len(theta), 1)
+    s2 = float(sol.fun @ sol.fun) / dof
+    u_, sv, vt = np.linalg.svd(J, full_matrices=False)
+    weak = sv < 1e-6 * sv[0]
+    inv_sv2 = np.where(weak, 0.0, 1.0 / np.maximum(sv, 1e-300) ** 2)
+    cov = (vt.T * inv_sv2) @ vt * s2
+    half = 1.96 * np.sqrt(np.maximum(np.diag(cov), 0.0)) * scale
+    in_weak = np.any(np.abs(vt[weak]) > 0.3, axis=0) if weak.any() else np.zeros(len(theta), bool)
+    estimates = {}
+    for i, (name, _, _) in enumerate(FITTED):
+        ok = bool(half[i] <= 0.5 * abs(theta[i]) and not in_weak[i])
+        estimates[name] = {"value": float(theta[i]), "ci95": [float(theta[i] - half[i]), float(theta[i] + half[i])],
+                           "nominal": _get(BicycleParams(), name), "identified": ok}
+    pred = simulate(params, X0, U)
+    return FitResult(
+        params=params, estimates=estimates,
+        fit_nrmse={n: float(v) for n, v in zip(SIGNALS, nrmse(pred, Y))},
+        held_out_nrmse=held_out_nrmse(params, held_out),
+        held_out_nrmse_nominal=held_out_nrmse(paper_nominal(), held_out),
+        cost=float(sol.cost), nfev=int(sol.nfev), wall_time=time.perf_counter() - start,
+    )
+
+
+def car_model_hash() -> str:
+    """Hash of what defines the MuJoCo plant: the car XML and the tyre coefficients."""
+    h = hashlib.sha256(CAR_XML.read_bytes())
+    h.update(repr((FRONT.to_dict(), REAR.to_dict())).encode())
+    return h.hexdigest()[:16]
+
+
+def paper_nominal() -> BicycleParams:
+    """The paper's model with textbook numbers, the baseline a fit must beat: identical
+    front and rear tyres of 60 kN/rad per axle (DESIGN.md's prototype), peak mu = 1,
+    drag 0.4 N s^2/m^2, no rolling resistance."""
+    from tasks.tyre import MagicFormula
+
+    d = 650.0 * 9.81 / 2
+    axle = MagicFormula(B=60000.0 / (1.3 * d), C=1.3, D=d, E=-1.0)
+    return replace(BicycleParams(), front=axle, rear=axle, rolling=0.0)
+
+
+def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", progress=None) -> tuple[FitResult, dict]:
+    """Run the manoeuvres in MuJoCo, fit, validate; returns the fit and ``surrogate.json``'s content."""
+    import mujoco
+
+    fitting = excitation_set(seed, quick)
+    held = validation_set(seed + 1000, 3 if quick else 6)
+    total = len(fitting) + len(held) + 1
+    records, held_records = [], []
+    for i, m in enumerate([*fitting, *held]):
+        try:
+            rec = run_manoeuvre(m, tyres)
+        except tasks.car.PhysicsError as e:
+            raise ValueError(f"manoeuvre {m.name!r} crashed the simulation: {e}") from None
+        (records if i < len(fitting) else held_records).append(rec)
+        if progress is not None:
+            progress((i + 1) / total)
+    result = fit(records, held_records)
+    if progress is not None:
+        progress(1.0)
+    doc = {
+        "params": result.params.to_dict(),
+        "estimates": result.estimates,
+        "report": {
+            "fit_nrmse": result.fit_nrmse,
+            "held_out_nrmse": result.held_out_nrmse,
+            "held_out_nrmse_paper_nominal": result.held_out_nrmse_nominal,
+            "targets": {"rho": 0.05, "v": 0.02, "beta": 0.15},
+            "cost": result.cost, "nfev": result.nfev, "fit_wall_time_s": result.wall_time,
+            "residual": "multiple shooting, 1 s windows, open-loop from measured states",
+            "nrmse": "RMSE / (max - min) of the MuJoCo signal, whole held-out records open-loop",
+        },
+        "provenance": {
+            "mujoco": mujoco.__version__, "car_model_hash": car_model_hash(), "tyres": tyres, "seed": seed,
+            "manoeuvres": [m.name for m in fitting], "held_out": [m.name for m in held],
+            "simulated_seconds": float(sum(len(r.R) for r in (*records, *held_records)) * CONTROL_TIMESTEP),
+        },
+    }
+    return result, doc

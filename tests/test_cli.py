@@ -1,0 +1,84 @@
+"""The console script end to end: `run --quick` in a temporary directory, and clear failures."""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from dhp.fuzzy import TSKController
+
+DHPCAR = shutil.which("dhpcar") or f"{sys.executable} -m dhp"
+
+
+def _run(*args, cwd=None, timeout=900):
+    return subprocess.run([*DHPCAR.split(), *args], capture_output=True, text=True, cwd=cwd, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    proc = _run("run", "--quick", "--out", str(out))
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return out, proc.stdout
+
+
+def test_run_quick_writes_every_file_of_the_run_directory(quick_run):
+    out, stdout = quick_run
+    for name in ("config.json", "surrogate.json", "controller.json", "metrics.json", "run.rrd",
+                 "figures/training_lateral_error.png", "figures/kpsi_by_velocity.png",
+                 "figures/lateral_acceleration.png", "U1/controller.json"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 100, name
+    assert not list(out.rglob("*.tmp"))
+    assert "Validation" in stdout and "run finished" in stdout
+
+
+def test_run_quick_files_hold_consistent_contents(quick_run):
+    out, _ = quick_run
+    metrics = json.loads((out / "metrics.json").read_text())
+    rows = metrics["validation"]
+    assert len(rows) == 3 and metrics["summary"]["roads"] == 3
+    for row in rows.values():
+        assert {"mujoco", "surrogate", "gap", "passed"} <= set(row)
+        assert row["mujoco"]["max_abs_ye"] >= 0 and row["mujoco"]["status"] in ("finished", "crashed", "timeout")
+    surrogate = json.loads((out / "surrogate.json").read_text())
+    assert {"params", "estimates", "report", "provenance"} <= set(surrogate)
+    ctrl = TSKController.load(out / "controller.json")
+    assert ctrl.metadata["trained_on"]["surrogate"]["source"] == str(out / "surrogate.json")
+    assert ctrl.metadata["trained_on"]["params"] == surrogate["params"]
+    config = json.loads((out / "config.json").read_text())
+    assert config["quick"] is True and config["versions"]["mujoco"] == "4.0.1"
+    check = subprocess.run([shutil.which("rerun"), "rrd", "verify", str(out / "run.rrd")], capture_output=True,
+                           timeout=120)
+    assert check.returncode == 0
+
+
+def test_validate_runs_alone_from_an_earlier_controller_file(quick_run, tmp_path):
+    out, _ = quick_run
+    proc = _run("validate", "--controller", str(out / "controller.json"), "--out", str(tmp_path), "--quick")
+    assert proc.returncode == 0, proc.stdout[-2000:]
+    assert (tmp_path / "metrics.json").is_file() and (tmp_path / "run.rrd").is_file()
+
+
+@pytest.mark.parametrize("content, message", [
+    (None, "no such file"),
+    ('{"params": {"mass": 650', "not valid JSON"),
+    ('{"params": {"mass": -3}}', "bad surrogate parameters"),
+    ('{"weights": []}', "not a surrogate file"),
+])
+def test_stages_fail_clearly_on_missing_or_corrupt_inputs(tmp_path, content, message):
+    path = tmp_path / "surrogate.json"
+    if content is not None:
+        path.write_text(content)
+    proc = _run("tune", "--surrogate", str(path), "--out", str(tmp_path / "out"), "--quick")
+    assert proc.returncode == 2
+    assert message in proc.stdout and "Traceback" not in proc.stdout + proc.stderr
+    assert not (tmp_path / "out" / "controller.json").exists()
+
+
+def test_validate_fails_clearly_on_a_truncated_controller(tmp_path):
+    (tmp_path / "controller.json").write_text('{"kind": "TSKController", "gains": [[0')
+    proc = _run("validate", "--controller", str(tmp_path / "controller.json"))
+    assert proc.returncode == 2 and "not valid JSON" in proc.stdout
+    assert not (tmp_path / "metrics.json").exists()

@@ -1,0 +1,99 @@
+"""Identification: the fitting code recovers known parameters; MuJoCo end to end; bad input."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from dhp.bicycle import BicycleParams, step_world, world_derivatives
+from dhp.identify import (
+    FITTED,
+    Record,
+    _get,
+    excitation_set,
+    fit,
+    identify,
+    paper_nominal,
+    run_manoeuvre,
+    validation_set,
+)
+from tasks.driving import CONTROL_TIMESTEP
+from tasks.tyre import MagicFormula
+
+
+def surrogate_record(p: BicycleParams, m) -> Record:
+    """The manoeuvre driven on the surrogate itself (the 'plant' with hidden parameters)."""
+    X = np.zeros((1, 6))
+    X[0, 1] = m.speed
+    R, U, A = [], [], []
+    for k in range(int(round(m.duration / CONTROL_TIMESTEP))):
+        r = np.array([X[0, 0], X[0, 1], X[0, 2], 0.0, 0.0, X[0, 1] - m.speed, 0.0])
+        u = np.asarray(m.inputs(k * CONTROL_TIMESTEP, {"state": r}), dtype=float)[None]
+        xdot, _ = world_derivatives(p, X, u)
+        R.append(r)
+        U.append(u[0])
+        A.append(X[0, 1] * (xdot[0, 0] + X[0, 2]))
+        X = step_world(p, X, u)
+    return Record(m.name, np.array(R), np.array(U), np.array(A))
+
+
+def test_fit_recovers_hidden_parameters_when_the_plant_is_the_surrogate():
+    hidden = replace(BicycleParams(), front=MagicFormula(B=12.0, C=1.4, D=2900.0, E=-1.0),
+                     rear=MagicFormula(B=18.0, C=1.2, D=3400.0, E=-1.0), drag=0.33, rolling=90.0,
+                     yaw_inertia=1200.0)
+    records = [surrogate_record(hidden, m) for m in excitation_set(0, quick=True)]
+    held = [surrogate_record(hidden, m) for m in validation_set(5, 2)]
+    res = fit(records, held)  # starts from the defaults, which differ from `hidden`
+    for name, _, _ in FITTED:
+        est = res.estimates[name]
+        if est["identified"]:
+            assert est["value"] == pytest.approx(_get(hidden, name), rel=0.03), name
+            lo, hi = est["ci95"]
+            assert lo <= _get(hidden, name) <= hi or abs(est["value"] / _get(hidden, name) - 1) < 1e-3, name
+    identified = [n for n, e in res.estimates.items() if e["identified"]]
+    assert {"front.D", "rear.D", "drag", "yaw_inertia"} <= set(identified)
+    assert max(res.held_out_nrmse.values()) < 1e-3  # a perfect model predicts the unseen data
+
+
+@pytest.mark.slow
+def test_mujoco_identification_end_to_end_meets_the_targets_and_beats_the_paper_nominal():
+    result, doc = identify(seed=0, quick=False)
+    held = result.held_out_nrmse
+    assert held["rho"] <= 0.05 and held["beta"] <= 0.15 and held["v"] <= 0.03
+    nominal = result.held_out_nrmse_nominal
+    assert all(held[s] < nominal[s] for s in held)
+    assert doc["provenance"]["car_model_hash"] and doc["provenance"]["seed"] == 0
+
+
+def test_reduced_mujoco_identification_beats_the_paper_nominal_model():
+    ms = excitation_set(0, quick=True)
+    records = [run_manoeuvre(m) for m in ms[::2]]
+    held = [run_manoeuvre(m) for m in validation_set(1000, 2)]
+    res = fit(records, held)
+    assert res.held_out_nrmse["rho"] < res.held_out_nrmse_nominal["rho"]
+    assert res.held_out_nrmse["beta"] < res.held_out_nrmse_nominal["beta"]
+    assert res.held_out_nrmse["rho"] < 0.06
+    assert res.held_out_nrmse_nominal["rho"] > res.held_out_nrmse["rho"]
+    # The nominal baseline is what the paper's numbers give, not our defaults.
+    assert paper_nominal().front == paper_nominal().rear
+
+
+def _good(n=200):
+    R = np.zeros((n, 7))
+    R[:, 1] = 20.0
+    return Record("ok", R, np.zeros((n, 2)), np.zeros(n))
+
+
+@pytest.mark.parametrize("record, match", [
+    (Record("empty", np.zeros((0, 7)), np.zeros((0, 2)), np.zeros(0)), "empty"),
+    (Record("short", np.zeros((20, 7)), np.zeros((20, 2)), np.zeros(20)), "0.40 s long"),
+    (Record("nan", np.full((200, 7), np.nan), np.zeros((200, 2)), np.zeros(200)), "NaN"),
+    (Record("shape", np.zeros((200, 7)), np.zeros((199, 2)), np.zeros(200)), "inconsistent shapes"),
+])
+def test_bad_records_are_refused_before_fitting(record, match):
+    with pytest.raises(ValueError, match=match):
+        fit([record], [_good()])
+    with pytest.raises(ValueError, match="no fitting records"):
+        fit([], [_good()])
+    with pytest.raises(ValueError, match="no held-out records"):
+        fit([_good()], [])

@@ -1,0 +1,88 @@
+"""DHP tuning on the surrogate end to end (tiny budget by default, the full run marked slow)."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from dhp.bicycle import BicycleParams
+from dhp.fuzzy import TSKController
+from dhp.stages import evaluate_on_surrogate, tune_stage
+from dhp.train import DHPConfig, TrainingDiverged
+from dhp.tune import TuneConfig, initial_controller, tune
+
+
+def test_prestructure_holds_the_reference_turn_on_the_surrogate():
+    from dhp.bicycle import steady_turn, world_derivatives
+
+    p = BicycleParams()
+    delta, kappa, beta = steady_turn(p, 0.1, 30.0)
+    X = np.array([[beta, 30.0, 0.1, 0.0, 0.0, 0.0]])
+    xdot, _ = world_derivatives(p, X, np.array([[delta, kappa]]))
+    np.testing.assert_allclose(xdot[0, :3], 0.0, atol=1e-9)
+    assert delta > p.wheelbase * 0.1 / 30.0  # the car understeers: more than l / R
+    pre = initial_controller(p).metadata["prestructure"]
+    assert pre["delta_f"] == pytest.approx(delta) and pre["kappa"] == pytest.approx(kappa)
+
+
+def test_a_short_tuning_learns_to_stop_crashing():
+    res = tune(BicycleParams(), TuneConfig(passes=2.0))
+    first = sum(e.crashed for e in res.episodes if e.start < 14.0)
+    second = sum(e.crashed for e in res.episodes if e.start >= 14.0)
+    assert first > 5 and second < first / 2
+    assert np.all(np.isfinite(res.controller.gains))
+    assert np.mean(res.controller.gains[:, 2] < 0) > 0.8  # heading damping learned in most rules
+
+
+def test_an_exploding_update_stops_training_and_writes_nothing(tmp_path):
+    config = TuneConfig(passes=0.5, dhp=replace(DHPConfig(), actor_lr=10.0))
+    with pytest.raises(TrainingDiverged, match="exceeds max_gain_step"):
+        tune_stage(BicycleParams(), {"source": "test"}, tmp_path, config)
+    assert not (tmp_path / "controller.json").exists()
+
+
+def test_tuned_controller_file_records_config_seed_and_surrogate(tmp_path):
+    ctrl, _, _ = tune_stage(BicycleParams(), {"source": "nominal"}, tmp_path, TuneConfig(passes=0.5, seed=7))
+    back = TSKController.load(tmp_path / "controller.json")
+    meta = back.metadata
+    assert meta["seed"] == 7 and meta["config"]["passes"] == 0.5
+    assert BicycleParams.from_dict(meta["trained_on"]["params"]) == BicycleParams()
+    assert len(meta["critic"]["weights"]) == 25 and len(meta["training"]["kpsi"]) == 25
+    np.testing.assert_array_equal(back.gains, ctrl.gains)
+
+
+@pytest.fixture(scope="module")
+def full_runs():
+    p = BicycleParams()
+    return {cost: tune(p, TuneConfig(cost=cost)) for cost in ("U2", "U1")}
+
+
+@pytest.mark.slow
+def test_u2_training_holds_every_curve_within_half_a_metre_in_its_second_half(full_runs):
+    res = full_runs["U2"]
+    half = 0.5 * res.y_e.shape[0] * 0.02
+    late = [e for e in res.episodes if e.start >= half]
+    assert late and not any(e.crashed for e in late)
+    assert max(e.max_abs_ye for e in late) <= 0.5
+    assert res.sim_seconds_to_converge(10) is not None
+
+
+@pytest.mark.slow
+def test_learned_heading_gain_is_more_negative_at_40_than_at_20(full_runs):
+    ctrl = full_runs["U2"].controller
+    assert ctrl.effective_gains(0.0, 40.0)[2] < ctrl.effective_gains(0.0, 20.0)[2] < 0
+
+
+@pytest.mark.slow
+def test_u1_runs_sharp_fast_curves_at_higher_lateral_acceleration_than_u2(full_runs):
+    p = BicycleParams()
+    lat = {c: evaluate_on_surrogate(r.controller, p, 0.5, c)["s_curve_10"][0]["max_sustained_lat_acc"]
+           for c, r in full_runs.items()}
+    assert lat["U1"] > lat["U2"] + 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(reason="not met yet: U2 holds 5.4-5.9 m/s^2 on the sharpest curves (see README)", strict=False)
+def test_u2_keeps_sustained_lateral_acceleration_below_4_7_on_every_curve(full_runs):
+    ev = evaluate_on_surrogate(full_runs["U2"].controller, BicycleParams(), 0.5, "U2")
+    assert max(m["max_sustained_lat_acc"] for m, _ in ev.values()) <= 4.7

@@ -1,0 +1,81 @@
+"""Validation in MuJoCo and on the surrogate, and the Rerun recording read back."""
+
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+import rerun.chunk as rc
+
+import tasks
+from dhp.critic import TSKCritic
+from dhp.fuzzy import prestructure
+from dhp.record import record_run
+from dhp.validate import GAP_METRICS, validate
+
+
+@pytest.fixture(scope="module")
+def hand_tuned():
+    """Pre-structured biases plus a fixed, sensible PD law in every rule."""
+    ctrl = prestructure(0.0139, 0.0074)
+    ctrl.gains[:, 1], ctrl.gains[:, 2], ctrl.gains[:, 4] = -0.1, -1.2, -0.01
+    return ctrl
+
+
+@pytest.fixture(scope="module")
+def results(hand_tuned):
+    return validate(hand_tuned, [tasks.TRAINING_CURVES[2], tasks.HELD_OUT_ROADS[0]])
+
+
+def test_validation_reports_both_plants_and_their_gap(results):
+    for r in results:
+        m = r.metrics
+        for plant in ("mujoco", "surrogate"):
+            assert {"max_abs_ye", "rms_ye", "max_sustained_lat_acc", "mean_speed", "crashed", "cost"} <= set(m[plant])
+        for k in GAP_METRICS:
+            assert m["gap"][k] == pytest.approx(m["mujoco"][k] - m["surrogate"][k])
+        assert m["mujoco"]["status"] == "finished"
+        assert m["passed"] == (m["mujoco"]["max_abs_ye"] <= 1.0 and m["mujoco"]["max_sustained_lat_acc"] <= 4.5)
+        # Both plants drove the same road: their trajectories end near the same place.
+        assert np.linalg.norm(r.mujoco.pose[-1, :2] - r.surrogate.pose[-1, :2]) < 5.0
+    assert results[1].metrics["held_out"] and not results[0].metrics["held_out"]
+
+
+def _series(reader_chunks, entity, timeline="time"):
+    t, v = [], []
+    for c in reader_chunks:
+        if str(c.entity_path) == entity and timeline in c.timeline_names:
+            batch = c.to_record_batch()
+            t.append(batch.column(timeline).to_numpy().astype("int64"))
+            v.append(np.concatenate(batch.column("Scalars:scalars").to_pylist()))
+    assert t, f"no chunk for {entity}"
+    t, v = np.concatenate(t), np.concatenate(v)
+    order = np.argsort(t)
+    return t[order] * 1e-9, v[order]
+
+
+def test_recording_verifies_and_holds_what_was_logged(tmp_path, results, hand_tuned):
+    critic = TSKCritic()
+    critic.weights[:] = np.random.default_rng(0).normal(size=critic.weights.shape)
+    curves = {"U2": (np.random.default_rng(1).normal(size=(100, 3)), np.zeros((4, 25)), ["a", "b", "c"], 0.02)}
+    path = record_run(tmp_path / "run.rrd", results, hand_tuned, critic, curves)
+    assert path.exists() and not list(tmp_path.glob(".*tmp"))
+    rerun_cli = shutil.which("rerun")
+    assert rerun_cli, "the rerun CLI comes with rerun-sdk"
+    check = subprocess.run([rerun_cli, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
+    assert check.returncode == 0, check.stderr
+    chunks = rc.RrdReader(str(path)).stream().to_chunks()
+    entities = {str(c.entity_path) for c in chunks}
+    name = results[0].name
+    for expected in (f"/world/{name}/road/centre", f"/world/{name}/mujoco/chassis", f"/world/{name}/mujoco/wheel_fl",
+                     f"/world/{name}/surrogate/car", f"/validation/{name}/mujoco/y_e",
+                     f"/validation/{name}/surrogate/kappa", f"/validation/{name}/mujoco/firing/rule_12",
+                     f"/validation/{name}/mujoco/critic/lambda_y_e", "/training/U2/y_e/b"):
+        assert expected in entities, expected
+    t, y = _series(chunks, f"/validation/{name}/mujoco/y_e")
+    np.testing.assert_allclose(y, results[0].mujoco.state[:, 3])
+    np.testing.assert_allclose(t, results[0].mujoco.time, atol=1e-6)
+    _, lam = _series(chunks, f"/validation/{name}/mujoco/critic/lambda_y_e")
+    np.testing.assert_allclose(lam, critic(results[0].mujoco.state, results[0].mujoco.road)[:, 3])
+    _, train = _series(chunks, "/training/U2/y_e/b", timeline="training_time")
+    np.testing.assert_allclose(train, curves["U2"][0][:, 1])
