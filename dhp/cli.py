@@ -19,7 +19,7 @@ import tasks
 from dhp import io
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
-console = Console()
+console = Console(width=None if sys.stdout.isatty() else 140)
 
 Out = Annotated[Path, typer.Option("--out", help="Run directory (created if missing).")]
 Quick = Annotated[bool, typer.Option(help="Smoke run: a short version of the stage.")]
@@ -208,6 +208,28 @@ def view(recording: Annotated[Path, typer.Argument(help="a run.rrd")]):
         console.print("[bold red]error:[/] the 'rerun' viewer is not on PATH (it comes with rerun-sdk)")
         raise typer.Exit(code=2)
     raise typer.Exit(code=subprocess.call([viewer, str(recording)]))
+
+
+@app.command("plant-check")
+def plant_check(
+    out: Annotated[Path, typer.Option("--out", help="Folder for cornering_sweep.png")] = Path("."),
+    tyres: Annotated[str, typer.Option(help="MuJoCo tyre mode: magic_formula or contact.")] = "magic_formula",
+):
+    """Steady cornering sweep of the MuJoCo car (20, 30, 40 m/s): plot and understeer gradient."""
+    import numpy as np
+
+    from dhp import plant_check as pc
+    from tasks.tyre import FRONT, REAR
+
+    with clear_errors(), console.status("cornering sweep in MuJoCo"):
+        points = pc.cornering_sweep(tyres=tyres, lat_targets=np.linspace(0.5, 9.0, 8))
+        path = out / "cornering_sweep.png"
+        pc.plot_sweep(points, FRONT, REAR, path)
+    measured = pc.understeer_gradient(points, 2.5)
+    predicted = pc.predicted_understeer_gradient(FRONT, REAR, 650.0, 1.25, 1.25)
+    console.print(f"understeer gradient: measured {measured * 1e3:.3f}e-3, single-track prediction "
+                  f"{predicted * 1e3:.3f}e-3 rad s^2/m ({measured / predicted - 1:+.1%})")
+    console.print(f"wrote {path}")
 
 
 @app.command()

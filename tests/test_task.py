@@ -5,17 +5,20 @@ import pytest
 from dm_control.rl import control
 
 import tasks
+from tasks.car import TYRE_MODES
 from tasks.cost import primary_cost
 from tasks.track import Track
 
 SHORT = Track.from_segments([(60.0, 0.0), (40.0, 0.01)])
 
 
-@pytest.fixture(scope="module", params=tasks.TASK_NAMES)
+@pytest.fixture(scope="module", params=[(n, t) for n in tasks.TASK_NAMES for t in TYRE_MODES],
+                ids=lambda p: f"{p[0]}-{p[1]}")
 def env(request):
-    if request.param == "drive":
-        return tasks.load("drive", track=SHORT, speed=20.0, init_noise=1.0, random=3)
-    return tasks.load(request.param, init_noise=1.0, random=3)
+    name, tyres = request.param
+    if name == "drive":
+        return tasks.load("drive", track=SHORT, speed=20.0, init_noise=1.0, random=3, tyres=tyres)
+    return tasks.load(name, init_noise=1.0, random=3, tyres=tyres)
 
 
 def _rollout(env, steps, action=(0.0, 0.0)):
@@ -46,15 +49,14 @@ def test_values_are_finite_and_rewards_in_unit_range(env):
 
 def test_same_seed_gives_the_same_episode(env):
     task = env.task
-    make = (lambda: tasks.load("drive", track=task.track, speed=task.speed, init_noise=1.0, random=7)) \
-        if task.track is SHORT else (lambda: tasks.load(
-            next(c.name for c in tasks.TRAINING_CURVES if c.speed == task.speed and
-                 np.allclose(c.track.curvatures, task.track.curvatures)), init_noise=1.0, random=7))
-    a, b = _rollout(make(), 10, (0.01, 0.02)), _rollout(make(), 10, (0.01, 0.02))
+    tyres = env.physics.tyres
+    make = lambda seed: tasks.load("drive", track=task.track, speed=task.speed, init_noise=1.0,  # noqa: E731
+                                   random=seed, tyres=tyres)
+    a, b = _rollout(make(7), 10, (0.01, 0.02)), _rollout(make(7), 10, (0.01, 0.02))
     for ta, tb in zip(a, b):
         for name in ta.observation:
             np.testing.assert_array_equal(ta.observation[name], tb.observation[name])
-    c = _rollout(tasks.load("drive", track=task.track, speed=task.speed, init_noise=1.0, random=8), 0)
+    c = _rollout(make(8), 0)
     assert not np.array_equal(a[0].observation["state"], c[0].observation["state"])
 
 
