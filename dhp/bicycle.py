@@ -15,7 +15,10 @@ which is the paper's matrix product written out. Forces:
   ``alpha_b = -atan((v sin(beta) - l_b rho) / u_x)``, ``u_x = max(v cos(beta), v_low)``;
 * ``F_D = MF_drive(kappa)`` along the front wheel heading (front-wheel drive/brake);
 * ``F_drag = c_d v^2 + F_roll tanh(v / 0.5 m/s)`` along the velocity (drag and rolling
-  resistance; ``F_roll = 0`` is the paper's model).
+  resistance; ``F_roll = 0`` is the paper's model);
+* optional longitudinal load transfer on the drive force (``cg_height h > 0``; 0 is
+  the paper's model): ``F_D`` scales by ``1 - h v_dot / (g l_b)``, with ``v_dot`` from
+  one fixed-point pass.
 
 Low speed: the ``1/v`` of the sideslip equation uses ``max(v, v_low)`` and the slip
 angles ``max(v cos(beta), v_low)`` (default ``v_low = 3 m/s``). Below ``v_low`` the
@@ -85,13 +88,14 @@ class BicycleParams:
     drag: float = 0.4  # c_d, N s^2/m^2
     rolling: float = 0.012 * 650.0 * _G  # F_roll, N
     low_speed: float = 3.0  # m/s, v_low
+    cg_height: float = 0.0  # m; > 0 adds longitudinal load transfer (0 is the paper's model)
 
     def __post_init__(self):
         if self.yaw_inertia is None:
             object.__setattr__(self, "yaw_inertia", self.mass * self.l_f * self.l_b)
         checks = {
             "mass": (50.0, 10000.0), "l_f": (0.1, 5.0), "l_b": (0.1, 5.0), "yaw_inertia": (1.0, 1e5),
-            "drag": (0.0, 10.0), "rolling": (0.0, 5000.0), "low_speed": (0.1, 10.0),
+            "drag": (0.0, 10.0), "rolling": (0.0, 5000.0), "low_speed": (0.1, 10.0), "cg_height": (0.0, 2.0),
         }
         for name, (lo, hi) in checks.items():
             value = getattr(self, name)
@@ -142,6 +146,13 @@ def _vehicle(p: BicycleParams, beta, v, rho, delta, kappa):
     f_drag = p.drag * v * v + p.rolling * dual.tanh(v / 0.5)
     d_b = delta - beta
     cdb, sdb = dual.cos(d_b), dual.sin(d_b)
+    if p.cg_height > 0:
+        # Quasi-static longitudinal load transfer on the drive force, one fixed-point pass:
+        # the front load moves by -m v_dot h / l and F_D at fixed slip scales with it.
+        # (Scaling the lateral forces too predicted MuJoCo's yaw rate worse: the pitch
+        # mode of the suspension delays the transfer that the lateral dynamics feel.)
+        v_dot0 = (f_d * cdb - f_lf * sdb + f_lb * sb - f_drag) / p.mass
+        f_d = f_d * (1.0 - v_dot0 * (p.cg_height / (_G * p.l_b)))
     lateral = f_lf * cdb + f_lb * cb + f_d * sdb
     beta_dot = lateral / (p.mass * dual.floor_at(v, p.low_speed)) - rho
     v_dot = (f_d * cdb - f_lf * sdb + f_lb * sb - f_drag) / p.mass

@@ -82,6 +82,13 @@ def identify_command(out: Path, seed: int, quick: bool, tyres: str) -> Path:
         scores.add_row(sig, f"{rep['held_out_nrmse'][sig]:.1%}", f"{rep['held_out_nrmse_paper_nominal'][sig]:.1%}",
                        target)
     console.print(scores)
+    jac = Table(title="One-step Jacobians: surrogate vs MuJoCo (relative Frobenius error)")
+    for col in ("operating point", "dR'/dR", "dR'/du"):
+        jac.add_column(col, justify="right")
+    for row in rep["jacobian_comparison"]:
+        jac.add_row(row["point"] + f", {row['lat_acc']:.0f} m/s^2", f"{row['rel_error_dR_dR']:.1%}",
+                    f"{row['rel_error_dR_du']:.1%}")
+    console.print(jac)
     console.print(f"identification time {result.wall_time:.1f} s for the fit, "
                   f"{doc['provenance']['simulated_seconds']:.0f} s of MuJoCo driving")
     return path

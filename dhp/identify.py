@@ -41,7 +41,7 @@ from tasks.track import Track
 from tasks.tyre import FRONT, REAR
 
 SIGNALS = ("beta", "v", "rho", "lat_acc")
-SIGNAL_SCALE = np.array([0.01, 0.1, 0.01, 0.2])  # residual weights: rad, m/s, rad/s, m/s^2
+SIGNAL_SCALE = np.array([0.01, 0.3, 0.01, 0.2])  # residual weights: rad, m/s, rad/s, m/s^2
 WINDOW = 1.0  # s, multiple-shooting horizon
 MIN_RECORD = 2.0  # s: shorter records cannot hold a window and its start-up
 # (name, lower, upper) of each fitted parameter; see ``_with``.
@@ -49,7 +49,7 @@ FITTED = (
     ("front.B", 3.0, 40.0), ("front.C", 1.0, 1.9), ("front.D", 1000.0, 6000.0),
     ("rear.B", 3.0, 40.0), ("rear.C", 1.0, 1.9), ("rear.D", 1000.0, 6000.0),
     ("drive.B", 3.0, 40.0), ("drive.C", 1.0, 1.9), ("drive.D", 1000.0, 6000.0), ("drive.E", -3.0, 0.9),
-    ("drag", 0.05, 2.0), ("rolling", 0.0, 400.0), ("yaw_inertia", 300.0, 3000.0),
+    ("drag", 0.05, 2.0), ("rolling", 0.0, 400.0), ("yaw_inertia", 300.0, 3000.0), ("cg_height", 0.0, 1.0),
 )
 
 
@@ -248,6 +248,7 @@ def fit(records: list[Record], held_out: list[Record], initial: BicycleParams | 
     lo = np.array([b[1] for b in FITTED])
     hi = np.array([b[2] for b in FITTED])
     theta0 = np.clip([_get(initial, n) for n, _, _ in FITTED], lo, hi)
+    theta0 = np.where(theta0 > lo, theta0, lo + 0.1 * (hi - lo))  # off the bound (cg_height starts at 0)
     scale = np.abs(theta0) + 1e-3  # optimise in relative units
 
     def residual(z):
@@ -319,6 +320,7 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
         if progress is not None:
             progress((i + 1) / total)
     result = fit(records, held_records)
+    jacobians = compare_jacobians(result.params, tyres)
     if progress is not None:
         progress(1.0)
     doc = {
@@ -332,6 +334,7 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
             "cost": result.cost, "nfev": result.nfev, "fit_wall_time_s": result.wall_time,
             "residual": "multiple shooting, 1 s windows, open-loop from measured states",
             "nrmse": "RMSE / (max - min) of the MuJoCo signal, whole held-out records open-loop",
+            "jacobian_comparison": jacobians,
         },
         "provenance": {
             "mujoco": mujoco.__version__, "car_model_hash": car_model_hash(), "tyres": tyres, "seed": seed,
@@ -340,3 +343,117 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
         },
     }
     return result, doc
+
+
+# -- the surrogate's Jacobians against MuJoCo's ------------------------------------------
+
+OPERATING_POINTS = (("straight", 20.0, 0.0), ("straight", 40.0, 0.0), ("cornering", 20.0, 4.0),
+                    ("cornering", 40.0, 4.0))  # (kind, speed m/s, lateral acceleration m/s^2)
+_R_COORDS = (0, 1, 2, 3, 4)  # beta, v, rho, y_e, psi_e: the coordinates a perturbation can move
+
+
+def mujoco_transition_jacobians(speed: float, lat_acc: float, tyres: str = "magic_formula", eps: float = 1e-4):
+    """``dR'/dR`` (7, 7) and ``dR'/du`` (7, 2) of one 20 ms control period of the MuJoCo task,
+    by central differences of the full plant (tyre forces and servos included), plus the
+    operating point ``(R, u)``.
+
+    Why not ``mujoco.mjd_transitionFD`` alone: it differentiates one 2 ms ``mj_step`` with
+    ``xfrc_applied`` held fixed, so it cannot see the Magic Formula forces this
+    testbed applies from Python before every step; and its state is MuJoCo's 2 nv
+    coordinates, not R. Perturbing the MuJoCo state along each coordinate of R (the
+    chassis velocity's direction and size, the yaw rate, the lateral position, the
+    heading with the velocity) and stepping the real plant gives the derivative DHP's
+    model is meant to stand in for.
+    """
+    track = Track.from_segments([(3000.0, 0.0)])
+    env = tasks.load("drive", track=track, speed=speed, tyres=tyres, crash_lateral_error=None,
+                     environment_kwargs={"time_limit": 60.0})
+    physics = env.physics
+    env.reset()
+    delta = 1.3 * 2.5 * lat_acc / speed ** 2
+    for _ in range(300):  # settle 6 s at the operating point
+        kappa = float(np.clip(0.01 + 0.05 * (speed - physics.speed()), -0.1, 0.1))
+        ts = env.step(np.array([delta, kappa]))
+    u0 = np.array(physics.command())
+    base = physics.get_state().copy()
+    extra = (physics._steer_target, physics._loads.copy())
+
+    def restore():
+        physics.set_state(base)
+        physics._steer_target, physics._loads = extra[0], extra[1].copy()
+        physics.forward()
+
+    def step_from(perturb, u):
+        restore()
+        perturb()
+        physics.forward()
+        ts = env.step(u)
+        return ts.observation["state"].copy()
+
+    def move(coord, h):
+        def perturb():
+            d = physics.data
+            vel = d.qvel[:2].copy()
+            if coord == 0:  # sideslip: turn the velocity
+                c, s = np.cos(h), np.sin(h)
+                d.qvel[:2] = [c * vel[0] - s * vel[1], s * vel[0] + c * vel[1]]
+            elif coord == 1:  # speed: scale the velocity and the wheel spins
+                scale = 1.0 + h / np.hypot(*vel)
+                d.qvel[:2] *= scale
+                d.qvel[physics._spin_dof] *= scale
+            elif coord == 2:  # yaw rate (free-joint angular velocity is in the body frame)
+                d.qvel[5] += h
+            elif coord == 3:  # lateral position
+                d.qpos[1] += h
+            elif coord == 4:  # heading, velocity turned with it (beta unchanged)
+                q = d.qpos[3:7].copy()
+                dq = np.array([np.cos(h / 2), 0.0, 0.0, np.sin(h / 2)])
+                w, z = dq[0] * q[0] - dq[3] * q[3], dq[0] * q[3] + dq[3] * q[0]
+                x, y = dq[0] * q[1] - dq[3] * q[2], dq[0] * q[2] + dq[3] * q[1]
+                d.qpos[3:7] = [w, x, y, z]
+                c, s = np.cos(h), np.sin(h)
+                d.qvel[:2] = [c * vel[0] - s * vel[1], s * vel[0] + c * vel[1]]
+        return perturb
+
+    scales = {0: 1e-3, 1: 1e-2, 2: 1e-3, 3: 1e-3, 4: 1e-3}
+    dR = np.zeros((7, 7))
+    for c in _R_COORDS:
+        h = scales[c]
+        dR[:, c] = (step_from(move(c, h), u0) - step_from(move(c, -h), u0)) / (2 * h)
+    du = np.zeros((7, 2))
+    for j, h in enumerate((1e-4, 1e-3)):
+        e = np.zeros(2)
+        e[j] = h
+        dR_plus = step_from(lambda: None, u0 + e)
+        dR_minus = step_from(lambda: None, u0 - e)
+        du[:, j] = (dR_plus - dR_minus) / (2 * h)
+    restore()
+    R0 = ts.observation["state"].copy()
+    return dR, du, R0, u0
+
+
+def compare_jacobians(params: BicycleParams, tyres: str = "magic_formula") -> list[dict]:
+    """The surrogate's exact Jacobians against MuJoCo's at ``OPERATING_POINTS``.
+
+    Reported per point: the relative Frobenius error of ``dR'/dR`` over the rows and columns
+    of (beta, v, rho, y_e, psi_e) and of ``dR'/du`` over those rows, and both matrices.
+    """
+    from dhp.bicycle import Roads, Surrogate
+
+    rows = []
+    for kind, speed, lat in OPERATING_POINTS:
+        mj_R, mj_u, R0, u0 = mujoco_transition_jacobians(speed, lat, tyres)
+        sur = Surrogate(params, Roads([Track.from_segments([(3000.0, 0.0)])]), v_hat=speed)
+        X = np.array([[R0[0], R0[1], R0[2], 100.0, R0[3], R0[4]]])
+        tr = sur.step(X, u0[None], jac=True)
+        idx = list(_R_COORDS)
+        a, b = tr.dR_dR[0][np.ix_(idx, idx)], mj_R[np.ix_(idx, idx)]
+        c, d = tr.dR_du[0][idx], mj_u[idx]
+        rows.append({
+            "point": f"{kind} {speed:.0f} m/s", "speed": speed, "lat_acc": lat,
+            "rel_error_dR_dR": float(np.linalg.norm(a - b) / np.linalg.norm(b)),
+            "rel_error_dR_du": float(np.linalg.norm(c - d) / np.linalg.norm(d)),
+            "surrogate_dR_dR": a.tolist(), "mujoco_dR_dR": b.tolist(),
+            "surrogate_dR_du": c.tolist(), "mujoco_dR_du": d.tolist(),
+        })
+    return rows

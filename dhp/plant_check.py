@@ -55,7 +55,10 @@ def _slip_angles(physics: Physics) -> np.ndarray:
     return -np.arctan2(v_y, np.abs(v_x))
 
 
-def cornering_sweep(speeds=(20.0, 30.0, 40.0), lat_targets=np.linspace(0.5, 9.0, 10),
+DEFAULT_LAT_TARGETS = tuple(np.linspace(0.5, 9.0, 10))  # m/s^2
+
+
+def cornering_sweep(speeds=(20.0, 30.0, 40.0), lat_targets=DEFAULT_LAT_TARGETS,
                     tyres: str = "magic_formula", settle: float = 6.0) -> list[SweepPoint]:
     """Steady cornering at each speed for steering angles that ask for ``lat_targets`` m/s^2
     (kinematically, ``delta = l a / v^2``; the car's own understeer asks for more)."""

@@ -109,10 +109,11 @@ def test_plant_jacobians_match_finite_differences():
     assert _rel_err(dU, fd_u) < 1e-6
 
 
-def test_road_jacobians_match_the_papers_perturbation_through_the_model():
+@pytest.mark.parametrize("params", [P, replace(P, cg_height=0.5)], ids=["paper", "load-transfer"])
+def test_road_jacobians_match_the_papers_perturbation_through_the_model(params):
     tracks = [s_curve(100.0), s_curve(300.0, -1), Track.from_segments([(500.0, 0.0)])]
     X, u = _random_states(60, 2)
-    sur = Surrogate(P, Roads(tracks, np.arange(60) % 3), v_hat=30.0)
+    sur = Surrogate(params, Roads(tracks, np.arange(60) % 3), v_hat=30.0)
     tr = sur.step(X, u, jac=True)
     fd_R, fd_u = sur.finite_difference_jacobians(X, u)
     assert _rel_err(tr.dR_dR, fd_R) < 1e-6
@@ -169,8 +170,15 @@ def test_bad_inputs_are_refused(X, u, match):
         step_world(P, X, u)
 
 
+def test_load_transfer_shifts_braking_to_the_front():
+    X = _world(v=30.0)
+    plain = world_derivatives(P, X, np.array([[0.0, -0.05]]))[0][0, 1]
+    transfer = world_derivatives(replace(P, cg_height=0.5), X, np.array([[0.0, -0.05]]))[0][0, 1]
+    assert transfer < plain < 0  # braking loads the front (braked) axle: more braking force
+
+
 def test_json_round_trip_and_unknown_keys():
-    p = replace(P, front=MagicFormula(B=11.0, C=1.4, D=3000.0, E=-0.3), drag=0.35)
+    p = replace(P, front=MagicFormula(B=11.0, C=1.4, D=3000.0, E=-0.3), drag=0.35, cg_height=0.4)
     text = json.dumps(p.to_dict(), allow_nan=False)
     assert BicycleParams.from_dict(json.loads(text)) == p
     with pytest.raises(ValueError, match="unknown bicycle parameters"):

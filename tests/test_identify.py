@@ -59,7 +59,7 @@ def test_fit_recovers_hidden_parameters_when_the_plant_is_the_surrogate():
 def test_mujoco_identification_end_to_end_meets_the_targets_and_beats_the_paper_nominal():
     result, doc = identify(seed=0, quick=False)
     held = result.held_out_nrmse
-    assert held["rho"] <= 0.05 and held["beta"] <= 0.15 and held["v"] <= 0.03
+    assert held["rho"] <= 0.05 and held["beta"] <= 0.15 and held["v"] <= 0.02
     nominal = result.held_out_nrmse_nominal
     assert all(held[s] < nominal[s] for s in held)
     assert doc["provenance"]["car_model_hash"] and doc["provenance"]["seed"] == 0
@@ -97,3 +97,16 @@ def test_bad_records_are_refused_before_fitting(record, match):
         fit([], [_good()])
     with pytest.raises(ValueError, match="no held-out records"):
         fit([_good()], [])
+
+
+def test_mujoco_transition_jacobian_in_r_coordinates_is_consistent():
+    from dhp.identify import mujoco_transition_jacobians
+
+    dR, du, R0, u0 = mujoco_transition_jacobians(20.0, 0.0)
+    assert np.all(np.isfinite(dR)) and np.all(np.isfinite(du))
+    # Kinematics any plant must share at 20 m/s over 20 ms: y_e' = y_e + v dt psi_e + ...
+    assert dR[3, 3] == pytest.approx(1.0, abs=1e-3)
+    assert dR[3, 4] == pytest.approx(20.0 * 0.02, rel=0.02)
+    assert dR[1, 1] == pytest.approx(1.0, abs=0.01)
+    assert du[2, 0] > 0  # steering left raises the yaw rate
+    assert du[1, 1] > 0  # more slip, more speed

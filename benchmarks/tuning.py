@@ -1,0 +1,41 @@
+"""Simulated seconds to converge and wall time of a full DHP tuning, per cost.
+
+    python benchmarks/tuning.py [--repeats 3]
+
+Runs the default tuning (``dhp.tune.TuneConfig``) on the nominal surrogate with
+seeds 0..repeats-1 and prints, per cost, the median simulated driving time until
+every later episode stays within 0.5 m without a crash (all ten cars together,
+comparable with the paper's ~600 s of sequential driving) and the median wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+
+from dhp.bicycle import BicycleParams
+from dhp.tune import TuneConfig, tune
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cpus, python {platform.python_version()}\n")
+    print(f"{'cost':>5} {'converged runs':>15} {'sim s to converge (median)':>27} {'wall s (median)':>16}")
+    for cost in ("U2", "U1"):
+        conv, wall = [], []
+        for seed in range(args.repeats):
+            res = tune(BicycleParams(), TuneConfig(cost=cost, seed=seed))
+            wall.append(res.wall_time)
+            c = res.sim_seconds_to_converge(10)
+            if c is not None:
+                conv.append(c)
+        med = f"{statistics.median(conv):.0f}" if conv else "-"
+        print(f"{cost:>5} {len(conv):>7}/{args.repeats:<7} {med:>27} {statistics.median(wall):>16.1f}")
+
+
+if __name__ == "__main__":
+    main()
