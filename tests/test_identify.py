@@ -40,7 +40,7 @@ def surrogate_record(p: BicycleParams, m) -> Record:
 def test_fit_recovers_hidden_parameters_when_the_plant_is_the_surrogate():
     hidden = replace(BicycleParams(), front=MagicFormula(B=12.0, C=1.4, D=2900.0, E=-1.0),
                      rear=MagicFormula(B=18.0, C=1.2, D=3400.0, E=-1.0), drag=0.33, rolling=90.0,
-                     yaw_inertia=1200.0)
+                     yaw_inertia=1200.0, cg_height=0.3)
     records = [surrogate_record(hidden, m) for m in excitation_set(0, quick=True)]
     held = [surrogate_record(hidden, m) for m in validation_set(5, 2)]
     res = fit(records, held)  # starts from the defaults, which differ from `hidden`
