@@ -202,6 +202,22 @@ def validate(
 
 
 @app.command()
+def compare(
+    run_dir: Annotated[Path, typer.Option("--run", help="a run directory (controller.json, surrogate.json)")],
+    quick: Quick = False,
+    optimal: Annotated[bool, typer.Option(help="compute the optimal reference J* (slow)")] = True,
+):
+    """DHP beside the untuned start, a scheduled LQR and J*; writes comparison.json and comparison.rrd."""
+    from dhp.compare import compare as run_compare
+    from dhp.compare import print_comparison
+
+    with clear_errors(), progress_bar("compare controllers (MuJoCo + surrogate, J*)") as update:
+        doc = run_compare(run_dir, quick=quick, optimal=optimal, progress=update)
+    print_comparison(console, doc)
+    console.print(f"wrote {run_dir / 'comparison.json'} and {run_dir / 'comparison.rrd'}")
+
+
+@app.command()
 def view(recording: Annotated[Path, typer.Argument(help="a run.rrd")]):
     """Open a recording in the Rerun viewer."""
     import shutil

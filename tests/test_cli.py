@@ -82,3 +82,16 @@ def test_validate_fails_clearly_on_a_truncated_controller(tmp_path):
     proc = _run("validate", "--controller", str(tmp_path / "controller.json"))
     assert proc.returncode == 2 and "not valid JSON" in proc.stdout
     assert not (tmp_path / "metrics.json").exists()
+
+
+def test_compare_writes_the_side_by_side_table(quick_run):
+    out, _ = quick_run
+    proc = _run("compare", "--run", str(out), "--quick", "--no-optimal")
+    assert proc.returncode == 0, proc.stdout[-2000:]
+    doc = json.loads((out / "comparison.json").read_text())
+    assert doc["controllers"] == ["dhp", "untuned", "lqr"]
+    for row in doc["roads"].values():
+        ratio = row["dhp"]["mujoco"]["cost"] / row["lqr"]["mujoco"]["cost"]
+        assert row["ratio_dhp_lqr_mujoco"] == pytest.approx(ratio)
+    assert (out / "comparison.rrd").is_file()
+    assert "J_dhp/J_lqr" in proc.stdout

@@ -1,0 +1,69 @@
+"""Baselines: each drives a road end to end; the LQR design; J* is a lower bound on the surrogate."""
+
+import math
+
+import numpy as np
+import pytest
+
+import tasks
+from dhp.baselines import ScheduledLQR, linearise, riccati_gain, untuned
+from dhp.bicycle import BicycleParams
+from dhp.optimal import optimal_cost
+from dhp.stages import policy_of
+from dhp.validate import validate
+from tasks.track import s_curve
+
+P = BicycleParams()
+
+
+@pytest.fixture(scope="module")
+def lqr():
+    return ScheduledLQR(P)
+
+
+def test_each_baseline_drives_a_road_end_to_end_in_mujoco_and_on_the_surrogate(lqr):
+    spec = tasks.TRAINING_CURVES[3]
+    for name, ctrl in (("lqr", lqr), ("untuned", untuned(P))):
+        (res,) = validate(ctrl, [spec], params=P)
+        for plant in ("mujoco", "surrogate"):
+            m = res.metrics[plant]
+            assert m["status"] in ("finished", "crashed") and math.isfinite(m["cost"]), (name, plant)
+        if name == "lqr":
+            assert res.metrics["mujoco"]["status"] == "finished"
+            assert res.metrics["mujoco"]["max_abs_ye"] < 0.5
+
+
+def test_lqr_gains_solve_the_riccati_equation_and_the_scalar_closed_form():
+    A, B, a, b, _ = linearise(P, 30.0)
+    Q = np.diag([0.0, 0.0, 1.0, 13.0])
+    S = np.array([[20.0]])
+    K, Pm = riccati_gain(A, B, Q, S)
+    residual = A.T @ Pm @ A - A.T @ Pm @ B @ np.linalg.solve(S + B.T @ Pm @ B, B.T @ Pm @ A) + Q - Pm
+    assert np.max(np.abs(residual)) < 1e-8 * np.max(np.abs(Pm))
+    assert np.all(np.abs(np.linalg.eigvals(A - B @ K)) < 1.0)  # the closed loop is stable
+    # Speed loop: scalar DARE p = a^2 p - (a b p)^2 / (s + b^2 p) + q, solved by hand.
+    q, s = 1.0 / 20.0, 2.0
+    # b^2 p^2 + (s - a^2 s - q b^2) p - q s = 0
+    c2, c1, c0 = b * b, s - a * a * s - q * b * b, -q * s
+    p = (-c1 + math.sqrt(c1 * c1 - 4 * c2 * c0)) / (2 * c2)
+    k_closed = a * b * p / (s + b * b * p)
+    k_scipy, _ = riccati_gain(np.array([[a]]), np.array([[b]]), np.array([[q]]), np.array([[s]]))
+    assert k_scipy[0, 0] == pytest.approx(k_closed, rel=1e-9)
+
+
+def test_lqr_speed_law_respects_the_comfort_limit(lqr):
+    R = np.array([[0.0, 35.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
+    road = np.array([[0.2, 0.0, 35.0, 0.2 / 35.0]])  # asks 7 m/s^2 at 35 m/s
+    assert lqr.forward(R, road)[0][0, 1] < 0  # brakes
+    road_gentle = np.array([[0.05, 0.0, 35.0, 0.05 / 35.0]])
+    assert lqr.forward(R, road_gentle)[0][0, 1] > 0  # holds speed against drag
+
+
+def test_optimal_reference_is_not_above_any_controllers_cost_on_the_surrogate(lqr):
+    track = s_curve(150.0, straight=40.0, arc=90.0)
+    warm = {"lqr": policy_of(lqr), "untuned": policy_of(untuned(P))}
+    res = optimal_cost(P, track, 30.0, warm, max_iter=4)
+    for name in warm:
+        assert res.cost <= res.warm_start_costs[name] + 1e-12
+        assert res.optimised_costs[name] <= res.warm_start_costs[name] + 1e-12
+    assert res.cost < min(res.warm_start_costs.values())  # the optimisation found something better
