@@ -55,7 +55,7 @@ import numpy as np
 from dhp import dual
 from dhp.dual import Dual
 from tasks.driving import CONTROL_TIMESTEP
-from tasks.guidance import wrap_angle
+from tasks.guidance import preview_curvature, wrap_angle
 from tasks.track import Track
 from tasks.tyre import MagicFormula
 
@@ -288,9 +288,10 @@ class Roads:
         s = np.broadcast_to(s, self.index.shape)
         return self._per_track(lambda t, s: t.point_at(s), s, out_shape=(2,))
 
-    def mean_curvature(self, s, ahead):
-        s, ahead = np.broadcast_arrays(s, ahead)
-        return self._per_track(lambda t, s, a: t.mean_curvature(s, a), s, ahead)
+    def preview_curvature(self, s, v, preview_time: float):
+        """``k_ahead`` per car, exactly as the MuJoCo task computes it (``tasks.guidance``)."""
+        s, v = np.broadcast_arrays(s, v)
+        return self._per_track(lambda t, s, v: preview_curvature(t, s, v, preview_time), s, v)
 
     def mean_curvature_derivatives(self, s, ahead):
         """(mean, d/ds, d/dahead), each (N,): see ``Track.mean_curvature_derivatives``."""
@@ -361,8 +362,7 @@ class Surrogate:
     def road(self, X) -> np.ndarray:
         """``[rho_hat, psi_hat, v_hat, curvature]`` (N, 4), as the MuJoCo task observes it."""
         s, v = X[:, 3], X[:, 1]
-        k_ahead = self.roads.mean_curvature(s, self.preview_time * np.abs(v)) if self.preview_time > 0 \
-            else self.roads.curvature(s)
+        k_ahead = self.roads.preview_curvature(s, v, self.preview_time)
         return np.stack([v * k_ahead, self.roads.heading(s), self.v_hat, self.roads.curvature(s)], axis=1)
 
     def pose(self, X) -> np.ndarray:

@@ -6,9 +6,12 @@ way. For a car at ``(x, y)`` with heading ``psi`` and speed ``v``:
 * ``s, y_e, psi_road, curvature``: exact projection onto the centreline;
 * ``psi_e = wrap(psi - psi_road)``, the heading error (rad, in (-pi, pi]);
 * ``rho_hat = v * k_ahead``, the target yaw rate (rad/s), where ``k_ahead`` is the
-  mean curvature over the next ``preview_time * v`` metres. ``preview_time = 0``
-  is the paper (the curvature under the car); a camera sees ahead, and a short
+  curvature previewed over the next ``preview_time * v`` metres: the mean of
+  ``|k|`` over that stretch, signed like the mean of ``k``. ``preview_time = 0`` is
+  the paper (the curvature under the car); a camera sees ahead, and a short
   preview lets the speed law slow down *before* a sharp turn rather than in it.
+  The magnitude is the mean of ``|k|`` so that at an s-curve's reversal, where a
+  signed mean would cancel to "straight", the preview still says "sharp".
   ``rho_hat * v`` is then the lateral acceleration the road asks for (U2).
 """
 
@@ -44,11 +47,19 @@ def wrap_angle(a: np.ndarray) -> np.ndarray:
     return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
 
 
+def preview_curvature(track: Track, s, v, preview_time: float) -> np.ndarray:
+    """``k_ahead`` for cars at arc length ``s`` moving at ``v`` (see the module docstring)."""
+    if preview_time <= 0:
+        return track.curvature_at(s)
+    ahead = preview_time * np.abs(v)
+    return np.sign(track.mean_curvature(s, ahead)) * track.mean_abs_curvature(s, ahead)
+
+
 def guidance(track: Track, x, y, psi, v, preview_time: float = 0.0) -> Guidance:
     """Road terms for cars at ``(x, y, psi)`` moving at ``v`` (all broadcastable)."""
     p = track.project(x, y)
     v = np.asarray(v, dtype=float)
-    k_ahead = track.mean_curvature(p.s, preview_time * np.abs(v)) if preview_time > 0 else p.curvature
+    k_ahead = preview_curvature(track, p.s, v, preview_time)
     return Guidance(
         s=p.s,
         y_e=p.y_e,

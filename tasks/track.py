@@ -124,6 +124,23 @@ class Track:
             mean = (self.heading_at(far) - self.heading_at(s)) / span
         return np.where(span > 1e-9, mean, point)
 
+    def turned_at(self, s: np.ndarray) -> np.ndarray:
+        """Total absolute heading change from the start to ``s`` (rad, non-decreasing)."""
+        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
+        i = self.segment_index(s)
+        before = np.concatenate([[0.0], np.cumsum(np.abs(self.curvatures) * self.lengths)])[i]
+        return before + np.abs(self.curvatures[i]) * (s - self.s0[i])
+
+    def mean_abs_curvature(self, s: np.ndarray, ahead: np.ndarray) -> np.ndarray:
+        """Mean of ``|curvature|`` over ``[s, s + ahead]`` (exact); ``|k(s)|`` for ``ahead <= 0``."""
+        s = np.asarray(s, dtype=float)
+        ahead = np.broadcast_to(np.asarray(ahead, dtype=float), s.shape)
+        far = np.minimum(s + np.maximum(ahead, 0.0), self.length)
+        span = far - np.minimum(s, self.length)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = (self.turned_at(far) - self.turned_at(s)) / span
+        return np.where(span > 1e-9, mean, np.abs(self.curvature_at(s)))
+
     def mean_curvature_derivatives(self, s: np.ndarray, ahead: np.ndarray):
         """:meth:`mean_curvature` and its partial derivatives w.r.t. ``s`` and ``ahead``.
 

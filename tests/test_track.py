@@ -149,3 +149,24 @@ def test_projection_property_on_random_roads(segments, frac, offset):
     if np.sum(np.abs(track.curvatures) * track.lengths) < math.pi / 2:
         assert p.s[0] == pytest.approx(s[0], abs=1e-6)
         assert p.y_e[0] == pytest.approx(offset, abs=1e-6)
+
+
+def test_mean_abs_curvature_does_not_cancel_across_a_reversal():
+    track = s_curve(100.0, straight=50.0, arc=100.0)
+    junction = 150.0  # end of the first turn, start of the opposite one
+    s = np.array(junction - 20.0)
+    assert track.mean_curvature(s, np.array(40.0)) == pytest.approx(0.0, abs=1e-12)
+    assert track.mean_abs_curvature(s, np.array(40.0)) == pytest.approx(0.01)
+    assert track.turned_at(np.array(track.length)) == pytest.approx(2.0)  # two turns of 1 rad
+
+
+def test_preview_keeps_the_sign_of_the_road_ahead_and_its_sharpness():
+    from tasks.guidance import preview_curvature
+
+    track = s_curve(100.0, straight=50.0, arc=100.0)
+    # 0.5 s at 20 m/s = 10 m ahead: half straight, half left turn.
+    assert preview_curvature(track, np.array(45.0), np.array(20.0), 0.5) == pytest.approx(0.005)
+    # Near the reversal the magnitude stays sharp; the sign follows the larger share.
+    assert preview_curvature(track, np.array(144.0), np.array(20.0), 0.5) == pytest.approx(0.01)
+    assert preview_curvature(track, np.array(160.0), np.array(20.0), 0.5) == pytest.approx(-0.01)
+    assert preview_curvature(track, np.array(160.0), np.array(20.0), 0.0) == pytest.approx(-0.01)
