@@ -47,9 +47,12 @@ def compare(run_dir: Path, quick: bool = False, optimal: bool = True, progress=N
         row = {name: {plant: {k: res[i].metrics[plant][k] for k in (*METRICS, "crashed")}
                       for plant in ("mujoco", "surrogate")} for name, res in results.items()}
         if optimal:
-            warm = {name: policy_of(c) for name, c in ctrls.items()}
-            opt = optimal_cost(params, spec.track, spec.speed, warm, max_iter=3 if quick else 20)
-            row["optimal"] = {"surrogate": {"cost": opt.cost}, "warm_start_costs": opt.warm_start_costs,
+            # Warm starts from the two closed-loop designs; the untuned controller's own
+            # cost bounds J* too (optimising from it adds minutes and never won in trials).
+            warm = {name: policy_of(ctrls[name]) for name in ("dhp", "lqr")}
+            opt = optimal_cost(params, spec.track, spec.speed, warm, knot_time=1.0, max_iter=3 if quick else 10)
+            j_star = min(opt.cost, row["untuned"]["surrogate"]["cost"])
+            row["optimal"] = {"surrogate": {"cost": j_star}, "warm_start_costs": opt.warm_start_costs,
                               "optimised_costs": opt.optimised_costs}
             done += 1
             if progress is not None:

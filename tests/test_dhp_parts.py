@@ -31,17 +31,23 @@ def _road_moving_with_v(road, R, dv):
     return out
 
 
-def test_controller_derivative_wrt_state_matches_finite_differences():
-    ctrl = _controller()
-    R, road = _batch()
-    _, du_dR, _ = ctrl.forward(R, road)
-    eps = 1e-6
+def _fd_wrt_state(f, R, road, eps=1e-6):
+    """Central differences of ``f(R, road)`` along each component of R, ``(7, ...)``."""
+    out = []
     for j in range(7):
         e = np.zeros(7)
         e[j] = eps
         rp = _road_moving_with_v(road, R, eps) if j == 1 else road
         rm = _road_moving_with_v(road, R, -eps) if j == 1 else road
-        fd = (ctrl.forward(R + e, rp)[0] - ctrl.forward(R - e, rm)[0]) / (2 * eps)
+        out.append((f(R + e, rp) - f(R - e, rm)) / (2 * eps))
+    return out
+
+
+def test_controller_derivative_wrt_state_matches_finite_differences():
+    ctrl = _controller()
+    R, road = _batch()
+    _, du_dR, _ = ctrl.forward(R, road)
+    for j, fd in enumerate(_fd_wrt_state(lambda r, rd: ctrl.forward(r, rd)[0], R, road)):
         np.testing.assert_allclose(du_dR[:, :, j], fd, rtol=1e-6, atol=1e-8)
 
 
@@ -77,13 +83,7 @@ def test_cost_gradients_match_finite_differences(name):
     road[:, 0] = 0.2 * np.sign(road[:, 0] + 1e-9)  # well above the limit at most speeds
     u = np.zeros((len(R), 2))
     _, grad, grad_u = cost.evaluate(R, u, road)
-    eps = 1e-6
-    for j in range(7):
-        e = np.zeros(7)
-        e[j] = eps
-        rp = _road_moving_with_v(road, R, eps) if j == 1 else road
-        rm = _road_moving_with_v(road, R, -eps) if j == 1 else road
-        fd = (cost.evaluate(R + e, u, rp)[0] - cost.evaluate(R - e, u, rm)[0]) / (2 * eps)
+    for j, fd in enumerate(_fd_wrt_state(lambda r, rd: cost.evaluate(r, u, rd)[0], R, road)):
         np.testing.assert_allclose(grad[:, j], fd, rtol=1e-6, atol=1e-6)
     assert np.all(grad_u == 0)
 
