@@ -265,5 +265,3 @@ def version():
 def main():
     app()
 
-
-__all__ = ["app", "main", "tasks"]
