@@ -54,9 +54,13 @@ def clear_errors():
 
     try:
         yield
-    except (FileNotFoundError, ValueError, TrainingDiverged, PermissionError) as e:
+    except (OSError, ValueError, TrainingDiverged) as e:  # OSError: missing, unreadable, unwritable paths
         console.print(f"[bold red]error:[/] {e}", soft_wrap=True)
         raise typer.Exit(code=2) from None
+    except KeyboardInterrupt:
+        console.print("[bold yellow]interrupted:[/] the unfinished stage wrote nothing (files are written "
+                      "whole or not at all); run the command again to redo it", soft_wrap=True)
+        raise typer.Exit(code=130) from None
 
 
 def identify_command(out: Path, seed: int, quick: bool, tyres: str) -> Path:
@@ -215,6 +219,47 @@ def compare(
         doc = run_compare(run_dir, quick=quick, optimal=optimal, progress=update)
     print_comparison(console, doc)
     console.print(f"wrote {run_dir / 'comparison.json'} and {run_dir / 'comparison.rrd'}")
+
+
+@app.command()
+def sweep(
+    run_dir: Annotated[Path, typer.Option("--run", help="a run directory (controller.json)")],
+    cases: Annotated[int, typer.Option(help="number of random cases (case 0 is nominal)")] = 24,
+    seed: int = 0,
+    workers: Annotated[int, typer.Option(help="process-pool workers (without Ray)")] = 2,
+    ray_address: Annotated[str | None, typer.Option(help="Ray cluster address (needs the [ray] extra)")] = None,
+):
+    """Robustness sweep over perturbed MuJoCo cars and roads; writes sweep.json and sweep.rrd."""
+    from dhp import sweep as sw
+    from dhp.fuzzy import TSKController
+    from dhp.record import record_run
+    from dhp.validate import RoadResult
+
+    with clear_errors():
+        ctrl = TSKController.load(run_dir / "controller.json")
+        case_list = sw.make_cases(cases, seed)
+        with progress_bar(f"sweep ({cases} cases)") as update:
+            results = sw.run_cases(case_list, ctrl, workers=workers, ray_address=ray_address, progress=update)
+        summary = sw.summarise(results)
+        io.write_json(run_dir / "sweep.json", {"summary": summary, "seed": seed, "cases": results})
+        worst = [sw.run_case(case_list[i], ctrl.to_dict(), record=True) for i in summary["worst_cases"]]
+        roads = sw._roads()
+        record_run(run_dir / "sweep.rrd", [RoadResult(f"case_{w['case']['index']:03d}_{w['case']['road']}",
+                                                      roads[w["case"]["road"]].track, w["trace"], None, w["metrics"])
+                                           for w in worst], ctrl)
+    table = Table(title=f"Robustness sweep: {summary['passed']}/{summary['cases']} cases within 1 m, no crash")
+    for col in ("case", "road", "mass", "cg m", "mu", "delays ms", "noise", "gust N", "max |y_e| m",
+                "sust. a_y", "status"):
+        table.add_column(col, justify="right")
+    for r in results:
+        c, m = r["case"], r["metrics"]
+        table.add_row(str(c["index"]), c["road"], f"{c['mass_scale']:.2f}", f"{c['cg_shift']:+.2f}",
+                      f"{c['friction']:.2f}", f"{c['steer_delay'] * 1e3:.0f}/{c['drive_delay'] * 1e3:.0f}",
+                      f"{c['sensor_noise']:.2f}", f"{c['gust']:.0f}", f"{m['max_abs_ye']:.2f}",
+                      f"{m['max_sustained_lat_acc']:.1f}", m["status"] if m["passed"] else f"[red]{m['status']}[/]")
+    console.print(table)
+    console.print(f"pass rate {summary['pass_rate']:.0%}; worst max |y_e| {summary['worst_max_abs_ye']:.2f} m, "
+                  f"worst sustained a_y {summary['worst_sustained_lat_acc']:.1f} m/s^2; wrote {run_dir / 'sweep.json'}")
 
 
 @app.command()

@@ -122,9 +122,11 @@ def record_run(path: Path, results, controller, critic=None, training: dict | No
         for r in results:
             _road_geometry(rec, f"world/{r.name}/road", r.track)
             _mujoco_car(rec, f"world/{r.name}/mujoco", r.mujoco)
-            _ghost_car(rec, f"world/{r.name}/surrogate/car", r.surrogate)
+            if r.surrogate is not None:  # robustness cases have no surrogate run
+                _ghost_car(rec, f"world/{r.name}/surrogate/car", r.surrogate)
             for plant, trace in (("mujoco", r.mujoco), ("surrogate", r.surrogate)):
-                _signals(rec, f"validation/{r.name}/{plant}", trace)
+                if trace is not None:
+                    _signals(rec, f"validation/{r.name}/{plant}", trace)
             _controller_internals(rec, f"validation/{r.name}/mujoco", r.mujoco, controller, critic)
         for cost, (y_e, kpsi, curves, dt) in (training or {}).items():
             t = np.arange(y_e.shape[0]) * dt

@@ -64,11 +64,24 @@ ROAD_HALF_WIDTH = 2.5  # m, asphalt surface
 _MAX_CHORD_ERROR = 0.02  # m, sagitta of the straight boxes that draw an arc
 
 
-def build_model(track: Track, tyres: str = "magic_formula") -> mjcf.RootElement:
-    """Car MJCF with the road's markings added and the wheel contacts set for ``tyres``."""
+def build_model(track: Track, tyres: str = "magic_formula", mass_scale: float = 1.0,
+                cg_shift: float = 0.0) -> mjcf.RootElement:
+    """Car MJCF with the road's markings added and the wheel contacts set for ``tyres``.
+
+    ``mass_scale`` scales the chassis mass and inertia (a loaded or light car);
+    ``cg_shift`` moves the chassis centre of mass forward (m, negative: aft).
+    """
     if tyres not in TYRE_MODES:
         raise ValueError(f"tyres must be one of {TYRE_MODES}, got {tyres!r}")
+    if not (math.isfinite(mass_scale) and 0.5 <= mass_scale <= 2.0):
+        raise ValueError(f"mass_scale must be in [0.5, 2], got {mass_scale}")
+    if not (math.isfinite(cg_shift) and abs(cg_shift) <= 0.5):
+        raise ValueError(f"cg_shift must be in [-0.5, 0.5] m, got {cg_shift}")
     root = mjcf.from_path(str(CAR_XML))
+    inertial = root.find("body", "chassis").inertial
+    inertial.mass = inertial.mass * mass_scale
+    inertial.diaginertia = [i * mass_scale for i in inertial.diaginertia]
+    inertial.pos = [cg_shift, 0.0, 0.0]
     condim = 3 if tyres == "contact" else 1
     for wheel in WHEELS:
         root.find("geom", f"tyre_{wheel}").condim = condim
@@ -120,10 +133,12 @@ class Physics(engine.Physics):
         front_tyre: TyreParams = tyre_lib.FRONT,
         rear_tyre: TyreParams = tyre_lib.REAR,
         drag_coefficient: float = DRAG_COEFFICIENT,
+        mass_scale: float = 1.0,
+        cg_shift: float = 0.0,
     ) -> Physics:
         if not (math.isfinite(drag_coefficient) and 0.0 <= drag_coefficient <= 5.0):
             raise ValueError(f"drag_coefficient must be in [0, 5] N s^2/m^2, got {drag_coefficient}")
-        root = build_model(track, tyres)
+        root = build_model(track, tyres, mass_scale, cg_shift)
         physics = cls.from_xml_string(root.to_xml_string(), assets=root.get_assets())
         physics._configure(tyres, front_tyre, rear_tyre, drag_coefficient)
         return physics
@@ -147,7 +162,7 @@ class Physics(engine.Physics):
         fl, rl = (m.body_pos[m.body(f"upright_{w}").id] for w in ("fl", "rl"))
         self.wheelbase = float(fl[0] - rl[0])
         self.track_width = float(2 * fl[1])
-        self.l_front = float(fl[0])  # chassis origin is the CG
+        self.l_front = float(fl[0] - m.body_ipos[self._chassis][0])  # from the chassis CG
         self.total_mass = float(m.body_subtreemass[self._chassis])
         self._wheel_of_geom = np.full(m.ngeom, -1)
         self._wheel_of_geom[self._tyre_geom] = np.arange(4)
@@ -158,6 +173,7 @@ class Physics(engine.Physics):
         self._sensordata, self._qvel = raw.sensordata, raw.qvel
         self._xfrc, self._qfrc_applied = raw.xfrc_applied, raw.qfrc_applied
         self._timestep = float(m.opt.timestep)
+        self.disturbance = np.zeros(2)  # N, extra horizontal world-frame force on the chassis (gusts)
         self._settle()
 
     # -- commands -----------------------------------------------------------------------
@@ -242,7 +258,7 @@ class Physics(engine.Physics):
         xfrc[self._wheel_body, 0] = f_long * fx - f_lat * fy
         xfrc[self._wheel_body, 1] = f_long * fy + f_lat * fx
         vel = self._qvel[:2]  # free joint: world-frame linear velocity of the chassis origin (the CG)
-        xfrc[self._chassis, :2] = -self.drag_coefficient * math.hypot(vel[0], vel[1]) * vel
+        xfrc[self._chassis, :2] = -self.drag_coefficient * math.hypot(vel[0], vel[1]) * vel + self.disturbance
         self.tyre_forces = (f_long, f_lat)
 
     def _read_loads(self) -> None:
@@ -289,6 +305,7 @@ class Physics(engine.Physics):
             d.ctrl[self._drive_act] = speed / self.wheel_radius  # servos already rolling
         d.xfrc_applied[:] = 0.0
         d.qfrc_applied[:] = 0.0
+        self.disturbance = np.zeros(2)
         self._reset_actuation(self._rest_loads)
 
     # -- named accessors (copies) ---------------------------------------------------------

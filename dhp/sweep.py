@@ -1,0 +1,164 @@
+"""Robustness sweep: the tuned controller on perturbed MuJoCo cars and roads.
+
+Each case (seeded, :func:`make_cases`) draws one road (training or held-out) and
+a perturbed car:
+
+* mass +/-20 % (chassis mass and inertia scaled), CG shifted fore/aft up to 0.2 m
+  (the sensors stay at the geometric centre, where they are mounted);
+* tyre friction 0.6-1.1 (Magic Formula peak per unit load, all four tyres);
+* steering and drive delays up to 100 ms (the commands wait in a FIFO);
+* Gaussian sensor noise on R (std per component up to 1x ``SENSOR_NOISE``);
+* gusts: a lateral force pulse of up to 1.5 kN for 0.5 s every 4 s, alternating side.
+
+Cases run in parallel: on Ray when it is installed (a cluster when given an
+address, else a local Ray), otherwise in a process pool. The same
+:func:`run_case` runs either way. A case passes when the car does not crash and
+stays within the paper's 1 m of the centreline.
+"""
+
+from __future__ import annotations
+
+import collections
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+
+import tasks
+from dhp.fuzzy import TSKController
+from dhp.metrics import road_metrics
+from dhp.rollout import drive
+from dhp.stages import policy_of
+from tasks.car import Physics
+from tasks.driving import CONTROL_TIMESTEP
+from tasks.tyre import FRONT, REAR
+
+SENSOR_NOISE = np.array([0.005, 0.2, 0.005, 0.05, 0.005, 0.2, 0.3])  # std on R at noise 1
+GUST_PERIOD, GUST_LENGTH = 4.0, 0.5  # s
+
+
+@dataclass(frozen=True)
+class Case:
+    index: int
+    road: str
+    mass_scale: float
+    cg_shift: float  # m, + forward
+    friction: float  # peak mu
+    steer_delay: float  # s
+    drive_delay: float  # s
+    sensor_noise: float  # x SENSOR_NOISE
+    gust: float  # N, peak lateral force
+    seed: int
+
+
+def _roads() -> dict:
+    return {r.name: r for r in (*tasks.TRAINING_CURVES, *tasks.HELD_OUT_ROADS)}
+
+
+def nominal_case(road: str = "s_curve_04") -> Case:
+    return Case(0, road, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0)
+
+
+def make_cases(n: int, seed: int = 0) -> list[Case]:
+    """``n`` random cases from ``seed`` (case 0 is always the nominal car on the sharpest curve)."""
+    if n < 1:
+        raise ValueError(f"number of cases must be >= 1, got {n}")
+    rng = np.random.default_rng(seed)
+    names = list(_roads())
+    cases = [replace(nominal_case("s_curve_10"), seed=int(rng.integers(2 ** 31)))]
+    for i in range(1, n):
+        cases.append(Case(
+            index=i, road=names[int(rng.integers(len(names)))],
+            mass_scale=float(rng.uniform(0.8, 1.2)), cg_shift=float(rng.uniform(-0.2, 0.2)),
+            friction=float(rng.uniform(0.6, 1.1)), steer_delay=float(rng.uniform(0.0, 0.1)),
+            drive_delay=float(rng.uniform(0.0, 0.1)), sensor_noise=float(rng.uniform(0.0, 1.0)),
+            gust=float(rng.uniform(0.0, 1500.0)), seed=int(rng.integers(2 ** 31)),
+        ))
+    return cases
+
+
+def _tyre(base, friction):
+    return replace(base, lateral=replace(base.lateral, D=friction), longitudinal=replace(base.longitudinal, D=friction))
+
+
+def run_case(case: Case, controller: dict, record: bool = False) -> dict:
+    """Drive one case in MuJoCo; returns its metrics (and the trace when ``record``)."""
+    ctrl = TSKController.from_dict(controller)
+    spec = _roads()[case.road]
+    physics = Physics.build(spec.track, front_tyre=_tyre(FRONT, case.friction), rear_tyre=_tyre(REAR, case.friction),
+                            mass_scale=case.mass_scale, cg_shift=case.cg_shift)
+    env = tasks.make_environment(spec.track, spec.speed, physics=physics,
+                                 preview_time=ctrl.metadata.get("config", {}).get("preview_time", 0.5))
+    rng = np.random.default_rng(case.seed)
+    policy = policy_of(ctrl)
+    delays = [int(round(d / CONTROL_TIMESTEP)) for d in (case.steer_delay, case.drive_delay)]
+    queues = [collections.deque([0.0] * d) for d in delays]
+    step = [0]
+
+    def act(obs):
+        state = obs["state"] + rng.normal(size=7) * SENSOR_NOISE * case.sensor_noise
+        u = policy(state[None], obs["road"][None])[0]
+        out = np.empty(2)
+        for j in range(2):
+            queues[j].append(float(u[j]))
+            out[j] = queues[j].popleft()
+        t = step[0] * CONTROL_TIMESTEP
+        step[0] += 1
+        in_gust = (t % GUST_PERIOD) > GUST_PERIOD - GUST_LENGTH
+        side = 1.0 if int(t // GUST_PERIOD) % 2 == 0 else -1.0
+        psi = obs["pose"][2]
+        force = side * case.gust if in_gust else 0.0
+        physics.disturbance = force * np.array([-np.sin(psi), np.cos(psi)])  # across the car
+        return out
+
+    trace = drive(env, act)
+    m = road_metrics(trace, CONTROL_TIMESTEP)
+    m["passed"] = bool(not m["crashed"] and m["status"] == "finished" and m["max_abs_ye"] <= 1.0)
+    out = {"case": asdict(case), "metrics": m}
+    if record:
+        out["trace"] = trace
+    return out
+
+
+def run_cases(cases: list[Case], controller: TSKController, workers: int = 2, ray_address: str | None = None,
+              progress=None) -> list[dict]:
+    """All cases in parallel (Ray if installed, else a process pool), in case order."""
+    payload = controller.to_dict()
+    try:
+        import ray
+    except ImportError:
+        ray = None
+    if ray is not None:
+        ray.init(address=ray_address, ignore_reinit_error=True, log_to_driver=False)
+        remote = ray.remote(run_case)
+        futures = [remote.remote(c, payload) for c in cases]
+        results = []
+        for i, f in enumerate(futures):
+            results.append(ray.get(f))
+            if progress is not None:
+                progress((i + 1) / len(cases))
+        return results
+    if ray_address is not None:
+        raise ValueError(f"a Ray address was given ({ray_address}) but ray is not installed; "
+                         "pip install 'dhp-car[ray]'")
+    results = []
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        for i, r in enumerate(pool.map(run_case, cases, [payload] * len(cases))):
+            results.append(r)
+            if progress is not None:
+                progress((i + 1) / len(cases))
+    return results
+
+
+def summarise(results: list[dict]) -> dict:
+    ms = [r["metrics"] for r in results]
+    worst = sorted(range(len(results)), key=lambda i: -ms[i]["max_abs_ye"])
+    return {
+        "cases": len(results),
+        "passed": int(sum(m["passed"] for m in ms)),
+        "pass_rate": float(np.mean([m["passed"] for m in ms])),
+        "crashes": int(sum(m["crashed"] for m in ms)),
+        "worst_max_abs_ye": float(max(m["max_abs_ye"] for m in ms)),
+        "worst_sustained_lat_acc": float(max(m["max_sustained_lat_acc"] for m in ms)),
+        "worst_cases": [results[i]["case"]["index"] for i in worst[:3]],
+    }
