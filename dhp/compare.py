@@ -76,13 +76,13 @@ def print_comparison(console, doc: dict) -> None:
     from rich.table import Table
 
     names = doc["controllers"]
-    table = Table(title="J (U2, integrated) in MuJoCo [surrogate]; max |y_e| m; sustained a_y m/s^2")
+    table = Table(title="J (U2, integrated) in MuJoCo \\[surrogate]; max |y_e| m; sustained a_y m/s^2")
     table.add_column("road")
     for n in names:
         table.add_column(n, justify="right")
     has_opt = any("optimal" in r for r in doc["roads"].values())
     if has_opt:
-        table.add_column("J* [surrogate]", justify="right")
+        table.add_column("J* \\[surrogate]", justify="right")
     table.add_column("J_dhp/J_lqr", justify="right")
     if has_opt:
         table.add_column("J_dhp/J*", justify="right")
@@ -90,10 +90,10 @@ def print_comparison(console, doc: dict) -> None:
         cells = []
         for n in names:
             m, s = row[n]["mujoco"], row[n]["surrogate"]
-            cells.append(f"{m['cost']:.2f} [{s['cost']:.2f}]\n"
+            cells.append(f"{m['cost']:.2f} \\[{s['cost']:.2f}]\n"
                          f"{m['max_abs_ye']:.2f} m, {m['max_sustained_lat_acc']:.1f}")
         if has_opt:
-            cells.append(f"[{row['optimal']['surrogate']['cost']:.2f}]")
+            cells.append(f"\\[{row['optimal']['surrogate']['cost']:.2f}]")
         cells.append(f"{row['ratio_dhp_lqr_mujoco']:.2f}")
         if has_opt:
             cells.append(f"{row['ratio_dhp_optimal_surrogate']:.2f}")
