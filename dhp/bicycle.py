@@ -304,6 +304,17 @@ class Roads:
         return np.array([self.tracks[i].length for i in self.index])
 
 
+# R = [beta, v, rho, y_e, psi_e, v_e, v_dot] from X = [beta, v, rho, s, y_e, psi_e]: the linear
+# part of dR/dX (v_e moves with v; v_dot's row is the model's and is filled per step) and
+# dX/dR for the coordinates R holds (s is the road's, not R's; v_e and v_dot are outputs).
+_R_OF_X = np.zeros((7, 6))
+for _r, _c in ((0, 0), (1, 1), (2, 2), (3, 4), (4, 5), (5, 1)):
+    _R_OF_X[_r, _c] = 1.0
+_X_OF_R = np.zeros((6, 7))
+for _r, _c in ((0, 0), (1, 1), (2, 2), (4, 3), (5, 4)):
+    _X_OF_R[_r, _c] = 1.0
+
+
 @dataclass(frozen=True)
 class Transition:
     """One control period along roads for N cars (DHP's view of the plant)."""
@@ -356,8 +367,11 @@ class Surrogate:
     def augmented(self, X, u_prev) -> np.ndarray:
         """``R`` (N, 7) for Frenet states ``X`` with ``u_prev`` the action being held."""
         xdot, _ = self._f(X, u_prev, self.roads.curvature(X[:, 3]), False)
-        return np.stack([X[:, 0], X[:, 1], X[:, 2], X[:, 4], wrap_angle(X[:, 5]), X[:, 1] - self.v_hat,
-                         xdot[:, 1]], axis=1)
+        return self._R(X, xdot[:, 1])
+
+    def _R(self, X, v_dot) -> np.ndarray:
+        return np.stack([X[:, 0], X[:, 1], X[:, 2], X[:, 4], wrap_angle(X[:, 5]), X[:, 1] - self.v_hat, v_dot],
+                        axis=1)
 
     def road(self, X) -> np.ndarray:
         """``[rho_hat, psi_hat, v_hat, curvature]`` (N, 4), as the MuJoCo task observes it."""
@@ -393,20 +407,12 @@ class Surrogate:
             return Transition(X_next, self.augmented(X_next, u), None, None)
         X_next, dX, dU = rk4(self._f, X, u, self.dt, jac=True, extra=road)
         xdot, J = self._f(X_next, u, self.roads.curvature(X_next[:, 3]), True)  # v_dot row of R
-        n = X.shape[0]
-        H = np.zeros((n, 7, 6))  # dR/dX_next
-        for r, c in ((0, 0), (1, 1), (2, 2), (3, 4), (4, 5), (5, 1)):
-            H[:, r, c] = 1.0
+        H = np.broadcast_to(_R_OF_X, (X.shape[0], 7, 6)).copy()  # dR/dX_next
         H[:, 6, :] = J[:, 1, :6]
-        S = np.zeros((6, 7))  # dX/dR (s is held by the road, not by R)
-        for r, c in ((0, 0), (1, 1), (2, 2), (4, 3), (5, 4)):
-            S[r, c] = 1.0
-        dR_dR = H @ dX @ S
+        dR_dR = H @ dX @ _X_OF_R
         dR_du = H @ dU
         dR_du[:, 6, :] += J[:, 1, 6:8]
-        R_next = np.stack([X_next[:, 0], X_next[:, 1], X_next[:, 2], X_next[:, 4], wrap_angle(X_next[:, 5]),
-                           X_next[:, 1] - self.v_hat, xdot[:, 1]], axis=1)
-        return Transition(X_next, R_next, dR_dR, dR_du)
+        return Transition(X_next, self._R(X_next, xdot[:, 1]), dR_dR, dR_du)
 
     def finite_difference_jacobians(self, X, u, eps: float = 1e-6):
         """The paper's "perturbation through the plant model": central differences of

@@ -44,17 +44,6 @@ def _settle(physics: Physics, speed: float, delta: float, seconds: float) -> Non
         physics.step(10)
 
 
-def _slip_angles(physics: Physics) -> np.ndarray:
-    d = physics.data
-    axle = d.xmat[physics._wheel_body]
-    norm = np.hypot(axle[:, 1], axle[:, 4])
-    fx, fy = axle[:, 4] / norm, -axle[:, 1] / norm
-    hub = d.sensordata[physics._hub_vel]
-    v_x = hub[:, 0] * fx + hub[:, 1] * fy
-    v_y = hub[:, 1] * fx - hub[:, 0] * fy
-    return -np.arctan2(v_y, np.abs(v_x))
-
-
 DEFAULT_LAT_TARGETS = tuple(np.linspace(0.5, 9.0, 10))  # m/s^2
 
 
@@ -75,7 +64,7 @@ def cornering_sweep(speeds=(20.0, 30.0, 40.0), lat_targets=DEFAULT_LAT_TARGETS,
             lat = physics.speed() * physics.yaw_rate()
             f_rear = m * lat * l_f / base
             f_front = m * lat * l_b / (base * np.cos(delta))
-            points.append(SweepPoint(v, delta, lat, physics.yaw_rate(), _slip_angles(physics),
+            points.append(SweepPoint(v, delta, lat, physics.yaw_rate(), physics.slip_angles(),
                                      physics.wheel_loads(), physics.tyre_forces[1].copy(),
                                      np.array([f_front, f_rear])))
     return points

@@ -219,12 +219,7 @@ class Physics(engine.Physics):
         self._steer_target += min(max(delta_cmd - self._steer_target, -step), step)
         ctrl[self._steer_act] = self.ackermann(self._steer_target)
 
-        axle = self._xmat[self._wheel_body]  # (4, 9) row-major; column 1 is the axle (local y)
-        norm = np.hypot(axle[:, 1], axle[:, 4])
-        fx, fy = axle[:, 4] / norm, -axle[:, 1] / norm  # horizontal forward unit vector
-        hub = self._sensordata[self._hub_vel]
-        v_x = hub[:, 0] * fx + hub[:, 1] * fy
-        v_y = hub[:, 1] * fx - hub[:, 0] * fy
+        fx, fy, v_x, v_y = self._wheel_frames()
         spin = self._qvel[self._spin_dof]
         load = self._loads
         f_long = -tp.rolling_resistance * load * np.tanh(v_x / 0.5)
@@ -260,6 +255,20 @@ class Physics(engine.Physics):
         vel = self._qvel[:2]  # free joint: world-frame linear velocity of the chassis origin (the CG)
         xfrc[self._chassis, :2] = -self.drag_coefficient * math.hypot(vel[0], vel[1]) * vel + self.disturbance
         self.tyre_forces = (f_long, f_lat)
+
+    def _wheel_frames(self):
+        """Each wheel's horizontal forward unit vector ``(fx, fy)`` and its hub velocity
+        ``(v_x, v_y)`` along and across it, world frame, (4,) each."""
+        axle = self._xmat[self._wheel_body]  # (4, 9) row-major; column 1 is the axle (local y)
+        norm = np.hypot(axle[:, 1], axle[:, 4])
+        fx, fy = axle[:, 4] / norm, -axle[:, 1] / norm
+        hub = self._sensordata[self._hub_vel]
+        return fx, fy, hub[:, 0] * fx + hub[:, 1] * fy, hub[:, 1] * fx - hub[:, 0] * fy
+
+    def slip_angles(self) -> np.ndarray:
+        """Slip angle of each wheel fl, fr, rl, rr, rad (the Magic Formula's alpha)."""
+        _, _, v_x, v_y = self._wheel_frames()
+        return -np.arctan2(v_y, np.abs(v_x))
 
     def _read_loads(self) -> None:
         raw = self.data.ptr  # contact and efc arrays change size every step: no cached views
