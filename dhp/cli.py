@@ -178,12 +178,15 @@ def run(
             results[cost] = tune_command(sub, surrogate, cost, 12.0, 0, quick)
             print_tuning(cost, results[cost])
         tuning_figures(results, out)
-        from dhp.validate import validate_stage
+        from dhp.validate import print_validation, validate_stage
         from tasks.driving import CONTROL_TIMESTEP
 
         names = [c.name for c in tasks.TRAINING_CURVES]
         curves = {c: (r[1].y_e, r[1].kpsi_history, names, CONTROL_TIMESTEP) for c, r in results.items()}
-        validate_stage(results["U2"][0], out, tyres=tyres, quick=quick, console=console, training_curves=curves)
+        with progress_bar("validate (MuJoCo + surrogate)") as update:
+            validated = validate_stage(results["U2"][0], out, tyres=tyres, quick=quick, training_curves=curves,
+                                       progress=update)
+        print_validation(console, validated)
     console.print(f"run finished in {time.perf_counter() - start:.0f} s; wrote {out}")
 
 
@@ -196,12 +199,14 @@ def validate(
 ):
     """Drive the tuned controller in MuJoCo and on its surrogate; writes metrics.json and run.rrd."""
     from dhp.fuzzy import TSKController
-    from dhp.validate import validate_stage
+    from dhp.validate import print_validation, validate_stage
 
     out = out or controller.parent
     with clear_errors():
         ctrl = TSKController.load(controller)
-        validate_stage(ctrl, out, tyres=tyres, quick=quick, console=console)
+        with progress_bar("validate (MuJoCo + surrogate)") as update:
+            results = validate_stage(ctrl, out, tyres=tyres, quick=quick, progress=update)
+        print_validation(console, results)
     console.print(f"wrote {out / 'metrics.json'} and {out / 'run.rrd'}")
 
 

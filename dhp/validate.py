@@ -84,14 +84,12 @@ def validate(controller: TSKController, road_specs, tyres: str = "magic_formula"
 
 
 def validate_stage(controller: TSKController, out: Path, tyres: str = "magic_formula", quick: bool = False,
-                   console=None, training_curves: dict | None = None) -> list[RoadResult]:
-    """Validate, print the summary table, write ``metrics.json`` and record ``run.rrd``."""
-    from dhp.cli import progress_bar
+                   training_curves: dict | None = None, progress=None) -> list[RoadResult]:
+    """Validate, write ``metrics.json`` and record ``run.rrd``."""
     from dhp.record import record_run
 
     start = time.perf_counter()
-    with progress_bar("validate (MuJoCo + surrogate)") as update:
-        results = validate(controller, roads(quick), tyres=tyres, progress=update)
+    results = validate(controller, roads(quick), tyres=tyres, progress=progress)
     wall = time.perf_counter() - start
     metrics = {
         "validation": {r.name: r.metrics for r in results},
@@ -103,8 +101,6 @@ def validate_stage(controller: TSKController, out: Path, tyres: str = "magic_for
     io.write_json(out / "metrics.json", metrics)
     record_run(out / "run.rrd", results, controller, TSKCritic.from_metadata(controller.metadata),
                training_curves)
-    if console is not None:
-        print_validation(console, results)
     return results
 
 
