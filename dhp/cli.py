@@ -23,6 +23,7 @@ console = Console(width=None if sys.stdout.isatty() else 140)
 
 Out = Annotated[Path, typer.Option("--out", help="Run directory (created if missing).")]
 Quick = Annotated[bool, typer.Option(help="Smoke run: a short version of the stage.")]
+Tyres = Annotated[str, typer.Option(help="MuJoCo tyre mode: magic_formula or contact.")]
 
 
 def default_run_dir() -> Path:
@@ -102,7 +103,7 @@ def identify_command(out: Path, seed: int, quick: bool, tyres: str) -> Path:
 def identify(
     out: Out = None,
     seed: int = 0,
-    tyres: Annotated[str, typer.Option(help="MuJoCo tyre mode: magic_formula or contact.")] = "magic_formula",
+    tyres: Tyres = "magic_formula",
     quick: Quick = False,
 ):
     """Identify the surrogate from MuJoCo manoeuvres; writes surrogate.json."""
@@ -159,7 +160,7 @@ def tune(
 @app.command()
 def run(
     out: Out = None,
-    tyres: Annotated[str, typer.Option(help="MuJoCo tyre mode: magic_formula or contact.")] = "magic_formula",
+    tyres: Tyres = "magic_formula",
     quick: Quick = False,
 ):
     """The whole pipeline on embedded defaults: identify, tune (U2, and U1 for comparison),
@@ -194,7 +195,7 @@ def run(
 def validate(
     controller: Annotated[Path, typer.Option(help="controller.json from tune")],
     out: Out = None,
-    tyres: Annotated[str, typer.Option(help="MuJoCo tyre mode: magic_formula or contact.")] = "magic_formula",
+    tyres: Tyres = "magic_formula",
     quick: Quick = False,
 ):
     """Drive the tuned controller in MuJoCo and on its surrogate; writes metrics.json and run.rrd."""
@@ -286,7 +287,7 @@ def view(recording: Annotated[Path, typer.Argument(help="a run.rrd")]):
 @app.command("plant-check")
 def plant_check(
     out: Annotated[Path, typer.Option("--out", help="Folder for cornering_sweep.png")] = Path("."),
-    tyres: Annotated[str, typer.Option(help="MuJoCo tyre mode: magic_formula or contact.")] = "magic_formula",
+    tyres: Tyres = "magic_formula",
 ):
     """Steady cornering sweep of the MuJoCo car (20, 30, 40 m/s): plot and understeer gradient."""
     import numpy as np

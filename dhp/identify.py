@@ -35,6 +35,7 @@ from scipy.optimize import least_squares
 
 import tasks
 from dhp.bicycle import BicycleParams, step_world, world_derivatives
+from dhp.plant_check import hold_slip
 from tasks.car import CAR_XML
 from tasks.driving import CONTROL_TIMESTEP
 from tasks.track import Track
@@ -372,8 +373,7 @@ def mujoco_transition_jacobians(speed: float, lat_acc: float, tyres: str = "magi
     env.reset()
     delta = 1.3 * 2.5 * lat_acc / speed ** 2
     for _ in range(300):  # settle 6 s at the operating point
-        kappa = float(np.clip(0.01 + 0.05 * (speed - physics.speed()), -0.1, 0.1))
-        ts = env.step(np.array([delta, kappa]))
+        ts = env.step(np.array([delta, hold_slip(speed, physics.speed())]))
     u0 = np.array(physics.command())
     base = physics.get_state().copy()
     extra = (physics._steer_target, physics._loads.copy())

@@ -26,12 +26,17 @@ def moving_average(x: np.ndarray, window_steps: int) -> np.ndarray:
     return (c[window_steps:] - c[:-window_steps]) / window_steps
 
 
+def sustained_lat_acc(lat_acc: np.ndarray, dt: float) -> float:
+    """Largest magnitude of the ``SUSTAIN_WINDOW`` moving average of lateral acceleration."""
+    window = max(1, int(round(SUSTAIN_WINDOW / dt)))
+    return float(np.max(np.abs(moving_average(lat_acc, window))))
+
+
 def road_metrics(trace: Trace, dt: float) -> dict:
     """Figures for one episode; plain floats/bools so they go straight to JSON."""
     y_e = trace.state[:, 3]
     v = trace.state[:, 1]
-    window = max(1, int(round(SUSTAIN_WINDOW / dt)))
-    sustained = float(np.max(np.abs(moving_average(trace.lateral_acceleration, window))))
+    sustained = sustained_lat_acc(trace.lateral_acceleration, dt)
     m = {
         "max_abs_ye": float(np.max(np.abs(y_e))),
         "rms_ye": float(np.sqrt(np.mean(y_e ** 2))),

@@ -25,6 +25,7 @@ from dhp.bicycle import BicycleParams, Roads, Surrogate
 from dhp.cost import PaperCost
 from dhp.train import ACTION_HIGH, ACTION_LOW
 from tasks.driving import CONTROL_TIMESTEP
+from tasks.guidance import at_end
 
 
 @dataclass
@@ -49,7 +50,7 @@ def rollout_costs(params: BicycleParams, track, speed: float, policy, du: np.nda
     for k in range(max_steps or T):
         R, road = sur.observe(X, u)
         total += np.where(alive, U.evaluate(R, u, road)[0], 0.0) * CONTROL_TIMESTEP
-        alive &= X[:, 3] < length - 0.1
+        alive &= ~at_end(X[:, 3], length)
         if not alive.any():
             break
         u = np.clip(policy(R, road) + du[:, min(k, T - 1)], ACTION_LOW, ACTION_HIGH)

@@ -37,10 +37,14 @@ class SweepPoint:
     axle_force: np.ndarray  # (2,) front, rear lateral force inferred from the motion, N
 
 
+def hold_slip(target: float, speed: float) -> float:
+    """Front slip that holds ``target`` speed (a P-law on top of the slip that balances drag)."""
+    return float(np.clip(0.01 + 0.05 * (target - speed), -0.1, 0.1))
+
+
 def _settle(physics: Physics, speed: float, delta: float, seconds: float) -> None:
     for _ in range(int(round(seconds / 0.02))):
-        kappa = float(np.clip(0.01 + 0.05 * (speed - physics.speed()), -0.1, 0.1))
-        physics.set_command(delta, kappa)
+        physics.set_command(delta, hold_slip(speed, physics.speed()))
         physics.step(10)
 
 

@@ -71,7 +71,7 @@ def drive_surrogate(surrogate, policy_forward, cost, max_time: float = 60.0) -> 
     ``policy_forward(R, road) -> u`` (N, 2); ``cost`` is a ``dhp.cost`` object. A car's
     episode ends at the end of its road or on a crash, as in the MuJoCo task.
     """
-    from tasks.guidance import CRASH_LATERAL_ERROR
+    from tasks.guidance import CRASH_LATERAL_ERROR, at_end
 
     dt = surrogate.dt
     X = surrogate.start()
@@ -92,7 +92,7 @@ def drive_surrogate(surrogate, policy_forward, cost, max_time: float = 60.0) -> 
         rows["action"].append(u_next)
         running = status == "running"
         crashed = running & (np.abs(X[:, 4]) > CRASH_LATERAL_ERROR)
-        finished = running & ~crashed & (X[:, 3] >= length - 0.1)
+        finished = running & ~crashed & at_end(X[:, 3], length)
         status[crashed], status[finished] = "crashed", "finished"
         last[running] = k
         if not np.any(status == "running"):

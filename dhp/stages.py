@@ -70,16 +70,15 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
     result = tune(params, config, progress=progress)
     evaluation = evaluate_on_surrogate(result.controller, params, config.preview_time, config.cost)
     n_cars = len(TRAINING_CURVES)
+    trained = result.y_e.shape[0] * CONTROL_TIMESTEP  # s per car
+    late = [e for e in result.episodes if e.start >= 0.5 * trained]
     summary = {
         "sim_seconds_to_converge": result.sim_seconds_to_converge(n_cars),
-        "sim_seconds_trained": float(result.y_e.shape[0] * CONTROL_TIMESTEP * n_cars),
+        "sim_seconds_trained": float(trained * n_cars),
         "wall_time_s": result.wall_time,
         "crashes": int(sum(e.crashed for e in result.episodes)),
-        "crashes_last_half": int(sum(e.crashed for e in result.episodes
-                                     if e.start >= 0.5 * result.y_e.shape[0] * CONTROL_TIMESTEP)),
-        "max_abs_ye_last_half": float(max((e.max_abs_ye for e in result.episodes
-                                           if e.start >= 0.5 * result.y_e.shape[0] * CONTROL_TIMESTEP),
-                                          default=0.0)),
+        "crashes_last_half": int(sum(e.crashed for e in late)),
+        "max_abs_ye_last_half": float(max((e.max_abs_ye for e in late), default=0.0)),
         "surrogate_evaluation": {name: m for name, (m, _) in evaluation.items()},
         "kpsi": kpsi_table(result.controller),
     }

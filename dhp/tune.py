@@ -18,11 +18,11 @@ from dhp.bicycle import BicycleParams, Roads, Surrogate, steady_turn
 from dhp.cost import PaperCost
 from dhp.critic import TSKCritic
 from dhp.fuzzy import TSKController, prestructure
-from dhp.metrics import SUSTAIN_WINDOW, moving_average
+from dhp.metrics import sustained_lat_acc
 from dhp.train import DHPConfig, dhp_step
 from tasks.curves import TRAINING_CURVES
 from tasks.driving import CONTROL_TIMESTEP, DEFAULT_PREVIEW_TIME
-from tasks.guidance import CRASH_LATERAL_ERROR
+from tasks.guidance import CRASH_LATERAL_ERROR, at_end
 
 CONVERGED_LATERAL_ERROR = 0.5  # m: the paper's "within +/-0.5 m in the latter stages"
 
@@ -116,14 +116,13 @@ def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
         y_hist[k], v_hist[k] = X[:, 4], X[:, 1]
         lat_hist[k] = sur.lateral_acceleration(X, u_prev)
         crashed = np.abs(X[:, 4]) > CRASH_LATERAL_ERROR
-        done = crashed | (X[:, 3] >= length - 0.1)
+        done = crashed | at_end(X[:, 3], length)
         for i in np.flatnonzero(done):
             sl = slice(ep_start[i], k + 1)
-            window = max(1, int(round(SUSTAIN_WINDOW / dt)))
             episodes.append(Episode(
                 car=int(i), start=ep_start[i] * dt, end=(k + 1) * dt,
                 max_abs_ye=float(np.max(np.abs(y_hist[sl, i]))),
-                max_sustained_lat_acc=float(np.max(np.abs(moving_average(lat_hist[sl, i], window)))),
+                max_sustained_lat_acc=sustained_lat_acc(lat_hist[sl, i], dt),
                 crashed=bool(crashed[i]),
             ))
             ep_start[i] = k + 1

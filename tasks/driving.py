@@ -145,7 +145,7 @@ class Drive(base.Task):
         self.cost = float(cost_lib.primary_cost(self.cost_name, self._state, self._road[0]))
         if self.crash_lateral_error is not None and abs(g.y_e) > self.crash_lateral_error:
             self.status = "crashed"
-        elif self._s >= self.track.length - 0.1:
+        elif guidance_lib.at_end(self._s, self.track.length):
             self.status = "finished"
 
     def get_observation(self, physics):

@@ -24,6 +24,7 @@ import numpy as np
 from tasks.track import Track
 
 CRASH_LATERAL_ERROR = 1.5  # m: the paper's "off the road"
+END_OF_ROAD_MARGIN = 0.1  # m: projection clamps s at the road's length, so "reached" is this close
 MAX_PREVIEW_TIME = 3.0  # s
 
 
@@ -40,6 +41,11 @@ def check_preview_time(preview_time: float) -> float:
     if not 0.0 <= preview_time <= MAX_PREVIEW_TIME:
         raise ValueError(f"preview_time must be in [0, {MAX_PREVIEW_TIME}] s, got {preview_time}")
     return float(preview_time)
+
+
+def at_end(s, length):
+    """Whether arc length ``s`` has reached the end of a road of ``length`` (vectorised)."""
+    return np.asarray(s) >= np.asarray(length) - END_OF_ROAD_MARGIN
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
