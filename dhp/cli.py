@@ -15,7 +15,6 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-import tasks
 from dhp import io
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
@@ -180,9 +179,10 @@ def run(
             print_tuning(cost, results[cost])
         tuning_figures(results, out)
         from dhp.validate import print_validation, validate_stage
+        from tasks.curves import TRAINING_CURVES
         from tasks.driving import CONTROL_TIMESTEP
 
-        names = [c.name for c in tasks.TRAINING_CURVES]
+        names = [c.name for c in TRAINING_CURVES]
         curves = {c: (r[1].y_e, r[1].kpsi_history, names, CONTROL_TIMESTEP) for c, r in results.items()}
         with progress_bar("validate (MuJoCo + surrogate)") as update:
             validated = validate_stage(results["U2"][0], out, tyres=tyres, quick=quick, training_curves=curves,
@@ -314,5 +314,9 @@ def version():
 
 
 def main():
-    app()
+    try:
+        app()
+    except KeyboardInterrupt:  # outside a stage (while parsing or importing): nothing was started
+        console.print("[bold yellow]interrupted[/] before a stage wrote anything", soft_wrap=True)
+        raise SystemExit(130) from None
 

@@ -2,6 +2,7 @@
 
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -91,9 +92,18 @@ def test_an_unwritable_output_path_is_a_clear_error(tmp_path):
 
 def test_ctrl_c_stops_a_run_cleanly_and_a_rerun_completes(tmp_path):
     out = tmp_path / "run"
+    # TTY_COMPATIBLE makes rich draw the progress bar live, so the test interrupts once
+    # training is under way (a fixed sleep raced the first, slow imports in a new venv).
     proc = subprocess.Popen([sys.executable, "-m", "dhp", "tune", "--out", str(out), "--passes", "20"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(8)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "TTY_COMPATIBLE": "1"})
+    seen, deadline = b"", time.monotonic() + 300
+    while b"tune (" not in seen and time.monotonic() < deadline and proc.poll() is None:
+        ready, _, _ = select.select([proc.stdout], [], [], 1.0)
+        if ready:
+            seen += os.read(proc.stdout.fileno(), 4096)
+    assert b"tune (" in seen, seen[-500:]
+    time.sleep(2)
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode != 0
