@@ -2,11 +2,8 @@
 
 import json
 import os
-import select
-import signal
 import subprocess
 import sys
-import time
 from dataclasses import replace
 
 import numpy as np
@@ -90,28 +87,43 @@ def test_an_unwritable_output_path_is_a_clear_error(tmp_path):
     assert proc.returncode == 2 and "error:" in proc.stdout and "Traceback" not in proc.stdout + proc.stderr
 
 
-def test_ctrl_c_stops_a_run_cleanly_and_a_rerun_completes(tmp_path):
+def test_ctrl_c_stops_a_run_cleanly_and_a_rerun_completes(tmp_path, monkeypatch):
+    """Ctrl-C in the middle of training: Python turns SIGINT into KeyboardInterrupt in the
+    main thread, which is what ``_thread.interrupt_main`` does here, once training is 10 %
+    done (in process: a subprocess with a timed SIGINT raced the first imports in a new venv)."""
+    import _thread
+    from contextlib import contextmanager
+
+    from typer.testing import CliRunner
+
+    import dhp.cli as cli
+
+    real_bar = cli.progress_bar
+
+    @contextmanager
+    def interrupting_bar(description):
+        with real_bar(description) as update:
+            fired = []
+
+            def hook(fraction):
+                update(fraction)
+                if fraction > 0.1 and not fired:
+                    fired.append(True)
+                    _thread.interrupt_main()
+
+            yield hook
+
     out = tmp_path / "run"
-    # TTY_COMPATIBLE makes rich draw the progress bar live, so the test interrupts once
-    # training is under way (a fixed sleep raced the first, slow imports in a new venv).
-    proc = subprocess.Popen([sys.executable, "-m", "dhp", "tune", "--out", str(out), "--passes", "20"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "TTY_COMPATIBLE": "1"})
-    seen, deadline = b"", time.monotonic() + 300
-    while b"tune (" not in seen and time.monotonic() < deadline and proc.poll() is None:
-        ready, _, _ = select.select([proc.stdout], [], [], 1.0)
-        if ready:
-            seen += os.read(proc.stdout.fileno(), 4096)
-    assert b"tune (" in seen, seen[-500:]
-    time.sleep(2)
-    proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=60)
-    assert proc.returncode != 0
-    assert "interrupted" in stdout and "Traceback" not in stdout + stderr
+    monkeypatch.setattr(cli, "progress_bar", interrupting_bar)
+    result = CliRunner().invoke(cli.app, ["tune", "--out", str(out), "--passes", "20"])
+    assert result.exit_code == 130, result.output
+    assert "interrupted" in result.output and "Traceback" not in result.output
     assert not (out / "controller.json").exists()  # nothing half-written
     assert not list(out.glob(".*tmp")) if out.exists() else True
-    again = _dhpcar("tune", "--quick", "--out", str(out))
-    assert again.returncode == 0 and (out / "controller.json").is_file()
+    monkeypatch.setattr(cli, "progress_bar", real_bar)
+    again = CliRunner().invoke(cli.app, ["tune", "--quick", "--out", str(out)])
+    assert again.exit_code == 0, again.output
+    assert (out / "controller.json").is_file()
 
 
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
