@@ -87,11 +87,14 @@ def test_an_unwritable_output_path_is_a_clear_error(tmp_path):
     assert proc.returncode == 2 and "error:" in proc.stdout and "Traceback" not in proc.stdout + proc.stderr
 
 
-@pytest.mark.slow  # passes alone and by module, failed in full fresh-clone suites: under investigation (#8)
 def test_ctrl_c_stops_a_run_cleanly_and_a_rerun_completes(tmp_path, monkeypatch):
     """Ctrl-C in the middle of training: Python turns SIGINT into KeyboardInterrupt in the
     main thread, which is what ``_thread.interrupt_main`` does here, once training is 10 %
-    done (in process: a subprocess with a timed SIGINT raced the first imports in a new venv)."""
+    done (in process: a subprocess with a timed SIGINT raced the first imports in a new venv).
+    It interrupts at every progress update from then on, not once: a KeyboardInterrupt that
+    lands in a finaliser run by the garbage collector is dropped by Python ("Exception
+    ignored"), our likeliest reading of why the single interrupt failed in full test sessions
+    (busy with earlier tests' garbage) and never alone."""
     import _thread
     from contextlib import contextmanager
 
@@ -104,13 +107,10 @@ def test_ctrl_c_stops_a_run_cleanly_and_a_rerun_completes(tmp_path, monkeypatch)
     @contextmanager
     def interrupting_bar(description):
         with real_bar(description) as update:
-            fired = []
-
             def hook(fraction):
                 update(fraction)
-                if fraction > 0.1 and not fired:
-                    fired.append(True)
-                    _thread.interrupt_main()
+                if fraction > 0.1:  # again at every update: a KeyboardInterrupt that lands in a
+                    _thread.interrupt_main()  # finaliser run by the GC is dropped ("Exception ignored")
 
             yield hook
 
