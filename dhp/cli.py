@@ -13,9 +13,8 @@ from typing import Annotated
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-from rich.table import Table
 
-from dhp import io
+from dhp import io, tables
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
 console = Console(width=None if sys.stdout.isatty() else 140)
@@ -69,26 +68,23 @@ def identify_command(out: Path, seed: int, quick: bool, tyres: str) -> Path:
     with progress_bar("identify (MuJoCo manoeuvres, then the fit)") as update:
         result, doc = identify(seed=seed, quick=quick, tyres=tyres, progress=update)
     path = io.write_json(out / "surrogate.json", doc)
-    table = Table(title="Identified surrogate (95 % intervals)")
-    for col in ("parameter", "value", "ci95", "nominal", "identified"):
-        table.add_column(col, justify="right")
+    table = tables.table("Identified surrogate (95 % intervals)",
+                         ("parameter", "value", "ci95", "nominal", "identified"))
     for name, e in result.estimates.items():
         table.add_row(name, f"{e['value']:.4g}", f"[{e['ci95'][0]:.4g}, {e['ci95'][1]:.4g}]", f"{e['nominal']:.4g}",
                       "yes" if e["identified"] else "[yellow]no[/]")
     console.print(table)
     rep = doc["report"]
-    scores = Table(title="Held-out open-loop NRMSE (fit vs the paper's nominal model)")
-    for col in ("signal", "fit", "paper nominal", "target"):
-        scores.add_column(col, justify="right")
+    scores = tables.table("Held-out open-loop NRMSE (fit vs the paper's nominal model)",
+                          ("signal", "fit", "paper nominal", "target"))
     targets = rep["targets"]
     for sig in ("rho", "v", "beta", "lat_acc"):
         target = f"<= {targets[sig]:.0%}" if sig in targets else ""
         scores.add_row(sig, f"{rep['held_out_nrmse'][sig]:.1%}", f"{rep['held_out_nrmse_paper_nominal'][sig]:.1%}",
                        target)
     console.print(scores)
-    jac = Table(title="One-step Jacobians: surrogate vs MuJoCo (relative Frobenius error)")
-    for col in ("operating point", "dR'/dR", "dR'/du"):
-        jac.add_column(col, justify="right")
+    jac = tables.table("One-step Jacobians: surrogate vs MuJoCo (relative Frobenius error)",
+                       ("operating point", "dR'/dR", "dR'/du"))
     for row in rep["jacobian_comparison"]:
         jac.add_row(row["point"] + f", {row['lat_acc']:.0f} m/s^2", f"{row['rel_error_dR_dR']:.1%}",
                     f"{row['rel_error_dR_du']:.1%}")
@@ -126,9 +122,8 @@ def tune_command(out: Path, surrogate: Path | None, cost: str, passes: float, se
 def print_tuning(cost: str, result) -> None:
     ctrl, _, evaluation = result
     t = ctrl.metadata["training"]
-    table = Table(title=f"Tuned on the surrogate ({cost})")
-    for col in ("curve", "max |y_e| m", "sust. a_y m/s^2", "min v m/s", "status"):
-        table.add_column(col, justify="right")
+    table = tables.table(f"Tuned on the surrogate ({cost})",
+                         ("curve", "max |y_e| m", "sust. a_y m/s^2", "min v m/s", "status"))
     for name, (m, _) in evaluation.items():
         table.add_row(name, f"{m['max_abs_ye']:.3f}", f"{m['max_sustained_lat_acc']:.2f}", f"{m['min_speed']:.1f}",
                       m["status"])
@@ -253,10 +248,9 @@ def sweep(
         record_run(run_dir / "sweep.rrd", [RoadResult(f"case_{w['case']['index']:03d}_{w['case']['road']}",
                                                       roads[w["case"]["road"]].track, w["trace"], None, w["metrics"])
                                            for w in worst], ctrl)
-    table = Table(title=f"Robustness sweep: {summary['passed']}/{summary['cases']} cases within 1 m, no crash")
-    for col in ("case", "road", "mass", "cg m", "mu", "delays ms", "noise", "gust N", "max |y_e| m",
-                "sust. a_y", "status"):
-        table.add_column(col, justify="right")
+    table = tables.table(f"Robustness sweep: {summary['passed']}/{summary['cases']} cases within 1 m, no crash",
+                         ("case", "road", "mass", "cg m", "mu", "delays ms", "noise", "gust N", "max |y_e| m",
+                          "sust. a_y", "status"))
     for r in results:
         c, m = r["case"], r["metrics"]
         table.add_row(str(c["index"]), c["road"], f"{c['mass_scale']:.2f}", f"{c['cg_shift']:+.2f}",

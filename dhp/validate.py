@@ -116,11 +116,10 @@ def summarise(results: list[RoadResult]) -> dict:
 
 
 def print_validation(console, results: list[RoadResult]) -> None:
-    from rich.table import Table
+    from dhp.tables import table as make_table
 
-    table = Table(title="Validation: tuned controller in MuJoCo (surrogate in brackets)")
-    for col in ("road", "max |y_e| m", "rms y_e m", "sust. a_y m/s^2", "mean v m/s", "status", "pass"):
-        table.add_column(col, justify="right")
+    table = make_table("Validation: tuned controller in MuJoCo (surrogate in brackets)",
+                       ("road", "max |y_e| m", "rms y_e m", "sust. a_y m/s^2", "mean v m/s", "status", "pass"))
     for r in results:
         m, s = r.metrics["mujoco"], r.metrics["surrogate"]
         table.add_row(r.name, f"{m['max_abs_ye']:.2f} ({s['max_abs_ye']:.2f})",
