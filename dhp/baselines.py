@@ -9,7 +9,8 @@
   (``scipy.linalg.solve_discrete_are``) for U1's weights plus an input weight; gains
   are interpolated in speed. Feedforward: the steady single-track steering
   ``(l + K_us v^2) k`` and the slip that balances drag. Speed law: the target is
-  ``min(v_hat, sqrt(4.5 / |k_ahead|))``, so the comfort limit is respected by design.
+  ``min(v_hat, sqrt(4.5 / k_sharp))`` with ``k_sharp = rho_ahead / v`` the road's
+  sharpness over the speed preview, so the comfort limit is respected by design.
 """
 
 from __future__ import annotations
@@ -86,11 +87,11 @@ class ScheduledLQR:
 
     def forward(self, R: np.ndarray, road: np.ndarray):
         beta, v, rho, y_e, psi_e = R[:, 0], R[:, 1], R[:, 2], R[:, 3], R[:, 4]
-        rho_hat, _, v_hat, k = road.T
+        _, _, v_hat, k, rho_ahead = road.T
         lat, k_v, kappa0 = self.gains(v)
         x = np.column_stack([beta, rho - v * k, y_e, psi_e])
         delta = (self.params.wheelbase + self.k_us * v * v) * k - np.sum(lat * x, axis=1)
-        k_ahead = np.abs(rho_hat) / np.maximum(v, 1.0)
+        k_ahead = rho_ahead / np.maximum(v, 1.0)
         v_target = np.minimum(v_hat, np.sqrt(self.lat_acc_limit / np.maximum(k_ahead, 1e-9)))
         kappa = kappa0 - k_v * (v - v_target)
         return np.column_stack([delta, kappa]), None, None

@@ -55,7 +55,7 @@ import numpy as np
 from dhp import dual
 from dhp.dual import Dual
 from tasks.driving import CONTROL_TIMESTEP
-from tasks.guidance import preview_curvature, wrap_angle
+from tasks.guidance import SPEED_PREVIEW_TIME, STEER_PREVIEW_TIME, preview_curvature, sharpness_ahead, wrap_angle
 from tasks.track import Track
 from tasks.tyre import MagicFormula
 
@@ -293,6 +293,11 @@ class Roads:
         s, v = np.broadcast_arrays(s, v)
         return self._per_track(lambda t, s, v: preview_curvature(t, s, v, preview_time), s, v)
 
+    def sharpness_ahead(self, s, v, speed_preview_time: float):
+        """``k_sharp`` per car (``tasks.guidance``)."""
+        s, v = np.broadcast_arrays(s, v)
+        return self._per_track(lambda t, s, v: sharpness_ahead(t, s, v, speed_preview_time), s, v)
+
     def mean_curvature_derivatives(self, s, ahead):
         """(mean, d/ds, d/dahead), each (N,): see ``Track.mean_curvature_derivatives``."""
         s, ahead = np.broadcast_arrays(s, ahead)
@@ -336,12 +341,13 @@ class Surrogate:
     accelerometer reports it.
     """
 
-    def __init__(self, params: BicycleParams, roads: Roads, v_hat, preview_time: float = 0.5,
-                 dt: float = CONTROL_TIMESTEP):
+    def __init__(self, params: BicycleParams, roads: Roads, v_hat, preview_time: float = STEER_PREVIEW_TIME,
+                 speed_preview_time: float = SPEED_PREVIEW_TIME, dt: float = CONTROL_TIMESTEP):
         self.params = params
         self.roads = roads
         self.v_hat = np.broadcast_to(np.asarray(v_hat, dtype=float), roads.index.shape).copy()
         self.preview_time = float(preview_time)
+        self.speed_preview_time = float(speed_preview_time)
         self.dt = float(dt)
 
     def _road_over_step(self, X):
@@ -374,10 +380,12 @@ class Surrogate:
                         axis=1)
 
     def road(self, X) -> np.ndarray:
-        """``[rho_hat, psi_hat, v_hat, curvature]`` (N, 4), as the MuJoCo task observes it."""
+        """``[rho_hat, psi_hat, v_hat, curvature, rho_ahead]`` (N, 5), as the MuJoCo task observes it."""
         s, v = X[:, 3], X[:, 1]
         k_ahead = self.roads.preview_curvature(s, v, self.preview_time)
-        return np.stack([v * k_ahead, self.roads.heading(s), self.v_hat, self.roads.curvature(s)], axis=1)
+        k_sharp = self.roads.sharpness_ahead(s, v, self.speed_preview_time)
+        return np.stack([v * k_ahead, self.roads.heading(s), self.v_hat, self.roads.curvature(s), np.abs(v) * k_sharp],
+                        axis=1)
 
     def pose(self, X) -> np.ndarray:
         """``[x0, y0, psi]`` (N, 3) of the CG in the world."""

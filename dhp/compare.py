@@ -17,6 +17,7 @@ from dhp.fuzzy import TSKController
 from dhp.optimal import optimal_cost
 from dhp.record import record_run
 from dhp.stages import load_surrogate, policy_of
+from dhp.tune import previews_of
 from dhp.validate import RoadResult, roads, validate
 
 METRICS = ("cost", "max_abs_ye", "max_sustained_lat_acc")
@@ -50,7 +51,8 @@ def compare(run_dir: Path, quick: bool = False, optimal: bool = True, progress=N
             # Warm starts from the two closed-loop designs; the untuned controller's own
             # cost bounds J* too (optimising from it adds minutes and never won in trials).
             warm = {name: policy_of(ctrls[name]) for name in ("dhp", "lqr")}
-            opt = optimal_cost(params, spec.track, spec.speed, warm, knot_time=1.0, max_iter=3 if quick else 10)
+            opt = optimal_cost(params, spec.track, spec.speed, warm, previews_of(ctrls["dhp"]), knot_time=1.0,
+                               max_iter=3 if quick else 10)
             j_star = min(opt.cost, row["untuned"]["surrogate"]["cost"])
             row["optimal"] = {"surrogate": {"cost": j_star}, "warm_start_costs": opt.warm_start_costs,
                               "optimised_costs": opt.optimised_costs}

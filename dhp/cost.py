@@ -4,10 +4,11 @@ The values are ``tasks.cost`` (the task reports the same numbers). Gradients wit
 ``R`` components taken as independent coordinates (see ``dhp.train``)::
 
     dU1/dR = 2 * U1_WEIGHTS * R
-    dU2/dR = dU1/dR + [0, 20 e |rho_hat|, 0, 0, 0, 0, 0],   e = max(|rho_hat v| - 4.5, 0)
+    dU2/dR = dU1/dR + [0, 20 e |rho|, 0, 0, 0, 0, 0],   e = max(|rho v| - 4.5, 0)
 
-because ``rho_hat = v k`` moves with ``v`` (``d(rho_hat v)/dv = 2 rho_hat`` at a fixed
-previewed curvature ``k``). Neither cost looks at ``u`` directly.
+with ``rho = rho_ahead`` (the road's sharpness ahead, ``road[:, 4]``), because
+``rho = v k`` moves with ``v`` (``d(rho v)/dv = 2 rho`` at a fixed previewed
+curvature ``k``). Neither cost looks at ``u`` directly.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tasks.cost import LAT_ACC_WEIGHT, U1_WEIGHTS, check_cost, lateral_excess, primary_cost
+from tasks.guidance import RHO_AHEAD
 
 
 @dataclass(frozen=True)
@@ -29,11 +31,11 @@ class PaperCost:
         check_cost(self.name)
 
     def evaluate(self, R: np.ndarray, u: np.ndarray, road: np.ndarray):
-        rho_hat = road[:, 0]
-        value = primary_cost(self.name, R, rho_hat)
+        rho = road[:, RHO_AHEAD]
+        value = primary_cost(self.name, R, rho)
         grad = 2.0 * U1_WEIGHTS * R
         if self.name == "U2":
-            grad[:, 1] += 4.0 * LAT_ACC_WEIGHT * lateral_excess(rho_hat, R[:, 1]) * np.abs(rho_hat)
+            grad[:, 1] += 4.0 * LAT_ACC_WEIGHT * lateral_excess(rho, R[:, 1]) * np.abs(rho)
         return value, grad, np.zeros_like(u)
 
 

@@ -1,5 +1,9 @@
 """The TSK critic (section 6): ``lambda = dJ/dR`` with the controller's antecedents.
 
+Its rules fire on ``(rho_hat, v)``, as the controller's steering rules (firing on
+``rho_ahead`` instead learned worse in a prototype: the steering terms of ``lambda``
+dominate and follow the road under the car).
+
 Each of the 25 rules has a linear consequent without bias, ``lambda_r = W_r (R / R_scale)``
 (``W_r`` is 7 x 7, zero at start); the output is ``lambda = sum_r w_r lambda_r``.
 ``R_scale`` divides each component of ``R`` by a typical magnitude: with raw ``R``
@@ -17,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from dhp.fuzzy import N_RULES, Antecedents
+from tasks.guidance import RHO_HAT
 
 R_SCALE = np.array([0.05, 30.0, 0.2, 1.0, 0.1, 5.0, 2.0])  # beta, v, rho, y_e, psi_e, v_e, v_dot
 
@@ -29,7 +34,7 @@ class TSKCritic:
 
     def features(self, R: np.ndarray, road: np.ndarray) -> np.ndarray:
         """``phi`` (N, 25, 7): firing strength times scaled state."""
-        w, _ = self.antecedents(road[:, 0], R[:, 1])
+        w, _ = self.antecedents(road[:, RHO_HAT], R[:, 1])
         return w[:, :, None] * (R / self.r_scale)[:, None, :]
 
     def __call__(self, R: np.ndarray, road: np.ndarray) -> np.ndarray:

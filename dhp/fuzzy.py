@@ -1,12 +1,17 @@
 """The paper's 25-rule TSK fuzzy controller (section 4), batched, with its derivatives.
 
-Antecedents: Gaussians on ``(rho_hat, v)`` centred on the grid
+Antecedents: Gaussians on ``(rho, v)`` centred on the grid
 ``rho_hat_i in {-0.2, -0.1, 0, 0.1, 0.2}`` rad/s x ``v_i in {20, 25, 30, 35, 40}`` m/s::
 
-    m_i = exp(-(rho_hat - rho_hat_i)^2 / (2 sigma_rho^2) - (v - v_i)^2 / (2 sigma_v^2))
+    m_i = exp(-(rho - rho_hat_i)^2 / (2 sigma_rho^2) - (v - v_i)^2 / (2 sigma_v^2))
 
 with ``sigma_rho = 0.05`` rad/s and ``sigma_v = 2.5`` m/s (half the grid spacing; the
-paper does not give them), normalised ``w_i = m_i / sum_j m_j``. Consequents, per rule::
+paper does not give them), normalised ``w_i = m_i / sum_j m_j``. The steering
+consequents fire on ``rho = rho_hat`` (short preview), the speed consequents on
+``rho = rho_ahead`` (the road's sharpness over a 2 s preview, >= 0; see
+``tasks.guidance``): our one departure from the paper's structure, which fires both
+on ``rho_hat``. With both previews 0, ``rho_ahead = |rho_hat|``, and by the rules'
+left-right symmetry the speed outputs learn the same as the paper's. Consequents, per rule::
 
     delta_f_i = K0_i   + Ky_i * y_e + Kpsi_i * psi_e
     kappa_i   = Kkap_i + Kv_i  * v_e + Kvdot_i * v_dot
@@ -18,7 +23,7 @@ rad per rad, slip per m/s, ...) as ``gains`` of shape (25, 6) in the column orde
 Derivatives (analytic, tested against finite differences): ``du/dgains`` is
 ``w_i`` times the consequent's regressor ``[1, y_e, psi_e]`` or ``[1, v_e, v_dot]``;
 ``du/dR`` has the consequents' gains and the antecedents' dependence on ``v``
-(directly and through ``rho_hat = v k``, with the previewed curvature ``k`` held).
+(directly and through ``rho = v k``, with the previewed curvature ``k`` held).
 """
 
 from __future__ import annotations
@@ -29,12 +34,14 @@ from pathlib import Path
 import numpy as np
 
 from dhp import io
+from tasks.guidance import RHO_AHEAD, RHO_HAT
 
 RHO_CENTRES = np.array([-0.2, -0.1, 0.0, 0.1, 0.2])  # rad/s
 V_CENTRES = np.array([20.0, 25.0, 30.0, 35.0, 40.0])  # m/s
 SIGMA_RHO = 0.05  # rad/s
 SIGMA_V = 2.5  # m/s
 GAIN_NAMES = ("K0", "Ky", "Kpsi", "Kkap", "Kv", "Kvdot")
+INPUTS = {"steering": "rho_hat", "speed": "rho_ahead"}  # what each consequent's rules fire on
 N_RULES = 25
 
 
@@ -79,24 +86,31 @@ class TSKController:
     # -- evaluation ------------------------------------------------------------------
 
     def forward(self, R: np.ndarray, road: np.ndarray):
-        """Batched: ``R`` (N, 7), ``road`` (N, 4) -> ``u`` (N, 2), ``du/dR`` (N, 2, 7),
+        """Batched: ``R`` (N, 7), ``road`` (N, 5) -> ``u`` (N, 2), ``du/dR`` (N, 2, 7),
         and the regressors ``phi`` (N, 2, 25, 3) with ``du_j / dgains[:, 3j:3j+3] = phi_j``."""
         R = np.asarray(R, dtype=float)
         road = np.asarray(road, dtype=float)
-        w, dw_dv = self.antecedents(road[:, 0], R[:, 1])
+        w, dw_dv = self.firing_both(road, R[:, 1])  # (N, 2, 25): steering rules, speed rules
         ones = np.ones(len(R))
         reg = np.stack([np.stack([ones, R[:, 3], R[:, 4]], axis=1),
                         np.stack([ones, R[:, 5], R[:, 6]], axis=1)], axis=1)  # (N, 2, 3)
         g = self.gains.reshape(N_RULES, 2, 3)
         rule_u = np.einsum("njc,rjc->nrj", reg, g)  # (N, 25, 2)
-        u = np.einsum("nr,nrj->nj", w, rule_u)
+        u = np.einsum("njr,nrj->nj", w, rule_u)
         du_dR = np.zeros((len(R), 2, 7))
-        eff = np.einsum("nr,rjc->njc", w, g)  # effective gains (N, 2, 3)
+        eff = np.einsum("njr,rjc->njc", w, g)  # effective gains (N, 2, 3)
         du_dR[:, 0, 3], du_dR[:, 0, 4] = eff[:, 0, 1], eff[:, 0, 2]
         du_dR[:, 1, 5], du_dR[:, 1, 6] = eff[:, 1, 1], eff[:, 1, 2]
-        du_dR[:, :, 1] = np.einsum("nr,nrj->nj", dw_dv, rule_u)
-        phi = w[:, None, :, None] * reg[:, :, None, :]  # (N, 2, 25, 3)
+        du_dR[:, :, 1] = np.einsum("njr,nrj->nj", dw_dv, rule_u)
+        phi = w[:, :, :, None] * reg[:, :, None, :]  # (N, 2, 25, 3)
         return u, du_dR, phi
+
+    def firing_both(self, road: np.ndarray, v: np.ndarray):
+        """Firing strengths (N, 2, 25) of the steering and the speed consequents, and
+        their derivatives w.r.t. ``v``."""
+        w_steer, dw_steer = self.antecedents(road[:, RHO_HAT], v)
+        w_speed, dw_speed = self.antecedents(road[:, RHO_AHEAD], v)
+        return np.stack([w_steer, w_speed], axis=1), np.stack([dw_steer, dw_speed], axis=1)
 
     def act(self, observation: dict) -> np.ndarray:
         """One task observation (``state`` (7,), ``road`` (4,)) -> ``[delta_f, kappa]``."""
@@ -106,12 +120,16 @@ class TSKController:
     __call__ = act
 
     def firing(self, road: np.ndarray, v: np.ndarray) -> np.ndarray:
-        return self.antecedents(np.asarray(road)[:, 0], v)[0]
+        """Steering rules' firing strengths (N, 25) (the speed rules': :meth:`firing_both`)."""
+        return self.antecedents(np.asarray(road)[:, RHO_HAT], v)[0]
 
-    def effective_gains(self, rho_hat: float, v: float) -> np.ndarray:
-        """The firing-weighted gains (6,) at one operating point."""
-        w, _ = self.antecedents(np.array([rho_hat]), np.array([v]))
-        return w[0] @ self.gains
+    def effective_gains(self, rho_hat: float, v: float, rho_ahead: float | None = None) -> np.ndarray:
+        """The firing-weighted gains (6,) at one operating point: steering gains at
+        ``rho_hat``, speed gains at ``rho_ahead`` (default ``|rho_hat|``)."""
+        rho_ahead = abs(rho_hat) if rho_ahead is None else rho_ahead
+        w_steer, _ = self.antecedents(np.array([rho_hat]), np.array([v]))
+        w_speed, _ = self.antecedents(np.array([rho_ahead]), np.array([v]))
+        return np.concatenate([w_steer[0] @ self.gains[:, :3], w_speed[0] @ self.gains[:, 3:]])
 
     # -- files -----------------------------------------------------------------------
 
@@ -123,6 +141,7 @@ class TSKController:
             "rho_centres": RHO_CENTRES.tolist(),
             "v_centres": V_CENTRES.tolist(),
             "gain_names": list(GAIN_NAMES),
+            "inputs": dict(INPUTS),
             "gains": self.gains.tolist(),
             "metadata": self.metadata,
         }
@@ -136,6 +155,9 @@ class TSKController:
     def from_dict(cls, d: dict, source: str = "controller") -> TSKController:
         if d.get("kind") != "TSKController":
             raise ValueError(f"{source}: not a TSK controller file (kind={d.get('kind')!r})")
+        if d.get("inputs") != INPUTS:
+            raise ValueError(f"{source}: rules fire on {d.get('inputs')!r}, this version expects {INPUTS} "
+                             "(a file from before the speed rules had their own preview): tune again")
         try:
             gains = np.asarray(d["gains"], dtype=float)
             ante = Antecedents(float(d["sigma_rho"]), float(d["sigma_v"]))

@@ -36,11 +36,12 @@ class OptimalResult:
     iterations: dict
 
 
-def rollout_costs(params: BicycleParams, track, speed: float, policy, du: np.ndarray, preview_time: float,
+def rollout_costs(params: BicycleParams, track, speed: float, policy, du: np.ndarray, previews: dict | None = None,
                   cost: str = "U2", max_steps: int | None = None) -> np.ndarray:
-    """``J`` for each of ``du.shape[0]`` correction sequences (B, T, 2), driven as one batch."""
+    """``J`` for each of ``du.shape[0]`` correction sequences (B, T, 2), driven as one batch;
+    ``previews``: the surrogate's look-aheads (its defaults when ``None``)."""
     B, T, _ = du.shape
-    sur = Surrogate(params, Roads([track], np.zeros(B, dtype=int)), speed, preview_time=preview_time)
+    sur = Surrogate(params, Roads([track], np.zeros(B, dtype=int)), speed, **(previews or {}))
     U = PaperCost(cost)
     X = sur.start()
     u = np.zeros((B, 2))
@@ -67,7 +68,7 @@ def _expand(z: np.ndarray, knots: int, steps: int, per_knot: int) -> np.ndarray:
     return z[:, i] * (1 - w) + z[:, i + 1] * w
 
 
-def optimal_cost(params: BicycleParams, track, speed: float, warm_starts: dict, preview_time: float = 0.5,
+def optimal_cost(params: BicycleParams, track, speed: float, warm_starts: dict, previews: dict | None = None,
                  knot_time: float = 0.5, max_iter: int = 25, bound: tuple[float, float] = (0.05, 0.2)) -> OptimalResult:
     """J* on one road from each warm-start controller (``name -> policy(R, road) -> u``)."""
     steps = int(round(2.0 * track.length / speed / CONTROL_TIMESTEP))
@@ -80,7 +81,7 @@ def optimal_cost(params: BicycleParams, track, speed: float, warm_starts: dict, 
     for name, policy in warm_starts.items():
         def f_and_grad(z, policy=policy):
             Z = np.vstack([z, z + eps * np.eye(n), z - eps * np.eye(n)])
-            costs = rollout_costs(params, track, speed, policy, _expand(Z, knots, steps, per_knot), preview_time,
+            costs = rollout_costs(params, track, speed, policy, _expand(Z, knots, steps, per_knot), previews,
                                   max_steps=steps)
             return costs[0], (costs[1:n + 1] - costs[n + 1:]) / (2 * eps)
 

@@ -16,7 +16,7 @@ class Trace:
 
     time: np.ndarray  # (T,) s
     state: np.ndarray  # (T, 7) R
-    road: np.ndarray  # (T, 4) [rho_hat, psi_hat, v_hat, curvature]
+    road: np.ndarray  # (T, 5) [rho_hat, psi_hat, v_hat, curvature, rho_ahead]
     pose: np.ndarray  # (T, 3) [x, y, psi]
     lateral_acceleration: np.ndarray  # (T,) m/s^2
     action: np.ndarray  # (T, 2) action applied *after* row t (last row repeats)

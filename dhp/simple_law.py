@@ -2,8 +2,8 @@
 
 Steering: curvature feedforward ``l * curvature`` plus proportional feedback on
 lateral and heading error. Speed: slip proportional to the error from a target
-that respects the comfort limit, ``min(v_hat, sqrt(4.5 / |k_ahead|))`` with
-``k_ahead = rho_hat / v`` the previewed curvature.
+that respects the comfort limit, ``min(v_hat, sqrt(4.5 / k_sharp))`` with
+``k_sharp = rho_ahead / v`` the road's sharpness over the speed preview.
 """
 
 from __future__ import annotations
@@ -23,8 +23,8 @@ class SimpleLaw:
 
     def act(self, observation: dict) -> np.ndarray:
         _, v, _, y_e, psi_e, _, _ = observation["state"]
-        rho_hat, _, v_hat, curvature = observation["road"]
-        k_ahead = abs(rho_hat) / max(v, 1.0)
+        _, _, v_hat, curvature, rho_ahead = observation["road"]
+        k_ahead = rho_ahead / max(v, 1.0)
         v_target = min(v_hat, np.sqrt(self.lat_acc_limit / max(k_ahead, 1e-9)))
         delta = self.wheelbase * curvature - self.k_y * y_e - self.k_psi * psi_e
         kappa = np.clip(self.k_v * (v_target - v), -0.2, 0.1)

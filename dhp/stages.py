@@ -49,10 +49,11 @@ def policy_of(controller: TSKController):
     return lambda R, road: np.clip(controller.forward(R, road)[0], ACTION_LOW, ACTION_HIGH)
 
 
-def evaluate_on_surrogate(controller: TSKController, params: BicycleParams, preview_time: float,
+def evaluate_on_surrogate(controller: TSKController, params: BicycleParams, previews: dict,
                           cost: str, curves=TRAINING_CURVES) -> dict:
-    """Drive each curve once on the surrogate (no learning); per-curve metrics and traces."""
-    sur = make_surrogate(params, preview_time, curves)
+    """Drive each curve once on the surrogate (no learning); per-curve metrics and traces.
+    ``previews``: the look-aheads (``TuneConfig.previews``)."""
+    sur = make_surrogate(params, **previews, curves=curves)
     traces = drive_surrogate(sur, policy_of(controller), PaperCost(cost))
     return {c.name: (road_metrics(tr, CONTROL_TIMESTEP), tr) for c, tr in zip(curves, traces)}
 
@@ -68,7 +69,7 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
                progress: Progress | None = None) -> tuple[TSKController, TuneResult, dict]:
     """Train, evaluate on the surrogate, and write ``controller.json`` (atomically)."""
     result = tune(params, config, progress=progress)
-    evaluation = evaluate_on_surrogate(result.controller, params, config.preview_time, config.cost)
+    evaluation = evaluate_on_surrogate(result.controller, params, config.previews, config.cost)
     n_cars = len(TRAINING_CURVES)
     trained = result.y_e.shape[0] * CONTROL_TIMESTEP  # s per car
     late = [e for e in result.episodes if e.start >= 0.5 * trained]

@@ -29,6 +29,7 @@ from dhp.fuzzy import TSKController
 from dhp.metrics import road_metrics
 from dhp.rollout import drive
 from dhp.stages import policy_of
+from dhp.tune import previews_of
 from tasks.car import Physics
 from tasks.driving import CONTROL_TIMESTEP
 from tasks.tyre import FRONT, REAR
@@ -87,8 +88,7 @@ def run_case(case: Case, controller: dict, record: bool = False) -> dict:
     spec = _roads()[case.road]
     physics = Physics.build(spec.track, front_tyre=_tyre(FRONT, case.friction), rear_tyre=_tyre(REAR, case.friction),
                             mass_scale=case.mass_scale, cg_shift=case.cg_shift)
-    env = tasks.make_environment(spec.track, spec.speed, physics=physics,
-                                 preview_time=ctrl.metadata.get("config", {}).get("preview_time", 0.5))
+    env = tasks.make_environment(spec.track, spec.speed, physics=physics, **previews_of(ctrl))
     rng = np.random.default_rng(case.seed)
     policy = policy_of(ctrl)
     delays = [int(round(d / CONTROL_TIMESTEP)) for d in (case.steer_delay, case.drive_delay)]

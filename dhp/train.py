@@ -19,7 +19,10 @@ normalised inputs: ``y_e`` 1 m, ``psi_e`` 0.1 rad, ``v_e`` 5 m/s, ``v_dot`` 2 m/
 
 Faults: a non-finite value anywhere, or a gain update larger than
 ``max_gain_step``, stops training at once with :class:`TrainingDiverged` naming the
-step and the quantity; nothing is written from a diverged run.
+step and the quantity; nothing is written from a diverged run. Below that, a step
+that would move some gain by more than ``trust_gain_step`` is scaled down to it (a
+trust region, direction kept): single large psi_e spikes, e.g. as a car nears a
+crash, otherwise threw the learned gains far in one step.
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ from typing import Protocol
 import numpy as np
 
 from dhp.critic import TSKCritic
-from dhp.fuzzy import TSKController
+from dhp.fuzzy import GAIN_NAMES, TSKController
 
 PRECONDITION = 1.0 / np.array([1.0, 1.0, 0.1, 1.0, 5.0, 2.0]) ** 2  # K0 Ky Kpsi Kkap Kv Kvdot
 ACTION_LOW = np.array([-0.5, -1.0])
@@ -55,15 +58,28 @@ class DHPConfig:
     gamma: float = 0.98  # discount per 20 ms step (about a 1 s horizon)
     critic_lr: float = 0.05  # normalised LMS rate, per car (updates are summed over the batch)
     actor_lr: float = 1e-3  # controller gradient step (times PRECONDITION)
-    max_gain_step: float = 0.5  # largest allowed change of any gain in one step
+    actor_lr_decay: float = 0.0  # steps: rate actor_lr / (1 + step / actor_lr_decay); 0 = constant
+    trust_gain_step: float = 0.2  # a step changing some gain by more is scaled down to this (trust region)
+    max_gain_step: float = 5.0  # a step that would change some gain by more stops training (exploded)
     clip_actions: bool = True  # clip u to the task's bounds (gradient zero where clipped)
 
     def __post_init__(self):
         if not 0.0 < self.gamma < 1.0:
             raise ValueError(f"gamma must be in (0, 1), got {self.gamma}")
-        for name in ("critic_lr", "actor_lr", "max_gain_step"):
+        for name in ("critic_lr", "actor_lr", "trust_gain_step", "max_gain_step"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not self.max_gain_step >= self.trust_gain_step:
+            raise ValueError(f"max_gain_step must be >= trust_gain_step ({self.trust_gain_step}), "
+                             f"got {self.max_gain_step}")
+        if not self.actor_lr_decay >= 0:
+            raise ValueError(f"actor_lr_decay must be >= 0 steps (0 = constant rate), got {self.actor_lr_decay}")
+
+    def actor_rate(self, step: int) -> float:
+        """The controller's learning rate at ``step``: ``actor_lr`` decaying as ``1 / (1 + t / T)``."""
+        if self.actor_lr_decay == 0:
+            return self.actor_lr
+        return self.actor_lr / (1.0 + step / self.actor_lr_decay)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -102,12 +118,15 @@ def dhp_step(controller: TSKController, critic: TSKCritic, cost, model: Model, X
     target = dU_dR + np.einsum("nj,nji->ni", dU_du, du_dR) + config.gamma * np.einsum("nk,nki->ni", lam_next, total)
     dJ_du = dU_du + config.gamma * np.einsum("nk,nkj->nj", lam_next, tr.dR_du)
     grad = np.einsum("nj,njrc->rjc", dJ_du, phi).reshape(controller.gains.shape)
-    delta = -config.actor_lr * PRECONDITION * grad
+    delta = -config.actor_rate(step) * PRECONDITION * grad
     _check_finite(step, state=tr.R, critic_target=target, controller_gradient=grad)
     worst = float(np.max(np.abs(delta)))
     if worst > config.max_gain_step:
-        raise TrainingDiverged(f"step {step}: a gain update of {worst:.3g} exceeds max_gain_step "
-                               f"{config.max_gain_step}")
+        rule, col = np.unravel_index(np.argmax(np.abs(delta)), delta.shape)
+        raise TrainingDiverged(f"step {step}: a gain update of {worst:.3g} ({GAIN_NAMES[col]} of rule {rule}) "
+                               f"exceeds max_gain_step {config.max_gain_step}")
+    if worst > config.trust_gain_step:
+        delta *= config.trust_gain_step / worst
     before = np.einsum("nrj,rij->ni", critic.features(R, road), critic.weights)
     critic.update(R, road, target, config.critic_lr)
     _check_finite(step, critic_weights=critic.weights)

@@ -1,9 +1,12 @@
 """The tuning stage: DHP on the surrogate over the paper's ten training curves.
 
 All ten curves are driven at once, one car each (gradients summed over the
-batch). A car that crashes (``|y_e| > 1.5 m``) restarts at the start of its curve;
+batch). A car that crashes (``|y_e| > 1.5 m``) or stalls (below ``STALL_SPEED``: a
+speed law that learned to brake too hard can otherwise park a car on the road for
+good, where the single-track model is singular) restarts at the start of its curve;
 one that reaches the end starts the curve again (the next pass). Every restart
-draws a small random offset from the seeded generator (exploration).
+draws a small random offset from the seeded generator (exploration; clipped at
+``RESTART_NOISE_CLIP`` standard deviations).
 """
 
 from __future__ import annotations
@@ -21,10 +24,15 @@ from dhp.fuzzy import TSKController, prestructure
 from dhp.metrics import sustained_lat_acc
 from dhp.train import DHPConfig, dhp_step
 from tasks.curves import TRAINING_CURVES
-from tasks.driving import CONTROL_TIMESTEP, DEFAULT_PREVIEW_TIME
+from tasks.driving import CONTROL_TIMESTEP, DEFAULT_PREVIEW_TIME, DEFAULT_SPEED_PREVIEW_TIME
 from tasks.guidance import CRASH_LATERAL_ERROR, at_end
 
 CONVERGED_LATERAL_ERROR = 0.5  # m: the paper's "within +/-0.5 m in the latter stages"
+# Restart offsets are clipped at this many standard deviations: exploration, not a test of the
+# controller (an unclipped 0.2 m std put a car 0.55 m off the line about once per 80 restarts,
+# which alone broke the 0.5 m criterion below).
+RESTART_NOISE_CLIP = 1.5
+STALL_SPEED = 5.0  # m/s, the bottom of the task's speed range; slower counts as a crash
 
 
 @dataclass(frozen=True)
@@ -34,7 +42,8 @@ class TuneConfig:
     cost: str = "U2"  # "U1" or "U2"
     passes: float = 12.0  # simulated time per car, in nominal curve durations (14 s)
     seed: int = 0  # owner of all randomness (restart offsets)
-    preview_time: float = DEFAULT_PREVIEW_TIME  # s, as the MuJoCo task
+    preview_time: float = DEFAULT_PREVIEW_TIME  # s, rho_hat's look-ahead, as the MuJoCo task
+    speed_preview_time: float = DEFAULT_SPEED_PREVIEW_TIME  # s, rho_ahead's look-ahead
     restart_noise: tuple[float, float] = (0.2, 0.02)  # std of y_e (m), psi_e (rad) at each restart
     dhp: DHPConfig = field(default_factory=DHPConfig)
 
@@ -42,6 +51,18 @@ class TuneConfig:
         d = asdict(self)
         d["restart_noise"] = list(self.restart_noise)
         return d
+
+    @property
+    def previews(self) -> dict:
+        """The look-aheads as keyword arguments of the surrogate and the task."""
+        return {"preview_time": self.preview_time, "speed_preview_time": self.speed_preview_time}
+
+
+def previews_of(controller: TSKController) -> dict:
+    """The look-aheads ``controller`` was tuned with (its ``controller.json`` config)."""
+    cfg = controller.metadata.get("config", {})
+    return {"preview_time": float(cfg.get("preview_time", DEFAULT_PREVIEW_TIME)),
+            "speed_preview_time": float(cfg.get("speed_preview_time", DEFAULT_SPEED_PREVIEW_TIME))}
 
 
 @dataclass
@@ -76,9 +97,11 @@ class TuneResult:
         return last * n_cars
 
 
-def make_surrogate(params: BicycleParams, preview_time: float, curves=TRAINING_CURVES) -> Surrogate:
+def make_surrogate(params: BicycleParams, preview_time: float = DEFAULT_PREVIEW_TIME,
+                   speed_preview_time: float = DEFAULT_SPEED_PREVIEW_TIME, curves=TRAINING_CURVES) -> Surrogate:
     roads = Roads([c.track for c in curves], np.arange(len(curves)))
-    return Surrogate(params, roads, [c.speed for c in curves], preview_time=preview_time)
+    return Surrogate(params, roads, [c.speed for c in curves], preview_time=preview_time,
+                     speed_preview_time=speed_preview_time)
 
 
 def initial_controller(params: BicycleParams) -> TSKController:
@@ -94,7 +117,7 @@ def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
          progress: Callable[[float], None] | None = None) -> TuneResult:
     """Train a controller on ``params``' surrogate; ``progress(fraction)`` is called as it goes."""
     rng = np.random.default_rng(config.seed)
-    sur = make_surrogate(params, config.preview_time)
+    sur = make_surrogate(params, **config.previews)
     n = len(sur.v_hat)
     controller = controller or initial_controller(params)
     critic = TSKCritic(controller.antecedents)
@@ -115,7 +138,7 @@ def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
         X, u_prev = res.transition.X, res.u
         y_hist[k], v_hist[k] = X[:, 4], X[:, 1]
         lat_hist[k] = sur.lateral_acceleration(X, u_prev)
-        crashed = np.abs(X[:, 4]) > CRASH_LATERAL_ERROR
+        crashed = (np.abs(X[:, 4]) > CRASH_LATERAL_ERROR) | (X[:, 1] < STALL_SPEED)
         done = crashed | at_end(X[:, 3], length)
         for i in np.flatnonzero(done):
             sl = slice(ep_start[i], k + 1)
@@ -127,7 +150,8 @@ def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
             ))
             ep_start[i] = k + 1
         if done.any():
-            noise = rng.normal(size=(n, 2)) * np.array(config.restart_noise)
+            noise = np.clip(rng.normal(size=(n, 2)), -RESTART_NOISE_CLIP, RESTART_NOISE_CLIP) * np.array(
+                config.restart_noise)
             X[done] = sur.start(y_e=noise[:, 0], psi_e=noise[:, 1])[done]
             u_prev[done] = 0.0
         if k % 50 == 0:

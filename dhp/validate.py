@@ -25,7 +25,8 @@ from dhp.fuzzy import TSKController
 from dhp.metrics import road_metrics
 from dhp.rollout import Trace, drive, drive_surrogate
 from dhp.stages import policy_of
-from tasks.driving import CONTROL_TIMESTEP, DEFAULT_PREVIEW_TIME
+from dhp.tune import previews_of
+from tasks.driving import CONTROL_TIMESTEP
 
 GAP_METRICS = ("max_abs_ye", "rms_ye", "max_sustained_lat_acc", "mean_speed", "cost")
 
@@ -52,21 +53,20 @@ def _surrogate_params(controller: TSKController) -> BicycleParams:
 
 
 def validate(controller: TSKController, road_specs, tyres: str = "magic_formula", cost: str = "U2",
-             preview_time: float | None = None, params: BicycleParams | None = None,
+             previews: dict | None = None, params: BicycleParams | None = None,
              progress=None) -> list[RoadResult]:
-    """Drive every road in MuJoCo and on the surrogate; metrics and traces per road."""
-    preview = controller.metadata.get("config", {}).get("preview_time", DEFAULT_PREVIEW_TIME) \
-        if preview_time is None else preview_time
+    """Drive every road in MuJoCo and on the surrogate; metrics and traces per road.
+    ``previews`` (look-aheads) default to the controller's tuning config."""
+    previews = previews_of(controller) if previews is None else previews
     params = params or _surrogate_params(controller)
     sur = Surrogate(params, Roads([r.track for r in road_specs], np.arange(len(road_specs))),
-                    [r.speed for r in road_specs], preview_time=preview)
+                    [r.speed for r in road_specs], **previews)
     sur_traces = drive_surrogate(sur, policy_of(controller), PaperCost(cost),
                                  max_time=max(2.5 * r.track.length / r.speed + 10.0 for r in road_specs))
     policy = policy_of(controller)
     results = []
     for i, (spec, sur_trace) in enumerate(zip(road_specs, sur_traces)):
-        env = tasks.load("drive", track=spec.track, speed=spec.speed, cost=cost, tyres=tyres,
-                         preview_time=preview)
+        env = tasks.load("drive", track=spec.track, speed=spec.speed, cost=cost, tyres=tyres, **previews)
         mj_trace = drive(env, lambda obs: policy(obs["state"][None], obs["road"][None])[0])
         m_mj = road_metrics(mj_trace, CONTROL_TIMESTEP)
         m_sur = road_metrics(sur_trace, CONTROL_TIMESTEP)

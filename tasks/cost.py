@@ -3,10 +3,12 @@
 With the augmented state ``R = [beta, v, rho, y_e, psi_e, v_e, v_dot]``:
 
     U1 = y_e^2 + 13 psi_e^2 + v_e^2 / 20 + v_dot^2 / 20
-    U2 = U1 + 5 (|rho_hat v| - 4.5)^2   where |rho_hat v| >= 4.5, else U1
+    U2 = U1 + 5 (|rho v| - 4.5)^2   where |rho v| >= 4.5, else U1
 
-``rho_hat * v`` is the lateral acceleration the road asks for at the current
-speed (m/s^2); taking its magnitude treats left and right turns alike. Both are
+with ``rho`` the road's target yaw rate: the paper's ``rho_hat``; the task passes
+``rho_ahead`` (``tasks.guidance``: the road's sharpness over the speed preview), so
+``rho * v`` is the lateral acceleration the road ahead asks for at the current
+speed (m/s^2). Its magnitude treats left and right turns alike. Both are
 vectorised over any leading batch shape of ``R`` (last axis 7).
 """
 

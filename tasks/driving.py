@@ -17,7 +17,8 @@ from tasks.track import Track
 
 CONTROL_TIMESTEP = 0.02  # s: 50 Hz, one period for both plants (10 physics steps of 2 ms)
 SPEED_RANGE = (5.0, 45.0)  # m/s, nominal speeds the car is built and tested for
-DEFAULT_PREVIEW_TIME = 0.5  # s, see tasks.guidance
+DEFAULT_PREVIEW_TIME = guidance_lib.STEER_PREVIEW_TIME  # s, rho_hat's look-ahead (tasks.guidance)
+DEFAULT_SPEED_PREVIEW_TIME = guidance_lib.SPEED_PREVIEW_TIME  # s, rho_ahead's look-ahead
 _INIT_NOISE = np.array([0.2, 0.02, 1.0])  # std of y_e (m), psi_e (rad), v (m/s) at init_noise=1
 _MAX_INIT_NOISE = 3.0
 
@@ -28,6 +29,7 @@ def make_environment(
     cost: str = "U2",
     tyres: str = "magic_formula",
     preview_time: float = DEFAULT_PREVIEW_TIME,
+    speed_preview_time: float = DEFAULT_SPEED_PREVIEW_TIME,
     init_noise: float = 0.0,
     random=None,
     crash_lateral_error: float | None = guidance_lib.CRASH_LATERAL_ERROR,
@@ -35,8 +37,8 @@ def make_environment(
     environment_kwargs: dict | None = None,
 ) -> control.Environment:
     """An Environment driving ``track`` at nominal ``speed``; see :class:`Drive`."""
-    task = Drive(track, speed, cost=cost, preview_time=preview_time, init_noise=init_noise, random=random,
-                 crash_lateral_error=crash_lateral_error)
+    task = Drive(track, speed, cost=cost, preview_time=preview_time, speed_preview_time=speed_preview_time,
+                 init_noise=init_noise, random=random, crash_lateral_error=crash_lateral_error)
     physics = physics or car.Physics.build(track, tyres=tyres)
     nominal = track.length / speed
     kwargs = dict(time_limit=2.5 * nominal + 10.0, control_timestep=CONTROL_TIMESTEP)
@@ -54,12 +56,15 @@ class Drive(base.Task):
 
     Observation (OrderedDict, float64 copies):
       * ``state`` (7,): ``R = [beta rad, v m/s, rho rad/s, y_e m, psi_e rad, v_e m/s, v_dot m/s^2]``
-      * ``road`` (4,): ``[rho_hat rad/s, psi_hat rad, v_hat m/s, curvature 1/m]``
+      * ``road`` (5,): ``[rho_hat rad/s, psi_hat rad, v_hat m/s, curvature 1/m, rho_ahead rad/s]``
+        (``rho_hat`` previews ``preview_time``, ``rho_ahead`` ``speed_preview_time``
+        seconds of road; see :mod:`tasks.guidance`)
       * ``pose`` (3,): ``[x0 m, y0 m, psi rad]`` of the CG
       * ``lateral_acceleration`` (1,): m/s^2, positive to the left
       * ``progress`` (2,): ``[s m, s / road length]``
 
-    Reward: ``1 / (1 + U)`` in (0, 1] with ``U`` the paper's U1 or U2 (``cost``);
+    Reward: ``1 / (1 + U)`` in (0, 1] with ``U`` the paper's U1 or U2 (``cost``; U2's
+    lateral acceleration is ``rho_ahead * v``);
     the raw cost of the last step is :attr:`cost`.
 
     Start: on the centreline at the road's start, heading along it, at the nominal
@@ -73,7 +78,8 @@ class Drive(base.Task):
     """
 
     def __init__(self, track: Track, speed: float, cost: str = "U2",
-                 preview_time: float = DEFAULT_PREVIEW_TIME, init_noise: float = 0.0, random=None,
+                 preview_time: float = DEFAULT_PREVIEW_TIME, speed_preview_time: float = DEFAULT_SPEED_PREVIEW_TIME,
+                 init_noise: float = 0.0, random=None,
                  crash_lateral_error: float | None = guidance_lib.CRASH_LATERAL_ERROR):
         lo, hi = SPEED_RANGE
         if not (math.isfinite(speed) and lo <= speed <= hi):
@@ -86,6 +92,7 @@ class Drive(base.Task):
         self.speed = float(speed)
         self.cost_name = cost_lib.check_cost(cost)
         self.preview_time = guidance_lib.check_preview_time(preview_time)
+        self.speed_preview_time = guidance_lib.check_preview_time(speed_preview_time, "speed_preview_time")
         self.init_noise = float(init_noise)
         if crash_lateral_error is not None and not crash_lateral_error > 0:
             raise ValueError(f"crash_lateral_error must be > 0 m or None, got {crash_lateral_error}")
@@ -103,7 +110,8 @@ class Drive(base.Task):
         )
 
     def observation_spec(self, physics):
-        shapes = (("state", 7), ("road", 4), ("pose", 3), ("lateral_acceleration", 1), ("progress", 2))
+        shapes = (("state", 7), ("road", len(guidance_lib.ROAD_NAMES)), ("pose", 3), ("lateral_acceleration", 1),
+                  ("progress", 2))
         return collections.OrderedDict(
             (name, specs.Array(shape=(n,), dtype=np.float64, name=name)) for name, n in shapes
         )
@@ -133,16 +141,17 @@ class Drive(base.Task):
     def _update(self, physics) -> None:
         x, y, _ = physics.position()
         psi, v = physics.heading(), physics.speed()
-        g = guidance_lib.guidance(self.track, x, y, psi, v, self.preview_time)
+        g = guidance_lib.guidance(self.track, x, y, psi, v, self.preview_time, self.speed_preview_time)
         v_dot, lat_acc = physics.path_accelerations()
         self._state = np.array([
             physics.sideslip(), v, physics.yaw_rate(), float(g.y_e), float(g.psi_e), v - self.speed, v_dot,
         ])
-        self._road = np.array([float(g.rho_hat), float(g.psi_road), self.speed, float(g.curvature)])
+        self._road = np.array([float(g.rho_hat), float(g.psi_road), self.speed, float(g.curvature),
+                               float(g.rho_ahead)])
         self._pose = np.array([x, y, psi])
         self._lat_acc = lat_acc
         self._s = float(g.s)
-        self.cost = float(cost_lib.primary_cost(self.cost_name, self._state, self._road[0]))
+        self.cost = float(cost_lib.primary_cost(self.cost_name, self._state, self._road[guidance_lib.RHO_AHEAD]))
         if self.crash_lateral_error is not None and abs(g.y_e) > self.crash_lateral_error:
             self.status = "crashed"
         elif guidance_lib.at_end(self._s, self.track.length):

@@ -6,13 +6,20 @@ way. For a car at ``(x, y)`` with heading ``psi`` and speed ``v``:
 * ``s, y_e, psi_road, curvature``: exact projection onto the centreline;
 * ``psi_e = wrap(psi - psi_road)``, the heading error (rad, in (-pi, pi]);
 * ``rho_hat = v * k_ahead``, the target yaw rate (rad/s), where ``k_ahead`` is the
-  curvature previewed over the next ``preview_time * v`` metres: the mean of
-  ``|k|`` over that stretch, signed like the mean of ``k``. ``preview_time = 0`` is
-  the paper (the curvature under the car); a camera sees ahead, and a short
-  preview lets the speed law slow down *before* a sharp turn rather than in it.
-  The magnitude is the mean of ``|k|`` so that at an s-curve's reversal, where a
-  signed mean would cancel to "straight", the preview still says "sharp".
-  ``rho_hat * v`` is then the lateral acceleration the road asks for (U2).
+  signed mean curvature over the next ``preview_time * v`` metres (the steering
+  rules' input). ``preview_time = 0`` is the paper (the curvature under the car); a
+  short preview (0.25 s by default) turns a step in the road's curvature into a ramp
+  that starts just before it, so the car begins to turn as the road does.
+* ``rho_ahead = v * k_sharp``, the speed rules' input (rad/s, >= 0), where ``k_sharp``
+  is the mean of ``|k|`` over the next ``speed_preview_time * v`` metres (2 s by
+  default): braking from 35 to 28 m/s takes about that long, and a magnitude does
+  not cancel at an s-curve's reversal. ``rho_ahead * v`` is the lateral
+  acceleration the road ahead asks for at the current speed (what U2 penalises).
+
+Why two: with one preview the speed law either sees a sharp curve too late or the
+steering starts turning too early; the single mean-|k| preview also flipped the
+steering feed-forward in one step at every reversal (a 0.6-0.9 m/s^2 overshoot of
+the 1 s mean lateral acceleration right after it).
 """
 
 from __future__ import annotations
@@ -26,6 +33,10 @@ from tasks.track import Track
 CRASH_LATERAL_ERROR = 1.5  # m: the paper's "off the road"
 END_OF_ROAD_MARGIN = 0.1  # m: projection clamps s at the road's length, so "reached" is this close
 MAX_PREVIEW_TIME = 3.0  # s
+STEER_PREVIEW_TIME = 0.25  # s, rho_hat's look-ahead
+SPEED_PREVIEW_TIME = 2.0  # s, rho_ahead's look-ahead
+ROAD_NAMES = ("rho_hat", "psi_hat", "v_hat", "curvature", "rho_ahead")  # the task's ``road`` observation
+RHO_HAT, RHO_AHEAD = ROAD_NAMES.index("rho_hat"), ROAD_NAMES.index("rho_ahead")
 
 
 class Guidance(NamedTuple):
@@ -35,11 +46,12 @@ class Guidance(NamedTuple):
     psi_road: np.ndarray
     curvature: np.ndarray
     rho_hat: np.ndarray
+    rho_ahead: np.ndarray
 
 
-def check_preview_time(preview_time: float) -> float:
+def check_preview_time(preview_time: float, name: str = "preview_time") -> float:
     if not 0.0 <= preview_time <= MAX_PREVIEW_TIME:
-        raise ValueError(f"preview_time must be in [0, {MAX_PREVIEW_TIME}] s, got {preview_time}")
+        raise ValueError(f"{name} must be in [0, {MAX_PREVIEW_TIME}] s, got {preview_time}")
     return float(preview_time)
 
 
@@ -54,23 +66,34 @@ def wrap_angle(a: np.ndarray) -> np.ndarray:
 
 
 def preview_curvature(track: Track, s, v, preview_time: float) -> np.ndarray:
-    """``k_ahead`` for cars at arc length ``s`` moving at ``v`` (see the module docstring)."""
+    """``k_ahead``: the signed mean curvature ahead of cars at ``s`` moving at ``v``."""
     if preview_time <= 0:
         return track.curvature_at(s)
-    ahead = preview_time * np.abs(v)
-    return np.sign(track.mean_curvature(s, ahead)) * track.mean_abs_curvature(s, ahead)
+    return track.mean_curvature(s, preview_time * np.abs(v))
 
 
-def guidance(track: Track, x, y, psi, v, preview_time: float = 0.0) -> Guidance:
-    """Road terms for cars at ``(x, y, psi)`` moving at ``v`` (all broadcastable)."""
+def sharpness_ahead(track: Track, s, v, speed_preview_time: float) -> np.ndarray:
+    """``k_sharp``: the mean of ``|k|`` ahead of cars at ``s`` moving at ``v`` (>= 0).
+
+    (A sharper reading, the largest ``|k|`` in the window faded in with distance,
+    slowed the car earlier but twice let training brake to a standstill.)
+    """
+    if speed_preview_time <= 0:
+        return np.abs(track.curvature_at(s))
+    return track.mean_abs_curvature(s, speed_preview_time * np.abs(v))
+
+
+def guidance(track: Track, x, y, psi, v, preview_time: float = 0.0, speed_preview_time: float = 0.0) -> Guidance:
+    """Road terms for cars at ``(x, y, psi)`` moving at ``v`` (all broadcastable); both
+    previews 0 is the paper (``rho_ahead = |rho_hat|``)."""
     p = track.project(x, y)
     v = np.asarray(v, dtype=float)
-    k_ahead = preview_curvature(track, p.s, v, preview_time)
     return Guidance(
         s=p.s,
         y_e=p.y_e,
         psi_e=wrap_angle(np.asarray(psi) - p.psi_road),
         psi_road=p.psi_road,
         curvature=p.curvature,
-        rho_hat=v * k_ahead,
+        rho_hat=v * preview_curvature(track, p.s, v, preview_time),
+        rho_ahead=np.abs(v) * sharpness_ahead(track, p.s, v, speed_preview_time),
     )

@@ -53,9 +53,9 @@ def test_lqr_gains_solve_the_riccati_equation_and_the_scalar_closed_form():
 
 def test_lqr_speed_law_respects_the_comfort_limit(lqr):
     R = np.array([[0.0, 35.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
-    road = np.array([[0.2, 0.0, 35.0, 0.2 / 35.0]])  # asks 7 m/s^2 at 35 m/s
-    assert lqr.forward(R, road)[0][0, 1] < 0  # brakes
-    road_gentle = np.array([[0.05, 0.0, 35.0, 0.05 / 35.0]])
+    road = np.array([[0.0, 0.0, 35.0, 0.0, 0.2]])  # a straight now, 7 m/s^2 asked ahead at 35 m/s
+    assert lqr.forward(R, road)[0][0, 1] < 0  # brakes before the turn
+    road_gentle = np.array([[0.05, 0.0, 35.0, 0.05 / 35.0, 0.05]])
     assert lqr.forward(R, road_gentle)[0][0, 1] > 0  # holds speed against drag
 
 

@@ -38,7 +38,7 @@ class LinearModel:
         return R
 
     def road(self, X):
-        return np.tile([0.0, 0.0, V, 0.0], (len(X), 1))
+        return np.tile([0.0, 0.0, V, 0.0, 0.0], (len(X), 1))  # a straight: rho_hat = rho_ahead = 0
 
     def observe(self, X, u_prev):
         return self._R(X), self.road(X)

@@ -16,7 +16,8 @@ def _batch(n=40, seed=0):
                          rng.normal(0, 0.8, n), rng.normal(0, 0.1, n), rng.normal(0, 4, n),
                          rng.normal(0, 2, n)])
     k = rng.uniform(-0.01, 0.01, n)
-    road = np.column_stack([R[:, 1] * k, rng.uniform(-3, 3, n), np.full(n, 30.0), k])
+    k_sharp = np.abs(k) + rng.uniform(0.0, 0.003, n)  # the speed preview sees at least as sharp a road
+    road = np.column_stack([R[:, 1] * k, rng.uniform(-3, 3, n), np.full(n, 30.0), k, R[:, 1] * k_sharp])
     return R, road
 
 
@@ -25,9 +26,10 @@ def _controller(seed=1):
 
 
 def _road_moving_with_v(road, R, dv):
-    """rho_hat = v k: the previewed curvature k is held when v moves."""
+    """rho_hat = v k and rho_ahead = v k_sharp: the previewed curvatures are held when v moves."""
     out = road.copy()
-    out[:, 0] = road[:, 0] / R[:, 1] * (R[:, 1] + dv)
+    for col in (0, 4):
+        out[:, col] = road[:, col] / R[:, 1] * (R[:, 1] + dv)
     return out
 
 
@@ -114,7 +116,7 @@ def test_controller_file_round_trip_and_bad_files(tmp_path):
     back = TSKController.load(path)
     np.testing.assert_array_equal(back.gains, ctrl.gains)
     assert back.metadata == {"seed": 3}
-    obs = {"state": np.array([0.0, 30.0, 0.0, 0.5, 0.02, 1.0, 0.0]), "road": np.array([0.05, 0.0, 30.0, 0.0])}
+    obs = {"state": np.array([0.0, 30.0, 0.0, 0.5, 0.02, 1.0, 0.0]), "road": np.array([0.05, 0.0, 30.0, 0.0, 0.1])}
     np.testing.assert_array_equal(back.act(obs), ctrl.act(obs))
     (tmp_path / "broken.json").write_text('{"kind": "TSKController", "gains": [[1, 2]]')
     with pytest.raises(ValueError, match="broken.json: not valid JSON"):
@@ -126,8 +128,64 @@ def test_controller_file_round_trip_and_bad_files(tmp_path):
         TSKController.load(tmp_path / "bad.json")
     with pytest.raises(FileNotFoundError, match="missing.json"):
         TSKController.load(tmp_path / "missing.json")
+    old = ctrl.to_dict()
+    del old["inputs"]  # a file from before the speed rules had their own input
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    with pytest.raises(ValueError, match="old.json: rules fire on None.*tune again"):
+        TSKController.load(tmp_path / "old.json")
     nan = TSKController(ctrl.gains.copy())
     nan.gains[0, 0] = np.nan
     with pytest.raises(ValueError, match="non-finite"):
         nan.save(tmp_path / "nan.json")
     assert not (tmp_path / "nan.json").exists()
+
+
+def test_actor_rate_decays_as_documented_and_scales_the_update():
+    from dhp.bicycle import BicycleParams
+    from dhp.train import DHPConfig, dhp_step
+    from dhp.tune import initial_controller, make_surrogate
+
+    cfg = DHPConfig(actor_lr=2e-3, actor_lr_decay=500.0)
+    assert cfg.actor_rate(0) == pytest.approx(2e-3)
+    assert cfg.actor_rate(500) == pytest.approx(1e-3) and cfg.actor_rate(1500) == pytest.approx(5e-4)
+    assert DHPConfig(actor_lr_decay=0.0).actor_rate(10 ** 6) == DHPConfig().actor_lr
+    with pytest.raises(ValueError, match="actor_lr_decay"):
+        DHPConfig(actor_lr_decay=-1.0)
+    p = BicycleParams()
+    sur = make_surrogate(p)
+    X = sur.start(y_e=0.3, psi_e=0.02)
+    weights = np.random.default_rng(0).normal(0, 0.1, TSKCritic().weights.shape)
+    changes = []
+    for step in (0, 1500):  # same state, same critic: only the rate differs
+        ctrl, critic = initial_controller(p), TSKCritic()
+        critic.weights = weights.copy()
+        before = ctrl.gains.copy()
+        dhp_step(ctrl, critic, PaperCost("U2"), sur, X, np.zeros((len(X), 2)), cfg, step=step)
+        changes.append(ctrl.gains - before)
+    assert np.abs(changes[0]).max() > 0
+    np.testing.assert_allclose(changes[1], changes[0] * 0.25, rtol=1e-9, atol=1e-15)
+
+
+def test_a_large_step_is_scaled_into_the_trust_region_keeping_its_direction():
+    from dhp.bicycle import BicycleParams
+    from dhp.train import DHPConfig, dhp_step
+    from dhp.tune import initial_controller, make_surrogate
+
+    p = BicycleParams()
+    sur = make_surrogate(p)
+    X = sur.start(y_e=0.3, psi_e=0.02)
+    weights = np.random.default_rng(0).normal(0, 0.1, TSKCritic().weights.shape)
+    changes = []
+    for trust in (1.0, 1e-6):  # the first step is well inside 1.0 and far outside 1e-6
+        ctrl, critic = initial_controller(p), TSKCritic()
+        critic.weights = weights.copy()
+        before = ctrl.gains.copy()
+        dhp_step(ctrl, critic, PaperCost("U2"), sur, X, np.zeros((len(X), 2)), DHPConfig(trust_gain_step=trust),
+                 step=0)
+        changes.append(ctrl.gains - before)
+    free, trusted = changes
+    assert 1e-6 < np.abs(free).max() < 1.0
+    assert np.abs(trusted).max() == pytest.approx(1e-6)
+    np.testing.assert_allclose(trusted, free * (1e-6 / np.abs(free).max()), rtol=1e-6, atol=1e-18)
+    with pytest.raises(ValueError, match="max_gain_step must be >= trust_gain_step"):
+        DHPConfig(trust_gain_step=1.0, max_gain_step=0.5)

@@ -160,13 +160,22 @@ def test_mean_abs_curvature_does_not_cancel_across_a_reversal():
     assert track.turned_at(np.array(track.length)) == pytest.approx(2.0)  # two turns of 1 rad
 
 
-def test_preview_keeps_the_sign_of_the_road_ahead_and_its_sharpness():
-    from tasks.guidance import preview_curvature
+def test_previews_ramp_the_steering_input_and_keep_the_speed_input_sharp():
+    from tasks.guidance import guidance, preview_curvature, sharpness_ahead
 
     track = s_curve(100.0, straight=50.0, arc=100.0)
     # 0.5 s at 20 m/s = 10 m ahead: half straight, half left turn.
     assert preview_curvature(track, np.array(45.0), np.array(20.0), 0.5) == pytest.approx(0.005)
-    # Near the reversal the magnitude stays sharp; the sign follows the larger share.
-    assert preview_curvature(track, np.array(144.0), np.array(20.0), 0.5) == pytest.approx(0.01)
+    # Across the reversal (s = 150) the steering preview ramps from +k to -k ...
+    ramp = preview_curvature(track, np.array([141.0, 145.0, 149.0]), np.array(20.0), 0.5)
+    np.testing.assert_allclose(ramp, [0.008, 0.0, -0.008], atol=1e-12)
+    # ... while the speed preview (2 s = 40 m) keeps the magnitude through the reversal and
+    # sees a turn coming: a quarter of the window on it 30 m before, all of it from 40 m in.
+    s = np.array([5.0, 10.0, 20.0, 30.0, 145.0, 220.0, 240.0, 251.0])
+    np.testing.assert_allclose(sharpness_ahead(track, s, np.array(20.0), 2.0),
+                               [0.0, 0.0, 0.0025, 0.005, 0.01, 0.0075, 0.0025, 0.0], atol=1e-12)
+    assert sharpness_ahead(track, s, np.array(20.0), 0.0) == pytest.approx(np.abs(track.curvature_at(s)))
+    g = guidance(track, *track.point_at(np.array(30.0)), 0.0, 20.0, preview_time=0.5, speed_preview_time=2.0)
+    assert g.rho_hat == pytest.approx(0.0) and g.rho_ahead == pytest.approx(20.0 * 0.005)
     assert preview_curvature(track, np.array(160.0), np.array(20.0), 0.5) == pytest.approx(-0.01)
     assert preview_curvature(track, np.array(160.0), np.array(20.0), 0.0) == pytest.approx(-0.01)

@@ -76,7 +76,7 @@ def test_learned_heading_gain_is_more_negative_at_40_than_at_20(full_runs):
 @pytest.mark.slow
 def test_u1_runs_sharp_fast_curves_at_higher_lateral_acceleration_than_u2(full_runs):
     p = BicycleParams()
-    lat = {c: evaluate_on_surrogate(r.controller, p, 0.5, c)["s_curve_10"][0]["max_sustained_lat_acc"]
+    lat = {c: evaluate_on_surrogate(r.controller, p, TuneConfig().previews, c)["s_curve_10"][0]["max_sustained_lat_acc"]
            for c, r in full_runs.items()}
     assert lat["U1"] > lat["U2"] + 1.0
 
@@ -84,5 +84,5 @@ def test_u1_runs_sharp_fast_curves_at_higher_lateral_acceleration_than_u2(full_r
 @pytest.mark.slow
 @pytest.mark.xfail(reason="not met yet: U2 holds 5.1-5.7 m/s^2 on the sharpest curves (see README)", strict=False)
 def test_u2_keeps_sustained_lateral_acceleration_below_4_7_on_every_curve(full_runs):
-    ev = evaluate_on_surrogate(full_runs["U2"].controller, BicycleParams(), 0.5, "U2")
+    ev = evaluate_on_surrogate(full_runs["U2"].controller, BicycleParams(), TuneConfig().previews, "U2")
     assert max(m["max_sustained_lat_acc"] for m, _ in ev.values()) <= 4.7
