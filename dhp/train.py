@@ -57,8 +57,8 @@ class DHPConfig:
 
     gamma: float = 0.98  # discount per 20 ms step (about a 1 s horizon)
     critic_lr: float = 0.05  # normalised LMS rate, per car (updates are summed over the batch)
-    actor_lr: float = 1e-3  # controller gradient step (times PRECONDITION)
-    actor_lr_decay: float = 0.0  # steps: rate actor_lr / (1 + step / actor_lr_decay); 0 = constant
+    actor_lr: float = 2e-3  # controller gradient step (times PRECONDITION) at the start
+    actor_lr_decay: float = 2500.0  # steps: rate actor_lr / (1 + step / actor_lr_decay); 0 = constant
     trust_gain_step: float = 0.2  # a step changing some gain by more is scaled down to this (trust region)
     max_gain_step: float = 5.0  # a step that would change some gain by more stops training (exploded)
     clip_actions: bool = True  # clip u to the task's bounds (gradient zero where clipped)

@@ -65,7 +65,8 @@ def test_dhp_converges_to_the_riccati_solution():
 
     controller, critic = TSKController(), TSKCritic()
     cost = QuadraticCost(Q, S)
-    config = DHPConfig(gamma=gamma, critic_lr=0.02, actor_lr=2e-4, max_gain_step=1.0, clip_actions=False)
+    config = DHPConfig(gamma=gamma, critic_lr=0.02, actor_lr=2e-4, actor_lr_decay=0.0, max_gain_step=1.0,
+                       clip_actions=False)
     rng = np.random.default_rng(0)
     model = LinearModel()
     n = 16
