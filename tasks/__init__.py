@@ -4,7 +4,7 @@
 Names are the paper's training s-curves (``tasks.TRAINING_CURVES``, ``s_curve_01``
 ... ``s_curve_10``) and ``"drive"``, which takes any ``track=`` and ``speed=``.
 Keyword arguments go to :func:`tasks.driving.make_environment` (``cost``,
-``tyres``, ``preview_time``, ``init_noise``, ``random``, ...).
+``tyres``, ``preview_time``, ``speed_preview_time``, ``init_noise``, ``random``, ...).
 """
 
 from __future__ import annotations

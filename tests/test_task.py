@@ -85,8 +85,22 @@ def test_state_road_and_cost_agree_with_the_paper_definitions():
     assert R[1] == pytest.approx(env.physics.speed())
     assert R[5] == pytest.approx(R[1] - 20.0)  # v_e = v - v_hat
     assert road[2] == 20.0
-    assert env.task.cost == pytest.approx(float(primary_cost("U2", R, road[0])))
+    assert env.task.cost == pytest.approx(float(primary_cost("U2", R, road[4])))
     assert ts.reward == pytest.approx(1.0 / (1.0 + env.task.cost))
+
+
+def test_speed_preview_sees_a_sharp_turn_the_steering_preview_does_not_yet():
+    from tasks.track import Track
+
+    track = Track.from_segments([(10.0, 0.0), (100.0, 0.02)])  # 10 m straight, then r = 50 m
+    env = tasks.load("drive", track=track, speed=20.0, cost="U2", preview_time=0.25, speed_preview_time=2.0)
+    ts = env.reset()
+    rho_hat, rho_ahead = ts.observation["road"][[0, 4]]
+    assert rho_hat == pytest.approx(0.0, abs=1e-9)  # 5 m ahead: still the straight
+    assert rho_ahead == pytest.approx(20.0 * 0.02 * 30.0 / 40.0, rel=1e-6)  # 30 of the next 40 m turn
+    excess = rho_ahead * 20.0 - 4.5  # U2 penalises what the road ahead asks at this speed
+    assert env.task.cost >= 5.0 * excess ** 2
+    assert env.task.cost == pytest.approx(float(primary_cost("U2", ts.observation["state"], rho_ahead)))
 
 
 def test_start_is_on_the_centreline_at_nominal_speed_with_wheels_rolling():
@@ -121,6 +135,7 @@ def test_end_of_road_ends_the_episode_with_discount_one():
     (dict(speed=20.0, cost="U9"), "cost"),
     (dict(speed=20.0, tyres="slicks"), "tyres"),
     (dict(speed=20.0, preview_time=-1.0), "preview_time"),
+    (dict(speed=20.0, speed_preview_time=4.0), "speed_preview_time"),
     (dict(speed=20.0, init_noise=-0.5), "init_noise"),
 ])
 def test_bad_task_arguments_are_refused(kwargs, match):
