@@ -51,9 +51,21 @@ def test_tuned_controller_file_records_config_seed_and_surrogate(tmp_path):
     np.testing.assert_array_equal(back.gains, ctrl.gains)
 
 
+def _identified() -> BicycleParams:
+    """The surrogate the pipeline tunes on (``dhpcar run``'s identification, stored)."""
+    import json
+    from pathlib import Path
+
+    d = json.loads((Path(__file__).parent / "data" / "identified_params.json").read_text())
+    return BicycleParams.from_dict(d["params"])
+
+
 @pytest.fixture(scope="module")
 def full_runs():
-    p = BicycleParams()
+    """Full U2 and U1 trainings on the identified surrogate, as ``dhpcar run`` does them.
+    (On the paper's nominal parameters, seed 0, the Kpsi ordering below comes out reversed:
+    -1.14 at 40 m/s against -1.78 at 20 m/s; see the README.)"""
+    p = _identified()
     return {cost: tune(p, TuneConfig(cost=cost)) for cost in ("U2", "U1")}
 
 
@@ -75,7 +87,7 @@ def test_learned_heading_gain_is_more_negative_at_40_than_at_20(full_runs):
 
 @pytest.mark.slow
 def test_u1_runs_sharp_fast_curves_at_higher_lateral_acceleration_than_u2(full_runs):
-    p = BicycleParams()
+    p = _identified()
     lat = {c: evaluate_on_surrogate(r.controller, p, TuneConfig().previews, c)["s_curve_10"][0]["max_sustained_lat_acc"]
            for c, r in full_runs.items()}
     assert lat["U1"] > lat["U2"] + 1.0
@@ -84,5 +96,5 @@ def test_u1_runs_sharp_fast_curves_at_higher_lateral_acceleration_than_u2(full_r
 @pytest.mark.slow
 @pytest.mark.xfail(reason="not met yet: U2 holds 4.9-5.3 m/s^2 on the sharpest curves (see README)", strict=False)
 def test_u2_keeps_sustained_lateral_acceleration_below_4_7_on_every_curve(full_runs):
-    ev = evaluate_on_surrogate(full_runs["U2"].controller, BicycleParams(), TuneConfig().previews, "U2")
+    ev = evaluate_on_surrogate(full_runs["U2"].controller, _identified(), TuneConfig().previews, "U2")
     assert max(m["max_sustained_lat_acc"] for m, _ in ev.values()) <= 4.7
