@@ -10,8 +10,9 @@ paper does not give them), normalised ``w_i = m_i / sum_j m_j``. The steering
 consequents fire on ``rho = rho_hat`` (short preview), the speed consequents on
 ``rho = rho_ahead`` (the road's sharpness over a 2 s preview, >= 0; see
 ``tasks.guidance``): our one departure from the paper's structure, which fires both
-on ``rho_hat``. With both previews 0, ``rho_ahead = |rho_hat|``, and by the rules'
-left-right symmetry the speed outputs learn the same as the paper's. Consequents, per rule::
+on ``rho_hat``. With both previews 0 the speed rules see ``rho_ahead = |rho_hat|``:
+the paper's input with left and right turns folded together (its rules at negative
+``rho_hat_i`` then never fire for speed). Consequents, per rule::
 
     delta_f_i = K0_i   + Ky_i * y_e + Kpsi_i * psi_e
     kappa_i   = Kkap_i + Kv_i  * v_e + Kvdot_i * v_dot
@@ -113,7 +114,7 @@ class TSKController:
         return np.stack([w_steer, w_speed], axis=1), np.stack([dw_steer, dw_speed], axis=1)
 
     def act(self, observation: dict) -> np.ndarray:
-        """One task observation (``state`` (7,), ``road`` (4,)) -> ``[delta_f, kappa]``."""
+        """One task observation (``state`` (7,), ``road`` (5,)) -> ``[delta_f, kappa]``."""
         u, _, _ = self.forward(np.asarray(observation["state"])[None], np.asarray(observation["road"])[None])
         return u[0]
 

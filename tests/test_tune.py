@@ -98,3 +98,20 @@ def test_u1_runs_sharp_fast_curves_at_higher_lateral_acceleration_than_u2(full_r
 def test_u2_keeps_sustained_lateral_acceleration_below_4_7_on_every_curve(full_runs):
     ev = evaluate_on_surrogate(full_runs["U2"].controller, _identified(), TuneConfig().previews, "U2")
     assert max(m["max_sustained_lat_acc"] for m, _ in ev.values()) <= 4.7
+
+
+def test_a_stalled_car_restarts_and_restart_offsets_stay_clipped():
+    from dhp.tune import RESTART_NOISE_CLIP, STALL_SPEED
+
+    p = BicycleParams()
+    braking = initial_controller(p)
+    braking.gains[:, 3] = -1.0  # locked front wheels everywhere: every car stops on its road
+    res = tune(p, TuneConfig(passes=1.0, restart_noise=(0.5, 0.0)), controller=braking)
+    dt = 0.02
+    stalls = [e for e in res.episodes if e.crashed and e.max_abs_ye < 1.5]
+    assert stalls, "braking cars should have been restarted as stalled"
+    for e in stalls:  # each ended with the car below the stall speed, on the road
+        assert res.speed[int(round(e.end / dt)) - 1, e.car] < STALL_SPEED
+    later = [e for e in res.episodes if e.start > 0]
+    first_y = [abs(res.y_e[int(round(e.start / dt)), e.car]) for e in later]
+    assert max(first_y) <= 0.5 * RESTART_NOISE_CLIP + 0.05  # one 20 ms step of drift at most
