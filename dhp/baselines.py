@@ -20,12 +20,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from dhp.bicycle import BicycleParams, Roads, Surrogate, steady_turn
+from dhp.bicycle import BicycleParams, Roads, Surrogate, rk4, steady_turn
 from dhp.fuzzy import TSKController
 from dhp.tune import initial_controller
+from tasks.cost import LAT_ACC_LIMIT
 from tasks.track import Track
 
-LAT_ACC_LIMIT = 4.5  # m/s^2
 _LATERAL = [0, 2, 4, 5]  # beta, rho, y_e, psi_e in the Frenet state X
 
 
@@ -39,8 +39,6 @@ def linearise(params: BicycleParams, speed: float):
     on a straight, from the surrogate's exact Jacobians (20 ms step)."""
     sur = Surrogate(params, Roads([Track.from_segments([(5000.0, 0.0)])]), v_hat=speed, preview_time=0.0)
     _, kappa0, _ = steady_turn(params, 0.0, speed)
-    from dhp.bicycle import rk4
-
     X = sur.start(s=100.0)
     u = np.array([[0.0, kappa0]])
     road = sur._road_over_step(X)

@@ -9,10 +9,10 @@ from __future__ import annotations
 import numpy as np
 
 from dhp.rollout import Trace
+from tasks.cost import LAT_ACC_LIMIT  # m/s^2, the paper's comfort limit (U2's threshold too)
 
 SUSTAIN_WINDOW = 1.0  # s
 LATERAL_ERROR_LIMIT = 1.0  # m, the paper's lane requirement
-LAT_ACC_LIMIT = 4.5  # m/s^2, the paper's comfort limit
 
 
 def moving_average(x: np.ndarray, window_steps: int) -> np.ndarray:

@@ -26,7 +26,7 @@ import numpy as np
 
 import tasks
 from dhp.fuzzy import TSKController
-from dhp.metrics import road_metrics
+from dhp.metrics import LATERAL_ERROR_LIMIT, road_metrics
 from dhp.rollout import drive
 from dhp.stages import policy_of
 from dhp.tune import previews_of
@@ -113,7 +113,7 @@ def run_case(case: Case, controller: dict, record: bool = False) -> dict:
 
     trace = drive(env, act)
     m = road_metrics(trace, CONTROL_TIMESTEP)
-    m["passed"] = bool(not m["crashed"] and m["status"] == "finished" and m["max_abs_ye"] <= 1.0)
+    m["passed"] = bool(not m["crashed"] and m["status"] == "finished" and m["max_abs_ye"] <= LATERAL_ERROR_LIMIT)
     out = {"case": asdict(case), "metrics": m}
     if record:
         out["trace"] = trace

@@ -24,7 +24,7 @@ from dhp.fuzzy import TSKController, prestructure
 from dhp.metrics import sustained_lat_acc
 from dhp.train import DHPConfig, dhp_step
 from tasks.curves import TRAINING_CURVES
-from tasks.driving import CONTROL_TIMESTEP, DEFAULT_PREVIEW_TIME, DEFAULT_SPEED_PREVIEW_TIME
+from tasks.driving import CONTROL_TIMESTEP, DEFAULT_PREVIEW_TIME, DEFAULT_SPEED_PREVIEW_TIME, SPEED_RANGE
 from tasks.guidance import CRASH_LATERAL_ERROR, at_end
 
 CONVERGED_LATERAL_ERROR = 0.5  # m: the paper's "within +/-0.5 m in the latter stages"
@@ -32,7 +32,7 @@ CONVERGED_LATERAL_ERROR = 0.5  # m: the paper's "within +/-0.5 m in the latter s
 # controller (an unclipped 0.2 m std put a car 0.55 m off the line about once per 80 restarts,
 # which alone broke the 0.5 m criterion below).
 RESTART_NOISE_CLIP = 1.5
-STALL_SPEED = 5.0  # m/s, the bottom of the task's speed range; slower counts as a crash
+STALL_SPEED = SPEED_RANGE[0]  # m/s, the bottom of the task's speed range; slower counts as a crash
 
 
 @dataclass(frozen=True)
