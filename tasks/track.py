@@ -115,14 +115,7 @@ class Track:
 
         With ``ahead <= 0`` this is the curvature at ``s``.
         """
-        s = np.asarray(s, dtype=float)
-        ahead = np.broadcast_to(np.asarray(ahead, dtype=float), s.shape)
-        point = self.curvature_at(s)
-        far = np.minimum(s + np.maximum(ahead, 0.0), self.length)
-        span = far - np.minimum(s, self.length)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            mean = (self.heading_at(far) - self.heading_at(s)) / span
-        return np.where(span > 1e-9, mean, point)
+        return self._window_mean(s, ahead, self.heading_at, self.curvature_at)
 
     def turned_at(self, s: np.ndarray) -> np.ndarray:
         """Total absolute heading change from the start to ``s`` (rad, non-decreasing)."""
@@ -133,13 +126,19 @@ class Track:
 
     def mean_abs_curvature(self, s: np.ndarray, ahead: np.ndarray) -> np.ndarray:
         """Mean of ``|curvature|`` over ``[s, s + ahead]`` (exact); ``|k(s)|`` for ``ahead <= 0``."""
+        return self._window_mean(s, ahead, self.turned_at, lambda s: np.abs(self.curvature_at(s)))
+
+    def _window_mean(self, s, ahead, integral, at_point) -> np.ndarray:
+        """Mean over ``[s, far = min(s + ahead, L)]`` of a quantity whose running integral
+        along the road is ``integral``: ``(integral(far) - integral(s)) / (far - s)``, or
+        ``at_point(s)`` where that span is empty."""
         s = np.asarray(s, dtype=float)
         ahead = np.broadcast_to(np.asarray(ahead, dtype=float), s.shape)
         far = np.minimum(s + np.maximum(ahead, 0.0), self.length)
         span = far - np.minimum(s, self.length)
         with np.errstate(invalid="ignore", divide="ignore"):
-            mean = (self.turned_at(far) - self.turned_at(s)) / span
-        return np.where(span > 1e-9, mean, np.abs(self.curvature_at(s)))
+            mean = (integral(far) - integral(s)) / span
+        return np.where(span > 1e-9, mean, at_point(s))
 
     def mean_curvature_derivatives(self, s: np.ndarray, ahead: np.ndarray):
         """:meth:`mean_curvature` and its partial derivatives w.r.t. ``s`` and ``ahead``.
