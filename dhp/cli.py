@@ -231,23 +231,14 @@ def sweep(
     ray_address: Annotated[str | None, typer.Option(help="Ray cluster address (needs the [ray] extra)")] = None,
 ):
     """Robustness sweep over perturbed MuJoCo cars and roads; writes sweep.json and sweep.rrd."""
-    from dhp import sweep as sw
     from dhp.fuzzy import TSKController
-    from dhp.record import record_run
-    from dhp.validate import RoadResult
+    from dhp.sweep import sweep_stage
 
     with clear_errors():
         ctrl = TSKController.load(run_dir / "controller.json")
-        case_list = sw.make_cases(cases, seed)
         with progress_bar(f"sweep ({cases} cases)") as update:
-            results = sw.run_cases(case_list, ctrl, workers=workers, ray_address=ray_address, progress=update)
-        summary = sw.summarise(results)
-        io.write_json(run_dir / "sweep.json", {"summary": summary, "seed": seed, "cases": results})
-        worst = [sw.run_case(case_list[i], ctrl.to_dict(), record=True) for i in summary["worst_cases"]]
-        roads = sw._roads()
-        record_run(run_dir / "sweep.rrd", [RoadResult(f"case_{w['case']['index']:03d}_{w['case']['road']}",
-                                                      roads[w["case"]["road"]].track, w["trace"], None, w["metrics"])
-                                           for w in worst], ctrl)
+            results, summary = sweep_stage(ctrl, run_dir, cases, seed, workers=workers, ray_address=ray_address,
+                                           progress=update)
     table = tables.table(f"Robustness sweep: {summary['passed']}/{summary['cases']} cases within 1 m, no crash",
                          ("case", "road", "mass", "cg m", "mu", "delays ms", "noise", "gust N", "max |y_e| m",
                           "sust. a_y", "status"))

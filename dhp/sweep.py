@@ -21,10 +21,12 @@ from __future__ import annotations
 import collections
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
 import tasks
+from dhp import io
 from dhp.fuzzy import TSKController
 from dhp.metrics import LATERAL_ERROR_LIMIT, road_metrics
 from dhp.rollout import drive
@@ -162,3 +164,22 @@ def summarise(results: list[dict]) -> dict:
         "worst_sustained_lat_acc": float(max(m["max_sustained_lat_acc"] for m in ms)),
         "worst_cases": [results[i]["case"]["index"] for i in worst[:3]],
     }
+
+
+def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0, workers: int = 2,
+                ray_address: str | None = None, progress=None) -> tuple[list[dict], dict]:
+    """Run ``cases`` seeded cases, write ``sweep.json`` and record the worst three again,
+    with their traces, in ``sweep.rrd``; returns the per-case results and the summary."""
+    from dhp.record import record_run
+    from dhp.validate import RoadResult
+
+    case_list = make_cases(cases, seed)
+    results = run_cases(case_list, controller, workers=workers, ray_address=ray_address, progress=progress)
+    summary = summarise(results)
+    io.write_json(out / "sweep.json", {"summary": summary, "seed": seed, "cases": results})
+    worst = [run_case(case_list[i], controller.to_dict(), record=True) for i in summary["worst_cases"]]
+    roads = _roads()
+    record_run(out / "sweep.rrd", [RoadResult(f"case_{w['case']['index']:03d}_{w['case']['road']}",
+                                              roads[w["case"]["road"]].track, w["trace"], None, w["metrics"])
+                                   for w in worst], controller)
+    return results, summary
