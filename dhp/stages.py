@@ -71,11 +71,10 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
     result = tune(params, config, progress=progress)
     evaluation = evaluate_on_surrogate(result.controller, params, config.previews, config.cost)
     n_cars = len(TRAINING_CURVES)
-    trained = result.y_e.shape[0] * CONTROL_TIMESTEP  # s per car
-    late = [e for e in result.episodes if e.start >= 0.5 * trained]
+    late = result.late_episodes()
     summary = {
         "sim_seconds_to_converge": result.sim_seconds_to_converge(n_cars),
-        "sim_seconds_trained": float(trained * n_cars),
+        "sim_seconds_trained": float(result.sim_seconds_per_car * n_cars),
         "wall_time_s": result.wall_time,
         "crashes": int(sum(e.crashed for e in result.episodes)),
         "crashes_last_half": int(sum(e.crashed for e in late)),

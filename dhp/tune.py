@@ -86,6 +86,14 @@ class TuneResult:
     kpsi_history: np.ndarray  # (snapshots, 25)
     wall_time: float
 
+    @property
+    def sim_seconds_per_car(self) -> float:
+        return self.y_e.shape[0] * CONTROL_TIMESTEP
+
+    def late_episodes(self) -> list[Episode]:
+        """Episodes that started in the second half of training (the paper's "latter stages")."""
+        return [e for e in self.episodes if e.start >= 0.5 * self.sim_seconds_per_car]
+
     def sim_seconds_to_converge(self, n_cars: int) -> float | None:
         """Total simulated driving (all cars) until every later episode stays within
         0.5 m without a crash; ``None`` if training never got there."""

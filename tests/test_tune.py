@@ -72,8 +72,8 @@ def full_runs():
 @pytest.mark.slow
 def test_u2_training_holds_every_curve_within_half_a_metre_in_its_second_half(full_runs):
     res = full_runs["U2"]
-    half = 0.5 * res.y_e.shape[0] * 0.02
-    late = [e for e in res.episodes if e.start >= half]
+    late = res.late_episodes()
+    assert late and min(e.start for e in late) >= 0.5 * res.y_e.shape[0] * 0.02  # the second half only
     assert late and not any(e.crashed for e in late)
     assert max(e.max_abs_ye for e in late) <= 0.5
     assert res.sim_seconds_to_converge(10) is not None
