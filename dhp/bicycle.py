@@ -146,16 +146,19 @@ def _vehicle(p: BicycleParams, beta, v, rho, delta, kappa):
     f_drag = p.drag * v * v + p.rolling * dual.tanh(v / 0.5)
     d_b = delta - beta
     cdb, sdb = dual.cos(d_b), dual.sin(d_b)
+
+    def along_path(f_d):  # v_dot for a given drive force
+        return (f_d * cdb - f_lf * sdb + f_lb * sb - f_drag) / p.mass
+
     if p.cg_height > 0:
         # Quasi-static longitudinal load transfer on the drive force, one fixed-point pass:
         # the front load moves by -m v_dot h / l and F_D at fixed slip scales with it.
         # (Scaling the lateral forces too predicted MuJoCo's yaw rate worse: the pitch
         # mode of the suspension delays the transfer that the lateral dynamics feel.)
-        v_dot0 = (f_d * cdb - f_lf * sdb + f_lb * sb - f_drag) / p.mass
-        f_d = f_d * (1.0 - v_dot0 * (p.cg_height / (_G * p.l_b)))
+        f_d = f_d * (1.0 - along_path(f_d) * (p.cg_height / (_G * p.l_b)))
     lateral = f_lf * cdb + f_lb * cb + f_d * sdb
     beta_dot = lateral / (p.mass * dual.floor_at(v, p.low_speed)) - rho
-    v_dot = (f_d * cdb - f_lf * sdb + f_lb * sb - f_drag) / p.mass
+    v_dot = along_path(f_d)
     rho_dot = (p.l_f * dual.cos(delta) * f_lf - p.l_b * f_lb + p.l_f * dual.sin(delta) * f_d) / p.yaw_inertia
     return beta_dot, v_dot, rho_dot
 
