@@ -390,13 +390,16 @@ def mujoco_transition_jacobians(speed: float, lat_acc: float, tyres: str = "magi
         ts = env.step(u)
         return ts.observation["state"].copy()
 
+    def turn_velocity(d, vel, h):
+        c, s = np.cos(h), np.sin(h)
+        d.qvel[:2] = [c * vel[0] - s * vel[1], s * vel[0] + c * vel[1]]
+
     def move(coord, h):
         def perturb():
             d = physics.data
             vel = d.qvel[:2].copy()
             if coord == 0:  # sideslip: turn the velocity
-                c, s = np.cos(h), np.sin(h)
-                d.qvel[:2] = [c * vel[0] - s * vel[1], s * vel[0] + c * vel[1]]
+                turn_velocity(d, vel, h)
             elif coord == 1:  # speed: scale the velocity and the wheel spins
                 scale = 1.0 + h / np.hypot(*vel)
                 d.qvel[:2] *= scale
@@ -411,8 +414,7 @@ def mujoco_transition_jacobians(speed: float, lat_acc: float, tyres: str = "magi
                 w, z = dq[0] * q[0] - dq[3] * q[3], dq[0] * q[3] + dq[3] * q[0]
                 x, y = dq[0] * q[1] - dq[3] * q[2], dq[0] * q[2] + dq[3] * q[1]
                 d.qpos[3:7] = [w, x, y, z]
-                c, s = np.cos(h), np.sin(h)
-                d.qvel[:2] = [c * vel[0] - s * vel[1], s * vel[0] + c * vel[1]]
+                turn_velocity(d, vel, h)
         return perturb
 
     scales = {0: 1e-3, 1: 1e-2, 2: 1e-3, 3: 1e-3, 4: 1e-3}
