@@ -1,8 +1,8 @@
 """The TSK critic (section 6): ``lambda = dJ/dR`` with the controller's antecedents.
 
-Its rules fire on ``(rho_hat, v)``, as the controller's steering rules (firing on
-``rho_ahead`` instead learned worse in a prototype: the steering terms of ``lambda``
-dominate and follow the road under the car).
+Its rules fire on ``(rho_hat, v)``, as the controller's steering rules. (Firing on
+``rho_ahead`` instead converged in about half the simulated time in two trials, but
+then ran the sharpest training curve at 5.6-5.7 m/s^2 against about 5.0.)
 
 Each of the 25 rules has a linear consequent without bias, ``lambda_r = W_r (R / R_scale)``
 (``W_r`` is 7 x 7, zero at start); the output is ``lambda = sum_r w_r lambda_r``.

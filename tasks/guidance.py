@@ -76,7 +76,7 @@ def sharpness_ahead(track: Track, s, v, speed_preview_time: float) -> np.ndarray
     """``k_sharp``: the mean of ``|k|`` ahead of cars at ``s`` moving at ``v`` (>= 0).
 
     (A sharper reading, the largest ``|k|`` in the window faded in with distance,
-    slowed the car earlier but twice let training brake to a standstill.)
+    slowed the car earlier but trained worse: 5.5-5.6 m/s^2 on the sharpest curve.)
     """
     if speed_preview_time <= 0:
         return np.abs(track.curvature_at(s))
