@@ -140,10 +140,25 @@ def test_controller_file_round_trip_and_bad_files(tmp_path):
     assert not (tmp_path / "nan.json").exists()
 
 
-def test_actor_rate_decays_as_documented_and_scales_the_update():
+def _gain_change(config, step: int = 0) -> np.ndarray:
+    """The controller's change in one DHP step from a fixed state and a fixed random critic
+    (the zero critic of a fresh run would give no controller gradient at all)."""
     from dhp.bicycle import BicycleParams
-    from dhp.train import DHPConfig, dhp_step
+    from dhp.train import dhp_step
     from dhp.tune import initial_controller, make_surrogate
+
+    p = BicycleParams()
+    sur = make_surrogate(p)
+    X = sur.start(y_e=0.3, psi_e=0.02)
+    ctrl, critic = initial_controller(p), TSKCritic()
+    critic.weights = np.random.default_rng(0).normal(0, 0.1, critic.weights.shape)
+    before = ctrl.gains.copy()
+    dhp_step(ctrl, critic, PaperCost("U2"), sur, X, np.zeros((len(X), 2)), config, step=step)
+    return ctrl.gains - before
+
+
+def test_actor_rate_decays_as_documented_and_scales_the_update():
+    from dhp.train import DHPConfig
 
     cfg = DHPConfig(actor_lr=2e-3, actor_lr_decay=500.0)
     assert cfg.actor_rate(0) == pytest.approx(2e-3)
@@ -151,39 +166,16 @@ def test_actor_rate_decays_as_documented_and_scales_the_update():
     assert DHPConfig(actor_lr_decay=0.0).actor_rate(10 ** 6) == DHPConfig().actor_lr
     with pytest.raises(ValueError, match="actor_lr_decay"):
         DHPConfig(actor_lr_decay=-1.0)
-    p = BicycleParams()
-    sur = make_surrogate(p)
-    X = sur.start(y_e=0.3, psi_e=0.02)
-    weights = np.random.default_rng(0).normal(0, 0.1, TSKCritic().weights.shape)
-    changes = []
-    for step in (0, 1500):  # same state, same critic: only the rate differs
-        ctrl, critic = initial_controller(p), TSKCritic()
-        critic.weights = weights.copy()
-        before = ctrl.gains.copy()
-        dhp_step(ctrl, critic, PaperCost("U2"), sur, X, np.zeros((len(X), 2)), cfg, step=step)
-        changes.append(ctrl.gains - before)
-    assert np.abs(changes[0]).max() > 0
-    np.testing.assert_allclose(changes[1], changes[0] * 0.25, rtol=1e-9, atol=1e-15)
+    first, later = _gain_change(cfg, step=0), _gain_change(cfg, step=1500)  # only the rate differs
+    assert np.abs(first).max() > 0
+    np.testing.assert_allclose(later, first * 0.25, rtol=1e-9, atol=1e-15)
 
 
 def test_a_large_step_is_scaled_into_the_trust_region_keeping_its_direction():
-    from dhp.bicycle import BicycleParams
-    from dhp.train import DHPConfig, dhp_step
-    from dhp.tune import initial_controller, make_surrogate
+    from dhp.train import DHPConfig
 
-    p = BicycleParams()
-    sur = make_surrogate(p)
-    X = sur.start(y_e=0.3, psi_e=0.02)
-    weights = np.random.default_rng(0).normal(0, 0.1, TSKCritic().weights.shape)
-    changes = []
-    for trust in (1.0, 1e-6):  # the first step is well inside 1.0 and far outside 1e-6
-        ctrl, critic = initial_controller(p), TSKCritic()
-        critic.weights = weights.copy()
-        before = ctrl.gains.copy()
-        dhp_step(ctrl, critic, PaperCost("U2"), sur, X, np.zeros((len(X), 2)), DHPConfig(trust_gain_step=trust),
-                 step=0)
-        changes.append(ctrl.gains - before)
-    free, trusted = changes
+    # the first step is well inside 1.0 and far outside 1e-6
+    free, trusted = (_gain_change(DHPConfig(trust_gain_step=trust)) for trust in (1.0, 1e-6))
     assert 1e-6 < np.abs(free).max() < 1.0
     assert np.abs(trusted).max() == pytest.approx(1e-6)
     np.testing.assert_allclose(trusted, free * (1e-6 / np.abs(free).max()), rtol=1e-6, atol=1e-18)
