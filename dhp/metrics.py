@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from dhp.rollout import Trace
-from tasks.cost import LAT_ACC_LIMIT  # m/s^2, the paper's comfort limit (U2's threshold too)
+from tasks.cost import LAT_ACC_LIMIT, u2_steady_speed  # LAT_ACC_LIMIT: the paper's comfort limit (U2's too)
 
 SUSTAIN_WINDOW = 1.0  # s
 LATERAL_ERROR_LIMIT = 1.0  # m, the paper's lane requirement
@@ -32,6 +32,17 @@ def sustained_lat_acc(lat_acc: np.ndarray, dt: float) -> float:
     return float(np.max(np.abs(moving_average(lat_acc, window))))
 
 
+def u2_steady_lat_acc(trace: Trace) -> float:
+    """What an exact U2 optimiser holds in steady state on the road's sharpest turn (m/s^2):
+    ``v*^2 |k|`` with ``v* = tasks.cost.u2_steady_speed``; the level below which the
+    sustained lateral acceleration of a U2-tuned controller cannot be expected to stay."""
+    k = np.abs(trace.road[:, 3])
+    i = int(np.argmax(k))
+    if k[i] == 0:
+        return 0.0
+    return float(u2_steady_speed(k[i], trace.road[i, 2]) ** 2 * k[i])
+
+
 def road_metrics(trace: Trace, dt: float) -> dict:
     """Figures for one episode; plain floats/bools so they go straight to JSON."""
     y_e = trace.state[:, 3]
@@ -46,6 +57,7 @@ def road_metrics(trace: Trace, dt: float) -> dict:
         "max_speed": float(np.max(v)),
         "cost": float(np.sum(trace.cost) * dt),
         "duration": float(trace.time[-1]),
+        "u2_steady_lat_acc": u2_steady_lat_acc(trace),
         "crashed": trace.status == "crashed",
         "status": trace.status,
     }

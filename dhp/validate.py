@@ -119,12 +119,13 @@ def print_validation(console, results: list[RoadResult]) -> None:
     from dhp.tables import table as make_table
 
     table = make_table("Validation: tuned controller in MuJoCo (surrogate in brackets)",
-                       ("road", "max |y_e| m", "rms y_e m", "sust. a_y m/s^2", "mean v m/s", "status", "pass"))
+                       ("road", "max |y_e| m", "rms y_e m", "sust. a_y m/s^2", "U2 steady a_y", "mean v m/s",
+                        "status", "pass"))
     for r in results:
         m, s = r.metrics["mujoco"], r.metrics["surrogate"]
         table.add_row(r.name, f"{m['max_abs_ye']:.2f} ({s['max_abs_ye']:.2f})",
                       f"{m['rms_ye']:.2f} ({s['rms_ye']:.2f})",
                       f"{m['max_sustained_lat_acc']:.2f} ({s['max_sustained_lat_acc']:.2f})",
-                      f"{m['mean_speed']:.1f} ({s['mean_speed']:.1f})", m["status"],
+                      f"{m['u2_steady_lat_acc']:.2f}", f"{m['mean_speed']:.1f} ({s['mean_speed']:.1f})", m["status"],
                       "yes" if r.metrics["passed"] else "no")
     console.print(table)

@@ -14,7 +14,10 @@ vectorised over any leading batch shape of ``R`` (last axis 7).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from scipy.optimize import brentq
 
 STATE_NAMES = ("beta", "v", "rho", "y_e", "psi_e", "v_e", "v_dot")
 ACTION_NAMES = ("delta_f", "kappa")
@@ -44,6 +47,29 @@ def primary_cost(name: str, R: np.ndarray, rho_hat: np.ndarray) -> np.ndarray:
     if check_cost(name) == "U2":
         u = u + LAT_ACC_WEIGHT * lateral_excess(rho_hat, R[..., 1]) ** 2
     return u
+
+
+def u2_steady_speed(curvature: float, v_hat: float) -> float:
+    """The speed U2 itself prefers on a long turn of ``curvature`` with target ``v_hat``.
+
+    In steady cornering (no tracking error, ``v_dot = 0``) U2 per step is
+    ``(v_hat - v)^2 / 20 + 5 (v^2 |k| - 4.5)^2`` above the limit: its minimiser is
+    ``v_hat`` where ``v_hat^2 |k| <= 4.5``, else the one root of the derivative between
+    the limit speed ``sqrt(4.5 / |k|)`` and ``v_hat`` (the derivative rises there). So
+    ``u2_steady_speed(k, v_hat)**2 * |k|`` is the sustained lateral acceleration an exact
+    U2 optimiser holds in the middle of that turn: above 4.5 by construction of the cost.
+    """
+    k, v_hat = abs(float(curvature)), float(v_hat)
+    if not (math.isfinite(k) and math.isfinite(v_hat) and v_hat > 0):
+        raise ValueError(f"curvature must be finite and v_hat > 0 m/s, got {curvature}, {v_hat}")
+    if v_hat * v_hat * k <= LAT_ACC_LIMIT:
+        return v_hat
+    w_v = U1_WEIGHTS[5]
+
+    def slope(v):  # d/dv of the steady U2
+        return -2.0 * w_v * (v_hat - v) + 4.0 * LAT_ACC_WEIGHT * k * v * (v * v * k - LAT_ACC_LIMIT)
+
+    return float(brentq(slope, math.sqrt(LAT_ACC_LIMIT / k), v_hat, xtol=1e-10))
 
 
 def reward_from_cost(cost: np.ndarray) -> np.ndarray:

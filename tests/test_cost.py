@@ -37,3 +37,39 @@ def test_cost_is_vectorised_and_reward_is_monotone_in_unit_range():
 def test_unknown_cost_is_refused():
     with pytest.raises(ValueError, match="U3"):
         primary_cost("U3", _state(), 0.0)
+
+
+def test_u2_steady_speed_is_v_hat_below_the_limit_and_the_u2_minimiser_above():
+    from tasks.cost import u2_steady_speed
+
+    assert u2_steady_speed(0.01, 20.0) == 20.0  # 4 m/s^2 asked: no reason to slow
+    k, v_hat = 1 / 175.0, 35.0  # 7 m/s^2 asked
+    v = u2_steady_speed(-k, v_hat)  # left and right alike
+    grid = np.linspace(20.0, v_hat, 150001)
+    R = np.stack([np.full_like(grid, 0.01), grid, np.full_like(grid, 0.1), 0 * grid, 0 * grid, grid - v_hat,
+                  0 * grid], axis=-1)
+    brute = grid[np.argmin(primary_cost("U2", R, grid * k))]  # rho = v k: the asked v^2 k
+    assert v == pytest.approx(brute, abs=2e-4)
+    assert 4.5 < v * v * k < v_hat * v_hat * k  # slows, but not to the limit itself
+
+
+def test_u2_steady_lateral_acceleration_is_within_the_tolerance_on_every_road():
+    """The 4.7 m/s^2 goal is reachable in steady state by an exact U2 optimiser on every
+    road: if a road or the cost changed so that it is not, the goal would be unattainable."""
+    from tasks.cost import u2_steady_speed
+    from tasks.curves import HELD_OUT_ROADS, TRAINING_CURVES
+
+    roads = [(1 / c.radius, c.speed) for c in TRAINING_CURVES]
+    roads += [(np.abs(r.track.curvatures).max(), r.speed) for r in HELD_OUT_ROADS]
+    levels = [u2_steady_speed(k, v) ** 2 * k for k, v in roads]
+    assert max(levels) <= 4.7
+    assert sum(a > 4.5 for a in levels) >= 3  # and some roads ask U2 to slow down
+
+
+def test_u2_steady_speed_rejects_bad_input():
+    from tasks.cost import u2_steady_speed
+
+    with pytest.raises(ValueError, match="v_hat"):
+        u2_steady_speed(0.01, 0.0)
+    with pytest.raises(ValueError, match="nan"):
+        u2_steady_speed(float("nan"), 30.0)

@@ -35,6 +35,9 @@ def test_validation_reports_both_plants_and_their_gap(results):
         for k in GAP_METRICS:
             assert m["gap"][k] == pytest.approx(m["mujoco"][k] - m["surrogate"][k])
         assert m["mujoco"]["status"] == "finished"
+        # Both roads ask less than 4.5 m/s^2 at their speed: U2's steady level is what they ask.
+        asked = max(abs(k) for _, k in r.track.segments) * m["nominal_speed"] ** 2
+        assert m["mujoco"]["u2_steady_lat_acc"] == pytest.approx(asked) == m["surrogate"]["u2_steady_lat_acc"]
         assert m["passed"] == (m["mujoco"]["max_abs_ye"] <= 1.0 and m["mujoco"]["max_sustained_lat_acc"] <= 4.5)
         # Both plants drove the same road: their trajectories end near the same place.
         assert np.linalg.norm(r.mujoco.pose[-1, :2] - r.surrogate.pose[-1, :2]) < 5.0
