@@ -7,6 +7,16 @@ good, where the single-track model is singular) restarts at the start of its cur
 one that reaches the end starts the curve again (the next pass). Every restart
 draws a small random offset from the seeded generator (exploration; clipped at
 ``RESTART_NOISE_CLIP`` standard deviations).
+
+The controller returned is the mean of the iterates over the last part of training
+(``TuneConfig.average_from``; Polyak-Ruppert averaging), not the last iterate. The
+iterates keep moving from pass to pass even with the decaying rate: evaluated at the
+end of each of 24 passes (seed 0), the summed U2 cost over the ten curves ranged
+49-100 after pass 6, and the worst curve's sustained lateral acceleration 4.95-9.7
+m/s^2. The controller's output is linear in its consequents, so the mean of the
+iterates is the mean controller; averaging the second half of 12 passes cut the cost
+summed over the 15 validation roads on the surrogate by a third (104 -> 64 and 69,
+seeds 0 and 1). The critic is the last iterate (nothing downstream acts on it).
 """
 
 from __future__ import annotations
@@ -32,6 +42,7 @@ CONVERGED_LATERAL_ERROR = 0.5  # m: the paper's "within +/-0.5 m in the latter s
 # controller (an unclipped 0.2 m std put a car 0.55 m off the line about once per 80 restarts,
 # which alone broke the 0.5 m criterion below).
 RESTART_NOISE_CLIP = 1.5
+SNAPSHOT_STEPS = 50  # the Kpsi history and the averaged iterates are taken every this many steps
 STALL_SPEED = SPEED_RANGE[0]  # m/s, the bottom of the task's speed range; slower counts as a crash
 
 
@@ -45,7 +56,12 @@ class TuneConfig:
     preview_time: float = DEFAULT_PREVIEW_TIME  # s, rho_hat's look-ahead, as the MuJoCo task
     speed_preview_time: float = DEFAULT_SPEED_PREVIEW_TIME  # s, rho_ahead's look-ahead
     restart_noise: tuple[float, float] = (0.2, 0.02)  # std of y_e (m), psi_e (rad) at each restart
+    average_from: float = 0.5  # the controller is the mean iterate after this fraction of training (1 = last)
     dhp: DHPConfig = field(default_factory=DHPConfig)
+
+    def __post_init__(self):
+        if not 0.0 <= self.average_from <= 1.0:
+            raise ValueError(f"average_from must be in [0, 1] (fraction of training), got {self.average_from}")
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -138,6 +154,7 @@ def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
     u_prev = np.zeros((n, 2))
     y_hist, lat_hist, v_hist = (np.zeros((steps, n)) for _ in range(3))
     kpsi = []
+    gain_sum, n_averaged = np.zeros_like(controller.gains), 0
     episodes: list[Episode] = []
     ep_start = np.zeros(n, dtype=int)
     t0 = time.perf_counter()
@@ -162,10 +179,16 @@ def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
                 config.restart_noise)
             X[done] = sur.start(y_e=noise[:, 0], psi_e=noise[:, 1])[done]
             u_prev[done] = 0.0
-        if k % 50 == 0:
+        if k % SNAPSHOT_STEPS == 0:
             kpsi.append(controller.gains[:, 2].copy())
+            if k >= config.average_from * steps:
+                gain_sum += controller.gains
+                n_averaged += 1
             if progress is not None:
                 progress(k / steps)
+    if n_averaged:
+        controller.gains[:] = gain_sum / n_averaged
+        controller.metadata["averaged_iterates"] = n_averaged
     if progress is not None:
         progress(1.0)
     return TuneResult(controller, critic, episodes, y_hist, lat_hist, v_hist, np.array(kpsi),

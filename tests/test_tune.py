@@ -26,12 +26,27 @@ def test_prestructure_holds_the_reference_turn_on_the_surrogate():
 
 
 def test_a_short_tuning_learns_to_stop_crashing():
-    res = tune(BicycleParams(), TuneConfig(passes=2.0))
+    res = tune(BicycleParams(), TuneConfig(passes=2.0, average_from=1.0))  # the learner's last iterate
     first = sum(e.crashed for e in res.episodes if e.start < 14.0)
     second = sum(e.crashed for e in res.episodes if e.start >= 14.0)
     assert first > 5 and second < first / 2
     assert np.all(np.isfinite(res.controller.gains))
     assert np.mean(res.controller.gains[:, 2] < 0) > 0.8  # heading damping learned in most rules
+
+
+def test_the_controller_is_the_mean_of_its_second_half_iterates():
+    """Averaging does not feed back into training: both runs take the same steps, and the
+    averaged controller's Kpsi is the mean of the second half of the shared history."""
+    last = tune(BicycleParams(), TuneConfig(passes=1.0, average_from=1.0))
+    mean = tune(BicycleParams(), TuneConfig(passes=1.0))
+    np.testing.assert_array_equal(last.kpsi_history, mean.kpsi_history)
+    half = mean.kpsi_history[len(mean.kpsi_history) // 2:]
+    np.testing.assert_allclose(mean.controller.gains[:, 2], half.mean(axis=0), rtol=1e-12)
+    assert mean.controller.metadata["averaged_iterates"] == len(half)
+    assert not np.allclose(mean.controller.gains, last.controller.gains)
+    assert "averaged_iterates" not in last.controller.metadata
+    with pytest.raises(ValueError, match="average_from"):
+        TuneConfig(average_from=1.5)
 
 
 def test_an_exploding_update_stops_training_and_writes_nothing(tmp_path):
