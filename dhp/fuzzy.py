@@ -8,7 +8,7 @@ Antecedents: Gaussians on ``(rho, v)`` centred on the grid
 with ``sigma_rho = 0.05`` rad/s and ``sigma_v = 2.5`` m/s (half the grid spacing; the
 paper does not give them), normalised ``w_i = m_i / sum_j m_j``. The steering
 consequents fire on ``rho = rho_hat`` (short preview), the speed consequents on
-``rho = rho_ahead`` (the road's sharpness over a 2 s preview, >= 0; see
+``rho = rho_ahead`` (the road's sharpness 2 s ahead and 0.5 s behind, >= 0; see
 ``tasks.guidance``): our one departure from the paper's structure, which fires both
 on ``rho_hat``. With both previews 0 the speed rules see ``rho_ahead = |rho_hat|``:
 the paper's input with left and right turns folded together (its rules at negative

@@ -11,10 +11,15 @@ way. For a car at ``(x, y)`` with heading ``psi`` and speed ``v``:
   short preview (0.25 s by default) turns a step in the road's curvature into a ramp
   that starts just before it, so the car begins to turn as the road does.
 * ``rho_ahead = v * k_sharp``, the speed rules' input (rad/s, >= 0), where ``k_sharp``
-  is the mean of ``|k|`` over the next ``speed_preview_time * v`` metres (2 s by
-  default): braking from 35 to 28 m/s takes about that long, and a magnitude does
-  not cancel at an s-curve's reversal. ``rho_ahead * v`` is the lateral
-  acceleration the road ahead asks for at the current speed (what U2 penalises).
+  is the larger of the mean of ``|k|`` over the next ``speed_preview_time * v`` metres
+  (2 s by default: braking from 35 to 28 m/s takes about that long; a magnitude does
+  not cancel at an s-curve's reversal) and the mean of ``|k|`` over the last
+  ``SPEED_HOLD_TIME * v`` metres behind the car (0.5 s). The look-back holds a turn's
+  sharpness until the car has left it, then fades it out continuously: with the
+  look-ahead alone ``k_sharp`` fell over the last 2 s of every turn and the speed law
+  sped up while still in it (s_curve_10 left its second turn 1.2 m/s above its
+  cornering speed, 5.06 m/s^2). ``rho_ahead * v`` is the lateral acceleration the
+  road around the car asks for at the current speed (what U2 penalises).
 
 Why two: with one preview the speed law either sees a sharp curve too late or the
 steering starts turning too early; the single mean-|k| preview also flipped the
@@ -35,6 +40,7 @@ END_OF_ROAD_MARGIN = 0.1  # m: projection clamps s at the road's length, so "rea
 MAX_PREVIEW_TIME = 3.0  # s
 STEER_PREVIEW_TIME = 0.25  # s, rho_hat's look-ahead
 SPEED_PREVIEW_TIME = 2.0  # s, rho_ahead's look-ahead
+SPEED_HOLD_TIME = 0.5  # s, rho_ahead's look-back (keeps a turn's sharpness until the car is out of it)
 ROAD_NAMES = ("rho_hat", "psi_hat", "v_hat", "curvature", "rho_ahead")  # the task's ``road`` observation
 RHO_HAT, RHO_AHEAD = ROAD_NAMES.index("rho_hat"), ROAD_NAMES.index("rho_ahead")
 
@@ -73,14 +79,20 @@ def preview_curvature(track: Track, s, v, preview_time: float) -> np.ndarray:
 
 
 def sharpness_ahead(track: Track, s, v, speed_preview_time: float) -> np.ndarray:
-    """``k_sharp``: the mean of ``|k|`` ahead of cars at ``s`` moving at ``v`` (>= 0).
+    """``k_sharp``: the mean of ``|k|`` ahead of cars at ``s`` moving at ``v``, or, where
+    larger, the mean of ``|k|`` over the ``SPEED_HOLD_TIME`` behind them (>= 0).
 
+    The larger of two continuous windows is continuous: ``k_sharp`` ramps up before a
+    turn, holds through it and ramps down in the 0.5 s after it, without a step.
     (A sharper reading, the largest ``|k|`` in the window faded in with distance,
     slowed the car earlier but trained worse: 5.5-5.6 m/s^2 on the sharpest curve.)
     """
     if speed_preview_time <= 0:
         return np.abs(track.curvature_at(s))
-    return track.mean_abs_curvature(s, speed_preview_time * np.abs(v))
+    s, v = np.asarray(s, dtype=float), np.abs(np.asarray(v, dtype=float))
+    ahead = track.mean_abs_curvature(s, speed_preview_time * v)
+    back = np.maximum(s - SPEED_HOLD_TIME * v, 0.0)
+    return np.maximum(ahead, track.mean_abs_curvature(back, s - back))
 
 
 def guidance(track: Track, x, y, psi, v, preview_time: float = 0.0, speed_preview_time: float = 0.0) -> Guidance:

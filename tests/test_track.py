@@ -160,6 +160,18 @@ def test_mean_abs_curvature_does_not_cancel_across_a_reversal():
     assert track.turned_at(np.array(track.length)) == pytest.approx(2.0)  # two turns of 1 rad
 
 
+def test_speed_preview_has_no_step_anywhere_on_a_road():
+    """The speed law's input moves continuously: the largest change over 1 cm is the slope
+    of the 10 m look-back, never a step of the road's 0.01 1/m."""
+    from tasks.guidance import sharpness_ahead
+
+    track = s_curve(100.0, straight=50.0, arc=100.0)
+    s = np.arange(0.0, track.length, 0.01)
+    k = sharpness_ahead(track, s, np.full_like(s, 20.0), 2.0)
+    assert np.max(np.abs(np.diff(k))) < 0.01 * 0.01 / 10.0 * 1.01
+    assert np.max(k) == pytest.approx(0.01) and k[0] == 0.0 and k[-1] == 0.0
+
+
 def test_previews_ramp_the_steering_input_and_keep_the_speed_input_sharp():
     from tasks.guidance import guidance, preview_curvature, sharpness_ahead
 
@@ -169,11 +181,13 @@ def test_previews_ramp_the_steering_input_and_keep_the_speed_input_sharp():
     # Across the reversal (s = 150) the steering preview ramps from +k to -k ...
     ramp = preview_curvature(track, np.array([141.0, 145.0, 149.0]), np.array(20.0), 0.5)
     np.testing.assert_allclose(ramp, [0.008, 0.0, -0.008], atol=1e-12)
-    # ... while the speed preview (2 s = 40 m) keeps the magnitude through the reversal and
-    # sees a turn coming: a quarter of the window on it 30 m before, all of it from 40 m in.
-    s = np.array([5.0, 10.0, 20.0, 30.0, 145.0, 220.0, 240.0, 251.0])
+    # ... while the speed preview (2 s = 40 m ahead) keeps the magnitude through the reversal
+    # and sees a turn coming: a quarter of the window on it 30 m before, all of it from 40 m
+    # in; its look-back (0.5 s = 10 m) holds the turn until the car leaves it at s = 250 and
+    # fades it over the next 10 m.
+    s = np.array([5.0, 10.0, 20.0, 30.0, 145.0, 220.0, 240.0, 249.0, 251.0, 255.0, 260.0])
     np.testing.assert_allclose(sharpness_ahead(track, s, np.array(20.0), 2.0),
-                               [0.0, 0.0, 0.0025, 0.005, 0.01, 0.0075, 0.0025, 0.0], atol=1e-12)
+                               [0.0, 0.0, 0.0025, 0.005, 0.01, 0.01, 0.01, 0.01, 0.009, 0.005, 0.0], atol=1e-12)
     assert sharpness_ahead(track, s, np.array(20.0), 0.0) == pytest.approx(np.abs(track.curvature_at(s)))
     g = guidance(track, *track.point_at(np.array(30.0)), 0.0, 20.0, preview_time=0.5, speed_preview_time=2.0)
     assert g.rho_hat == pytest.approx(0.0) and g.rho_ahead == pytest.approx(20.0 * 0.005)
