@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
@@ -89,9 +90,19 @@ class Track:
 
     # -- queries along the centreline -------------------------------------------------
 
-    @property
+    @cached_property
     def length(self) -> float:
         return float(self.s0[-1] + self.lengths[-1])
+
+    @cached_property
+    def _turned_before(self) -> np.ndarray:
+        """Absolute heading change before each segment (M + 1,)."""
+        return np.concatenate([[0.0], np.cumsum(np.abs(self.curvatures) * self.lengths)])
+
+    def _clamp(self, s) -> np.ndarray:
+        """Arc lengths clamped to the road (like ``np.clip``, a few times faster on small arrays:
+        these queries run per car and step)."""
+        return np.minimum(np.maximum(np.asarray(s, dtype=float), 0.0), self.length)
 
     @property
     def segments(self) -> list[tuple[float, float]]:
@@ -100,13 +111,13 @@ class Track:
     def segment_index(self, s: np.ndarray) -> np.ndarray:
         """Index of the segment holding arc length ``s`` (clamped to the road)."""
         idx = np.searchsorted(self.s0, np.asarray(s, dtype=float), side="right") - 1
-        return np.clip(idx, 0, len(self.lengths) - 1)
+        return np.minimum(np.maximum(idx, 0), len(self.lengths) - 1)  # np.clip, without its overhead
 
     def curvature_at(self, s: np.ndarray) -> np.ndarray:
         return self.curvatures[self.segment_index(s)]
 
     def heading_at(self, s: np.ndarray) -> np.ndarray:
-        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
+        s = self._clamp(s)
         i = self.segment_index(s)
         return self.h0[i] + self.curvatures[i] * (s - self.s0[i])
 
@@ -119,9 +130,9 @@ class Track:
 
     def turned_at(self, s: np.ndarray) -> np.ndarray:
         """Total absolute heading change from the start to ``s`` (rad, non-decreasing)."""
-        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
+        s = self._clamp(s)
         i = self.segment_index(s)
-        before = np.concatenate([[0.0], np.cumsum(np.abs(self.curvatures) * self.lengths)])[i]
+        before = self._turned_before[i]
         return before + np.abs(self.curvatures[i]) * (s - self.s0[i])
 
     def mean_abs_curvature(self, s: np.ndarray, ahead: np.ndarray) -> np.ndarray:
@@ -162,7 +173,7 @@ class Track:
 
     def point_at(self, s: np.ndarray) -> np.ndarray:
         """Centreline points ``(..., 2)`` at arc lengths ``s`` (clamped to the road)."""
-        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
+        s = self._clamp(s)
         i = self.segment_index(s)
         px, py = _advance(self.x0[i], self.y0[i], self.h0[i], self.curvatures[i], s - self.s0[i])
         return np.stack([px, py], axis=-1)
