@@ -109,7 +109,8 @@ def test_u1_runs_sharp_fast_curves_at_higher_lateral_acceleration_than_u2(full_r
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="not met yet: U2 holds 4.9-5.3 m/s^2 on the sharpest curves (see README)", strict=False)
+@pytest.mark.xfail(reason="not met yet: U2 holds 4.9-5.0 m/s^2 on the sharpest curves, 0.3 above its own "
+                          "steady optimum (see README)", strict=False)
 def test_u2_keeps_sustained_lateral_acceleration_below_4_7_on_every_curve(full_runs):
     ev = evaluate_on_surrogate(full_runs["U2"].controller, _identified(), TuneConfig().previews, "U2")
     assert max(m["max_sustained_lat_acc"] for m, _ in ev.values()) <= 4.7
