@@ -1,11 +1,12 @@
 """Simulated seconds to converge and wall time of a full DHP tuning, per cost.
 
-    python benchmarks/tuning.py [--repeats 3]
+    python benchmarks/tuning.py [--repeats 3] [--surrogate surrogate.json]
 
-Runs the default tuning (``dhp.tune.TuneConfig``) on the nominal surrogate with
-seeds 0..repeats-1 and prints, per cost, the median simulated driving time until
-every later episode stays within 0.5 m without a crash (all ten cars together,
-comparable with the paper's ~600 s of sequential driving) and the median wall time.
+Runs the default tuning (``dhp.tune.TuneConfig``) on a surrogate (the nominal one, or a
+``surrogate.json`` as ``dhpcar identify`` writes it) with seeds 0..repeats-1 and prints,
+per cost, the median simulated driving time until every later episode stays within
+0.5 m without a crash (all ten cars together, comparable with the paper's ~600 s of
+sequential driving) and the median wall time.
 """
 
 from __future__ import annotations
@@ -14,21 +15,25 @@ import argparse
 import os
 import platform
 import statistics
+from pathlib import Path
 
-from dhp.bicycle import BicycleParams
+from dhp.stages import load_surrogate
 from dhp.tune import TuneConfig, tune
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--surrogate", type=Path, default=None, help="surrogate.json (default: nominal parameters)")
     args = ap.parse_args()
+    params, provenance = load_surrogate(args.surrogate)
+    print(f"surrogate: {provenance['source']}")
     print(f"machine: {platform.machine()}, {os.cpu_count()} cpus, python {platform.python_version()}\n")
     print(f"{'cost':>5} {'converged runs':>15} {'sim s to converge (median)':>27} {'wall s (median)':>16}")
     for cost in ("U2", "U1"):
         conv, wall = [], []
         for seed in range(args.repeats):
-            res = tune(BicycleParams(), TuneConfig(cost=cost, seed=seed))
+            res = tune(params, TuneConfig(cost=cost, seed=seed))
             wall.append(res.wall_time)
             c = res.sim_seconds_to_converge(10)
             if c is not None:
