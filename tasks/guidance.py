@@ -17,8 +17,8 @@ way. For a car at ``(x, y)`` with heading ``psi`` and speed ``v``:
   ``SPEED_HOLD_TIME * v`` metres behind the car (0.5 s). The look-back holds a turn's
   sharpness until the car has left it, then fades it out continuously: with the
   look-ahead alone ``k_sharp`` fell over the last 2 s of every turn and the speed law
-  sped up while still in it (s_curve_10 left its second turn 1.2 m/s above its
-  cornering speed, 5.06 m/s^2). ``rho_ahead * v`` is the lateral acceleration the
+  sped up while still in it (s_curve_10: from 28.6 to 31.0 m/s before the end of its
+  second turn, 5.06 m/s^2). ``rho_ahead * v`` is the lateral acceleration the
   road around the car asks for at the current speed (what U2 penalises).
 
 Why two: with one preview the speed law either sees a sharp curve too late or the
