@@ -137,6 +137,19 @@ def test_augmented_state_follows_the_contract():
     assert float(proj.y_e) == pytest.approx(tr.X[0, 4], abs=1e-9)
 
 
+def test_road_reuse_returns_what_a_fresh_surrogate_computes():
+    """The surrogate reuses its last road only for the same s and v, and hands out copies."""
+    make = lambda: Surrogate(P, Roads([s_curve(150.0)] * 2, np.arange(2)), v_hat=30.0)  # noqa: E731
+    sur = make()
+    X1 = sur.start(s=60.0, speed=28.0)
+    X2 = X1.copy()
+    X2[1, 3] += 5.0  # one car moved on, the other did not
+    first = sur.road(X1)
+    first[:] = np.nan  # a caller writing into its result does not reach the next one
+    for X in (X1, X2, X1, X1):
+        np.testing.assert_array_equal(sur.road(X), make().road(X))
+
+
 def test_low_speed_is_finite_down_to_standstill():
     X = _world(v=0.0)
     for _ in range(500):
