@@ -77,8 +77,7 @@ class TuneConfig:
 def previews_of(controller: TSKController) -> dict:
     """The look-aheads ``controller`` was tuned with (its ``controller.json`` config)."""
     cfg = controller.metadata.get("config", {})
-    return {"preview_time": float(cfg.get("preview_time", DEFAULT_PREVIEW_TIME)),
-            "speed_preview_time": float(cfg.get("speed_preview_time", DEFAULT_SPEED_PREVIEW_TIME))}
+    return {name: float(cfg.get(name, default)) for name, default in TuneConfig().previews.items()}
 
 
 @dataclass
