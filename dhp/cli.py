@@ -211,15 +211,28 @@ def compare(
     run_dir: Annotated[Path, typer.Option("--run", help="a run directory (controller.json, surrogate.json)")],
     quick: Quick = False,
     optimal: Annotated[bool, typer.Option(help="compute the optimal reference J* (slow)")] = True,
+    road: Annotated[list[str] | None, typer.Option(help="compare on this road only (repeatable; default: all)")] = None,
+    knot_time: Annotated[float | None, typer.Option(min=0.02, max=10.0,
+                                                    help="J*: seconds between correction knots [default: 1]")] = None,
+    max_iter: Annotated[int | None, typer.Option(min=1, help="J*: L-BFGS-B iterations per warm start "
+                                                            "[default: 10, 3 with --quick]")] = None,
+    out: Annotated[Path | None, typer.Option(help="where to write [default: RUN/comparison.json]; "
+                                                  "the recording goes beside it (.rrd)")] = None,
 ):
-    """DHP beside the untuned start, a scheduled LQR and J*; writes comparison.json and comparison.rrd."""
+    """DHP beside the untuned start, a scheduled LQR and J*; writes comparison.json and comparison.rrd.
+
+    A finer J* on one road (what the cost's optimum holds there), e.g.
+    `dhpcar compare --run RUN --road s_curve_10 --knot-time 0.25 --max-iter 200 --out RUN/optimum_10.json`.
+    """
     from dhp.compare import compare as run_compare
     from dhp.compare import print_comparison
 
+    out = run_dir / "comparison.json" if out is None else out
     with clear_errors(), progress_bar("compare controllers (MuJoCo + surrogate, J*)") as update:
-        doc = run_compare(run_dir, quick=quick, optimal=optimal, progress=update)
+        doc = run_compare(run_dir, quick=quick, optimal=optimal, progress=update, road_names=road,
+                          knot_time=knot_time, max_iter=max_iter, out=out)
     print_comparison(console, doc)
-    console.print(f"wrote {run_dir / 'comparison.json'} and {run_dir / 'comparison.rrd'}")
+    console.print(f"wrote {out} and {out.with_suffix('.rrd')}")
 
 
 @app.command()

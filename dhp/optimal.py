@@ -12,10 +12,15 @@ the cost is exactly that controller's, so the optimum can only be lower, and the
 feedback keeps long horizons well conditioned. J* is the minimum over the warm
 starts it is given (the controllers being compared): a lower bound on their costs
 *on the surrogate* by construction. It is not a proof of global optimality.
+
+The best trajectory is driven once more as a full trace (``OptimalResult.metrics``,
+``dhp.metrics.road_metrics``): what the cost's optimum *does* (its sustained lateral
+acceleration, its speed on the turns), not only what it costs.
 """
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,6 +28,8 @@ from scipy.optimize import minimize
 
 from dhp.bicycle import BicycleParams, Roads, Surrogate
 from dhp.cost import PaperCost
+from dhp.metrics import road_metrics
+from dhp.rollout import drive_surrogate
 from dhp.train import ACTION_HIGH, ACTION_LOW
 from tasks.driving import CONTROL_TIMESTEP
 from tasks.guidance import at_end
@@ -34,6 +41,12 @@ class OptimalResult:
     warm_start_costs: dict  # name -> cost with du = 0
     optimised_costs: dict  # name -> cost after optimisation
     iterations: dict
+    best: str  # the warm start whose optimised trajectory costs J*
+    metrics: dict  # road_metrics of that trajectory (its "cost" is J*)
+
+
+def _surrogate(params: BicycleParams, track, speed: float, previews: dict | None, cars: int) -> Surrogate:
+    return Surrogate(params, Roads([track], np.zeros(cars, dtype=int)), speed, **(previews or {}))
 
 
 def rollout_costs(params: BicycleParams, track, speed: float, policy, du: np.ndarray, previews: dict | None = None,
@@ -41,7 +54,7 @@ def rollout_costs(params: BicycleParams, track, speed: float, policy, du: np.nda
     """``J`` for each of ``du.shape[0]`` correction sequences (B, T, 2), driven as one batch;
     ``previews``: the surrogate's look-aheads (its defaults when ``None``)."""
     B, T, _ = du.shape
-    sur = Surrogate(params, Roads([track], np.zeros(B, dtype=int)), speed, **(previews or {}))
+    sur = _surrogate(params, track, speed, previews, B)
     U = PaperCost(cost)
     X = sur.start()
     u = np.zeros((B, 2))
@@ -59,6 +72,18 @@ def rollout_costs(params: BicycleParams, track, speed: float, policy, du: np.nda
     return total
 
 
+def _corrected(policy, du: np.ndarray):
+    """``policy`` plus the correction ``du[k]`` (T, 2) at its k-th call, clipped as in
+    ``rollout_costs`` (the last correction holds after ``T`` calls)."""
+    calls = itertools.count()
+
+    def forward(R, road):
+        k = min(next(calls), len(du) - 1)
+        return np.clip(policy(R, road) + du[k], ACTION_LOW, ACTION_HIGH)
+
+    return forward
+
+
 def _expand(z: np.ndarray, knots: int, steps: int, per_knot: int) -> np.ndarray:
     """Piecewise-linear corrections (B, steps, 2) from knot values z (B, knots * 2)."""
     z = z.reshape(z.shape[0], knots, 2)
@@ -70,13 +95,21 @@ def _expand(z: np.ndarray, knots: int, steps: int, per_knot: int) -> np.ndarray:
 
 def optimal_cost(params: BicycleParams, track, speed: float, warm_starts: dict, previews: dict | None = None,
                  knot_time: float = 0.5, max_iter: int = 25, bound: tuple[float, float] = (0.05, 0.2)) -> OptimalResult:
-    """J* on one road from each warm-start controller (``name -> policy(R, road) -> u``)."""
+    """J* on one road from each warm-start controller (``name -> policy(R, road) -> u``);
+    corrections are piecewise linear between knots ``knot_time`` apart, at most ``max_iter``
+    L-BFGS-B iterations per warm start."""
+    if not CONTROL_TIMESTEP <= knot_time <= 10.0:
+        raise ValueError(f"knot_time must be in [{CONTROL_TIMESTEP}, 10] s, got {knot_time}")
+    if max_iter < 1:
+        raise ValueError(f"max_iter must be >= 1, got {max_iter}")
+    if not warm_starts:
+        raise ValueError("optimal_cost needs at least one warm-start policy")
     steps = int(round(2.0 * track.length / speed / CONTROL_TIMESTEP))
     per_knot = int(round(knot_time / CONTROL_TIMESTEP))
     knots = steps // per_knot + 2
     n = knots * 2
     lo = np.tile([-bound[0], -bound[1]], knots)
-    base, best, iters = {}, {}, {}
+    base, best, iters, corrections = {}, {}, {}, {}
     eps = 1e-4
     for name, policy in warm_starts.items():
         def f_and_grad(z, policy=policy):
@@ -90,4 +123,10 @@ def optimal_cost(params: BicycleParams, track, speed: float, warm_starts: dict, 
         sol = minimize(f_and_grad, z0, jac=True, method="L-BFGS-B", bounds=list(zip(lo, -lo)),
                        options={"maxiter": max_iter})
         base[name], best[name], iters[name] = float(j0), float(min(sol.fun, j0)), int(sol.nit)
-    return OptimalResult(min(best.values()), base, best, iters)
+        corrections[name] = sol.x if sol.fun < j0 else z0
+    winner = min(best, key=best.get)
+    du = _expand(corrections[winner][None], knots, steps, per_knot)[0]
+    sur = _surrogate(params, track, speed, previews, 1)
+    trace = drive_surrogate(sur, _corrected(warm_starts[winner], du), PaperCost("U2"),
+                            max_time=steps * CONTROL_TIMESTEP)[0]
+    return OptimalResult(best[winner], base, best, iters, winner, road_metrics(trace, CONTROL_TIMESTEP))

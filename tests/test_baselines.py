@@ -67,3 +67,15 @@ def test_optimal_reference_is_not_above_any_controllers_cost_on_the_surrogate(lq
         assert res.cost <= res.warm_start_costs[name] + 1e-12
         assert res.optimised_costs[name] <= res.warm_start_costs[name] + 1e-12
     assert res.cost < min(res.warm_start_costs.values())  # the optimisation found something better
+    # The best trajectory, driven again as a full trace, is the one that costs J*.
+    assert res.best in warm and res.optimised_costs[res.best] == res.cost
+    assert res.metrics["status"] == "finished"
+    assert res.metrics["cost"] == pytest.approx(res.cost, rel=1e-9)
+    assert 0 < res.metrics["max_sustained_lat_acc"] < 30.0 ** 2 / 150.0 + 1.0
+
+
+@pytest.mark.parametrize("kwargs", [{"knot_time": 0.0}, {"knot_time": 11.0}, {"max_iter": 0}])
+def test_optimal_reference_rejects_a_bad_resolution_naming_it(kwargs, lqr):
+    name = next(iter(kwargs))
+    with pytest.raises(ValueError, match=name):
+        optimal_cost(P, s_curve(150.0, straight=40.0, arc=90.0), 30.0, {"lqr": policy_of(lqr)}, **kwargs)

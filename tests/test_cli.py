@@ -95,3 +95,26 @@ def test_compare_writes_the_side_by_side_table(quick_run):
         assert row["ratio_dhp_lqr_mujoco"] == pytest.approx(ratio)
     assert (out / "comparison.rrd").is_file()
     assert "J_dhp/J_lqr" in proc.stdout
+
+
+def test_compare_on_one_road_with_j_star_reports_its_trajectory(quick_run):
+    out, _ = quick_run
+    dest = out / "one_road.json"
+    proc = _run("compare", "--run", str(out), "--road", "s_curve_04", "--knot-time", "2", "--max-iter", "2",
+                "--out", str(dest))
+    assert proc.returncode == 0, proc.stdout[-2000:]
+    doc = json.loads(dest.read_text())
+    assert list(doc["roads"]) == ["s_curve_04"]
+    opt = doc["roads"]["s_curve_04"]["optimal"]
+    assert opt["knot_time"] == 2.0 and max(opt["iterations"].values()) <= 2
+    j_star = opt["surrogate"]
+    assert j_star["cost"] <= min(doc["roads"]["s_curve_04"][n]["surrogate"]["cost"] for n in ("dhp", "lqr")) + 1e-9
+    assert 0 < j_star["max_sustained_lat_acc"] < 10 and 20 < j_star["min_speed"] <= 31
+    assert dest.with_suffix(".rrd").is_file()
+
+
+def test_compare_names_the_roads_it_knows_when_given_an_unknown_one(quick_run):
+    out, _ = quick_run
+    proc = _run("compare", "--run", str(out), "--road", "nowhere", "--no-optimal", "--out", str(out / "x.json"))
+    assert proc.returncode == 2 and "nowhere" in proc.stdout and "s_curve_10" in proc.stdout
+    assert not (out / "x.json").exists()
