@@ -225,14 +225,15 @@ def compare(
     `dhpcar compare --run RUN --road s_curve_10 --knot-time 0.25 --max-iter 200 --out RUN/optimum_10.json`.
     """
     from dhp.compare import compare as run_compare
-    from dhp.compare import print_comparison
+    from dhp.compare import figure_path, print_comparison
 
     out = run_dir / "comparison.json" if out is None else out
     with clear_errors(), progress_bar("compare controllers (MuJoCo + surrogate, J*)") as update:
         doc = run_compare(run_dir, quick=quick, optimal=optimal, progress=update, road_names=road,
                           knot_time=knot_time, max_iter=max_iter, out=out)
     print_comparison(console, doc)
-    console.print(f"wrote {out} and {out.with_suffix('.rrd')}")
+    figure = figure_path(out)
+    console.print(f"wrote {out}, {out.with_suffix('.rrd')}" + (f" and {figure}" if optimal else ""))
 
 
 @app.command()

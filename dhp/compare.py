@@ -13,7 +13,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from dhp import io
+from dhp import figures, io
 from dhp.baselines import ScheduledLQR, untuned
 from dhp.bicycle import BicycleParams
 from dhp.fuzzy import TSKController
@@ -64,7 +64,7 @@ def compare(run_dir: Path, quick: bool = False, optimal: bool = True, progress=N
         done += 1
         if progress is not None:
             progress(done / steps)
-    table = {}
+    table, optimal_traces = {}, {}
     for i, spec in enumerate(specs):
         row = {name: {plant: {k: res[i].metrics[plant][k] for k in (*METRICS, "crashed")}
                       for plant in ("mujoco", "surrogate")} for name, res in results.items()}
@@ -79,6 +79,7 @@ def compare(run_dir: Path, quick: bool = False, optimal: bool = True, progress=N
             row["optimal"] = {"surrogate": {**best, "from": "untuned" if untuned_wins else opt.best},
                               "warm_start_costs": opt.warm_start_costs, "optimised_costs": opt.optimised_costs,
                               "knot_time": knot_time, "iterations": opt.iterations}
+            optimal_traces[spec.name] = results["untuned"][i].surrogate if untuned_wins else opt.trace
             done += 1
             if progress is not None:
                 progress(done / steps)
@@ -91,10 +92,26 @@ def compare(run_dir: Path, quick: bool = False, optimal: bool = True, progress=N
         table[spec.name] = row
     doc = {"roads": table, "controllers": list(ctrls), "quick": quick, "wall_time_s": time.perf_counter() - start}
     io.write_json(out, doc)
-    flat = [RoadResult(f"{name}/{r.name}", r.track, r.mujoco, r.surrogate, r.metrics)
+    flat = [RoadResult(f"{name}/{r.name}", r.track, r.mujoco, r.surrogate, r.metrics,
+                       beside={"optimal": optimal_traces[r.name]} if name == "dhp" and r.name in optimal_traces else {})
             for name, res in results.items() for r in res]
     record_run(out.with_suffix(".rrd"), flat, ctrl)
+    if optimal_traces:
+        _figure(results["dhp"], optimal_traces, figure_path(out))
     return doc
+
+
+def figure_path(out: Path) -> Path:
+    """The comparison's figure, beside its document: ``<stem>_lateral_acceleration.png``."""
+    return out.with_name(f"{out.stem}_lateral_acceleration.png")
+
+
+def _figure(dhp_results: list[RoadResult], optimal_traces: dict, path: Path, roads_shown: int = 3) -> Path:
+    """Sustained lateral acceleration and speed of DHP (both plants) and of J*'s trajectory on
+    the roads where DHP's is highest in MuJoCo."""
+    ranked = sorted(dhp_results, key=lambda r: -r.metrics["mujoco"]["max_sustained_lat_acc"])[:roads_shown]
+    return figures.lateral_acceleration({r.name: {"DHP, MuJoCo": r.mujoco, "DHP, surrogate": r.surrogate,
+                                                  "J*, surrogate": optimal_traces[r.name]} for r in ranked}, path)
 
 
 def print_comparison(console, doc: dict) -> None:

@@ -80,11 +80,12 @@ def lateral_acceleration(traces: dict[str, dict[str, object]], path: Path) -> Pa
         for name, tr in by_cost.items():
             dt = tr.time[1] - tr.time[0]
             window = int(round(1.0 / dt))
-            avg = moving_average(np.abs(tr.lateral_acceleration), window)
+            avg = np.abs(moving_average(tr.lateral_acceleration, window))  # as dhp.metrics.sustained_lat_acc
             row[0].plot(tr.time[window - 1:], avg, label=name)
             row[1].plot(tr.time, tr.state[:, 1], label=name)
-        row[0].axhline(4.5, color="k", ls="--", lw=0.8)
-        row[0].set_ylabel("|a_y| 1 s mean (m/s^2)")
+        row[0].axhline(4.5, color="k", ls="--", lw=0.8)  # the paper's limit
+        row[0].axhline(4.7, color="k", ls=":", lw=0.8)  # with the issues' tolerance
+        row[0].set_ylabel("|1 s mean a_y| (m/s^2)")
         row[0].set_title(f"{curve}: sustained lateral acceleration")
         row[1].set_ylabel("v (m/s)")
         row[1].set_title(f"{curve}: speed")

@@ -13,8 +13,8 @@ feedback keeps long horizons well conditioned. J* is the minimum over the warm
 starts it is given (the controllers being compared): a lower bound on their costs
 *on the surrogate* by construction. It is not a proof of global optimality.
 
-The best trajectory is driven once more as a full trace (``OptimalResult.metrics``,
-``dhp.metrics.road_metrics``): what the cost's optimum *does* (its sustained lateral
+The best trajectory is driven once more as a full trace (``OptimalResult.trace`` and
+its ``dhp.metrics.road_metrics``): what the cost's optimum *does* (its sustained lateral
 acceleration, its speed on the turns), not only what it costs.
 """
 
@@ -29,7 +29,7 @@ from scipy.optimize import minimize
 from dhp.bicycle import BicycleParams, Roads, Surrogate
 from dhp.cost import PaperCost
 from dhp.metrics import road_metrics
-from dhp.rollout import drive_surrogate
+from dhp.rollout import Trace, drive_surrogate
 from dhp.train import ACTION_HIGH, ACTION_LOW
 from tasks.driving import CONTROL_TIMESTEP
 from tasks.guidance import at_end
@@ -42,7 +42,8 @@ class OptimalResult:
     optimised_costs: dict  # name -> cost after optimisation
     iterations: dict
     best: str  # the warm start whose optimised trajectory costs J*
-    metrics: dict  # road_metrics of that trajectory (its "cost" is J*)
+    trace: Trace  # that trajectory, driven on the surrogate
+    metrics: dict  # road_metrics of it (its "cost" is J*)
 
 
 def _surrogate(params: BicycleParams, track, speed: float, previews: dict | None, cars: int) -> Surrogate:
@@ -129,4 +130,4 @@ def optimal_cost(params: BicycleParams, track, speed: float, warm_starts: dict, 
     sur = _surrogate(params, track, speed, previews, 1)
     trace = drive_surrogate(sur, _corrected(warm_starts[winner], du), PaperCost("U2"),
                             max_time=steps * CONTROL_TIMESTEP)[0]
-    return OptimalResult(best[winner], base, best, iters, winner, road_metrics(trace, CONTROL_TIMESTEP))
+    return OptimalResult(best[winner], base, best, iters, winner, trace, road_metrics(trace, CONTROL_TIMESTEP))

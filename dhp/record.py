@@ -6,6 +6,8 @@ Layout of entity paths (they group themselves in the viewer):
 * ``world/<road>/mujoco/{chassis,wheel_*}``: MuJoCo body poses per step
   (MuJoCo quaternions are w,x,y,z; Rerun's are x,y,z,w: converted here)
 * ``world/<road>/surrogate/car``: the surrogate's car, a translucent ghost
+* ``world/<road>/<label>/car`` and ``validation/<road>/<label>/...``: further surrogate
+  traces shown beside (``RoadResult.beside``; ``optimal`` in the comparison: J*)
 * ``validation/<road>/<plant>/<signal>``: y_e, psi_e, v, lat_acc, delta_f, kappa
 * ``validation/<road>/mujoco/firing/rule_NN`` and ``.../critic/lambda_<R>``
 * ``training/<cost>/y_e/<curve>`` and ``training/<cost>/Kpsi/rule_NN``
@@ -30,6 +32,7 @@ from tasks.cost import STATE_NAMES
 APP_ID = "dhpcar"
 _SIGNALS = {"y_e": ("state", 3), "psi_e": ("state", 4), "v": ("state", 1)}
 _BOX = {"chassis": [2.0, 0.85, 0.35], "wheel": [0.3, 0.1, 0.3]}
+_BESIDE_COLOR = (40, 200, 90, 90)  # green ghosts: traces shown beside (J*)
 
 
 def _wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
@@ -67,12 +70,12 @@ def _mujoco_car(rec, base: str, trace) -> None:
                                                         quaternion=_wxyz_to_xyzw(pose[:, 3:])))
 
 
-def _ghost_car(rec, base: str, trace) -> None:
+def _ghost_car(rec, base: str, trace, color=(60, 140, 255, 90)) -> None:
     pose = trace.pose
     half = pose[:, 2] / 2
     quat = np.column_stack([np.zeros_like(half), np.zeros_like(half), np.sin(half), np.cos(half)])
     translation = np.column_stack([pose[:, :2], np.full(len(pose), 0.5)])
-    rec.log(base, rr.Boxes3D(half_sizes=[_BOX["chassis"]], colors=[[60, 140, 255, 90]]), static=True)
+    rec.log(base, rr.Boxes3D(half_sizes=[_BOX["chassis"]], colors=[list(color)]), static=True)
     rec.send_columns(base, indexes=[rr.TimeColumn("time", duration=trace.time)],
                      columns=rr.Transform3D.columns(translation=translation, quaternion=quat))
 
@@ -95,13 +98,14 @@ def _controller_internals(rec, base: str, trace, controller, critic) -> None:
             _series(rec, f"{base}/critic/lambda_{name}", trace.time, lam[:, j])
 
 
-def blueprint(road_names: list[str], training_costs: list[str]) -> rrb.Blueprint:
+def blueprint(road_names: list[str], training_costs: list[str], beside: bool = False) -> rrb.Blueprint:
     tabs = []
+    colours = "red: MuJoCo, blue: surrogate" + (", green: J*" if beside else "")
     for name in road_names:
         plots = [rrb.TimeSeriesView(origin=f"validation/{name}", contents=[f"+ validation/{name}/*/{sig}"],
                                     name=sig) for sig in ("y_e", "lat_acc", "v", "delta_f")]
         tabs.append(rrb.Horizontal(
-            rrb.Spatial3DView(origin=f"world/{name}", name=f"{name} (red: MuJoCo, blue: surrogate)"),
+            rrb.Spatial3DView(origin=f"world/{name}", name=f"{name} ({colours})"),
             rrb.Vertical(*plots), column_shares=[3, 2], name=name))
     if training_costs:
         tabs.append(rrb.Vertical(*[rrb.TimeSeriesView(origin=f"training/{c}/y_e", name=f"training {c}: y_e")
@@ -117,14 +121,16 @@ def record_run(path: Path, results, controller, critic=None, training: dict | No
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     rec = rr.RecordingStream(APP_ID, recording_id=path.parent.name or "run")
     names = [r.name for r in results]
-    rec.save(str(tmp), default_blueprint=blueprint(names, list(training or {})))
+    rec.save(str(tmp), default_blueprint=blueprint(names, list(training or {}), any(r.beside for r in results)))
     try:
         for r in results:
             _road_geometry(rec, f"world/{r.name}/road", r.track)
             _mujoco_car(rec, f"world/{r.name}/mujoco", r.mujoco)
             if r.surrogate is not None:  # robustness cases have no surrogate run
                 _ghost_car(rec, f"world/{r.name}/surrogate/car", r.surrogate)
-            for plant, trace in (("mujoco", r.mujoco), ("surrogate", r.surrogate)):
+            for label, trace in r.beside.items():  # e.g. the J* trajectory beside a controller's
+                _ghost_car(rec, f"world/{r.name}/{label}/car", trace, color=_BESIDE_COLOR)
+            for plant, trace in (("mujoco", r.mujoco), ("surrogate", r.surrogate), *r.beside.items()):
                 if trace is not None:
                     _signals(rec, f"validation/{r.name}/{plant}", trace)
             _controller_internals(rec, f"validation/{r.name}/mujoco", r.mujoco, controller, critic)

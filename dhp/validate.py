@@ -11,7 +11,7 @@ acceleration <= 4.5 m/s^2, no crash).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +38,7 @@ class RoadResult:
     mujoco: Trace
     surrogate: Trace
     metrics: dict
+    beside: dict = field(default_factory=dict)  # more surrogate traces to show with these (name -> Trace)
 
 
 def roads(quick: bool = False):

@@ -5,7 +5,9 @@ import shutil
 import subprocess
 import sys
 
+import numpy as np
 import pytest
+import rerun.chunk as rc
 
 from dhp.fuzzy import TSKController
 
@@ -110,7 +112,14 @@ def test_compare_on_one_road_with_j_star_reports_its_trajectory(quick_run):
     j_star = opt["surrogate"]
     assert j_star["cost"] <= min(doc["roads"]["s_curve_04"][n]["surrogate"]["cost"] for n in ("dhp", "lqr")) + 1e-9
     assert 0 < j_star["max_sustained_lat_acc"] < 10 and 20 < j_star["min_speed"] <= 31
-    assert dest.with_suffix(".rrd").is_file()
+    assert (out / "one_road_lateral_acceleration.png").stat().st_size > 10_000
+    # The J* trajectory is in the recording beside DHP's, and is the one the document describes.
+    chunks = rc.RrdReader(str(dest.with_suffix(".rrd"))).stream().to_chunks()
+    entities = {str(c.entity_path) for c in chunks}
+    assert "/world/dhp/s_curve_04/optimal/car" in entities
+    y = np.concatenate([np.concatenate(c.to_record_batch().column("Scalars:scalars").to_pylist()) for c in chunks
+                        if str(c.entity_path) == "/validation/dhp/s_curve_04/optimal/y_e"])
+    assert np.max(np.abs(y)) == pytest.approx(j_star["max_abs_ye"])
 
 
 def test_compare_names_the_roads_it_knows_when_given_an_unknown_one(quick_run):

@@ -109,8 +109,9 @@ def test_u1_runs_sharp_fast_curves_at_higher_lateral_acceleration_than_u2(full_r
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="not met yet: U2 holds 4.9-5.0 m/s^2 on the sharpest curves, 0.3 above its own "
-                          "steady optimum (see README)", strict=False)
+@pytest.mark.xfail(reason="the goal conflicts with the paper's U2: its best trajectory found (J*) holds 4.83 "
+                          "m/s^2 on s_curve_10 and 4.72 on s_curve_09; DHP 4.98 and 4.88 (README, issues #5/#6)",
+                   strict=False)
 def test_u2_keeps_sustained_lateral_acceleration_below_4_7_on_every_curve(full_runs):
     ev = evaluate_on_surrogate(full_runs["U2"].controller, _identified(), TuneConfig().previews, "U2")
     assert max(m["max_sustained_lat_acc"] for m, _ in ev.values()) <= 4.7
