@@ -75,7 +75,7 @@ def lateral_acceleration(traces: dict[str, dict[str, object]], path: Path) -> Pa
     """
     from dhp.metrics import moving_average
 
-    fig, axes = plt.subplots(len(traces), 2, figsize=(11, 3.2 * len(traces)), squeeze=False)
+    fig, axes = plt.subplots(len(traces), 2, figsize=(11, 3.2 * len(traces)), squeeze=False, layout="constrained")
     for row, (curve, by_cost) in zip(axes, traces.items()):
         for name, tr in by_cost.items():
             dt = tr.time[1] - tr.time[0]
@@ -89,7 +89,7 @@ def lateral_acceleration(traces: dict[str, dict[str, object]], path: Path) -> Pa
         row[0].set_title(f"{curve}: sustained lateral acceleration")
         row[1].set_ylabel("v (m/s)")
         row[1].set_title(f"{curve}: speed")
-        row[0].legend()
+        row[0].legend(fontsize=8, loc="lower center")
     axes[-1, 0].set_xlabel("time (s)")
     axes[-1, 1].set_xlabel("time (s)")
     return _save(fig, path)
