@@ -27,3 +27,18 @@ def drive_open_loop(physics, seconds, delta=0.0, kappa=None, hold_speed=None, re
         if record is not None:
             out.append(record(physics))
     return np.array(out)
+
+
+def recorded_series(reader_chunks, entity, timeline="time"):
+    """``(time s, values)`` of the scalar series ``entity`` in chunks read back from a
+    recording (``rerun.chunk.RrdReader(path).stream().to_chunks()``), sorted by time."""
+    t, v = [], []
+    for c in reader_chunks:
+        if str(c.entity_path) == entity and timeline in c.timeline_names:
+            batch = c.to_record_batch()
+            t.append(batch.column(timeline).to_numpy().astype("int64"))
+            v.append(np.concatenate(batch.column("Scalars:scalars").to_pylist()))
+    assert t, f"no chunk for {entity}"
+    t, v = np.concatenate(t), np.concatenate(v)
+    order = np.argsort(t)
+    return t[order] * 1e-9, v[order]

@@ -8,6 +8,7 @@ import sys
 import numpy as np
 import pytest
 import rerun.chunk as rc
+from conftest import recorded_series
 
 from dhp.fuzzy import TSKController
 
@@ -117,8 +118,7 @@ def test_compare_on_one_road_with_j_star_reports_its_trajectory(quick_run):
     chunks = rc.RrdReader(str(dest.with_suffix(".rrd"))).stream().to_chunks()
     entities = {str(c.entity_path) for c in chunks}
     assert "/world/dhp/s_curve_04/optimal/car" in entities
-    y = np.concatenate([np.concatenate(c.to_record_batch().column("Scalars:scalars").to_pylist()) for c in chunks
-                        if str(c.entity_path) == "/validation/dhp/s_curve_04/optimal/y_e"])
+    _, y = recorded_series(chunks, "/validation/dhp/s_curve_04/optimal/y_e")
     assert np.max(np.abs(y)) == pytest.approx(j_star["max_abs_ye"])
 
 

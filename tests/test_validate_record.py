@@ -6,6 +6,7 @@ import subprocess
 import numpy as np
 import pytest
 import rerun.chunk as rc
+from conftest import recorded_series
 
 import tasks
 from dhp.critic import TSKCritic
@@ -44,19 +45,6 @@ def test_validation_reports_both_plants_and_their_gap(results):
     assert results[1].metrics["held_out"] and not results[0].metrics["held_out"]
 
 
-def _series(reader_chunks, entity, timeline="time"):
-    t, v = [], []
-    for c in reader_chunks:
-        if str(c.entity_path) == entity and timeline in c.timeline_names:
-            batch = c.to_record_batch()
-            t.append(batch.column(timeline).to_numpy().astype("int64"))
-            v.append(np.concatenate(batch.column("Scalars:scalars").to_pylist()))
-    assert t, f"no chunk for {entity}"
-    t, v = np.concatenate(t), np.concatenate(v)
-    order = np.argsort(t)
-    return t[order] * 1e-9, v[order]
-
-
 def test_recording_verifies_and_holds_what_was_logged(tmp_path, results, hand_tuned):
     critic = TSKCritic()
     critic.weights[:] = np.random.default_rng(0).normal(size=critic.weights.shape)
@@ -75,10 +63,10 @@ def test_recording_verifies_and_holds_what_was_logged(tmp_path, results, hand_tu
                      f"/validation/{name}/surrogate/kappa", f"/validation/{name}/mujoco/firing/rule_12",
                      f"/validation/{name}/mujoco/critic/lambda_y_e", "/training/U2/y_e/b"):
         assert expected in entities, expected
-    t, y = _series(chunks, f"/validation/{name}/mujoco/y_e")
+    t, y = recorded_series(chunks, f"/validation/{name}/mujoco/y_e")
     np.testing.assert_allclose(y, results[0].mujoco.state[:, 3])
     np.testing.assert_allclose(t, results[0].mujoco.time, atol=1e-6)
-    _, lam = _series(chunks, f"/validation/{name}/mujoco/critic/lambda_y_e")
+    _, lam = recorded_series(chunks, f"/validation/{name}/mujoco/critic/lambda_y_e")
     np.testing.assert_allclose(lam, critic(results[0].mujoco.state, results[0].mujoco.road)[:, 3])
-    _, train = _series(chunks, "/training/U2/y_e/b", timeline="training_time")
+    _, train = recorded_series(chunks, "/training/U2/y_e/b", timeline="training_time")
     np.testing.assert_allclose(train, curves["U2"][0][:, 1])
