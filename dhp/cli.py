@@ -225,9 +225,9 @@ def compare(
     `dhpcar compare --run RUN --road s_curve_10 --knot-time 0.25 --max-iter 200 --out RUN/optimum_10.json`.
     """
     from dhp.compare import compare as run_compare
-    from dhp.compare import figure_path, print_comparison
+    from dhp.compare import default_output, figure_path, print_comparison
 
-    out = run_dir / "comparison.json" if out is None else out
+    out = default_output(run_dir) if out is None else out
     with clear_errors(), progress_bar("compare controllers (MuJoCo + surrogate, J*)") as update:
         doc = run_compare(run_dir, quick=quick, optimal=optimal, progress=update, road_names=road,
                           knot_time=knot_time, max_iter=max_iter, out=out)

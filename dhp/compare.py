@@ -51,7 +51,7 @@ def compare(run_dir: Path, quick: bool = False, optimal: bool = True, progress=N
     specs = select_roads(quick, road_names)
     knot_time = 1.0 if knot_time is None else knot_time
     max_iter = (3 if quick else 10) if max_iter is None else max_iter
-    out = run_dir / "comparison.json" if out is None else out
+    out = default_output(run_dir) if out is None else out
     ctrl = TSKController.load(run_dir / "controller.json")
     surrogate = run_dir / "surrogate.json"
     params, _ = load_surrogate(surrogate if surrogate.exists() else None)
@@ -99,6 +99,10 @@ def compare(run_dir: Path, quick: bool = False, optimal: bool = True, progress=N
     if optimal_traces:
         _figure(results["dhp"], optimal_traces, figure_path(out))
     return doc
+
+
+def default_output(run_dir: Path) -> Path:
+    return run_dir / "comparison.json"
 
 
 def figure_path(out: Path) -> Path:
