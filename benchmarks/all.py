@@ -26,9 +26,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import surrogate as surrogate_bench  # noqa: E402
 import task_loop  # noqa: E402
 
-from dhp.bicycle import BicycleParams  # noqa: E402
-from dhp.tune import TuneConfig, tune  # noqa: E402
-from dhp.validate import roads, validate  # noqa: E402
+from dhp.evaluate.validate import roads, validate  # noqa: E402
+from dhp.learn.tune import TuneConfig, tune  # noqa: E402
+from dhp.surrogate.bicycle import BicycleParams  # noqa: E402
 
 
 def machine() -> str:

@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from dhp.bicycle import BicycleParams, Roads, Surrogate
+from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate
 from tasks.track import s_curve
 
 

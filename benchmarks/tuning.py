@@ -2,7 +2,7 @@
 
     python benchmarks/tuning.py [--repeats 3] [--surrogate surrogate.json]
 
-Runs the default tuning (``dhp.tune.TuneConfig``) on a surrogate (the nominal one, or a
+Runs the default tuning (``dhp.learn.tune.TuneConfig``) on a surrogate (the nominal one, or a
 ``surrogate.json`` as ``dhpcar identify`` writes it) with seeds 0..repeats-1 and prints,
 per cost, the median simulated driving time until every later episode stays within
 0.5 m without a crash (all ten cars together, comparable with the paper's ~600 s of
@@ -17,8 +17,8 @@ import platform
 import statistics
 from pathlib import Path
 
-from dhp.stages import load_surrogate
-from dhp.tune import TuneConfig, tune
+from dhp.app.stages import load_surrogate
+from dhp.learn.tune import TuneConfig, tune
 
 
 def main():

@@ -1,3 +1,3 @@
-from dhp.cli import main
+from dhp.app.cli import main
 
 main()

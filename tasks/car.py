@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -32,6 +33,7 @@ from dm_control.mujoco import engine
 from dm_control.rl import control
 
 from tasks import tyre as tyre_lib
+from tasks.interface import KAPPA_LIMITS, STEER_LIMIT, STEER_RATE
 from tasks.track import Track
 from tasks.tyre import TyreParams
 
@@ -52,9 +54,6 @@ NAMES = {
                *(f"hub_vel_{w}" for w in WHEELS), *(f"wheel_speed_{w}" for w in WHEELS),
                "steer_angle_fl", "steer_angle_fr"),
 }
-STEER_LIMIT = 0.5  # rad, front wheel angle of the equivalent single-track model
-STEER_RATE = 1.0  # rad/s, road-wheel slew limit (about 16 rad/s at a 16:1 steering wheel)
-KAPPA_LIMITS = (-1.0, 1.0)  # -1 is a locked wheel, 0 free rolling
 DRAG_COEFFICIENT = 0.4  # N s^2/m^2: 0.5 * 1.2 kg/m^3 * Cd 0.32 * 2.0 m^2 frontal area
 SETTLE_TIME = 1.5  # s of simulation to find the static ride height
 
@@ -378,6 +377,64 @@ class Physics(engine.Physics):
 
     def command(self) -> tuple[float, float]:
         return self._command
+
+    # -- snapshots and perturbations (finite differences of the whole plant) --------------
+
+    def snapshot(self) -> Snapshot:
+        """Everything a later :meth:`restore` needs to continue exactly from here: MuJoCo's
+        state and the actuation's own (the slewed steering target, the last normal loads)."""
+        return Snapshot(self.get_state().copy(), self._steer_target, self._loads.copy())
+
+    def restore(self, snapshot: Snapshot) -> None:
+        """Return to ``snapshot`` (positions, velocities, actuation) and bring derived quantities up to date."""
+        self.set_state(snapshot.state)
+        self._steer_target, self._loads = snapshot.steer_target, snapshot.loads.copy()
+        self.forward()
+
+    PERTURBATIONS = ("sideslip", "speed", "yaw_rate", "lateral", "heading")
+
+    def perturb(self, coordinate: str, h: float) -> None:
+        """Move the car by ``h`` along one coordinate of the single-track state, the rest held:
+
+        * ``sideslip`` (rad): turn the chassis velocity;
+        * ``speed`` (m/s): scale the chassis velocity and the wheel spins together;
+        * ``yaw_rate`` (rad/s); ``lateral`` (m, world y);
+        * ``heading`` (rad): turn the body about z, its velocity with it (sideslip unchanged).
+
+        Call :meth:`forward` (or step) afterwards.
+        """
+        d = self.data
+        vel = d.qvel[:2].copy()
+
+        def turn_velocity(angle):
+            c, s = np.cos(angle), np.sin(angle)
+            d.qvel[:2] = [c * vel[0] - s * vel[1], s * vel[0] + c * vel[1]]
+
+        if coordinate == "sideslip":
+            turn_velocity(h)
+        elif coordinate == "speed":
+            scale = 1.0 + h / np.hypot(*vel)
+            d.qvel[:2] *= scale
+            d.qvel[self._spin_dof] *= scale
+        elif coordinate == "yaw_rate":  # the free joint's angular velocity is in the body frame
+            d.qvel[5] += h
+        elif coordinate == "lateral":
+            d.qpos[1] += h
+        elif coordinate == "heading":
+            turned = np.empty(4)
+            mujoco.mju_mulQuat(turned, np.array([np.cos(h / 2), 0.0, 0.0, np.sin(h / 2)]), d.qpos[3:7].copy())
+            d.qpos[3:7] = turned
+            turn_velocity(h)
+        else:
+            raise ValueError(f"coordinate must be one of {self.PERTURBATIONS}, got {coordinate!r}")
+
+
+class Snapshot(NamedTuple):
+    """A :class:`Physics` state to return to (:meth:`Physics.snapshot`)."""
+
+    state: np.ndarray  # MuJoCo's physics state (dm_control's get_state)
+    steer_target: float  # rad, the slewed single-track steering angle
+    loads: np.ndarray  # (4,) N, the normal loads the next step's tyres use
 
 
 PhysicsError = control.PhysicsError

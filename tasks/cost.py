@@ -1,4 +1,4 @@
-"""The paper's primary costs U1 and U2 (values; ``dhp.cost`` adds their gradients).
+"""The paper's primary costs U1 and U2 (values; ``dhp.learn.cost`` adds their gradients).
 
 With the augmented state ``R = [beta, v, rho, y_e, psi_e, v_e, v_dot]``:
 
@@ -19,8 +19,6 @@ import math
 import numpy as np
 from scipy.optimize import brentq
 
-STATE_NAMES = ("beta", "v", "rho", "y_e", "psi_e", "v_e", "v_dot")
-ACTION_NAMES = ("delta_f", "kappa")
 COSTS = ("U1", "U2")
 
 # Weights on R (zero where U1 does not look).

@@ -19,6 +19,7 @@ from tasks.track import Track, s_curve
 
 STRAIGHT_TIME = 2.0  # s at nominal speed, before and after the turns
 TURN_TIME = 5.0  # s at nominal speed, each of the two turns
+CURVE_TIME = 2 * STRAIGHT_TIME + 2 * TURN_TIME  # s: one curve at nominal speed (a training pass per car)
 
 
 @dataclass(frozen=True)

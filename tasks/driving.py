@@ -13,10 +13,9 @@ from dm_env import specs
 from tasks import car
 from tasks import cost as cost_lib
 from tasks import guidance as guidance_lib
+from tasks.interface import ACTION_SPEC, CONTROL_TIMESTEP, SPEED_RANGE
 from tasks.track import Track
 
-CONTROL_TIMESTEP = 0.02  # s: 50 Hz, one period for both plants (10 physics steps of 2 ms)
-SPEED_RANGE = (5.0, 45.0)  # m/s, nominal speeds the car is built and tested for
 DEFAULT_PREVIEW_TIME = guidance_lib.STEER_PREVIEW_TIME  # s, rho_hat's look-ahead (tasks.guidance)
 DEFAULT_SPEED_PREVIEW_TIME = guidance_lib.SPEED_PREVIEW_TIME  # s, rho_ahead's look-ahead
 _INIT_NOISE = np.array([0.2, 0.02, 1.0])  # std of y_e (m), psi_e (rad), v (m/s) at init_noise=1
@@ -102,12 +101,7 @@ class Drive(base.Task):
         super().__init__(random=random)
 
     def action_spec(self, physics):
-        return specs.BoundedArray(
-            shape=(2,), dtype=np.float64,
-            minimum=[-car.STEER_LIMIT, car.KAPPA_LIMITS[0]],
-            maximum=[car.STEER_LIMIT, car.KAPPA_LIMITS[1]],
-            name="delta_f,kappa",
-        )
+        return ACTION_SPEC
 
     def observation_spec(self, physics):
         shapes = (("state", 7), ("road", len(guidance_lib.ROAD_NAMES)), ("pose", 3), ("lateral_acceleration", 1),
@@ -152,9 +146,10 @@ class Drive(base.Task):
         self._lat_acc = lat_acc
         self._s = float(g.s)
         self.cost = float(cost_lib.primary_cost(self.cost_name, self._state, self._road[guidance_lib.RHO_AHEAD]))
-        if self.crash_lateral_error is not None and abs(g.y_e) > self.crash_lateral_error:
+        crashed, finished = guidance_lib.episode_end(g.y_e, self._s, self.track.length, self.crash_lateral_error)
+        if crashed:
             self.status = "crashed"
-        elif guidance_lib.at_end(self._s, self.track.length):
+        elif finished:
             self.status = "finished"
 
     def get_observation(self, physics):

@@ -40,6 +40,7 @@ END_OF_ROAD_MARGIN = 0.1  # m: projection clamps s at the road's length, so "rea
 MAX_PREVIEW_TIME = 3.0  # s
 STEER_PREVIEW_TIME = 0.25  # s, rho_hat's look-ahead
 SPEED_PREVIEW_TIME = 2.0  # s, rho_ahead's look-ahead
+PREVIEW_DEFAULTS = {"preview_time": STEER_PREVIEW_TIME, "speed_preview_time": SPEED_PREVIEW_TIME}  # task keywords
 SPEED_HOLD_TIME = 0.5  # s, rho_ahead's look-back (keeps a turn's sharpness until the car is out of it)
 ROAD_NAMES = ("rho_hat", "psi_hat", "v_hat", "curvature", "rho_ahead")  # the task's ``road`` observation
 RHO_HAT, RHO_AHEAD = ROAD_NAMES.index("rho_hat"), ROAD_NAMES.index("rho_ahead")
@@ -64,6 +65,16 @@ def check_preview_time(preview_time: float, name: str = "preview_time") -> float
 def at_end(s, length):
     """Whether arc length ``s`` has reached the end of a road of ``length`` (vectorised)."""
     return np.asarray(s) >= np.asarray(length) - END_OF_ROAD_MARGIN
+
+
+def episode_end(y_e, s, length, crash_lateral_error: float | None = CRASH_LATERAL_ERROR):
+    """``(crashed, finished)`` for cars at lateral error ``y_e`` and arc length ``s`` on roads of
+    ``length`` (vectorised): a crash is ``|y_e| > crash_lateral_error`` (never with ``None``),
+    the end of the road is :func:`at_end` without a crash. The one rule for where an
+    episode ends, in the task and on the surrogate."""
+    y_e = np.asarray(y_e)
+    crashed = np.zeros(y_e.shape, dtype=bool) if crash_lateral_error is None else np.abs(y_e) > crash_lateral_error
+    return crashed, ~crashed & at_end(s, length)
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:

@@ -6,11 +6,10 @@ import numpy as np
 import pytest
 
 import tasks
-from dhp.baselines import ScheduledLQR, linearise, riccati_gain, untuned
-from dhp.bicycle import BicycleParams
-from dhp.optimal import optimal_cost
-from dhp.stages import policy_of
-from dhp.validate import validate
+from dhp.evaluate.baselines import ScheduledLQR, linearise, riccati_gain, untuned
+from dhp.evaluate.optimal import optimal_cost
+from dhp.evaluate.validate import validate
+from dhp.surrogate.bicycle import BicycleParams
 from tasks.track import s_curve
 
 P = BicycleParams()
@@ -61,7 +60,7 @@ def test_lqr_speed_law_respects_the_comfort_limit(lqr):
 
 def test_optimal_reference_is_not_above_any_controllers_cost_on_the_surrogate(lqr):
     track = s_curve(150.0, straight=40.0, arc=90.0)
-    warm = {"lqr": policy_of(lqr), "untuned": policy_of(untuned(P))}
+    warm = {"lqr": lqr.policy, "untuned": untuned(P).policy}
     res = optimal_cost(P, track, 30.0, warm, max_iter=4)
     for name in warm:
         assert res.cost <= res.warm_start_costs[name] + 1e-12
@@ -78,4 +77,4 @@ def test_optimal_reference_is_not_above_any_controllers_cost_on_the_surrogate(lq
 def test_optimal_reference_rejects_a_bad_resolution_naming_it(kwargs, lqr):
     name = next(iter(kwargs))
     with pytest.raises(ValueError, match=name):
-        optimal_cost(P, s_curve(150.0, straight=40.0, arc=90.0), 30.0, {"lqr": policy_of(lqr)}, **kwargs)
+        optimal_cost(P, s_curve(150.0, straight=40.0, arc=90.0), 30.0, {"lqr": lqr.policy}, **kwargs)

@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from dhp.bicycle import BicycleParams, Roads, Surrogate, step_world, world_derivatives
+from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, step_world, world_derivatives
 from tasks.track import Track, s_curve
 from tasks.tyre import MagicFormula
 

@@ -10,7 +10,7 @@ import pytest
 import rerun.chunk as rc
 from conftest import recorded_series
 
-from dhp.fuzzy import TSKController
+from dhp.learn.fuzzy import TSKController
 
 DHPCAR = shutil.which("dhpcar") or f"{sys.executable} -m dhp"
 

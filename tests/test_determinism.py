@@ -6,10 +6,10 @@ import subprocess
 import numpy as np
 
 import tasks
-from dhp.bicycle import BicycleParams
-from dhp.record import record_run
-from dhp.tune import TuneConfig, tune
-from dhp.validate import validate
+from dhp.app.record import record_run
+from dhp.evaluate.validate import validate
+from dhp.learn.tune import TuneConfig, tune
+from dhp.surrogate.bicycle import BicycleParams
 
 
 def test_same_seed_gives_bit_identical_tuning_validation_and_recording(tmp_path):

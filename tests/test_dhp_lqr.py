@@ -11,10 +11,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from dhp.cost import QuadraticCost
-from dhp.critic import TSKCritic
-from dhp.fuzzy import TSKController
-from dhp.train import DHPConfig, dhp_step
+from dhp.learn.cost import QuadraticCost
+from dhp.learn.critic import TSKCritic
+from dhp.learn.fuzzy import TSKController
+from dhp.learn.train import DHPConfig, dhp_step
 
 DT, V, L, ACC = 0.02, 30.0, 2.5, 20.0
 A = np.array([[1.0, V * DT, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])

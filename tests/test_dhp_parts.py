@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from dhp.cost import PaperCost
-from dhp.critic import TSKCritic
-from dhp.fuzzy import N_RULES, TSKController, prestructure
+from dhp.learn.cost import PaperCost
+from dhp.learn.critic import TSKCritic
+from dhp.learn.fuzzy import N_RULES, TSKController, prestructure
 
 
 def _batch(n=40, seed=0):
@@ -143,9 +143,9 @@ def test_controller_file_round_trip_and_bad_files(tmp_path):
 def _gain_change(config, step: int = 0) -> np.ndarray:
     """The controller's change in one DHP step from a fixed state and a fixed random critic
     (the zero critic of a fresh run would give no controller gradient at all)."""
-    from dhp.bicycle import BicycleParams
-    from dhp.train import dhp_step
-    from dhp.tune import initial_controller, make_surrogate
+    from dhp.learn.train import dhp_step
+    from dhp.learn.tune import initial_controller, make_surrogate
+    from dhp.surrogate.bicycle import BicycleParams
 
     p = BicycleParams()
     sur = make_surrogate(p)
@@ -158,7 +158,7 @@ def _gain_change(config, step: int = 0) -> np.ndarray:
 
 
 def test_actor_rate_decays_as_documented_and_scales_the_update():
-    from dhp.train import DHPConfig
+    from dhp.learn.train import DHPConfig
 
     cfg = DHPConfig(actor_lr=2e-3, actor_lr_decay=500.0)
     assert cfg.actor_rate(0) == pytest.approx(2e-3)
@@ -172,7 +172,7 @@ def test_actor_rate_decays_as_documented_and_scales_the_update():
 
 
 def test_a_large_step_is_scaled_into_the_trust_region_keeping_its_direction():
-    from dhp.train import DHPConfig
+    from dhp.learn.train import DHPConfig
 
     # the first step is well inside 1.0 and far outside 1e-6
     free, trusted = (_gain_change(DHPConfig(trust_gain_step=trust)) for trust in (1.0, 1e-6))

@@ -5,8 +5,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from dhp.bicycle import BicycleParams, step_world, world_derivatives
-from dhp.identify import (
+from dhp.surrogate.bicycle import BicycleParams, step_world, world_derivatives
+from dhp.surrogate.identify import (
     FITTED,
     Record,
     _get,
@@ -17,7 +17,7 @@ from dhp.identify import (
     run_manoeuvre,
     validation_set,
 )
-from tasks.driving import CONTROL_TIMESTEP
+from tasks.interface import CONTROL_TIMESTEP
 from tasks.tyre import MagicFormula
 
 
@@ -100,7 +100,7 @@ def test_bad_records_are_refused_before_fitting(record, match):
 
 
 def test_mujoco_transition_jacobian_in_r_coordinates_is_consistent():
-    from dhp.identify import mujoco_transition_jacobians
+    from dhp.surrogate.identify import mujoco_transition_jacobians
 
     dR, du, R0, u0 = mujoco_transition_jacobians(20.0, 0.0)
     assert np.all(np.isfinite(dR)) and np.all(np.isfinite(du))

@@ -11,11 +11,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dhp.bicycle import BicycleParams
-from dhp.fuzzy import TSKController, prestructure
-from dhp.sweep import make_cases, nominal_case, run_case, run_cases, summarise
-from dhp.train import DHPConfig
-from dhp.tune import TuneConfig
+from dhp.evaluate.sweep import make_cases, nominal_case, run_case, run_cases, summarise
+from dhp.learn.fuzzy import TSKController, prestructure
+from dhp.learn.train import DHPConfig
+from dhp.learn.tune import TuneConfig
+from dhp.surrogate.bicycle import BicycleParams
 from tasks.car import build_model
 from tasks.track import Track
 
@@ -100,7 +100,7 @@ def test_ctrl_c_stops_a_run_cleanly_and_a_rerun_completes(tmp_path, monkeypatch)
 
     from typer.testing import CliRunner
 
-    import dhp.cli as cli
+    import dhp.app.cli as cli
 
     real_bar = cli.progress_bar
 

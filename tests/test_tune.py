@@ -5,15 +5,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from dhp.bicycle import BicycleParams
-from dhp.fuzzy import TSKController
-from dhp.stages import evaluate_on_surrogate, tune_stage
-from dhp.train import DHPConfig, TrainingDiverged
-from dhp.tune import TuneConfig, initial_controller, tune
+from dhp.app.stages import evaluate_on_surrogate, tune_stage
+from dhp.learn.fuzzy import TSKController
+from dhp.learn.train import DHPConfig, TrainingDiverged
+from dhp.learn.tune import TuneConfig, initial_controller, tune
+from dhp.surrogate.bicycle import BicycleParams
 
 
 def test_prestructure_holds_the_reference_turn_on_the_surrogate():
-    from dhp.bicycle import steady_turn, world_derivatives
+    from dhp.surrogate.bicycle import steady_turn, world_derivatives
 
     p = BicycleParams()
     delta, kappa, beta = steady_turn(p, 0.1, 30.0)
@@ -118,7 +118,7 @@ def test_u2_keeps_sustained_lateral_acceleration_below_4_7_on_every_curve(full_r
 
 
 def test_a_stalled_car_restarts_and_restart_offsets_stay_clipped():
-    from dhp.tune import RESTART_NOISE_CLIP, STALL_SPEED
+    from dhp.learn.tune import RESTART_NOISE_CLIP, STALL_SPEED
 
     p = BicycleParams()
     braking = initial_controller(p)

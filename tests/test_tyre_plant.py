@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from dhp.plant_check import cornering_sweep, expected_axle_force, predicted_understeer_gradient, understeer_gradient
 from tasks.car import DRAG_COEFFICIENT, Physics
+from tasks.plant_check import cornering_sweep, expected_axle_force, predicted_understeer_gradient, understeer_gradient
 from tasks.track import Track
 from tasks.tyre import FRONT, REAR
 

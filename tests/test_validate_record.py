@@ -9,10 +9,10 @@ import rerun.chunk as rc
 from conftest import recorded_series
 
 import tasks
-from dhp.critic import TSKCritic
-from dhp.fuzzy import prestructure
-from dhp.record import record_run
-from dhp.validate import GAP_METRICS, validate
+from dhp.app.record import record_run
+from dhp.evaluate.validate import GAP_METRICS, validate
+from dhp.learn.critic import TSKCritic
+from dhp.learn.fuzzy import prestructure
 
 
 @pytest.fixture(scope="module")

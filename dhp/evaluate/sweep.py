@@ -21,19 +21,17 @@ from __future__ import annotations
 import collections
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
-from pathlib import Path
 
 import numpy as np
 
 import tasks
-from dhp import io
-from dhp.fuzzy import TSKController
-from dhp.metrics import LATERAL_ERROR_LIMIT, road_metrics
-from dhp.rollout import drive
-from dhp.stages import policy_of
-from dhp.tune import previews_of
+from dhp.evaluate.metrics import road_metrics
+from dhp.evaluate.rollout import drive
+from dhp.evaluate.validate import roads as validation_roads
+from dhp.learn.fuzzy import TSKController
 from tasks.car import Physics
-from tasks.driving import CONTROL_TIMESTEP
+from tasks.criteria import LATERAL_ERROR_LIMIT
+from tasks.interface import CONTROL_TIMESTEP
 from tasks.tyre import FRONT, REAR
 
 SENSOR_NOISE = np.array([0.005, 0.2, 0.005, 0.05, 0.005, 0.2, 0.3])  # std on R at noise 1
@@ -54,8 +52,6 @@ class Case:
     seed: int
 
 
-def _roads() -> dict:
-    return {r.name: r for r in (*tasks.TRAINING_CURVES, *tasks.HELD_OUT_ROADS)}
 
 
 def nominal_case(road: str = "s_curve_04") -> Case:
@@ -67,7 +63,7 @@ def make_cases(n: int, seed: int = 0) -> list[Case]:
     if n < 1:
         raise ValueError(f"number of cases must be >= 1, got {n}")
     rng = np.random.default_rng(seed)
-    names = list(_roads())
+    names = [r.name for r in validation_roads()]  # a case draws one of the validation roads
     cases = [replace(nominal_case("s_curve_10"), seed=int(rng.integers(2 ** 31)))]
     for i in range(1, n):
         cases.append(Case(
@@ -87,12 +83,12 @@ def _tyre(base, friction):
 def run_case(case: Case, controller: dict, record: bool = False) -> dict:
     """Drive one case in MuJoCo; returns its metrics (and the trace when ``record``)."""
     ctrl = TSKController.from_dict(controller)
-    spec = _roads()[case.road]
+    spec = tasks.road(case.road)
     physics = Physics.build(spec.track, front_tyre=_tyre(FRONT, case.friction), rear_tyre=_tyre(REAR, case.friction),
                             mass_scale=case.mass_scale, cg_shift=case.cg_shift)
-    env = tasks.make_environment(spec.track, spec.speed, physics=physics, **previews_of(ctrl))
+    env = tasks.make_environment(spec.track, spec.speed, physics=physics, **ctrl.previews)
     rng = np.random.default_rng(case.seed)
-    policy = policy_of(ctrl)
+    policy = ctrl.policy
     delays = [int(round(d / CONTROL_TIMESTEP)) for d in (case.steer_delay, case.drive_delay)]
     queues = [collections.deque([0.0] * d) for d in delays]
     step = [0]
@@ -164,22 +160,3 @@ def summarise(results: list[dict]) -> dict:
         "worst_sustained_lat_acc": float(max(m["max_sustained_lat_acc"] for m in ms)),
         "worst_cases": [results[i]["case"]["index"] for i in worst[:3]],
     }
-
-
-def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0, workers: int = 2,
-                ray_address: str | None = None, progress=None) -> tuple[list[dict], dict]:
-    """Run ``cases`` seeded cases, write ``sweep.json`` and record the worst three again,
-    with their traces, in ``sweep.rrd``; returns the per-case results and the summary."""
-    from dhp.record import record_run
-    from dhp.validate import RoadResult
-
-    case_list = make_cases(cases, seed)
-    results = run_cases(case_list, controller, workers=workers, ray_address=ray_address, progress=progress)
-    summary = summarise(results)
-    io.write_json(out / "sweep.json", {"summary": summary, "seed": seed, "cases": results})
-    worst = [run_case(case_list[i], controller.to_dict(), record=True) for i in summary["worst_cases"]]
-    roads = _roads()
-    record_run(out / "sweep.rrd", [RoadResult(f"case_{w['case']['index']:03d}_{w['case']['road']}",
-                                              roads[w["case"]["road"]].track, w["trace"], None, w["metrics"])
-                                   for w in worst], controller)
-    return results, summary

@@ -1,35 +1,16 @@
 """Per-road figures of merit, the same for every plant and controller.
 
-"Sustained" lateral acceleration (the paper leaves it open) is the largest
-magnitude of its 1 s centred moving average.
+What "sustained" lateral acceleration and the lane requirement mean is
+``tasks.criteria``'s; this module applies them to a :class:`~dhp.evaluate.rollout.Trace`.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from dhp.rollout import Trace
+from dhp.evaluate.rollout import Trace
 from tasks.cost import LAT_ACC_LIMIT, u2_steady_speed  # LAT_ACC_LIMIT: the paper's comfort limit (U2's too)
-
-SUSTAIN_WINDOW = 1.0  # s
-LATERAL_ERROR_LIMIT = 1.0  # m, the paper's lane requirement
-
-
-def moving_average(x: np.ndarray, window_steps: int) -> np.ndarray:
-    """Mean over windows of ``window_steps`` samples (valid part only; the whole mean if shorter)."""
-    x = np.asarray(x, dtype=float)
-    if window_steps <= 1:
-        return x.copy()
-    if len(x) < window_steps:
-        return np.array([x.mean()]) if len(x) else x.copy()
-    c = np.cumsum(np.concatenate([[0.0], x]))
-    return (c[window_steps:] - c[:-window_steps]) / window_steps
-
-
-def sustained_lat_acc(lat_acc: np.ndarray, dt: float) -> float:
-    """Largest magnitude of the ``SUSTAIN_WINDOW`` moving average of lateral acceleration."""
-    window = max(1, int(round(SUSTAIN_WINDOW / dt)))
-    return float(np.max(np.abs(moving_average(lat_acc, window))))
+from tasks.criteria import LATERAL_ERROR_LIMIT, sustained_lat_acc
 
 
 def u2_steady_lat_acc(trace: Trace) -> float:

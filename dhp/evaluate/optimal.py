@@ -14,7 +14,7 @@ starts it is given (the controllers being compared): a lower bound on their cost
 *on the surrogate* by construction. It is not a proof of global optimality.
 
 The best trajectory is driven once more as a full trace (``OptimalResult.trace`` and
-its ``dhp.metrics.road_metrics``): what the cost's optimum *does* (its sustained lateral
+its ``dhp.evaluate.metrics.road_metrics``): what the cost's optimum *does* (its sustained lateral
 acceleration, its speed on the turns), not only what it costs.
 """
 
@@ -26,13 +26,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize
 
-from dhp.bicycle import BicycleParams, Roads, Surrogate
-from dhp.cost import PaperCost
-from dhp.metrics import road_metrics
-from dhp.rollout import Trace, drive_surrogate
-from dhp.train import ACTION_HIGH, ACTION_LOW
-from tasks.driving import CONTROL_TIMESTEP
+from dhp.evaluate.metrics import road_metrics
+from dhp.evaluate.rollout import Trace, drive_surrogate
+from dhp.learn.cost import PaperCost
+from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate
 from tasks.guidance import at_end
+from tasks.interface import CONTROL_TIMESTEP, clip_action
 
 
 @dataclass
@@ -68,7 +67,7 @@ def rollout_costs(params: BicycleParams, track, speed: float, policy, du: np.nda
         alive &= ~at_end(X[:, 3], length)
         if not alive.any():
             break
-        u = np.clip(policy(R, road) + du[:, min(k, T - 1)], ACTION_LOW, ACTION_HIGH)
+        u = clip_action(policy(R, road) + du[:, min(k, T - 1)])
         X = sur.step(X, u).X
     return total
 
@@ -80,7 +79,7 @@ def _corrected(policy, du: np.ndarray):
 
     def forward(R, road):
         k = min(next(calls), len(du) - 1)
-        return np.clip(policy(R, road) + du[k], ACTION_LOW, ACTION_HIGH)
+        return clip_action(policy(R, road) + du[k])
 
     return forward
 

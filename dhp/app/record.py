@@ -27,7 +27,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from tasks.car import LANE_HALF_WIDTH, ROAD_HALF_WIDTH
-from tasks.cost import STATE_NAMES
+from tasks.interface import STATE_NAMES
 
 APP_ID = "dhpcar"
 _SIGNALS = {"y_e": ("state", 3), "psi_e": ("state", 4), "v": ("state", 1)}
@@ -114,7 +114,7 @@ def blueprint(road_names: list[str], training_costs: list[str], beside: bool = F
 
 
 def record_run(path: Path, results, controller, critic=None, training: dict | None = None) -> Path:
-    """Write ``path`` (``.rrd``) from validation results (``dhp.validate.RoadResult``) and,
+    """Write ``path`` (``.rrd``) from validation results (``dhp.evaluate.validate.RoadResult``) and,
     if given, ``training[cost] = (y_e (steps, cars), kpsi (snapshots, 25), curve names)``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

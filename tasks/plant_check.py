@@ -20,9 +20,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from tasks.car import Physics
+from tasks.driver import SpeedHold
 from tasks.track import Track
 
 G = 9.81
+_HOLD = SpeedHold()
 
 
 @dataclass(frozen=True)
@@ -37,14 +39,9 @@ class SweepPoint:
     axle_force: np.ndarray  # (2,) front, rear lateral force inferred from the motion, N
 
 
-def hold_slip(target: float, speed: float) -> float:
-    """Front slip that holds ``target`` speed (a P-law on top of the slip that balances drag)."""
-    return float(np.clip(0.01 + 0.05 * (target - speed), -0.1, 0.1))
-
-
 def _settle(physics: Physics, speed: float, delta: float, seconds: float) -> None:
     for _ in range(int(round(seconds / 0.02))):
-        physics.set_command(delta, hold_slip(speed, physics.speed()))
+        physics.set_command(delta, _HOLD(speed, physics.speed()))
         physics.step(10)
 
 
@@ -93,26 +90,3 @@ def predicted_understeer_gradient(front, rear, mass: float, l_f: float, l_b: flo
     c_f = 2 * front.lateral.stiffness * front.peak(front.nominal_load)
     c_r = 2 * rear.lateral.stiffness * rear.peak(rear.nominal_load)
     return mass / (l_f + l_b) * (l_b / c_f - l_f / c_r)
-
-
-def plot_sweep(points: list[SweepPoint], front, rear, path) -> None:
-    """Lateral acceleration against front and rear axle slip angle, per speed, with the
-    configured curve (at static load) for reference."""
-    from dhp.figures import _save, plt
-
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
-    for ax, wheels, tyre, name in ((axes[0], [0, 1], front, "front"), (axes[1], [2, 3], rear, "rear")):
-        for v in sorted({p.speed for p in points}):
-            pts = [p for p in points if p.speed == v]
-            alpha = [np.mean(p.alpha[wheels]) for p in pts]
-            ax.plot(alpha, [p.lat_acc for p in pts], "o-", label=f"MuJoCo {v:.0f} m/s")
-        x = np.linspace(0, 0.25, 200)
-        share = 0.5  # each axle carries half the weight: a_y = 2 F(alpha) / (m / 2)
-        ax.plot(x, 2 * tyre.lateral(x, tyre.peak(tyre.nominal_load)) / (650.0 * share), "k--",
-                label="configured MF, static load")
-        ax.set_xlabel(f"{name} slip angle (rad, axle mean)")
-        ax.set_title(f"{name} axle")
-        ax.grid(alpha=0.3)
-    axes[0].set_ylabel("lateral acceleration (m/s^2)")
-    axes[1].legend(fontsize=8)
-    _save(fig, path)

@@ -1,7 +1,7 @@
 """Primary costs with their analytic gradients, as DHP needs them.
 
 The values are ``tasks.cost`` (the task reports the same numbers). Gradients with
-``R`` components taken as independent coordinates (see ``dhp.train``)::
+``R`` components taken as independent coordinates (see ``dhp.learn.train``)::
 
     dU1/dR = 2 * U1_WEIGHTS * R
     dU2/dR = dU1/dR + [0, 20 e |rho|, 0, 0, 0, 0, 0],   e = max(|rho v| - 4.5, 0)

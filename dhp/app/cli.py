@@ -14,7 +14,8 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from dhp import io, tables
+from dhp import io
+from dhp.app import tables
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
 console = Console(width=None if sys.stdout.isatty() else 140)
@@ -49,7 +50,7 @@ def progress_bar(description: str):
 @contextmanager
 def clear_errors():
     """Turn expected failures (bad files, bad values, diverged training) into one clear line."""
-    from dhp.train import TrainingDiverged
+    from dhp.learn.train import TrainingDiverged
 
     try:
         yield
@@ -63,7 +64,7 @@ def clear_errors():
 
 
 def identify_command(out: Path, seed: int, quick: bool, tyres: str) -> Path:
-    from dhp.identify import identify
+    from dhp.surrogate.identify import identify
 
     with progress_bar("identify (MuJoCo manoeuvres, then the fit)") as update:
         result, doc = identify(seed=seed, quick=quick, tyres=tyres, progress=update)
@@ -109,8 +110,8 @@ def identify(
 
 
 def tune_command(out: Path, surrogate: Path | None, cost: str, passes: float, seed: int, quick: bool):
-    from dhp.stages import load_surrogate, tune_stage
-    from dhp.tune import TuneConfig
+    from dhp.app.stages import load_surrogate, tune_stage
+    from dhp.learn.tune import TuneConfig
 
     params, provenance = load_surrogate(surrogate)
     config = TuneConfig(cost=cost, passes=2.0 if quick else passes, seed=seed)
@@ -159,7 +160,7 @@ def run(
 ):
     """The whole pipeline on embedded defaults: identify, tune (U2, and U1 for comparison),
     validate in MuJoCo, record for Rerun."""
-    from dhp.stages import tuning_figures
+    from dhp.app.stages import tuning_figures
 
     out = out or default_run_dir()
     start = time.perf_counter()
@@ -173,16 +174,16 @@ def run(
             results[cost] = tune_command(sub, surrogate, cost, 12.0, 0, quick)
             print_tuning(cost, results[cost])
         tuning_figures(results, out)
-        from dhp.validate import print_validation, validate_stage
+        from dhp.app.stages import validate_stage
         from tasks.curves import TRAINING_CURVES
-        from tasks.driving import CONTROL_TIMESTEP
+        from tasks.interface import CONTROL_TIMESTEP
 
         names = [c.name for c in TRAINING_CURVES]
         curves = {c: (r[1].y_e, r[1].kpsi_history, names, CONTROL_TIMESTEP) for c, r in results.items()}
         with progress_bar("validate (MuJoCo + surrogate)") as update:
             validated = validate_stage(results["U2"][0], out, tyres=tyres, quick=quick, training_curves=curves,
                                        progress=update)
-        print_validation(console, validated)
+        tables.print_validation(console, validated)
     console.print(f"run finished in {time.perf_counter() - start:.0f} s; wrote {out}")
 
 
@@ -194,15 +195,15 @@ def validate(
     quick: Quick = False,
 ):
     """Drive the tuned controller in MuJoCo and on its surrogate; writes metrics.json and run.rrd."""
-    from dhp.fuzzy import TSKController
-    from dhp.validate import print_validation, validate_stage
+    from dhp.app.stages import validate_stage
+    from dhp.learn.fuzzy import TSKController
 
     out = out or controller.parent
     with clear_errors():
         ctrl = TSKController.load(controller)
         with progress_bar("validate (MuJoCo + surrogate)") as update:
             results = validate_stage(ctrl, out, tyres=tyres, quick=quick, progress=update)
-        print_validation(console, results)
+        tables.print_validation(console, results)
     console.print(f"wrote {out / 'metrics.json'} and {out / 'run.rrd'}")
 
 
@@ -224,15 +225,14 @@ def compare(
     A finer J* on one road (what the cost's optimum holds there), e.g.
     `dhpcar compare --run RUN --road s_curve_10 --knot-time 0.25 --max-iter 200 --out RUN/optimum_10.json`.
     """
-    from dhp.compare import compare as run_compare
-    from dhp.compare import default_output, figure_path, print_comparison
+    from dhp.app.stages import compare_stage, comparison_figure_path, default_comparison
 
-    out = default_output(run_dir) if out is None else out
+    out = default_comparison(run_dir) if out is None else out
     with clear_errors(), progress_bar("compare controllers (MuJoCo + surrogate, J*)") as update:
-        doc = run_compare(run_dir, quick=quick, optimal=optimal, progress=update, road_names=road,
-                          knot_time=knot_time, max_iter=max_iter, out=out)
-    print_comparison(console, doc)
-    figure = figure_path(out)
+        doc = compare_stage(run_dir, quick=quick, optimal=optimal, progress=update, road_names=road,
+                            knot_time=knot_time, max_iter=max_iter, out=out)
+    tables.print_comparison(console, doc)
+    figure = comparison_figure_path(out)
     console.print(f"wrote {out}, {out.with_suffix('.rrd')}" + (f" and {figure}" if optimal else ""))
 
 
@@ -245,24 +245,15 @@ def sweep(
     ray_address: Annotated[str | None, typer.Option(help="Ray cluster address (needs the [ray] extra)")] = None,
 ):
     """Robustness sweep over perturbed MuJoCo cars and roads; writes sweep.json and sweep.rrd."""
-    from dhp.fuzzy import TSKController
-    from dhp.sweep import sweep_stage
+    from dhp.app.stages import sweep_stage
+    from dhp.learn.fuzzy import TSKController
 
     with clear_errors():
         ctrl = TSKController.load(run_dir / "controller.json")
         with progress_bar(f"sweep ({cases} cases)") as update:
             results, summary = sweep_stage(ctrl, run_dir, cases, seed, workers=workers, ray_address=ray_address,
                                            progress=update)
-    table = tables.table(f"Robustness sweep: {summary['passed']}/{summary['cases']} cases within 1 m, no crash",
-                         ("case", "road", "mass", "cg m", "mu", "delays ms", "noise", "gust N", "max |y_e| m",
-                          "sust. a_y", "status"))
-    for r in results:
-        c, m = r["case"], r["metrics"]
-        table.add_row(str(c["index"]), c["road"], f"{c['mass_scale']:.2f}", f"{c['cg_shift']:+.2f}",
-                      f"{c['friction']:.2f}", f"{c['steer_delay'] * 1e3:.0f}/{c['drive_delay'] * 1e3:.0f}",
-                      f"{c['sensor_noise']:.2f}", f"{c['gust']:.0f}", f"{m['max_abs_ye']:.2f}",
-                      f"{m['max_sustained_lat_acc']:.1f}", m["status"] if m["passed"] else f"[red]{m['status']}[/]")
-    console.print(table)
+    tables.print_sweep(console, results, summary)
     console.print(f"pass rate {summary['pass_rate']:.0%}; worst max |y_e| {summary['worst_max_abs_ye']:.2f} m, "
                   f"worst sustained a_y {summary['worst_sustained_lat_acc']:.1f} m/s^2; wrote {run_dir / 'sweep.json'}")
 
@@ -291,13 +282,14 @@ def plant_check(
     """Steady cornering sweep of the MuJoCo car (20, 30, 40 m/s): plot and understeer gradient."""
     import numpy as np
 
-    from dhp import plant_check as pc
+    from dhp.app import figures
+    from tasks import plant_check as pc
     from tasks.tyre import FRONT, REAR
 
     with clear_errors(), console.status("cornering sweep in MuJoCo"):
         points = pc.cornering_sweep(tyres=tyres, lat_targets=np.linspace(0.5, 9.0, 8))
         path = out / "cornering_sweep.png"
-        pc.plot_sweep(points, FRONT, REAR, path)
+        figures.cornering_sweep(points, FRONT, REAR, path)
     measured = pc.understeer_gradient(points, 2.5)
     predicted = pc.predicted_understeer_gradient(FRONT, REAR, 650.0, 1.25, 1.25)
     console.print(f"understeer gradient: measured {measured * 1e3:.3f}e-3, single-track prediction "

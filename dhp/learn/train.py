@@ -27,18 +27,17 @@ a standstill (psi_e -0.8 rad) moved a heading gain by 0.9 and training never rec
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Protocol
 
 import numpy as np
 
-from dhp.critic import TSKCritic
-from dhp.fuzzy import GAIN_NAMES, TSKController
+from dhp.learn.critic import TSKCritic
+from dhp.learn.fuzzy import GAIN_NAMES, TSKController
+from tasks.interface import ACTION_SPEC, clip_action
 
 PRECONDITION = 1.0 / np.array([1.0, 1.0, 0.1, 1.0, 5.0, 2.0]) ** 2  # K0 Ky Kpsi Kkap Kv Kvdot
-ACTION_LOW = np.array([-0.5, -1.0])
-ACTION_HIGH = np.array([0.5, 1.0])
 
 
 class TrainingDiverged(RuntimeError):
@@ -105,8 +104,8 @@ def dhp_step(controller: TSKController, critic: TSKCritic, cost, model: Model, X
     R, road = model.observe(X, u_prev)
     u, du_dR, phi = controller.forward(R, road)
     if config.clip_actions:
-        clipped = (u < ACTION_LOW) | (u > ACTION_HIGH)
-        u = np.clip(u, ACTION_LOW, ACTION_HIGH)
+        clipped = (u < ACTION_SPEC.minimum) | (u > ACTION_SPEC.maximum)
+        u = clip_action(u)
         du_dR = np.where(clipped[:, :, None], 0.0, du_dR)
         phi = np.where(clipped[:, :, None, None], 0.0, phi)
     tr = model.step(X, u, jac=True)
@@ -135,17 +134,21 @@ def dhp_step(controller: TSKController, critic: TSKCritic, cost, model: Model, X
 
 
 def train_loop(controller, critic, cost, model, X0: np.ndarray, steps: int, config: DHPConfig,
-               reset: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None,
-               on_step: Callable[[int, StepResult, np.ndarray], None] | None = None) -> np.ndarray:
-    """Run ``steps`` DHP updates from ``X0``; ``reset(X, u, step)`` may restart cars (crash,
-    end of road) and ``on_step(step, result, X_before)`` observes each step."""
-    X = X0.copy()
-    u_prev = np.zeros((X.shape[0], 2))
+               restart: Callable[[int, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None,
+               observers: Sequence[Callable[[int, StepResult], None]] = ()) -> np.ndarray:
+    """Run ``steps`` DHP updates from ``X0`` (the action held before the first is zero).
+
+    After update ``k`` every observer sees ``(k, result)`` (``result.transition.X`` is the new
+    state, ``result.u`` the action that led there); then ``restart(k, X, u)`` may put cars back
+    at a start (a crash, the end of a road) and returns the ``(X, u)`` to go on from. Returns
+    the last state."""
+    X = np.array(X0, dtype=float)
+    u = np.zeros((X.shape[0], 2))
     for k in range(steps):
-        res = dhp_step(controller, critic, cost, model, X, u_prev, config, step=k)
-        if on_step is not None:
-            on_step(k, res, X)
-        X, u_prev = res.transition.X, res.u
-        if reset is not None:
-            X, u_prev = reset(X, u_prev)
+        res = dhp_step(controller, critic, cost, model, X, u, config, step=k)
+        for observe in observers:
+            observe(k, res)
+        X, u = res.transition.X, res.u
+        if restart is not None:
+            X, u = restart(k, X, u)
     return X

@@ -35,7 +35,9 @@ from pathlib import Path
 import numpy as np
 
 from dhp import io
-from tasks.guidance import RHO_AHEAD, RHO_HAT
+from dhp.surrogate.bicycle import BicycleParams
+from tasks.guidance import PREVIEW_DEFAULTS, RHO_AHEAD, RHO_HAT
+from tasks.interface import clip_action
 
 RHO_CENTRES = np.array([-0.2, -0.1, 0.0, 0.1, 0.2])  # rad/s
 V_CENTRES = np.array([20.0, 25.0, 30.0, 35.0, 40.0])  # m/s
@@ -119,6 +121,24 @@ class TSKController:
         return u[0]
 
     __call__ = act
+
+    def policy(self, R: np.ndarray, road: np.ndarray) -> np.ndarray:
+        """Batched actions (N, 2) clipped to the task's action spec: what either plant is given."""
+        return clip_action(self.forward(R, road)[0])
+
+    # -- what the controller carries about itself (controller.json's metadata) ---------
+
+    @property
+    def previews(self) -> dict:
+        """The look-aheads it was tuned with (``metadata["config"]``), else the task's defaults,
+        as keyword arguments of the task and the surrogate."""
+        cfg = self.metadata.get("config", {})
+        return {name: float(cfg.get(name, default)) for name, default in PREVIEW_DEFAULTS.items()}
+
+    def surrogate_params(self) -> BicycleParams:
+        """The surrogate it was tuned on (``metadata["trained_on"]``), else the nominal one."""
+        trained = self.metadata.get("trained_on", {})
+        return BicycleParams.from_dict(trained["params"]) if "params" in trained else BicycleParams()
 
     def firing(self, road: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Steering rules' firing strengths (N, 25) (the speed rules': :meth:`firing_both`)."""

@@ -34,10 +34,10 @@ import numpy as np
 from scipy.optimize import least_squares
 
 import tasks
-from dhp.bicycle import BicycleParams, step_world, world_derivatives
-from dhp.plant_check import hold_slip
+from dhp.surrogate.bicycle import BicycleParams, step_world, world_derivatives
 from tasks.car import CAR_XML
-from tasks.driving import CONTROL_TIMESTEP
+from tasks.driver import SpeedHold
+from tasks.interface import CONTROL_TIMESTEP
 from tasks.track import Track
 from tasks.tyre import FRONT, REAR
 
@@ -91,9 +91,14 @@ class Manoeuvre:
     inputs: Callable[[float, dict], np.ndarray]  # (t, observation) -> [delta_f, kappa]
 
 
+# Softer than the plant check's default: the excitation's recorded actions include it, and the
+# fit was calibrated on data driven with these values.
+_EXCITATION_HOLD = SpeedHold(gain=0.03, bias=0.008)
+
+
 def _hold(v_target: float):
-    """Slip that holds ``v_target`` (a P-law; the recorded actions include it)."""
-    return lambda obs: float(np.clip(0.008 + 0.03 * (v_target - obs["state"][1]), -0.1, 0.1))
+    """Slip that holds ``v_target`` (the recorded actions include it)."""
+    return lambda obs: _EXCITATION_HOLD(v_target, obs["state"][1])
 
 
 def excitation_set(seed: int = 0, quick: bool = False) -> list[Manoeuvre]:
@@ -373,49 +378,19 @@ def mujoco_transition_jacobians(speed: float, lat_acc: float, tyres: str = "magi
     env.reset()
     delta = 1.3 * 2.5 * lat_acc / speed ** 2
     for _ in range(300):  # settle 6 s at the operating point
-        ts = env.step(np.array([delta, hold_slip(speed, physics.speed())]))
+        ts = env.step(np.array([delta, SpeedHold()(speed, physics.speed())]))
     u0 = np.array(physics.command())
-    base = physics.get_state().copy()
-    extra = (physics._steer_target, physics._loads.copy())
-
-    def restore():
-        physics.set_state(base)
-        physics._steer_target, physics._loads = extra[0], extra[1].copy()
-        physics.forward()
+    base = physics.snapshot()
 
     def step_from(perturb, u):
-        restore()
+        physics.restore(base)
         perturb()
         physics.forward()
         ts = env.step(u)
         return ts.observation["state"].copy()
 
-    def turn_velocity(d, vel, h):
-        c, s = np.cos(h), np.sin(h)
-        d.qvel[:2] = [c * vel[0] - s * vel[1], s * vel[0] + c * vel[1]]
-
     def move(coord, h):
-        def perturb():
-            d = physics.data
-            vel = d.qvel[:2].copy()
-            if coord == 0:  # sideslip: turn the velocity
-                turn_velocity(d, vel, h)
-            elif coord == 1:  # speed: scale the velocity and the wheel spins
-                scale = 1.0 + h / np.hypot(*vel)
-                d.qvel[:2] *= scale
-                d.qvel[physics._spin_dof] *= scale
-            elif coord == 2:  # yaw rate (free-joint angular velocity is in the body frame)
-                d.qvel[5] += h
-            elif coord == 3:  # lateral position
-                d.qpos[1] += h
-            elif coord == 4:  # heading, velocity turned with it (beta unchanged)
-                q = d.qpos[3:7].copy()
-                dq = np.array([np.cos(h / 2), 0.0, 0.0, np.sin(h / 2)])
-                w, z = dq[0] * q[0] - dq[3] * q[3], dq[0] * q[3] + dq[3] * q[0]
-                x, y = dq[0] * q[1] - dq[3] * q[2], dq[0] * q[2] + dq[3] * q[1]
-                d.qpos[3:7] = [w, x, y, z]
-                turn_velocity(d, vel, h)
-        return perturb
+        return lambda: physics.perturb(physics.PERTURBATIONS[coord], h)
 
     scales = {0: 1e-3, 1: 1e-2, 2: 1e-3, 3: 1e-3, 4: 1e-3}
     dR = np.zeros((7, 7))
@@ -429,7 +404,7 @@ def mujoco_transition_jacobians(speed: float, lat_acc: float, tyres: str = "magi
         dR_plus = step_from(lambda: None, u0 + e)
         dR_minus = step_from(lambda: None, u0 - e)
         du[:, j] = (dR_plus - dR_minus) / (2 * h)
-    restore()
+    physics.restore(base)
     R0 = ts.observation["state"].copy()
     return dR, du, R0, u0
 
@@ -440,7 +415,7 @@ def compare_jacobians(params: BicycleParams, tyres: str = "magic_formula") -> li
     Reported per point: the relative Frobenius error of ``dR'/dR`` over the rows and columns
     of (beta, v, rho, y_e, psi_e) and of ``dR'/du`` over those rows, and both matrices.
     """
-    from dhp.bicycle import Roads, Surrogate
+    from dhp.surrogate.bicycle import Roads, Surrogate
 
     rows = []
     for kind, speed, lat in OPERATING_POINTS:

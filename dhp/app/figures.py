@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from dhp.fuzzy import RHO_CENTRES, V_CENTRES  # noqa: E402
+from dhp.learn.fuzzy import RHO_CENTRES, V_CENTRES  # noqa: E402
 
 
 def _save(fig, path: Path) -> Path:
@@ -71,16 +71,16 @@ def kpsi_by_velocity(gains: dict[str, np.ndarray], path: Path) -> Path:
 def lateral_acceleration(traces: dict[str, dict[str, object]], path: Path) -> Path:
     """Lateral acceleration (1 s mean) on curves, one line per cost (paper Figs 6-7).
 
-    ``traces[curve][cost]`` is a :class:`dhp.rollout.Trace`.
+    ``traces[curve][cost]`` is a :class:`dhp.evaluate.rollout.Trace`.
     """
-    from dhp.metrics import moving_average
+    from tasks.criteria import moving_average
 
     fig, axes = plt.subplots(len(traces), 2, figsize=(11, 3.2 * len(traces)), squeeze=False, layout="constrained")
     for row, (curve, by_cost) in zip(axes, traces.items()):
         for name, tr in by_cost.items():
             dt = tr.time[1] - tr.time[0]
             window = int(round(1.0 / dt))
-            avg = np.abs(moving_average(tr.lateral_acceleration, window))  # as dhp.metrics.sustained_lat_acc
+            avg = np.abs(moving_average(tr.lateral_acceleration, window))  # as tasks.criteria.sustained_lat_acc
             row[0].plot(tr.time[window - 1:], avg, label=name)
             row[1].plot(tr.time, tr.state[:, 1], label=name)
         row[0].axhline(4.5, color="k", ls="--", lw=0.8)  # the paper's limit
@@ -92,4 +92,25 @@ def lateral_acceleration(traces: dict[str, dict[str, object]], path: Path) -> Pa
         row[0].legend(fontsize=8, loc="lower center")
     axes[-1, 0].set_xlabel("time (s)")
     axes[-1, 1].set_xlabel("time (s)")
+    return _save(fig, path)
+
+
+def cornering_sweep(points, front, rear, path: Path) -> Path:
+    """Lateral acceleration against front and rear axle slip angle, per speed, with the
+    configured curve (at static load) for reference. ``points``: ``tasks.plant_check.cornering_sweep``."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for ax, wheels, tyre, name in ((axes[0], [0, 1], front, "front"), (axes[1], [2, 3], rear, "rear")):
+        for v in sorted({p.speed for p in points}):
+            pts = [p for p in points if p.speed == v]
+            alpha = [np.mean(p.alpha[wheels]) for p in pts]
+            ax.plot(alpha, [p.lat_acc for p in pts], "o-", label=f"MuJoCo {v:.0f} m/s")
+        x = np.linspace(0, 0.25, 200)
+        share = 0.5  # each axle carries half the weight: a_y = 2 F(alpha) / (m / 2)
+        ax.plot(x, 2 * tyre.lateral(x, tyre.peak(tyre.nominal_load)) / (650.0 * share), "k--",
+                label="configured MF, static load")
+        ax.set_xlabel(f"{name} slip angle (rad, axle mean)")
+        ax.set_title(f"{name} axle")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("lateral acceleration (m/s^2)")
+    axes[1].legend(fontsize=8)
     return _save(fig, path)

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dhp.fuzzy import N_RULES, Antecedents
+from dhp.learn.fuzzy import N_RULES, Antecedents
 from tasks.guidance import RHO_HAT
 
 R_SCALE = np.array([0.05, 30.0, 0.2, 1.0, 0.1, 5.0, 2.0])  # beta, v, rho, y_e, psi_e, v_e, v_dot

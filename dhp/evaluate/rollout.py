@@ -68,7 +68,7 @@ def drive(env, policy: Policy, max_steps: int | None = None) -> Trace:
 def drive_surrogate(surrogate, policy_forward, cost, max_time: float = 60.0) -> list[Trace]:
     """Drive every car of ``surrogate`` once along its road (no learning), batched.
 
-    ``policy_forward(R, road) -> u`` (N, 2); ``cost`` is a ``dhp.cost`` object. A car's
+    ``policy_forward(R, road) -> u`` (N, 2); ``cost`` is a ``dhp.learn.cost`` object. A car's
     episode ends at the end of its road or on a crash, as in the MuJoCo task.
     """
     from tasks.guidance import CRASH_LATERAL_ERROR, at_end

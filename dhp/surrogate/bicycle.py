@@ -40,7 +40,7 @@ Discrete step: classical RK4 over the 20 ms control period with the action held
 where a segment boundary falls inside it (a per-stage lookup of a piecewise
 constant curvature would make the step only first-order accurate there). The Jacobians
 of the discrete map are exact: the tangent is propagated through the four stages
-(forward mode, :mod:`dhp.dual`). ``tests/test_bicycle.py`` shows the step's error
+(forward mode, :mod:`dhp.surrogate.dual`). ``tests/test_bicycle.py`` shows the step's error
 against a 0.1 ms reference.
 """
 
@@ -52,10 +52,10 @@ from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
-from dhp import dual
-from dhp.dual import Dual
-from tasks.driving import CONTROL_TIMESTEP
+from dhp.surrogate import dual
+from dhp.surrogate.dual import Dual
 from tasks.guidance import SPEED_PREVIEW_TIME, STEER_PREVIEW_TIME, preview_curvature, sharpness_ahead, wrap_angle
+from tasks.interface import CONTROL_TIMESTEP
 from tasks.track import Track
 from tasks.tyre import MagicFormula
 
@@ -75,7 +75,7 @@ class BicycleParams:
     """Single-track parameters (SI units); Magic Formula ``D`` is the axle's peak force in N.
 
     Defaults: the MuJoCo car's geometry and tyres summed per axle at static load
-    (the paper's nominal car with this testbed's tyres); ``dhp.identify`` fits them.
+    (the paper's nominal car with this testbed's tyres); ``dhp.surrogate.identify`` fits them.
     """
 
     mass: float = 650.0  # kg
@@ -419,17 +419,19 @@ class Surrogate:
         xdot, _ = self._f(X, u, self.roads.curvature(X[:, 3]), False)
         return X[:, 1] * (xdot[:, 0] + X[:, 2])
 
-    def observation(self, X, u_prev) -> dict:
-        """The task's observation dict (``state``, ``road``, ``pose``) for cars ``X``."""
-        return {"state": self.augmented(X, u_prev), "road": self.road(X), "pose": self.pose(X)}
+    def frenet_step(self, X, u, jac: bool = False):
+        """One control period in Frenet coordinates: ``X_next`` (N, 6), or with ``jac``
+        ``(X_next, dX_next/dX (N, 6, 6), dX_next/du (N, 6, 2))`` (exact, see :func:`rk4`)."""
+        X, u = _check_batch(X, u)
+        return rk4(self._f, X, u, self.dt, jac=jac, extra=self._road_over_step(X))
 
     def step(self, X, u, jac: bool = False) -> Transition:
+        """One control period in the paper's augmented state (DHP's view of the plant)."""
         X, u = _check_batch(X, u)
-        road = self._road_over_step(X)
         if not jac:
-            X_next = rk4(self._f, X, u, self.dt, extra=road)
+            X_next = self.frenet_step(X, u)
             return Transition(X_next, self.augmented(X_next, u), None, None)
-        X_next, dX, dU = rk4(self._f, X, u, self.dt, jac=True, extra=road)
+        X_next, dX, dU = self.frenet_step(X, u, jac=True)
         xdot, J = self._f(X_next, u, self.roads.curvature(X_next[:, 3]), True)  # v_dot row of R
         H = np.broadcast_to(_R_OF_X, (X.shape[0], 7, 6)).copy()  # dR/dX_next
         H[:, 6, :] = J[:, 1, :6]

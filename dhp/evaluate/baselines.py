@@ -20,10 +20,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from dhp.bicycle import BicycleParams, Roads, Surrogate, rk4, steady_turn
-from dhp.fuzzy import TSKController
-from dhp.tune import initial_controller
+from dhp.learn.fuzzy import TSKController
+from dhp.learn.tune import initial_controller
+from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, steady_turn
 from tasks.cost import LAT_ACC_LIMIT
+from tasks.guidance import PREVIEW_DEFAULTS
+from tasks.interface import clip_action
 from tasks.track import Track
 
 _LATERAL = [0, 2, 4, 5]  # beta, rho, y_e, psi_e in the Frenet state X
@@ -41,8 +43,7 @@ def linearise(params: BicycleParams, speed: float):
     _, kappa0, _ = steady_turn(params, 0.0, speed)
     X = sur.start(s=100.0)
     u = np.array([[0.0, kappa0]])
-    road = sur._road_over_step(X)
-    _, dX, dU = rk4(sur._f, X, u, sur.dt, jac=True, extra=road)
+    _, dX, dU = sur.frenet_step(X, u, jac=True)
     A = dX[0][np.ix_(_LATERAL, _LATERAL)]
     B = dU[0][_LATERAL, :1]
     return A, B, float(dX[0, 1, 1]), float(dU[0, 1, 1]), kappa0
@@ -96,3 +97,16 @@ class ScheduledLQR:
 
     def act(self, observation: dict) -> np.ndarray:
         return self.forward(np.asarray(observation["state"])[None], np.asarray(observation["road"])[None])[0][0]
+
+    def policy(self, R: np.ndarray, road: np.ndarray) -> np.ndarray:
+        """Batched actions (N, 2) clipped to the task's action spec."""
+        return clip_action(self.forward(R, road)[0])
+
+    @property
+    def previews(self) -> dict:
+        """The task's default look-aheads (its speed law reads ``rho_ahead``)."""
+        return dict(PREVIEW_DEFAULTS)
+
+    def surrogate_params(self) -> BicycleParams:
+        """The surrogate it was designed on."""
+        return self.params

@@ -27,15 +27,15 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from dhp.bicycle import BicycleParams, Roads, Surrogate, steady_turn
-from dhp.cost import PaperCost
-from dhp.critic import TSKCritic
-from dhp.fuzzy import TSKController, prestructure
-from dhp.metrics import sustained_lat_acc
-from dhp.train import DHPConfig, dhp_step
-from tasks.curves import TRAINING_CURVES
-from tasks.driving import CONTROL_TIMESTEP, DEFAULT_PREVIEW_TIME, DEFAULT_SPEED_PREVIEW_TIME, SPEED_RANGE
-from tasks.guidance import CRASH_LATERAL_ERROR, at_end
+from dhp.learn.cost import PaperCost
+from dhp.learn.critic import TSKCritic
+from dhp.learn.fuzzy import TSKController, prestructure
+from dhp.learn.train import DHPConfig, train_loop
+from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, steady_turn
+from tasks.criteria import sustained_lat_acc
+from tasks.curves import CURVE_TIME, TRAINING_CURVES
+from tasks.guidance import SPEED_PREVIEW_TIME, STEER_PREVIEW_TIME, episode_end
+from tasks.interface import CONTROL_TIMESTEP, SPEED_RANGE
 
 CONVERGED_LATERAL_ERROR = 0.5  # m: the paper's "within +/-0.5 m in the latter stages"
 # Restart offsets are clipped at this many standard deviations: exploration, not a test of the
@@ -51,10 +51,10 @@ class TuneConfig:
     """What a tuning run does (frozen; recorded in controller.json)."""
 
     cost: str = "U2"  # "U1" or "U2"
-    passes: float = 12.0  # simulated time per car, in nominal curve durations (14 s)
+    passes: float = 12.0  # simulated time per car, in nominal curve durations (tasks.curves.CURVE_TIME, 14 s)
     seed: int = 0  # owner of all randomness (restart offsets)
-    preview_time: float = DEFAULT_PREVIEW_TIME  # s, rho_hat's look-ahead, as the MuJoCo task
-    speed_preview_time: float = DEFAULT_SPEED_PREVIEW_TIME  # s, rho_ahead's look-ahead
+    preview_time: float = STEER_PREVIEW_TIME  # s, rho_hat's look-ahead, as the MuJoCo task
+    speed_preview_time: float = SPEED_PREVIEW_TIME  # s, rho_ahead's look-ahead
     restart_noise: tuple[float, float] = (0.2, 0.02)  # std of y_e (m), psi_e (rad) at each restart
     average_from: float = 0.5  # the controller is the mean iterate after this fraction of training (1 = last)
     dhp: DHPConfig = field(default_factory=DHPConfig)
@@ -72,12 +72,6 @@ class TuneConfig:
     def previews(self) -> dict:
         """The look-aheads as keyword arguments of the surrogate and the task."""
         return {"preview_time": self.preview_time, "speed_preview_time": self.speed_preview_time}
-
-
-def previews_of(controller: TSKController) -> dict:
-    """The look-aheads ``controller`` was tuned with (its ``controller.json`` config)."""
-    cfg = controller.metadata.get("config", {})
-    return {name: float(cfg.get(name, default)) for name, default in TuneConfig().previews.items()}
 
 
 @dataclass
@@ -120,8 +114,8 @@ class TuneResult:
         return last * n_cars
 
 
-def make_surrogate(params: BicycleParams, preview_time: float = DEFAULT_PREVIEW_TIME,
-                   speed_preview_time: float = DEFAULT_SPEED_PREVIEW_TIME, curves=TRAINING_CURVES) -> Surrogate:
+def make_surrogate(params: BicycleParams, preview_time: float = STEER_PREVIEW_TIME,
+                   speed_preview_time: float = SPEED_PREVIEW_TIME, curves=TRAINING_CURVES) -> Surrogate:
     roads = Roads([c.track for c in curves], np.arange(len(curves)))
     return Surrogate(params, roads, [c.speed for c in curves], preview_time=preview_time,
                      speed_preview_time=speed_preview_time)
@@ -135,60 +129,95 @@ def initial_controller(params: BicycleParams) -> TSKController:
     return ctrl
 
 
+class History:
+    """Observer: every car's lateral error, lateral acceleration and speed at every step."""
+
+    def __init__(self, sur: Surrogate, steps: int):
+        self.sur = sur
+        self.y_e, self.lat_acc, self.speed = (np.zeros((steps, len(sur.v_hat))) for _ in range(3))
+
+    def __call__(self, k: int, res) -> None:
+        X = res.transition.X
+        self.y_e[k], self.speed[k] = X[:, 4], X[:, 1]
+        self.lat_acc[k] = self.sur.lateral_acceleration(X, res.u)
+
+
+class Restarts:
+    """Ends a car's episode on a crash, a stall or the end of its road, keeps its record, and
+    starts the car again from the start of its road with a small seeded offset."""
+
+    def __init__(self, sur: Surrogate, history: History, rng: np.random.Generator, noise: tuple[float, float]):
+        self.sur, self.history, self.rng, self.noise = sur, history, rng, np.array(noise)
+        self.length = sur.roads.length()
+        self.started = np.zeros(len(sur.v_hat), dtype=int)  # step at which each car's episode began
+        self.episodes: list[Episode] = []
+
+    def __call__(self, k: int, X: np.ndarray, u: np.ndarray):
+        crashed, finished = episode_end(X[:, 4], X[:, 3], self.length)
+        crashed |= X[:, 1] < STALL_SPEED
+        done = crashed | finished
+        dt = self.sur.dt
+        for i in np.flatnonzero(done):
+            sl = slice(self.started[i], k + 1)
+            self.episodes.append(Episode(
+                car=int(i), start=self.started[i] * dt, end=(k + 1) * dt,
+                max_abs_ye=float(np.max(np.abs(self.history.y_e[sl, i]))),
+                max_sustained_lat_acc=sustained_lat_acc(self.history.lat_acc[sl, i], dt),
+                crashed=bool(crashed[i]),
+            ))
+            self.started[i] = k + 1
+        if done.any():
+            offset = np.clip(self.rng.normal(size=(len(X), 2)), -RESTART_NOISE_CLIP, RESTART_NOISE_CLIP) * self.noise
+            X[done] = self.sur.start(y_e=offset[:, 0], psi_e=offset[:, 1])[done]
+            u[done] = 0.0
+        return X, u
+
+
+class Snapshots:
+    """Observer, every ``SNAPSHOT_STEPS``: the heading gains (the Kpsi history) and, from step
+    ``average_from``, the running sum of the gains for the averaged controller."""
+
+    def __init__(self, controller: TSKController, average_from: float,
+                 progress: Callable[[float], None] | None, steps: int):
+        self.controller, self.average_from, self.progress, self.steps = controller, average_from, progress, steps
+        self.kpsi: list[np.ndarray] = []
+        self.gain_sum, self.averaged = np.zeros_like(controller.gains), 0
+
+    def __call__(self, k: int, res) -> None:
+        if k % SNAPSHOT_STEPS:
+            return
+        self.kpsi.append(self.controller.gains[:, 2].copy())
+        if k >= self.average_from:
+            self.gain_sum += self.controller.gains
+            self.averaged += 1
+        if self.progress is not None:
+            self.progress(k / self.steps)
+
+    def mean_gains(self) -> np.ndarray | None:
+        return self.gain_sum / self.averaged if self.averaged else None
+
+
 def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
          controller: TSKController | None = None,
          progress: Callable[[float], None] | None = None) -> TuneResult:
     """Train a controller on ``params``' surrogate; ``progress(fraction)`` is called as it goes."""
     rng = np.random.default_rng(config.seed)
     sur = make_surrogate(params, **config.previews)
-    n = len(sur.v_hat)
     controller = controller or initial_controller(params)
     critic = TSKCritic(controller.antecedents)
-    cost = PaperCost(config.cost)
-    dt = CONTROL_TIMESTEP
-    steps = int(round(config.passes * 14.0 / dt))
-    length = sur.roads.length()
+    steps = int(round(config.passes * CURVE_TIME / CONTROL_TIMESTEP))
 
-    X = sur.start()
-    u_prev = np.zeros((n, 2))
-    y_hist, lat_hist, v_hist = (np.zeros((steps, n)) for _ in range(3))
-    kpsi = []
-    gain_sum, n_averaged = np.zeros_like(controller.gains), 0
-    episodes: list[Episode] = []
-    ep_start = np.zeros(n, dtype=int)
+    history = History(sur, steps)
+    restarts = Restarts(sur, history, rng, config.restart_noise)
+    snapshots = Snapshots(controller, config.average_from * steps, progress, steps)
     t0 = time.perf_counter()
-    for k in range(steps):
-        res = dhp_step(controller, critic, cost, sur, X, u_prev, config.dhp, step=k)
-        X, u_prev = res.transition.X, res.u
-        y_hist[k], v_hist[k] = X[:, 4], X[:, 1]
-        lat_hist[k] = sur.lateral_acceleration(X, u_prev)
-        crashed = (np.abs(X[:, 4]) > CRASH_LATERAL_ERROR) | (X[:, 1] < STALL_SPEED)
-        done = crashed | at_end(X[:, 3], length)
-        for i in np.flatnonzero(done):
-            sl = slice(ep_start[i], k + 1)
-            episodes.append(Episode(
-                car=int(i), start=ep_start[i] * dt, end=(k + 1) * dt,
-                max_abs_ye=float(np.max(np.abs(y_hist[sl, i]))),
-                max_sustained_lat_acc=sustained_lat_acc(lat_hist[sl, i], dt),
-                crashed=bool(crashed[i]),
-            ))
-            ep_start[i] = k + 1
-        if done.any():
-            noise = np.clip(rng.normal(size=(n, 2)), -RESTART_NOISE_CLIP, RESTART_NOISE_CLIP) * np.array(
-                config.restart_noise)
-            X[done] = sur.start(y_e=noise[:, 0], psi_e=noise[:, 1])[done]
-            u_prev[done] = 0.0
-        if k % SNAPSHOT_STEPS == 0:
-            kpsi.append(controller.gains[:, 2].copy())
-            if k >= config.average_from * steps:
-                gain_sum += controller.gains
-                n_averaged += 1
-            if progress is not None:
-                progress(k / steps)
-    if n_averaged:
-        controller.gains[:] = gain_sum / n_averaged
-        controller.metadata["averaged_iterates"] = n_averaged
+    train_loop(controller, critic, PaperCost(config.cost), sur, sur.start(), steps, config.dhp,
+               restart=restarts, observers=(history, snapshots))
+    mean = snapshots.mean_gains()
+    if mean is not None:
+        controller.gains[:] = mean
+        controller.metadata["averaged_iterates"] = snapshots.averaged
     if progress is not None:
         progress(1.0)
-    return TuneResult(controller, critic, episodes, y_hist, lat_hist, v_hist, np.array(kpsi),
-                      time.perf_counter() - t0)
+    return TuneResult(controller, critic, restarts.episodes, history.y_e, history.lat_acc, history.speed,
+                      np.array(snapshots.kpsi), time.perf_counter() - t0)

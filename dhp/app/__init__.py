@@ -1,0 +1,1 @@
+"""Stage 4, the application: the CLI, the stages as functions of files, recordings, figures, tables."""

@@ -1,0 +1,173 @@
+"""Pipeline stages as functions of files: each reads what an earlier stage wrote.
+
+The CLI (``dhp.app.cli``) is a thin layer over these.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import tasks
+from dhp import io
+from dhp.app import figures
+from dhp.app.record import record_run
+from dhp.evaluate import compare as compare_lib
+from dhp.evaluate import sweep as sweep_lib
+from dhp.evaluate.metrics import road_metrics
+from dhp.evaluate.rollout import drive_surrogate
+from dhp.evaluate.validate import RoadResult, roads, summarise, validate
+from dhp.learn.cost import PaperCost
+from dhp.learn.critic import TSKCritic
+from dhp.learn.fuzzy import TSKController
+from dhp.learn.tune import TuneConfig, TuneResult, make_surrogate, tune
+from dhp.surrogate.bicycle import BicycleParams
+from tasks.curves import TRAINING_CURVES
+from tasks.interface import CONTROL_TIMESTEP
+
+Progress = Callable[[float], None]
+
+
+def params_hash(params: BicycleParams) -> str:
+    text = json.dumps(params.to_dict(), sort_keys=True, allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def load_surrogate(path: Path | None) -> tuple[BicycleParams, dict]:
+    """Parameters from ``surrogate.json`` (as ``identify`` writes it), or the nominal ones."""
+    if path is None:
+        return BicycleParams(), {"source": "nominal (dhp.surrogate.bicycle defaults)"}
+    d = io.read_json(path)
+    if "params" not in d:
+        raise ValueError(f"{path}: not a surrogate file (no 'params' key)")
+    try:
+        params = BicycleParams.from_dict(d["params"])
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{path}: bad surrogate parameters ({e})") from None
+    return params, {"source": str(path)}
+
+
+def evaluate_on_surrogate(controller: TSKController, params: BicycleParams, previews: dict,
+                          cost: str, curves=TRAINING_CURVES) -> dict:
+    """Drive each curve once on the surrogate (no learning); per-curve metrics and traces.
+    ``previews``: the look-aheads (``TuneConfig.previews``)."""
+    sur = make_surrogate(params, **previews, curves=curves)
+    traces = drive_surrogate(sur, controller.policy, PaperCost(cost))
+    return {c.name: (road_metrics(tr, CONTROL_TIMESTEP), tr) for c, tr in zip(curves, traces)}
+
+
+def kpsi_table(controller: TSKController) -> list[dict]:
+    """Learned heading gain per rule, as rows ``{rho_hat, v, Kpsi}`` (the paper's Fig 5)."""
+    kpsi = controller.gains[:, 2]
+    a = controller.antecedents
+    return [{"rho_hat": float(r), "v": float(v), "Kpsi": float(k)} for r, v, k in zip(a.rho_c, a.v_c, kpsi)]
+
+
+def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneConfig,
+               progress: Progress | None = None) -> tuple[TSKController, TuneResult, dict]:
+    """Train, evaluate on the surrogate, and write ``controller.json`` (atomically)."""
+    result = tune(params, config, progress=progress)
+    evaluation = evaluate_on_surrogate(result.controller, params, config.previews, config.cost)
+    n_cars = len(TRAINING_CURVES)
+    late = result.late_episodes()
+    summary = {
+        "sim_seconds_to_converge": result.sim_seconds_to_converge(n_cars),
+        "sim_seconds_trained": float(result.sim_seconds_per_car * n_cars),
+        "wall_time_s": result.wall_time,
+        "crashes": int(sum(e.crashed for e in result.episodes)),
+        "crashes_last_half": int(sum(e.crashed for e in late)),
+        "max_abs_ye_last_half": float(max((e.max_abs_ye for e in late), default=0.0)),
+        "surrogate_evaluation": {name: m for name, (m, _) in evaluation.items()},
+        "kpsi": kpsi_table(result.controller),
+    }
+    ctrl = result.controller
+    ctrl.metadata.update({
+        "trained_on": {"surrogate": provenance, "params_hash": params_hash(params), "params": params.to_dict()},
+        "config": config.to_dict(),
+        "seed": config.seed,
+        "training": summary,
+        "critic": result.critic.to_dict(),
+    })
+    ctrl.save(out / "controller.json")
+    return ctrl, result, evaluation
+
+
+def tuning_figures(results: dict[str, tuple[TSKController, TuneResult, dict]], out: Path) -> list[Path]:
+    """The paper's training figures for the costs that were tuned (U1 and/or U2)."""
+    paths = [
+        figures.training_lateral_error({c: r[1].y_e for c, r in results.items()}, CONTROL_TIMESTEP,
+                                       out / "figures" / "training_lateral_error.png"),
+        figures.kpsi_by_velocity({c: r[0].gains for c, r in results.items()}, out / "figures" / "kpsi_by_velocity.png"),
+    ]
+    sharp, moderate = "s_curve_10", "s_curve_04"
+    traces = {curve: {c: r[2][curve][1] for c, r in results.items()} for curve in (sharp, moderate)}
+    paths.append(figures.lateral_acceleration(traces, out / "figures" / "lateral_acceleration.png"))
+    return paths
+
+
+def validate_stage(controller: TSKController, out: Path, tyres: str = "magic_formula", quick: bool = False,
+                   training_curves: dict | None = None, progress=None) -> list[RoadResult]:
+    """Validate, write ``metrics.json`` and record ``run.rrd``."""
+    start = time.perf_counter()
+    results = validate(controller, roads(quick), tyres=tyres, progress=progress)
+    wall = time.perf_counter() - start
+    metrics = {
+        "validation": {r.name: r.metrics for r in results},
+        "summary": summarise(results),
+        "training": controller.metadata.get("training", {}),
+        "validation_wall_time_s": wall,
+        "tyres": tyres,
+    }
+    io.write_json(out / "metrics.json", metrics)
+    record_run(out / "run.rrd", results, controller, TSKCritic.from_metadata(controller.metadata),
+               training_curves)
+    return results
+
+
+def default_comparison(run_dir: Path) -> Path:
+    return run_dir / "comparison.json"
+
+
+def comparison_figure_path(out: Path) -> Path:
+    """The comparison's figure, beside its document: ``<stem>_lateral_acceleration.png``."""
+    return out.with_name(f"{out.stem}_lateral_acceleration.png")
+
+
+def compare_stage(run_dir: Path, quick: bool = False, optimal: bool = True, progress=None, road_names=None,
+                  knot_time: float | None = None, max_iter: int | None = None, out: Path | None = None) -> dict:
+    """Compare the run's controller with the baselines (:func:`dhp.evaluate.compare.compare`) and
+    write ``out`` (default ``run_dir/comparison.json``), a recording beside it and, with J*,
+    the figure of the three roads where DHP's sustained lateral acceleration is highest."""
+    out = default_comparison(run_dir) if out is None else out
+    ctrl = TSKController.load(run_dir / "controller.json")
+    surrogate = run_dir / "surrogate.json"
+    params, _ = load_surrogate(surrogate if surrogate.exists() else None)
+    result = compare_lib.compare(ctrl, params, quick=quick, optimal=optimal, progress=progress,
+                                 road_names=road_names, knot_time=knot_time, max_iter=max_iter)
+    io.write_json(out, result.doc)
+    record_run(out.with_suffix(".rrd"), result.flat_results(), ctrl)
+    if result.optimal_traces:
+        ranked = sorted(result.results["dhp"], key=lambda r: -r.metrics["mujoco"]["max_sustained_lat_acc"])[:3]
+        figures.lateral_acceleration({r.name: {"DHP, MuJoCo": r.mujoco, "DHP, surrogate": r.surrogate,
+                                               "J*, surrogate": result.optimal_traces[r.name]} for r in ranked},
+                                     comparison_figure_path(out))
+    return result.doc
+
+
+def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0, workers: int = 2,
+                ray_address: str | None = None, progress=None) -> tuple[list[dict], dict]:
+    """Run ``cases`` seeded cases, write ``sweep.json`` and record the worst three again,
+    with their traces, in ``sweep.rrd``; returns the per-case results and the summary."""
+    case_list = sweep_lib.make_cases(cases, seed)
+    results = sweep_lib.run_cases(case_list, controller, workers=workers, ray_address=ray_address,
+                                  progress=progress)
+    summary = sweep_lib.summarise(results)
+    io.write_json(out / "sweep.json", {"summary": summary, "seed": seed, "cases": results})
+    worst = [sweep_lib.run_case(case_list[i], controller.to_dict(), record=True) for i in summary["worst_cases"]]
+    record_run(out / "sweep.rrd", [RoadResult(f"case_{w['case']['index']:03d}_{w['case']['road']}",
+                                              tasks.road(w["case"]["road"]).track, w["trace"], None, w["metrics"])
+                                   for w in worst], controller)
+    return results, summary

@@ -1,0 +1,74 @@
+"""Rich tables for the printed summaries: one constructor, so every table reads alike."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+from rich.table import Table
+
+
+def table(title: str, columns: Iterable[str]) -> Table:
+    """A table titled ``title`` with right-aligned ``columns`` (numbers line up)."""
+    t = Table(title=title)
+    for col in columns:
+        t.add_column(col, justify="right")
+    return t
+
+
+def print_validation(console, results) -> None:
+    """The validation table: per road, MuJoCo with the surrogate in brackets (``dhp.evaluate.validate``)."""
+    t = table("Validation: tuned controller in MuJoCo (surrogate in brackets)",
+              ("road", "max |y_e| m", "rms y_e m", "sust. a_y m/s^2", "U2 steady a_y", "mean v m/s", "status",
+               "pass"))
+    for r in results:
+        m, s = r.metrics["mujoco"], r.metrics["surrogate"]
+        t.add_row(r.name, f"{m['max_abs_ye']:.2f} ({s['max_abs_ye']:.2f})",
+                  f"{m['rms_ye']:.2f} ({s['rms_ye']:.2f})",
+                  f"{m['max_sustained_lat_acc']:.2f} ({s['max_sustained_lat_acc']:.2f})",
+                  f"{m['u2_steady_lat_acc']:.2f}", f"{m['mean_speed']:.1f} ({s['mean_speed']:.1f})", m["status"],
+                  "yes" if r.metrics["passed"] else "no")
+    console.print(t)
+
+
+def print_comparison(console, doc: dict) -> None:
+    """The comparison table of a ``comparison.json`` document (``dhp.evaluate.compare``)."""
+    names = doc["controllers"]
+    t = Table(title="J (U2, integrated) in MuJoCo \\[surrogate]; max |y_e| m; sustained a_y m/s^2 "
+                    "(J*: its trajectory's, on the surrogate)")
+    t.add_column("road")
+    for n in names:
+        t.add_column(n, justify="right")
+    has_opt = any("optimal" in r for r in doc["roads"].values())
+    if has_opt:
+        t.add_column("J* \\[surrogate]", justify="right")
+    t.add_column("J_dhp/J_lqr", justify="right")
+    if has_opt:
+        t.add_column("J_dhp/J*", justify="right")
+    for road, row in doc["roads"].items():
+        cells = []
+        for n in names:
+            m, s = row[n]["mujoco"], row[n]["surrogate"]
+            cells.append(f"{m['cost']:.2f} \\[{s['cost']:.2f}]\n"
+                         f"{m['max_abs_ye']:.2f} m, {m['max_sustained_lat_acc']:.2f}")
+        if has_opt:
+            o = row["optimal"]["surrogate"]
+            cells.append(f"\\[{o['cost']:.2f}]\n\\[{o['max_abs_ye']:.2f} m, {o['max_sustained_lat_acc']:.2f}]")
+        cells.append(f"{row['ratio_dhp_lqr_mujoco']:.2f}")
+        if has_opt:
+            cells.append(f"{row['ratio_dhp_optimal_surrogate']:.2f}")
+        t.add_row(road, *cells)
+    console.print(t)
+
+
+def print_sweep(console, results: list[dict], summary: dict) -> None:
+    """The robustness sweep's cases (``dhp.evaluate.sweep``), failures in red."""
+    t = table(f"Robustness sweep: {summary['passed']}/{summary['cases']} cases within 1 m, no crash",
+              ("case", "road", "mass", "cg m", "mu", "delays ms", "noise", "gust N", "max |y_e| m", "sust. a_y",
+               "status"))
+    for r in results:
+        c, m = r["case"], r["metrics"]
+        t.add_row(str(c["index"]), c["road"], f"{c['mass_scale']:.2f}", f"{c['cg_shift']:+.2f}",
+                  f"{c['friction']:.2f}", f"{c['steer_delay'] * 1e3:.0f}/{c['drive_delay'] * 1e3:.0f}",
+                  f"{c['sensor_noise']:.2f}", f"{c['gust']:.0f}", f"{m['max_abs_ye']:.2f}",
+                  f"{m['max_sustained_lat_acc']:.1f}", m["status"] if m["passed"] else f"[red]{m['status']}[/]")
+    console.print(t)

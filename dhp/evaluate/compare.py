@@ -1,0 +1,101 @@
+"""Controllers side by side on the same roads: DHP, the untuned start, scheduled LQR, and J*.
+
+Cost ``J`` is U2 integrated over each road (``sum U dt``), in MuJoCo and on the
+surrogate; ``J*`` (``dhp.evaluate.optimal``) is computed on the surrogate only, warm-started
+from every compared controller, so ``J* <= J`` of each of them there by construction.
+Beside J* the document keeps what its trajectory does (max |y_e|, sustained lateral
+acceleration, lowest speed): where the cost's optimum itself holds more than the
+comfort limit, no controller that minimises the cost can be expected to hold less.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+from dhp.evaluate.baselines import ScheduledLQR, untuned
+from dhp.evaluate.optimal import optimal_cost
+from dhp.evaluate.validate import RoadResult, roads, validate
+from dhp.learn.fuzzy import TSKController
+from dhp.surrogate.bicycle import BicycleParams
+
+METRICS = ("cost", "max_abs_ye", "max_sustained_lat_acc", "min_speed")
+
+
+def select_roads(quick: bool = False, names: list[str] | None = None) -> list:
+    """The comparison's roads: the validation roads, or those of them named in ``names``."""
+    specs = roads(quick)
+    if not names:
+        return specs
+    known = {s.name: s for s in roads(False)}
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise ValueError(f"unknown road(s) {', '.join(unknown)}; choose from: {', '.join(known)}")
+    return [known[n] for n in names]
+
+
+def controllers(dhp_controller: TSKController, params: BicycleParams) -> dict:
+    return {"dhp": dhp_controller, "untuned": untuned(params), "lqr": ScheduledLQR(params)}
+
+
+@dataclass
+class Comparison:
+    doc: dict  # what comparison.json holds
+    results: dict  # controller name -> list[RoadResult]
+    optimal_traces: dict  # road name -> J*'s trajectory (a surrogate Trace)
+
+    def flat_results(self) -> list[RoadResult]:
+        """Every controller's road results as one list named ``<controller>/<road>``, DHP's with
+        J*'s trajectory beside it (what the comparison's recording shows)."""
+        return [RoadResult(f"{name}/{r.name}", r.track, r.mujoco, r.surrogate, r.metrics,
+                           beside={"optimal": self.optimal_traces[r.name]}
+                           if name == "dhp" and r.name in self.optimal_traces else {})
+                for name, res in self.results.items() for r in res]
+
+
+def compare(ctrl: TSKController, params: BicycleParams, quick: bool = False, optimal: bool = True, progress=None,
+            road_names=None, knot_time: float | None = None, max_iter: int | None = None) -> Comparison:
+    """Run every controller on the validation roads (or those in ``road_names``); J* on the
+    surrogate ``params`` (``knot_time``, ``max_iter``: its resolution; defaults 1 s and 10, 3
+    when quick)."""
+    start = time.perf_counter()
+    specs = select_roads(quick, road_names)
+    knot_time = 1.0 if knot_time is None else knot_time
+    max_iter = (3 if quick else 10) if max_iter is None else max_iter
+    ctrls = controllers(ctrl, params)
+    results: dict[str, list[RoadResult]] = {}
+    steps = len(ctrls) + (len(specs) if optimal else 0)
+    done = 0
+    for name, c in ctrls.items():
+        results[name] = validate(c, specs, params=params)
+        done += 1
+        if progress is not None:
+            progress(done / steps)
+    table, optimal_traces = {}, {}
+    for i, spec in enumerate(specs):
+        row = {name: {plant: {k: res[i].metrics[plant][k] for k in (*METRICS, "crashed")}
+                      for plant in ("mujoco", "surrogate")} for name, res in results.items()}
+        if optimal:
+            # Warm starts from the two closed-loop designs; the untuned controller's own
+            # cost bounds J* too (optimising from it adds minutes and never won in trials).
+            warm = {name: ctrls[name].policy for name in ("dhp", "lqr")}
+            opt = optimal_cost(params, spec.track, spec.speed, warm, ctrls["dhp"].previews, knot_time=knot_time,
+                               max_iter=max_iter)
+            untuned_wins = row["untuned"]["surrogate"]["cost"] < opt.cost
+            best = {k: (row["untuned"]["surrogate"] if untuned_wins else opt.metrics)[k] for k in METRICS}
+            row["optimal"] = {"surrogate": {**best, "from": "untuned" if untuned_wins else opt.best},
+                              "warm_start_costs": opt.warm_start_costs, "optimised_costs": opt.optimised_costs,
+                              "knot_time": knot_time, "iterations": opt.iterations}
+            optimal_traces[spec.name] = results["untuned"][i].surrogate if untuned_wins else opt.trace
+            done += 1
+            if progress is not None:
+                progress(done / steps)
+        for plant in ("mujoco", "surrogate"):
+            j = {name: row[name][plant]["cost"] for name in ctrls}
+            row[f"ratio_dhp_lqr_{plant}"] = j["dhp"] / max(j["lqr"], 1e-12)
+        if optimal:
+            row["ratio_dhp_optimal_surrogate"] = row["dhp"]["surrogate"]["cost"] / max(row["optimal"]["surrogate"]
+                                                                                        ["cost"], 1e-12)
+        table[spec.name] = row
+    doc = {"roads": table, "controllers": list(ctrls), "quick": quick, "wall_time_s": time.perf_counter() - start}
+    return Comparison(doc, results, optimal_traces)

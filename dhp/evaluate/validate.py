@@ -1,0 +1,90 @@
+"""Sim-to-sim transfer: the tuned controller drives MuJoCo and the surrogate on the same roads.
+
+Roads: the ten training curves and ``tasks.HELD_OUT_ROADS`` (other radii and
+speeds, both directions, a longer road of several curves). Per road and plant:
+max |y_e|, RMS y_e, max 1 s mean lateral acceleration, speed statistics, crash,
+cost (U2 integrated over time); the transfer gap (MuJoCo minus surrogate) per
+metric; pass/fail against the paper's criteria (|y_e| <= 1 m, sustained lateral
+acceleration <= 4.5 m/s^2, no crash).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import tasks
+from dhp.evaluate.metrics import road_metrics
+from dhp.evaluate.rollout import Trace, drive, drive_surrogate
+from dhp.learn.cost import PaperCost
+from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate
+from tasks.interface import CONTROL_TIMESTEP
+
+GAP_METRICS = ("max_abs_ye", "rms_ye", "max_sustained_lat_acc", "mean_speed", "cost")
+
+
+@dataclass
+class RoadResult:
+    name: str
+    track: object
+    mujoco: Trace
+    surrogate: Trace
+    metrics: dict
+    beside: dict = field(default_factory=dict)  # more surrogate traces to show with these (name -> Trace)
+
+
+QUICK_ROADS = ("s_curve_01", "s_curve_10", "held_multi_curve_v30")
+
+
+def roads(quick: bool = False) -> list:
+    """The validation roads: the registered training curves then the held-out roads
+    (``QUICK_ROADS`` of them when quick)."""
+    if quick:
+        return [tasks.road(name) for name in QUICK_ROADS]
+    return [*tasks.roads("training"), *tasks.roads("held_out")]
+
+
+def validate(controller, road_specs, tyres: str = "magic_formula", cost: str = "U2",
+             previews: dict | None = None, params: BicycleParams | None = None,
+             progress=None) -> list[RoadResult]:
+    """Drive every road in MuJoCo and on the surrogate; metrics and traces per road.
+
+    ``controller`` has ``policy(R, road)`` and ``previews`` (a :class:`~dhp.learn.fuzzy.TSKController`
+    or a baseline); ``previews`` and ``params`` default to the controller's own (its look-aheads,
+    the surrogate it was tuned on)."""
+    previews = controller.previews if previews is None else previews
+    params = params or controller.surrogate_params()
+    sur = Surrogate(params, Roads([r.track for r in road_specs], np.arange(len(road_specs))),
+                    [r.speed for r in road_specs], **previews)
+    policy = controller.policy
+    sur_traces = drive_surrogate(sur, policy, PaperCost(cost),
+                                 max_time=max(2.5 * r.track.length / r.speed + 10.0 for r in road_specs))
+    results = []
+    for i, (spec, sur_trace) in enumerate(zip(road_specs, sur_traces)):
+        env = tasks.load("drive", track=spec.track, speed=spec.speed, cost=cost, tyres=tyres, **previews)
+        mj_trace = drive(env, lambda obs: policy(obs["state"][None], obs["road"][None])[0])
+        m_mj = road_metrics(mj_trace, CONTROL_TIMESTEP)
+        m_sur = road_metrics(sur_trace, CONTROL_TIMESTEP)
+        results.append(RoadResult(spec.name, spec.track, mj_trace, sur_trace, {
+            "nominal_speed": spec.speed,
+            "held_out": spec.name.startswith("held_"),
+            "mujoco": m_mj,
+            "surrogate": m_sur,
+            "gap": {k: m_mj[k] - m_sur[k] for k in GAP_METRICS},
+            "passed": m_mj["passed"],
+        }))
+        if progress is not None:
+            progress((i + 1) / len(road_specs))
+    return results
+
+
+def summarise(results: list[RoadResult]) -> dict:
+    mj = [r.metrics["mujoco"] for r in results]
+    return {
+        "roads": len(results),
+        "passed": int(sum(r.metrics["passed"] for r in results)),
+        "crashes": int(sum(m["crashed"] for m in mj)),
+        "worst_max_abs_ye": float(max(m["max_abs_ye"] for m in mj)),
+        "worst_sustained_lat_acc": float(max(m["max_sustained_lat_acc"] for m in mj)),
+    }
