@@ -43,16 +43,14 @@ def machine() -> str:
     return f"{cpu}; {os.cpu_count()} cpus; {platform.system()} {platform.machine()}; python {platform.python_version()}"
 
 
-def main():
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats, shorter timings")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     print(f"machine: {machine()}\n")
-    sys.argv = [sys.argv[0], "--seconds", "5" if args.quick else "10", "--repeats", "1" if args.quick else "3"]
-    task_loop.main()
+    task_loop.main(["--seconds", "5" if args.quick else "10", "--repeats", "1" if args.quick else "3"])
     print()
-    sys.argv = [sys.argv[0], "--seconds", "0.1" if args.quick else "0.3"]
-    surrogate_bench.main()
+    surrogate_bench.main(["--seconds", "0.1" if args.quick else "0.3"])
     print()
     print(f"{'tuning':>7} {'sim s to converge':>18} {'wall s':>8}")
     results = {}
@@ -75,4 +73,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

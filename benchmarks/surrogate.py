@@ -12,6 +12,7 @@ import argparse
 import os
 import platform
 import statistics
+import sys
 import time
 
 import numpy as np
@@ -32,10 +33,10 @@ def rate(sur, X, u, jac, seconds):
     return n / statistics.median(times)
 
 
-def main():
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=0.3, help="rough time per timing")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     print(f"machine: {platform.machine()}, {os.cpu_count()} cpus, numpy {np.__version__}, "
           f"OMP/BLAS threads {os.environ.get('OMP_NUM_THREADS', 'default')}\n")
     print(f"{'batch':>7} {'steps/s':>14} {'steps+jac/s':>14} {'jac cost':>9}")
@@ -49,4 +50,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

@@ -13,6 +13,7 @@ import argparse
 import os
 import platform
 import statistics
+import sys
 import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -33,11 +34,11 @@ def _median_time(fn, repeats):
     return statistics.median(times)
 
 
-def main():
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per timing")
     ap.add_argument("--repeats", type=int, default=5)
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     spec = tasks.TRAINING_CURVES[8]
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
           f"python {platform.python_version()}, mujoco {mujoco.__version__}")
@@ -78,4 +79,4 @@ def measure(env, speed, seconds, repeats):
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

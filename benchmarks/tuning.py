@@ -15,17 +15,18 @@ import argparse
 import os
 import platform
 import statistics
+import sys
 from pathlib import Path
 
 from dhp.app.stages import load_surrogate
 from dhp.learn.tune import TuneConfig, tune
 
 
-def main():
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--surrogate", type=Path, default=None, help="surrogate.json (default: nominal parameters)")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     params, provenance = load_surrogate(args.surrogate)
     print(f"surrogate: {provenance['source']}")
     print(f"machine: {platform.machine()}, {os.cpu_count()} cpus, python {platform.python_version()}\n")
@@ -43,4 +44,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

@@ -15,16 +15,12 @@ way. For a car at ``(x, y)`` with heading ``psi`` and speed ``v``:
   (2 s by default: braking from 35 to 28 m/s takes about that long; a magnitude does
   not cancel at an s-curve's reversal) and the mean of ``|k|`` over the last
   ``SPEED_HOLD_TIME * v`` metres behind the car (0.5 s). The look-back holds a turn's
-  sharpness until the car has left it, then fades it out continuously: with the
-  look-ahead alone ``k_sharp`` fell over the last 2 s of every turn and the speed law
-  sped up while still in it (s_curve_10: from 28.6 to 31.0 m/s before the end of its
-  second turn, 5.06 m/s^2). ``rho_ahead * v`` is the lateral acceleration the
-  road around the car asks for at the current speed (what U2 penalises).
+  sharpness until the car has left it, then fades it out continuously, so the speed
+  law does not speed up while still in the turn. ``rho_ahead * v`` is the lateral
+  acceleration the road around the car asks for at the current speed (what U2 penalises).
 
 Why two: with one preview the speed law either sees a sharp curve too late or the
-steering starts turning too early; the single mean-|k| preview also flipped the
-steering feed-forward in one step at every reversal (a 0.6-0.9 m/s^2 overshoot of
-the 1 s mean lateral acceleration right after it).
+steering starts turning too early (the measurements: ``docs/NOTES.md``).
 """
 
 from __future__ import annotations
@@ -95,8 +91,6 @@ def sharpness_ahead(track: Track, s, v, speed_preview_time: float) -> np.ndarray
 
     The larger of two continuous windows is continuous: ``k_sharp`` ramps up before a
     turn, holds through it and ramps down in the 0.5 s after it, without a step.
-    (A sharper reading, the largest ``|k|`` in the window faded in with distance,
-    slowed the car earlier but trained worse: 5.5-5.6 m/s^2 on the sharpest curve.)
     """
     if speed_preview_time <= 0:
         return np.abs(track.curvature_at(s))

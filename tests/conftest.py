@@ -5,6 +5,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+from dhp.learn.fuzzy import prestructure  # noqa: E402
 from tasks.car import TYRE_MODES, Physics  # noqa: E402
 from tasks.driver import SpeedHold  # noqa: E402
 from tasks.track import Track  # noqa: E402
@@ -17,6 +18,15 @@ _HOLD = SpeedHold(bias=0.0)
 def physics(request) -> Physics:
     """A car on a long straight, one per tyre mode (every MuJoCo test runs in both)."""
     return Physics.build(LONG_STRAIGHT, tyres=request.param)
+
+
+@pytest.fixture(scope="module")
+def hand_tuned():
+    """Pre-structured biases plus a fixed, sensible PD law in every rule (a controller that
+    drives without training)."""
+    ctrl = prestructure(0.0139, 0.0074)
+    ctrl.gains[:, 1], ctrl.gains[:, 2], ctrl.gains[:, 4] = -0.1, -1.2, -0.01
+    return ctrl
 
 
 def drive_open_loop(physics, seconds, delta=0.0, kappa=None, hold_speed=None, record=None):

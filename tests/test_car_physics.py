@@ -148,3 +148,41 @@ def test_a_divergence_raises_instead_of_resetting_silently(physics):
     physics.data.qvel[0] = 1e12
     with pytest.raises(PhysicsError, match="BADQVEL|BADQACC"):
         physics.step(10)
+
+
+def test_a_snapshot_restores_the_whole_plant_so_a_replay_repeats(physics):
+    """Up to the constraint solver's warm start, which a snapshot does not hold (1e-13 here)."""
+    with physics.reset_context():
+        physics.place(0.0, 0.0, 0.0, 25.0)
+    drive_open_loop(physics, 1.0, delta=0.02, hold_speed=25.0)
+    snap = physics.snapshot()
+    physics.set_command(0.05, 0.02)
+    physics.step(20)
+    first = physics.get_state().copy(), physics.wheel_loads()
+    drive_open_loop(physics, 0.5, delta=-0.1)  # wander off
+    physics.restore(snap)
+    physics.set_command(0.05, 0.02)
+    physics.step(20)
+    np.testing.assert_allclose(physics.get_state(), first[0], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(physics.wheel_loads(), first[1], rtol=1e-9)
+
+
+@pytest.mark.parametrize("coordinate, h", [("sideslip", 0.01), ("speed", 0.5), ("yaw_rate", 0.02),
+                                           ("lateral", 0.1), ("heading", 0.05)])
+def test_perturb_moves_one_coordinate_of_the_single_track_state(physics, coordinate, h):
+    with physics.reset_context():
+        physics.place(0.0, 0.0, 0.3, 20.0)
+    physics.forward()
+    before = {"sideslip": physics.sideslip(), "speed": physics.speed(), "yaw_rate": physics.yaw_rate(),
+              "lateral": physics.position()[1], "heading": physics.heading()}
+    physics.perturb(coordinate, h)
+    physics.forward()
+    after = {"sideslip": physics.sideslip(), "speed": physics.speed(), "yaw_rate": physics.yaw_rate(),
+             "lateral": physics.position()[1], "heading": physics.heading()}
+    for name in before:
+        expected = before[name] + (h if name == coordinate else 0.0)
+        assert after[name] == pytest.approx(expected, abs=1e-9), name
+    if coordinate == "speed":  # the wheels keep rolling without slip
+        np.testing.assert_allclose(physics.wheel_speeds(), 20.5 / physics.wheel_radius, rtol=1e-9)
+    with pytest.raises(ValueError, match="coordinate must be one of"):
+        physics.perturb("pitch", h)

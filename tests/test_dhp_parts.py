@@ -181,3 +181,29 @@ def test_a_large_step_is_scaled_into_the_trust_region_keeping_its_direction():
     np.testing.assert_allclose(trusted, free * (1e-6 / np.abs(free).max()), rtol=1e-6, atol=1e-18)
     with pytest.raises(ValueError, match="max_gain_step must be >= trust_gain_step"):
         DHPConfig(trust_gain_step=1.0, max_gain_step=0.5)
+
+
+def test_critics_do_not_share_their_input_scale():
+    from dhp.learn.critic import R_SCALE
+
+    a, b = TSKCritic(), TSKCritic()
+    a.r_scale[0] = 99.0
+    assert b.r_scale[0] == R_SCALE[0] != 99.0
+
+
+def test_a_controller_carries_its_policy_previews_and_surrogate():
+    from tasks.interface import ACTION_SPEC
+
+    ctrl = prestructure(10.0, 5.0)  # biases far outside the action bounds
+    R, road = _batch(50, seed=6)
+    u = ctrl.policy(R, road)
+    assert np.all(u >= ACTION_SPEC.minimum) and np.all(u <= ACTION_SPEC.maximum)
+    assert np.any(u == ACTION_SPEC.maximum)  # clipped, not scaled
+    assert ctrl.previews == {"preview_time": 0.25, "speed_preview_time": 2.0}  # the task's defaults
+    ctrl.metadata["config"] = {"preview_time": 0.5, "speed_preview_time": 1.0}
+    assert ctrl.previews == {"preview_time": 0.5, "speed_preview_time": 1.0}
+    from dhp.surrogate.bicycle import BicycleParams
+
+    assert ctrl.surrogate_params() == BicycleParams()
+    ctrl.metadata["trained_on"] = {"params": BicycleParams(mass=700.0).to_dict()}
+    assert ctrl.surrogate_params().mass == 700.0

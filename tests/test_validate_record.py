@@ -12,15 +12,6 @@ import tasks
 from dhp.app.record import record_run
 from dhp.evaluate.validate import GAP_METRICS, validate
 from dhp.learn.critic import TSKCritic
-from dhp.learn.fuzzy import prestructure
-
-
-@pytest.fixture(scope="module")
-def hand_tuned():
-    """Pre-structured biases plus a fixed, sensible PD law in every rule."""
-    ctrl = prestructure(0.0139, 0.0074)
-    ctrl.gains[:, 1], ctrl.gains[:, 2], ctrl.gains[:, 4] = -0.1, -1.2, -0.01
-    return ctrl
 
 
 @pytest.fixture(scope="module")

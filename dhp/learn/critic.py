@@ -1,19 +1,18 @@
 """The TSK critic (section 6): ``lambda = dJ/dR`` with the controller's antecedents.
 
-Its rules fire on ``(rho_hat, v)``, as the controller's steering rules. (Firing on
-``rho_ahead`` instead converged in about half the simulated time in two trials, but
-then ran the sharpest training curve at 5.6-5.7 m/s^2 against about 5.0.)
+Its rules fire on ``(rho_hat, v)``, as the controller's steering rules (why not on
+``rho_ahead``: ``docs/NOTES.md``).
 
 Each of the 25 rules has a linear consequent without bias, ``lambda_r = W_r (R / R_scale)``
 (``W_r`` is 7 x 7, zero at start); the output is ``lambda = sum_r w_r lambda_r``.
-``R_scale`` divides each component of ``R`` by a typical magnitude: with raw ``R``
-(30 m/s beside hundredths of a radian) the critic diverged in a prototype.
+``R_scale`` divides each component of ``R`` by a typical magnitude, so that speed
+(tens of m/s) and angles (hundredths of a radian) weigh alike in the normalised update.
 
 Training is normalised least mean squares towards DHP's target ``lambda*``::
 
     W_r += lr * (lambda* - lambda) phi_r^T / (|phi|^2 + eps),   phi_r = w_r R / R_scale
 
-summed over the batch (cars on different roads), as in DESIGN.md's prototype.
+summed over the batch (cars on different roads).
 """
 
 from __future__ import annotations
@@ -29,7 +28,7 @@ R_SCALE = np.array([0.05, 30.0, 0.2, 1.0, 0.1, 5.0, 2.0])  # beta, v, rho, y_e, 
 class TSKCritic:
     def __init__(self, antecedents: Antecedents | None = None, r_scale: np.ndarray = R_SCALE):
         self.antecedents = antecedents or Antecedents()
-        self.r_scale = np.asarray(r_scale, dtype=float)
+        self.r_scale = np.array(r_scale, dtype=float)  # a copy: never the module's R_SCALE itself
         self.weights = np.zeros((N_RULES, 7, 7))
 
     def features(self, R: np.ndarray, road: np.ndarray) -> np.ndarray:

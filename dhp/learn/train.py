@@ -21,8 +21,8 @@ Faults: a non-finite value anywhere, or a gain update larger than
 ``max_gain_step``, stops training at once with :class:`TrainingDiverged` naming the
 step and the quantity; nothing is written from a diverged run. Below that, a step
 that would move some gain by more than ``trust_gain_step`` is scaled down to it (a
-trust region, direction kept): in a prototype one step at a car sliding almost to
-a standstill (psi_e -0.8 rad) moved a heading gain by 0.9 and training never recovered.
+trust region, direction kept): a single step at a car sliding almost to a standstill
+can otherwise move a heading gain by most of its range (docs/NOTES.md).
 """
 
 from __future__ import annotations

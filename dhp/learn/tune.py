@@ -9,14 +9,15 @@ draws a small random offset from the seeded generator (exploration; clipped at
 ``RESTART_NOISE_CLIP`` standard deviations).
 
 The controller returned is the mean of the iterates over the last part of training
-(``TuneConfig.average_from``; Polyak-Ruppert averaging), not the last iterate. The
-iterates keep moving from pass to pass even with the decaying rate: evaluated at the
-end of each of 24 passes (seed 0), the summed U2 cost over the ten curves ranged
-49-100 after pass 6, and the worst curve's sustained lateral acceleration 4.95-9.7
-m/s^2. The controller's output is linear in its consequents, so the mean of the
-iterates is the mean controller; averaging the second half of 12 passes cut the cost
-summed over the 15 validation roads on the surrogate by a third (104 -> 64 and 69,
-seeds 0 and 1). The critic is the last iterate (nothing downstream acts on it).
+(``TuneConfig.average_from``; Polyak-Ruppert averaging), not the last iterate: the
+iterates keep moving from pass to pass even with the decaying rate, and since the
+controller's output is linear in its consequents, the mean of the iterates is the mean
+controller (the measurements behind this are in ``docs/NOTES.md``). The critic is the
+last iterate (nothing downstream acts on it).
+
+The run is one story over :func:`dhp.learn.train.train_loop`: :class:`History` keeps
+the traces, :class:`Snapshots` the heading gains and the running sum for the average,
+:class:`Restarts` ends and restarts episodes.
 """
 
 from __future__ import annotations

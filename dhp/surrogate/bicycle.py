@@ -1,6 +1,6 @@
 """The paper's single-track ("bicycle") model as a batched surrogate with exact Jacobians.
 
-Dynamics (Schultz et al. 2001 after Ackermann 1994; ``PAPER.md`` section 2), in
+Dynamics (Schultz et al. 2001 after Ackermann 1994; ``docs/PAPER.md`` section 2), in
 the body's velocity frame::
 
     m v (beta_dot + rho) = F_Lf cos(delta - beta) + F_Lb cos(beta) + F_D sin(delta - beta)
@@ -152,9 +152,9 @@ def _vehicle(p: BicycleParams, beta, v, rho, delta, kappa):
 
     if p.cg_height > 0:
         # Quasi-static longitudinal load transfer on the drive force, one fixed-point pass:
-        # the front load moves by -m v_dot h / l and F_D at fixed slip scales with it.
-        # (Scaling the lateral forces too predicted MuJoCo's yaw rate worse: the pitch
-        # mode of the suspension delays the transfer that the lateral dynamics feel.)
+        # the front load moves by -m v_dot h / l and F_D at fixed slip scales with it. The
+        # lateral forces are not scaled: the suspension's pitch mode delays the transfer
+        # they feel (docs/NOTES.md).
         f_d = f_d * (1.0 - along_path(f_d) * (p.cg_height / (_G * p.l_b)))
     lateral = f_lf * cdb + f_lb * cb + f_d * sdb
     beta_dot = lateral / (p.mass * dual.floor_at(v, p.low_speed)) - rho
@@ -389,8 +389,7 @@ class Surrogate:
         A function of ``s`` and ``v`` alone (the roads, previews and targets are fixed at
         construction), so the last result is reused when they are unchanged: a DHP step
         asks for the road of the next state (for the critic) and the following step
-        asks again for the same state (for the controller); reusing it makes a tuning
-        about a quarter faster (2.05 -> 1.45-1.62 s for half a pass, side by side).
+        asks again for the same state (for the controller).
         """
         s, v = X[:, 3], X[:, 1]
         key = np.stack([s, v])

@@ -300,7 +300,7 @@ def car_model_hash() -> str:
 
 def paper_nominal() -> BicycleParams:
     """The paper's model with textbook numbers, the baseline a fit must beat: identical
-    front and rear tyres of 60 kN/rad per axle (DESIGN.md's prototype), peak mu = 1,
+    front and rear tyres of 60 kN/rad per axle (the cornering stiffness of the paper's sample curve), peak mu = 1,
     drag 0.4 N s^2/m^2, no rolling resistance."""
     from tasks.tyre import MagicFormula
 

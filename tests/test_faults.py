@@ -1,69 +1,19 @@
-"""Sweep over perturbed cars, faults that must end cleanly, and property tests over inputs."""
+"""Faults that must end cleanly (unwritable paths, Ctrl-C) and property tests over user inputs."""
 
 import json
 import os
 import subprocess
 import sys
-from dataclasses import replace
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dhp.evaluate.sweep import make_cases, nominal_case, run_case, run_cases, summarise
-from dhp.learn.fuzzy import TSKController, prestructure
+from dhp.learn.fuzzy import TSKController
 from dhp.learn.train import DHPConfig
 from dhp.learn.tune import TuneConfig
 from dhp.surrogate.bicycle import BicycleParams
-from tasks.car import build_model
-from tasks.track import Track
-
-
-@pytest.fixture(scope="module")
-def controller():
-    ctrl = prestructure(0.0139, 0.0074)
-    ctrl.gains[:, 1], ctrl.gains[:, 2], ctrl.gains[:, 4] = -0.1, -1.2, -0.01
-    return ctrl
-
-
-def test_cases_are_seeded_and_span_the_ranges():
-    a, b = make_cases(40, seed=5), make_cases(40, seed=5)
-    assert a == b and make_cases(40, seed=6) != a
-    assert a[0].mass_scale == 1.0 and a[0].gust == 0.0  # case 0 is the nominal car
-    mass = [c.mass_scale for c in a[1:]]
-    assert min(mass) >= 0.8 and max(mass) <= 1.2
-    assert all(0.6 <= c.friction <= 1.1 and 0 <= c.steer_delay <= 0.1 for c in a)
-
-
-def test_perturbations_act_on_the_car(controller):
-    base = run_case(nominal_case("s_curve_04"), controller.to_dict())["metrics"]
-    gusty = run_case(replace(nominal_case("s_curve_04"), gust=1500.0), controller.to_dict())["metrics"]
-    delayed = run_case(replace(nominal_case("s_curve_04"), steer_delay=0.1), controller.to_dict())["metrics"]
-    assert gusty["max_abs_ye"] > base["max_abs_ye"] + 0.05
-    assert delayed["max_abs_ye"] != base["max_abs_ye"]
-    heavy = build_model(Track.from_segments([(10.0, 0.0)]), mass_scale=1.2).find("body", "chassis").inertial
-    assert heavy.mass == pytest.approx(586.0 * 1.2)
-
-
-def test_parallel_sweep_matches_serial_runs(controller):
-    cases = make_cases(3, seed=1)
-    parallel = run_cases(cases, controller, workers=2)
-    serial = [run_case(c, controller.to_dict()) for c in cases]
-    assert [p["metrics"] for p in parallel] == [s["metrics"] for s in serial]
-    summary = summarise(parallel)
-    assert summary["cases"] == 3 and 0.0 <= summary["pass_rate"] <= 1.0
-    assert summary["worst_max_abs_ye"] == max(s["metrics"]["max_abs_ye"] for s in serial)
-
-
-def test_a_ray_address_without_ray_is_a_clear_error(controller):
-    try:
-        import ray  # noqa: F401
-        pytest.skip("ray is installed here")
-    except ImportError:
-        pass
-    with pytest.raises(ValueError, match="ray is not installed"):
-        run_cases(make_cases(1), controller, ray_address="ray://nowhere:10001")
 
 
 def _dhpcar(*args, **kw):
@@ -89,12 +39,9 @@ def test_an_unwritable_output_path_is_a_clear_error(tmp_path):
 
 def test_ctrl_c_stops_a_run_cleanly_and_a_rerun_completes(tmp_path, monkeypatch):
     """Ctrl-C in the middle of training: Python turns SIGINT into KeyboardInterrupt in the
-    main thread, which is what ``_thread.interrupt_main`` does here, once training is 10 %
-    done (in process: a subprocess with a timed SIGINT raced the first imports in a new venv).
-    It interrupts at every progress update from then on, not once: a KeyboardInterrupt that
-    lands in a finaliser run by the garbage collector is dropped by Python ("Exception
-    ignored"), our likeliest reading of why the single interrupt failed in full test sessions
-    (busy with earlier tests' garbage) and never alone."""
+    main thread, which is what ``_thread.interrupt_main`` does here once training is 10 % done.
+    It interrupts at every progress update from then on: Python drops a KeyboardInterrupt
+    that lands in a finaliser run by the garbage collector ("Exception ignored")."""
     import _thread
     from contextlib import contextmanager
 
@@ -119,8 +66,8 @@ def test_ctrl_c_stops_a_run_cleanly_and_a_rerun_completes(tmp_path, monkeypatch)
     result = CliRunner().invoke(cli.app, ["tune", "--out", str(out), "--passes", "20"])
     assert result.exit_code == 130, result.output
     assert "interrupted" in result.output and "Traceback" not in result.output
-    assert not (out / "controller.json").exists()  # nothing half-written
-    assert not list(out.glob(".*tmp")) if out.exists() else True
+    left = sorted(p.name for p in out.rglob("*")) if out.exists() else []
+    assert left == []  # nothing written, not even a temp file
     monkeypatch.setattr(cli, "progress_bar", real_bar)
     again = CliRunner().invoke(cli.app, ["tune", "--quick", "--out", str(out)])
     assert again.exit_code == 0, again.output
@@ -170,13 +117,3 @@ def test_controller_files_either_load_or_refuse_clearly(tmp_path, doc):
         assert str(path) in str(e)
     else:
         assert ctrl.gains.shape == (25, 6) and np.all(np.isfinite(ctrl.gains))
-
-
-@settings(max_examples=30, deadline=None)
-@given(n=st.integers(-5, 3))
-def test_case_counts_either_make_cases_or_refuse(n):
-    if n < 1:
-        with pytest.raises(ValueError, match="number of cases"):
-            make_cases(n)
-    else:
-        assert len(make_cases(n)) == n

@@ -1,0 +1,60 @@
+"""The robustness sweep (``dhp.evaluate.sweep``): seeded cases, perturbations that act, parallel = serial."""
+
+from dataclasses import replace
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dhp.evaluate.sweep import make_cases, nominal_case, run_case, run_cases, summarise
+from tasks.car import build_model
+from tasks.track import Track
+
+
+def test_cases_are_seeded_and_span_the_ranges():
+    a, b = make_cases(40, seed=5), make_cases(40, seed=5)
+    assert a == b and make_cases(40, seed=6) != a
+    assert a[0].mass_scale == 1.0 and a[0].gust == 0.0  # case 0 is the nominal car
+    mass = [c.mass_scale for c in a[1:]]
+    assert min(mass) >= 0.8 and max(mass) <= 1.2
+    assert all(0.6 <= c.friction <= 1.1 and 0 <= c.steer_delay <= 0.1 for c in a)
+
+
+def test_perturbations_act_on_the_car(hand_tuned):
+    base = run_case(nominal_case("s_curve_04"), hand_tuned.to_dict())["metrics"]
+    gusty = run_case(replace(nominal_case("s_curve_04"), gust=1500.0), hand_tuned.to_dict())["metrics"]
+    delayed = run_case(replace(nominal_case("s_curve_04"), steer_delay=0.1), hand_tuned.to_dict())["metrics"]
+    assert gusty["max_abs_ye"] > base["max_abs_ye"] + 0.05
+    assert delayed["max_abs_ye"] > 2 * base["max_abs_ye"]  # a 100 ms dead time on the steering costs tracking
+    heavy = build_model(Track.from_segments([(10.0, 0.0)]), mass_scale=1.2).find("body", "chassis").inertial
+    assert heavy.mass == pytest.approx(586.0 * 1.2)
+
+
+def test_parallel_sweep_matches_serial_runs(hand_tuned):
+    cases = make_cases(3, seed=1)
+    parallel = run_cases(cases, hand_tuned, workers=2)
+    serial = [run_case(c, hand_tuned.to_dict()) for c in cases]
+    assert [p["metrics"] for p in parallel] == [s["metrics"] for s in serial]
+    summary = summarise(parallel)
+    assert summary["cases"] == 3 and 0.0 <= summary["pass_rate"] <= 1.0
+    assert summary["worst_max_abs_ye"] == max(s["metrics"]["max_abs_ye"] for s in serial)
+
+
+def test_a_ray_address_without_ray_is_a_clear_error(hand_tuned):
+    try:
+        import ray  # noqa: F401
+        pytest.skip("ray is installed here")
+    except ImportError:
+        pass
+    with pytest.raises(ValueError, match="ray is not installed"):
+        run_cases(make_cases(1), hand_tuned, ray_address="ray://nowhere:10001")
+
+
+@settings(max_examples=30, deadline=None)
+@given(n=st.integers(-5, 3))
+def test_case_counts_either_make_cases_or_refuse(n):
+    if n < 1:
+        with pytest.raises(ValueError, match="number of cases"):
+            make_cases(n)
+    else:
+        assert len(make_cases(n)) == n
