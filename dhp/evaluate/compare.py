@@ -13,6 +13,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+import tasks
 from dhp.evaluate.baselines import ScheduledLQR, untuned
 from dhp.evaluate.optimal import optimal_cost
 from dhp.evaluate.validate import RoadResult, roads, validate
@@ -23,15 +24,8 @@ METRICS = ("cost", "max_abs_ye", "max_sustained_lat_acc", "min_speed")
 
 
 def select_roads(quick: bool = False, names: list[str] | None = None) -> list:
-    """The comparison's roads: the validation roads, or those of them named in ``names``."""
-    specs = roads(quick)
-    if not names:
-        return specs
-    known = {s.name: s for s in roads(False)}
-    unknown = [n for n in names if n not in known]
-    if unknown:
-        raise ValueError(f"unknown road(s) {', '.join(unknown)}; choose from: {', '.join(known)}")
-    return [known[n] for n in names]
+    """The comparison's roads: the validation roads, or the registered roads named in ``names``."""
+    return [tasks.road(n) for n in names] if names else roads(quick)
 
 
 def controllers(dhp_controller: TSKController, params: BicycleParams) -> dict:
