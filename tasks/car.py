@@ -63,9 +63,8 @@ ROAD_HALF_WIDTH = 2.5  # m, asphalt surface
 _MAX_CHORD_ERROR = 0.02  # m, sagitta of the straight boxes that draw an arc
 
 
-def build_model(track: Track, tyres: str = "magic_formula", mass_scale: float = 1.0,
-                cg_shift: float = 0.0) -> mjcf.RootElement:
-    """Car MJCF with the road's markings added and the wheel contacts set for ``tyres``.
+def build_model(tyres: str = "magic_formula", mass_scale: float = 1.0, cg_shift: float = 0.0) -> mjcf.RootElement:
+    """The car's MJCF with the wheel contacts set for ``tyres`` (no road: see :func:`model_xml`).
 
     ``mass_scale`` scales the chassis mass and inertia (a loaded or light car);
     ``cg_shift`` moves the chassis centre of mass forward (m, negative: aft).
@@ -86,39 +85,75 @@ def build_model(track: Track, tyres: str = "magic_formula", mass_scale: float = 
         root.find("geom", f"tyre_{wheel}").condim = condim
         if tyres == "contact":  # the wheels are torque-driven there (see Physics._actuate)
             root.find("actuator", f"{'drive' if wheel[0] == 'f' else 'roll'}_{wheel}").kv = 0.0
-    _add_road(root.worldbody, track)
     return root
 
 
-def _add_road(worldbody, track: Track) -> None:
-    pieces = []  # (s_start, s_end) of each straight box
-    for s0, length, k in zip(track.s0, track.lengths, track.curvatures):
-        chord = length if k == 0 else math.sqrt(8.0 * _MAX_CHORD_ERROR / abs(k))
-        n = max(1, math.ceil(length / chord))
-        edges = s0 + np.linspace(0.0, length, n + 1)
-        pieces.extend(zip(edges[:-1], edges[1:]))
-    a = np.array([p[0] for p in pieces])
-    b = np.array([p[1] for p in pieces])
-    mid_heading = 0.5 * (track.heading_at(a) + track.heading_at(b))
-    # (half width, lateral offset, z, half thickness, material, dashed)
-    strips = [
-        (ROAD_HALF_WIDTH, 0.0, 0.002, 0.002, "asphalt", False),
-        (0.06, LANE_HALF_WIDTH, 0.005, 0.001, "paint_white", False),
-        (0.06, -LANE_HALF_WIDTH, 0.005, 0.001, "paint_white", False),
-        (0.05, 0.0, 0.005, 0.001, "paint_yellow", True),
-    ]
-    for half_width, offset, z, half_thick, material, dashed in strips:
-        for i, (s_a, s_b, h) in enumerate(zip(a, b, mid_heading)):
-            if dashed and i % 2:
-                continue
-            ends = track.point_at(np.array([s_a, s_b]))
-            centre = ends.mean(axis=0) + offset * np.array([-math.sin(h), math.cos(h)])
-            half_len = 0.5 * float(np.linalg.norm(ends[1] - ends[0])) + (0.0 if dashed else 0.05)
-            worldbody.add(
-                "geom", type="box", contype=0, conaffinity=0, group=0, material=material,
-                size=[half_len, half_width, half_thick], pos=[centre[0], centre[1], z],
-                euler=[0.0, 0.0, h],
-            )
+def model_xml(track: Track, root: mjcf.RootElement) -> str:
+    """The car's XML with ``track``'s markings added: one flat mesh per strip (asphalt, lane
+    edges, dashed centre line), visual only (no contacts).
+
+    Written as text, not as ``mjcf`` elements, and as four meshes rather than a box per
+    piece: dm_control's ``to_xml_string`` and MuJoCo's parser both take time that grows
+    with the square of the number of elements, and a road fitted from waypoints has
+    thousands of segments.
+    """
+    xml = root.to_xml_string()
+    meshes, geoms = [], []
+    for name, half_width, offset, z, material, dashed in _STRIPS:
+        vertices, faces = _ribbon(track, half_width, offset, z, dashed)
+        meshes.append(f'<mesh name="road_{name}" inertia="shell" vertex="{_numbers(vertices, ".9g")}" '
+                      f'face="{_numbers(faces, "d")}"/>')
+        geoms.append(f'<geom name="road_{name}" type="mesh" mesh="road_{name}" contype="0" conaffinity="0" '
+                     f'group="0" material="{material}"/>')
+    asset_end = xml.find("</asset>")
+    xml = xml[:asset_end] + "\n".join(meshes) + "\n" + xml[asset_end:]
+    body_end = xml.rfind("</worldbody>")
+    return xml[:body_end] + "\n".join(geoms) + "\n" + xml[body_end:]
+
+
+_STRIPS = (  # (name, half width m, lateral offset m, height m, material, dashed)
+    ("asphalt", ROAD_HALF_WIDTH, 0.0, 0.002, "asphalt", False),
+    ("edge_left", 0.06, LANE_HALF_WIDTH, 0.005, "paint_white", False),
+    ("edge_right", 0.06, -LANE_HALF_WIDTH, 0.005, "paint_white", False),
+    ("centre", 0.05, 0.0, 0.005, "paint_yellow", True),
+)
+_DASH, _GAP = 3.0, 6.0  # m, centre-line dash and gap
+
+
+def _stations(track: Track) -> np.ndarray:
+    """Arc lengths where the markings' outlines bend: every segment's ends and, on arcs, points
+    close enough that a chord strays at most ``_MAX_CHORD_ERROR`` from the arc."""
+    k, length = np.abs(track.curvatures), track.lengths
+    chord = np.where(k > 0, np.sqrt(8.0 * _MAX_CHORD_ERROR / np.where(k > 0, k, 1.0)), length)
+    n = np.maximum(1, np.ceil(length / chord)).astype(int)  # pieces per segment
+    seg = np.repeat(np.arange(len(n)), n)
+    j = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)  # index of the piece within its segment
+    return np.append(track.s0[seg] + length[seg] * j / n[seg], track.length)
+
+
+def _ribbon(track: Track, half_width: float, offset: float, z: float, dashed: bool):
+    """Vertices (V, 3) and upward-facing triangles (F, 3) of a strip ``half_width`` either side
+    of the line ``offset`` metres left of the centreline, solid or dashed."""
+    s = _stations(track)
+    if dashed:  # each dash its own run of quads, split where the road bends
+        starts = np.arange(0.0, track.length - _DASH, _DASH + _GAP)
+        inner = zip(np.searchsorted(s, starts, side="right"), np.searchsorted(s, starts + _DASH, side="left"))
+        runs = [np.concatenate([[a], s[lo:hi], [a + _DASH]]) for a, (lo, hi) in zip(starts, inner)]
+    else:
+        runs = [s]
+    c = np.concatenate(runs)
+    joined = np.concatenate([np.append(np.ones(len(r) - 1, dtype=bool), False) for r in runs])[:-1]
+    h = track.heading_at(c)
+    normal = np.stack([-np.sin(h), np.cos(h)], axis=1)
+    line = track.point_at(c) + offset * normal
+    vertices = np.empty((2 * len(c), 3))
+    vertices[0::2, :2], vertices[1::2, :2], vertices[:, 2] = line + half_width * normal, line - half_width * normal, z
+    i = 2 * np.flatnonzero(joined)  # left vertex of each quad's first station
+    return vertices, np.concatenate([np.stack([i, i + 1, i + 2], axis=1), np.stack([i + 1, i + 3, i + 2], axis=1)])
+
+
+def _numbers(a: np.ndarray, fmt: str) -> str:
+    return " ".join(format(x, fmt) for x in a.ravel().tolist())
 
 
 class Physics(engine.Physics):
@@ -137,8 +172,8 @@ class Physics(engine.Physics):
     ) -> Physics:
         if not (math.isfinite(drag_coefficient) and 0.0 <= drag_coefficient <= 5.0):
             raise ValueError(f"drag_coefficient must be in [0, 5] N s^2/m^2, got {drag_coefficient}")
-        root = build_model(track, tyres, mass_scale, cg_shift)
-        physics = cls.from_xml_string(root.to_xml_string(), assets=root.get_assets())
+        root = build_model(tyres, mass_scale, cg_shift)
+        physics = cls.from_xml_string(model_xml(track, root), assets=root.get_assets())
         physics._configure(tyres, front_tyre, rear_tyre, drag_coefficient)
         return physics
 

@@ -186,3 +186,35 @@ def test_perturb_moves_one_coordinate_of_the_single_track_state(physics, coordin
         np.testing.assert_allclose(physics.wheel_speeds(), 20.5 / physics.wheel_radius, rtol=1e-9)
     with pytest.raises(ValueError, match="coordinate must be one of"):
         physics.perturb("pitch", h)
+
+
+def test_road_markings_are_four_meshes_whatever_the_number_of_segments():
+    """The markings cost a fixed number of elements: per-piece boxes made loading grow with the
+    square of the segment count (7 s at 1000 segments, 122 s at 4000)."""
+    from tasks.car import Physics
+    from tasks.track import Track
+
+    short = Physics.build(Track.from_segments([(100.0, 0.0)]))
+    rng = np.random.default_rng(0)
+    long = Physics.build(Track.from_segments([(10.0, float(k)) for k in rng.uniform(-0.01, 0.01, 2000)]))
+    assert long.model.ngeom == short.model.ngeom
+    assert [long.model.mesh(i).name for i in range(long.model.nmesh)][-4:] == [
+        "road_asphalt", "road_edge_left", "road_edge_right", "road_centre"]
+
+
+@pytest.mark.parametrize("mesh, offset, half_width", [("road_asphalt", 0.0, 2.5), ("road_edge_left", 1.75, 0.06),
+                                                      ("road_centre", 0.0, 0.05)])
+def test_road_markings_lie_where_the_road_is(mesh, offset, half_width):
+    from tasks.car import Physics
+    from tasks.track import Track
+
+    track = Track.from_segments([(40.0, 0.0), (120.0, 1 / 60.0), (30.0, -1 / 25.0), (50.0, 0.0)], start=(5, -3, 1))
+    physics = Physics.build(track)
+    m, d = physics.model, physics.data
+    g = m.geom(mesh)
+    i = m.mesh(mesh).id
+    local = m.mesh_vert[m.mesh_vertadr[i]:m.mesh_vertadr[i] + m.mesh_vertnum[i]]
+    world = local @ d.geom_xmat[g.id].reshape(3, 3).T + d.geom_xpos[g.id]
+    p = track.project(world[:, 0], world[:, 1])
+    np.testing.assert_allclose(np.abs(p.y_e - offset), half_width, atol=2e-3)  # float32 vertices
+    assert p.s.max() == pytest.approx(track.length, abs=9.0) and p.s.min() == pytest.approx(0.0, abs=1e-3)

@@ -8,7 +8,6 @@ from hypothesis import strategies as st
 
 from dhp.evaluate.sweep import make_cases, nominal_case, run_case, run_cases, summarise
 from tasks.car import build_model
-from tasks.track import Track
 
 
 def test_cases_are_seeded_and_span_the_ranges():
@@ -26,7 +25,7 @@ def test_perturbations_act_on_the_car(hand_tuned):
     delayed = run_case(replace(nominal_case("s_curve_04"), steer_delay=0.1), hand_tuned.to_dict())["metrics"]
     assert gusty["max_abs_ye"] > base["max_abs_ye"] + 0.05
     assert delayed["max_abs_ye"] > 2 * base["max_abs_ye"]  # a 100 ms dead time on the steering costs tracking
-    heavy = build_model(Track.from_segments([(10.0, 0.0)]), mass_scale=1.2).find("body", "chassis").inertial
+    heavy = build_model(mass_scale=1.2).find("body", "chassis").inertial
     assert heavy.mass == pytest.approx(586.0 * 1.2)
 
 
