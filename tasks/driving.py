@@ -98,6 +98,7 @@ class Drive(base.Task):
         self.crash_lateral_error = crash_lateral_error
         self.status = "running"
         self.cost = 0.0
+        self._s = 0.0  # m, arc length of the car's last projection (the road is followed from there)
         super().__init__(random=random)
 
     def action_spec(self, physics):
@@ -116,10 +117,9 @@ class Drive(base.Task):
         h = float(self.track.heading_at(0.0))
         x, y = x - math.sin(h) * noise[0], y + math.cos(h) * noise[0]
         physics.place(x, y, h + noise[1], max(self.speed + noise[2], 0.0))
-        self.status = "running"
-        super().initialize_episode(physics)
-        physics.forward()  # the first observation needs positions and sensors of this state
-        self._update(physics)
+        physics.forward()  # positions and sensors of this state, before anything reads them
+        self.status, self._s = "running", 0.0  # the car starts at the road's start
+        super().initialize_episode(physics)  # ends in after_step, which observes the start
 
     def before_step(self, action, physics):
         action = np.asarray(action, dtype=float)
@@ -135,7 +135,8 @@ class Drive(base.Task):
     def _update(self, physics) -> None:
         x, y, _ = physics.position()
         psi, v = physics.heading(), physics.speed()
-        g = guidance_lib.guidance(self.track, x, y, psi, v, self.preview_time, self.speed_preview_time)
+        g = guidance_lib.guidance(self.track, x, y, psi, v, self.preview_time, self.speed_preview_time,
+                                  near=self._s)  # followed along the road from where it was
         v_dot, lat_acc = physics.path_accelerations()
         self._state = np.array([
             physics.sideslip(), v, physics.yaw_rate(), float(g.y_e), float(g.psi_e), v - self.speed, v_dot,

@@ -100,10 +100,12 @@ def sharpness_ahead(track: Track, s, v, speed_preview_time: float) -> np.ndarray
     return np.maximum(ahead, track.mean_abs_curvature(back, s - back))
 
 
-def guidance(track: Track, x, y, psi, v, preview_time: float = 0.0, speed_preview_time: float = 0.0) -> Guidance:
+def guidance(track: Track, x, y, psi, v, preview_time: float = 0.0, speed_preview_time: float = 0.0,
+             near=None) -> Guidance:
     """Road terms for cars at ``(x, y, psi)`` moving at ``v`` (all broadcastable); both
-    previews 0 is the paper (``rho_ahead = |rho_hat|``)."""
-    p = track.project(x, y)
+    previews 0 is the paper (``rho_ahead = |rho_hat|``). ``near``: the cars' last arc
+    lengths, to follow them along the road (:meth:`Track.project`)."""
+    p = track.project(x, y, near=near)
     v = np.asarray(v, dtype=float)
     return Guidance(
         s=p.s,

@@ -10,9 +10,12 @@ Conventions (tested in ``tests/test_track.py``):
   measured perpendicular to it.
 * ``psi_road`` is the centreline heading at ``s`` (continuous, not wrapped).
 
-Projection onto the centreline is exact: every point is projected onto every
-segment in closed form (line or circle) and the nearest foot point wins. Points
-beyond either end are clamped to that end.
+Projection onto the centreline is exact: a point is projected onto each segment in
+closed form (line or circle) and the nearest foot point wins. Points beyond either
+end are clamped to that end. A car is *followed* along the road (``project(...,
+near=last_s)``): only foot points within ``PROJECTION_REACH`` of its last arc length
+count, so a road that turns through more than a circle or passes near itself never
+hands the car another part of the road.
 """
 
 from __future__ import annotations
@@ -27,6 +30,10 @@ import numpy as np
 
 _MIN_SEGMENT_M = 1e-3  # shorter segments are almost certainly a mistake
 _MAX_ABS_CURVATURE = 1.0  # 1/m: a 1 m radius is already far beyond a car's turning circle
+# rad: a segment that turns less projects as a straight. Past it the arc's centre (1/k away) is
+# known to ~1e-16/k m, worse than the arc's own departure from its chord (k L^2 / 8): both ~1e-8 L.
+_STRAIGHT_TURN = 1e-7
+PROJECTION_REACH = 25.0  # m of road either side of the last arc length that a followed car may move to
 
 
 class Projection(NamedTuple):
@@ -188,8 +195,16 @@ class Track:
 
     # -- projection ---------------------------------------------------------------------
 
-    def project(self, x: np.ndarray, y: np.ndarray) -> Projection:
-        """Exact projection of points ``(x, y)`` (any matching shapes) onto the centreline."""
+    def project(self, x: np.ndarray, y: np.ndarray, near: np.ndarray | None = None,
+                reach: float = PROJECTION_REACH) -> Projection:
+        """Exact projection of points ``(x, y)`` (any matching shapes) onto the centreline.
+
+        Without ``near``: the nearest foot point anywhere on the road. With ``near`` (arc
+        lengths, broadcastable to ``x``): the nearest foot point within ``reach`` metres of
+        road either side of ``near``, so that a car followed along the road (``near`` its
+        last ``s``) stays on its own part of a road that turns through more than a circle
+        or comes back near itself.
+        """
         x = np.asarray(x, dtype=float)
         y = np.asarray(y, dtype=float)
         if x.shape != y.shape:
@@ -197,21 +212,40 @@ class Track:
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
             raise ValueError("cannot project a non-finite point onto the track")
         shape = x.shape
-        qx, qy = x.reshape(-1, 1), y.reshape(-1, 1)  # (N, 1) against (M,) segments
-        local = _foot_on_segments(self, qx, qy)  # (N, M) arc length within each segment
-        fx, fy = _advance(self.x0, self.y0, self.h0, self.curvatures, local)
+        qx, qy = x.reshape(-1, 1), y.reshape(-1, 1)
+        n, m = qx.shape[0], len(self.lengths)
+        if near is None:  # every segment, each over its whole length, branch nearest its middle
+            seg = np.broadcast_to(np.arange(m), (n, m))
+            lo, hi, hint = np.zeros((n, m)), self.lengths[seg], 0.5 * self.lengths[seg]
+        else:
+            near = np.broadcast_to(np.asarray(near, dtype=float), shape).reshape(-1, 1)
+            if not np.all(np.isfinite(near)):
+                raise ValueError("near must be finite arc lengths")
+            window_lo, window_hi = self._clamp(near - reach), self._clamp(near + reach)
+            first, last = self.segment_index(window_lo), self.segment_index(window_hi)
+            seg = first + np.arange(int(np.max(last - first)) + 1)  # (N, K) candidate segments
+            valid = seg <= last
+            seg = np.minimum(seg, m - 1)
+            start = self.s0[seg]
+            lo = np.clip(window_lo - start, 0.0, self.lengths[seg])
+            hi = np.where(valid, np.clip(window_hi - start, 0.0, self.lengths[seg]), lo)
+            hint = np.clip(near - start, lo, hi)
+        local = _foot_on_segments(self, qx, qy, seg, lo, hi, hint)  # (N, K) arc length within each
+        fx, fy = _advance(self.x0[seg], self.y0[seg], self.h0[seg], self.curvatures[seg], local)
         dist2 = (qx - fx) ** 2 + (qy - fy) ** 2
+        if near is not None:
+            dist2 = np.where(valid, dist2, np.inf)
         best = np.argmin(dist2, axis=1)
-        rows = np.arange(qx.shape[0])
-        s_local = local[rows, best]
-        heading = self.h0[best] + self.curvatures[best] * s_local
+        rows = np.arange(n)
+        i, s_local = seg[rows, best], local[rows, best]
+        heading = self.h0[i] + self.curvatures[i] * s_local
         dx, dy = qx[:, 0] - fx[rows, best], qy[:, 0] - fy[rows, best]
         y_e = np.cos(heading) * dy - np.sin(heading) * dx  # cross(tangent, q - foot)
         return Projection(
-            s=(self.s0[best] + s_local).reshape(shape),
+            s=(self.s0[i] + s_local).reshape(shape),
             y_e=y_e.reshape(shape),
             psi_road=heading.reshape(shape),
-            curvature=self.curvatures[best].reshape(shape),
+            curvature=self.curvatures[i].reshape(shape),
         )
 
 
@@ -229,23 +263,30 @@ def _advance(x, y, h, k, ds):
     return x + chord * np.cos(mid), y + chord * np.sin(mid)
 
 
-def _foot_on_segments(track: Track, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
-    """Arc length (within each segment, clamped to it) of the foot point of q."""
-    k, h0, L = track.curvatures, track.h0, track.lengths
-    dx, dy = qx - track.x0, qy - track.y0
+def _foot_on_segments(track: Track, qx, qy, seg, lo, hi, hint) -> np.ndarray:
+    """Arc length within segments ``seg`` (N, K) of the foot point of q, clamped to ``[lo, hi]``.
+
+    On an arc the foot is where q's angle about the centre falls; the angle repeats every
+    turn, so the branch nearest ``hint`` (an arc length within the segment) is taken. A
+    segment that turns by less than ``_STRAIGHT_TURN`` is projected as a straight: there
+    the circle's centre is too far away to locate q's angle precisely.
+    """
+    k, h0, L = track.curvatures[seg], track.h0[seg], track.lengths[seg]
+    dx, dy = qx - track.x0[seg], qy - track.y0[seg]
     along = dx * np.cos(h0) + dy * np.sin(h0)  # straight: projection on the tangent
-    curved = np.abs(k) > 0
+    curved = np.abs(k) * L > _STRAIGHT_TURN
     safe_k = np.where(curved, k, 1.0)
     # Circle centre is 1/k along the left normal; the foot point's heading follows
     # from the angle of q seen from the centre.
-    cx = track.x0 - np.sin(h0) / safe_k
-    cy = track.y0 + np.cos(h0) / safe_k
+    cx = track.x0[seg] - np.sin(h0) / safe_k
+    cy = track.y0[seg] + np.cos(h0) / safe_k
     phi = np.arctan2(qy - cy, qx - cx)
     turned = (phi + np.sign(safe_k) * np.pi / 2 - h0) * np.sign(safe_k)  # >= 0 along the arc
     mid = 0.5 * np.abs(k) * L
-    turned = np.mod(turned - mid + np.pi, 2 * np.pi) + mid - np.pi  # nearest to the arc middle
+    turned = np.mod(turned - mid + np.pi, 2 * np.pi) + mid - np.pi  # the turn nearest the arc's middle,
+    turned += 2 * np.pi * np.round((np.abs(safe_k) * hint - turned) / (2 * np.pi))  # then the one nearest hint
     arc = turned / np.abs(safe_k)
-    return np.clip(np.where(curved, arc, along), 0.0, L)
+    return np.clip(np.where(curved, arc, along), lo, hi)
 
 
 def s_curve(

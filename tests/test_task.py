@@ -5,6 +5,7 @@ import pytest
 from dm_control.rl import control
 
 import tasks
+from dhp.evaluate.rollout import drive
 from tasks.car import TYRE_MODES
 from tasks.cost import primary_cost
 from tasks.track import Track
@@ -191,3 +192,41 @@ def test_a_rendered_frame_shows_the_car_on_the_road():
     assert np.mean((r > 120) & (g < 60) & (b < 60)) > 0.004  # the red car body (~0.8 % of the frame)
     asphalt = (abs(r - g) < 10) & (abs(g - b) < 12) & (r > 40) & (r < 110)
     assert asphalt.mean() > 0.05  # the grey road surface
+
+
+def test_the_start_of_a_road_that_turns_through_a_full_circle_is_its_start():
+    """410 m at k = 0.02569 turns through 10.5 rad: the nearest point anywhere to the start is
+    244.6 m along; the car is followed from s = 0."""
+    env = tasks.load("drive", track=Track.from_segments([(410.561, 0.02569)]), speed=25.0)
+    assert env.reset().observation["progress"][0] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_a_road_that_circles_back_is_driven_to_its_end():
+    """A 565 m arc of radius 30 m between two straights: it used to end "finished" after about
+    104 m of 665, where the arc passes the start again."""
+    track = Track.from_segments([(50.0, 0.0), (565.5, 1 / 30), (50.0, 0.0)])
+    env = tasks.load("drive", track=track, speed=12.0)
+    progress = []
+
+    def lane_keeping(obs):
+        R, road = obs["state"], obs["road"]
+        progress.append(obs["progress"][0])
+        return [2.5 * road[3] - 0.1 * R[3] - 0.8 * R[4], 0.01 + 0.05 * (12.0 - R[1])]
+
+    trace = drive(env, lane_keeping)
+    assert trace.status == "finished"
+    assert trace.time[-1] == pytest.approx(track.length / 12.0, rel=0.05)
+    assert np.all(np.diff(progress) > 0) and np.max(np.diff(progress)) < 2 * 12.0 * 0.02
+
+
+@pytest.mark.parametrize("start", [(0.0, 10.0, 0.0), (-250.0, 40.0, 2.5), (1e4, -3e3, -1.0)])
+def test_a_road_may_start_anywhere_heading_anywhere(start):
+    """The first observation is taken after the car is placed (it was taken on the zeroed
+    reset state: a road not starting at the origin crashed at reset)."""
+    env = tasks.load("drive", track=Track.from_segments([(200.0, 0.0), (100.0, 0.01)], start=start), speed=20.0)
+    ts = env.reset()
+    assert env.task.status == "running"
+    np.testing.assert_allclose(ts.observation["pose"][:2], start[:2], atol=1e-6)
+    np.testing.assert_allclose(ts.observation["state"][3:5], 0.0, atol=1e-6)
+    ts = env.step([0.0, 0.0])
+    assert ts.mid() and ts.discount == 1.0 and env.task.status == "running"

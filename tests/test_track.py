@@ -193,3 +193,63 @@ def test_previews_ramp_the_steering_input_and_keep_the_speed_input_sharp():
     assert g.rho_hat == pytest.approx(0.0) and g.rho_ahead == pytest.approx(20.0 * 0.005)
     assert preview_curvature(track, np.array(160.0), np.array(20.0), 0.5) == pytest.approx(-0.01)
     assert preview_curvature(track, np.array(160.0), np.array(20.0), 0.0) == pytest.approx(-0.01)
+
+
+# -- a car followed along the road (issue 21: progress on roads that turn through a circle) -----
+
+
+def test_a_followed_point_keeps_its_own_part_of_a_road_that_circles_back():
+    """The arc after 30 m of straight turns through 7.4 rad and passes (31, 0) again near
+    s = 293 m; the nearest point anywhere is there, the followed car's is at 31 m."""
+    track = Track.from_segments([(30.0, 0.0), (309.225, 0.02395)])
+    assert track.project(np.array(31.0), np.array(0.0), near=30.0).s == pytest.approx(31.0, abs=1e-3)
+    assert track.project(np.array(31.0), np.array(0.0), near=290.0).s == pytest.approx(293.3, abs=0.1)
+
+
+@pytest.mark.parametrize("k", [1e-20, 1e-16, 1e-12, 1e-309, -1e-18])
+def test_near_zero_curvature_projects_as_a_straight(k):
+    track = Track.from_segments([(100.0, k)])
+    with np.errstate(over="raise", divide="raise", invalid="raise"):  # no overflow: no circle centre 1/k away
+        p = track.project(np.array(50.0), np.array(0.5))
+    assert p.s == pytest.approx(50.0, abs=1e-9) and p.y_e == pytest.approx(0.5, abs=1e-8)  # 1e-8: the arc itself
+
+
+def _drive_kinematic(track: Track, speed: float = 20.0, dt: float = 0.1):
+    """A kinematic car on ``track`` under a lane-keeping law (curvature feed-forward plus a
+    critically damped correction), followed along the road as the task follows its car.
+    Returns per step: arc length, lateral error, heading error, curvature, distance driven."""
+    from tasks.guidance import guidance
+
+    x, y = track.point_at(0.0)
+    psi, s = float(track.heading_at(0.0)), 0.0
+    rows = []
+    for _ in range(int(2 * track.length / (speed * dt)) + 20):
+        g = guidance(track, np.array(x), np.array(y), np.array(psi), np.array(speed), near=s)
+        s, y_e, psi_e, k = float(g.s), float(g.y_e), float(g.psi_e), float(g.curvature)
+        rows.append((s, y_e, psi_e, k))
+        if s >= track.length - 0.1:
+            break
+        c = k - (y_e + 2.0 * speed * math.sin(psi_e)) / speed ** 2  # y_e'' = -y_e - 2 y_e'
+        half = psi + 0.5 * c * speed * dt
+        x, y, psi = x + speed * dt * math.cos(half), y + speed * dt * math.sin(half), psi + c * speed * dt
+    return np.array(rows)
+
+
+segment_21 = st.tuples(st.floats(1.0, 500.0), st.one_of(st.just(0.0), st.floats(-1 / 30, 1 / 30)))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(segment_21, min_size=1, max_size=50))
+def test_progress_follows_the_car_on_random_roads(segments):
+    """Random roads of 1-50 segments (1-500 m, |k| <= 1/30: full circles, roads that cross and
+    pass near themselves): progress never goes back, never jumps, and reaches the end."""
+    track = Track.from_segments(segments)
+    speed, dt = 20.0, 0.1
+    rows = _drive_kinematic(track, speed, dt)
+    s, y_e, psi_e, k = rows.T
+    ds = np.diff(s)
+    # Along the road a car moves v cos(psi_e) / (1 - k y_e) per unit time; its lateral error is
+    # small under this law, so progress per step stays close to v dt.
+    assert np.all(ds >= 0.0), f"progress went back by {-ds.min():.3f} m at s = {s[np.argmin(ds)]:.1f}"
+    assert np.all(ds <= 1.2 * speed * dt), f"progress jumped by {ds.max():.1f} m at s = {s[np.argmax(ds)]:.1f}"
+    assert s[-1] >= track.length - 0.1 and np.max(np.abs(y_e)) < 1.0
