@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import collections
 import math
+import numbers
 
 import numpy as np
 from dm_control.rl import control
@@ -45,6 +46,10 @@ def make_environment(
     return control.Environment(physics, task, **kwargs)
 
 
+def _is_number(x) -> bool:
+    return isinstance(x, numbers.Real) and not isinstance(x, bool)
+
+
 class Drive(base.Task):
     """Follow a road's centreline at its nominal speed (Schultz, Shannon, Lendaris 2001).
 
@@ -81,10 +86,10 @@ class Drive(base.Task):
                  init_noise: float = 0.0, random=None,
                  crash_lateral_error: float | None = guidance_lib.CRASH_LATERAL_ERROR):
         lo, hi = SPEED_RANGE
-        if not (math.isfinite(speed) and lo <= speed <= hi):
-            raise ValueError(f"speed must be in [{lo}, {hi}] m/s, got {speed}")
-        if not (math.isfinite(init_noise) and 0.0 <= init_noise <= _MAX_INIT_NOISE):
-            raise ValueError(f"init_noise must be in [0, {_MAX_INIT_NOISE}], got {init_noise}")
+        if not (_is_number(speed) and math.isfinite(speed) and lo <= speed <= hi):
+            raise ValueError(f"speed must be a number in [{lo}, {hi}] m/s, got {speed!r}")
+        if not (_is_number(init_noise) and math.isfinite(init_noise) and 0.0 <= init_noise <= _MAX_INIT_NOISE):
+            raise ValueError(f"init_noise must be a number in [0, {_MAX_INIT_NOISE}], got {init_noise!r}")
         if not isinstance(track, Track):
             raise TypeError(f"track must be a tasks.track.Track, got {type(track).__name__}")
         self.track = track
@@ -93,8 +98,8 @@ class Drive(base.Task):
         self.preview_time = guidance_lib.check_preview_time(preview_time)
         self.speed_preview_time = guidance_lib.check_preview_time(speed_preview_time, "speed_preview_time")
         self.init_noise = float(init_noise)
-        if crash_lateral_error is not None and not crash_lateral_error > 0:
-            raise ValueError(f"crash_lateral_error must be > 0 m or None, got {crash_lateral_error}")
+        if crash_lateral_error is not None and not (_is_number(crash_lateral_error) and crash_lateral_error > 0):
+            raise ValueError(f"crash_lateral_error must be a number > 0 m or None, got {crash_lateral_error!r}")
         self.crash_lateral_error = crash_lateral_error
         self.status = "running"
         self.cost = 0.0
@@ -122,7 +127,10 @@ class Drive(base.Task):
         super().initialize_episode(physics)  # ends in after_step, which observes the start
 
     def before_step(self, action, physics):
-        action = np.asarray(action, dtype=float)
+        try:
+            action = np.asarray(action, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be 2 numbers [delta_f, kappa], got {action!r}") from None
         if action.shape != (2,):
             raise ValueError(f"action must have shape (2,) [delta_f, kappa], got shape {action.shape}")
         if not np.all(np.isfinite(action)):

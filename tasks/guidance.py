@@ -53,8 +53,9 @@ class Guidance(NamedTuple):
 
 
 def check_preview_time(preview_time: float, name: str = "preview_time") -> float:
-    if not 0.0 <= preview_time <= MAX_PREVIEW_TIME:
-        raise ValueError(f"{name} must be in [0, {MAX_PREVIEW_TIME}] s, got {preview_time}")
+    ok = isinstance(preview_time, (int, float, np.floating, np.integer)) and not isinstance(preview_time, bool)
+    if not (ok and 0.0 <= preview_time <= MAX_PREVIEW_TIME):
+        raise ValueError(f"{name} must be a number in [0, {MAX_PREVIEW_TIME}] s, got {preview_time!r}")
     return float(preview_time)
 
 

@@ -5,9 +5,10 @@ import json
 import numpy as np
 import pytest
 
+from dhp.learn.antecedents import N_RULES
 from dhp.learn.cost import PaperCost
 from dhp.learn.critic import TSKCritic
-from dhp.learn.fuzzy import N_RULES, TSKController, prestructure
+from dhp.learn.fuzzy import TSKController, prestructure
 
 
 def _batch(n=40, seed=0):
@@ -124,7 +125,7 @@ def test_controller_file_round_trip_and_bad_files(tmp_path):
     d = ctrl.to_dict()
     d["gains"][0][0] = "x"
     (tmp_path / "bad.json").write_text(json.dumps(d))
-    with pytest.raises(ValueError, match="bad.json: malformed"):
+    with pytest.raises(ValueError, match="bad.json: gains must be a 25x6 array of numbers"):
         TSKController.load(tmp_path / "bad.json")
     with pytest.raises(FileNotFoundError, match="missing.json"):
         TSKController.load(tmp_path / "missing.json")

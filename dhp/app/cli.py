@@ -105,19 +105,34 @@ def identify(
     """Identify the surrogate from MuJoCo manoeuvres; writes surrogate.json."""
     out = out or default_run_dir()
     with clear_errors():
+        check_tyres(tyres)
+        io.writable_dir(out)
         path = identify_command(out, seed, quick, tyres)
     console.print(f"wrote {path}")
 
 
-def tune_command(out: Path, surrogate: Path | None, cost: str, passes: float, seed: int, quick: bool):
-    from dhp.app.stages import load_surrogate, tune_stage
+def tune_config(cost: str, passes: float, seed: int, quick: bool):
+    """The tuning's configuration from the CLI's options, checked (before any work)."""
     from dhp.learn.tune import TuneConfig
 
-    params, provenance = load_surrogate(surrogate)
-    config = TuneConfig(cost=cost, passes=2.0 if quick else passes, seed=seed)
-    with progress_bar(f"tune ({cost}, DHP on the surrogate)") as update:
+    return TuneConfig(cost=cost, passes=2.0 if quick else passes, seed=seed)
+
+
+def tune_command(out: Path, surrogate: Path | None, config, label: str | None = None):
+    from dhp.app.stages import load_surrogate, tune_stage
+
+    params, provenance = load_surrogate(surrogate, label)
+    with progress_bar(f"tune ({config.cost}, DHP on the surrogate)") as update:
         result = tune_stage(params, provenance, out, config, progress=update)
     return result
+
+
+def check_tyres(tyres: str) -> str:
+    from tasks.car import TYRE_MODES
+
+    if tyres not in TYRE_MODES:
+        raise ValueError(f"--tyres must be one of {', '.join(TYRE_MODES)}, got {tyres!r}")
+    return tyres
 
 
 def print_tuning(cost: str, result) -> None:
@@ -147,7 +162,9 @@ def tune(
     """DHP-tune the TSK controller on the surrogate; writes controller.json and figures."""
     out = out or default_run_dir()
     with clear_errors():
-        result = tune_command(out, surrogate, cost, passes, seed, quick)
+        config = tune_config(cost, passes, seed, quick)
+        io.writable_dir(out)
+        result = tune_command(out, surrogate, config)
     print_tuning(cost, result)
     console.print(f"wrote {out / 'controller.json'}")
 
@@ -157,34 +174,39 @@ def run(
     out: Out = None,
     tyres: Tyres = "magic_formula",
     quick: Quick = False,
+    overwrite: Annotated[bool, typer.Option(help="replace the contents of a non-empty --out")] = False,
 ):
     """The whole pipeline on embedded defaults: identify, tune (U2, and U1 for comparison),
-    validate in MuJoCo, record for Rerun."""
-    from dhp.app.stages import tuning_figures
+    validate in MuJoCo, record for Rerun.
 
-    out = out or default_run_dir()
+    The run is assembled in a temporary folder beside --out and put in place when it is
+    complete: an interrupted or failed run leaves --out as it was."""
+    from dhp.app.stages import tuning_figures, validate_stage
+    from tasks.curves import TRAINING_CURVES
+    from tasks.interface import CONTROL_TIMESTEP
+
+    final = out or default_run_dir()
     start = time.perf_counter()
     with clear_errors():
-        io.write_json(out / "config.json", {"tyres": tyres, "quick": quick, "versions": versions(),
-                                             "argv": sys.argv})
-        surrogate = identify_command(out, 0, quick, tyres)
-        results = {}
-        for cost in ("U2", "U1"):
-            sub = out if cost == "U2" else out / "U1"
-            results[cost] = tune_command(sub, surrogate, cost, 12.0, 0, quick)
-            print_tuning(cost, results[cost])
-        tuning_figures(results, out)
-        from dhp.app.stages import validate_stage
-        from tasks.curves import TRAINING_CURVES
-        from tasks.interface import CONTROL_TIMESTEP
-
-        names = [c.name for c in TRAINING_CURVES]
-        curves = {c: (r[1].y_e, r[1].kpsi_history, names, CONTROL_TIMESTEP) for c, r in results.items()}
-        with progress_bar("validate (MuJoCo + surrogate)") as update:
-            validated = validate_stage(results["U2"][0], out, tyres=tyres, quick=quick, training_curves=curves,
-                                       progress=update)
-        tables.print_validation(console, validated)
-    console.print(f"run finished in {time.perf_counter() - start:.0f} s; wrote {out}")
+        check_tyres(tyres)
+        configs = {cost: tune_config(cost, 12.0, 0, quick) for cost in ("U2", "U1")}
+        with io.staged_directory(final, overwrite=overwrite) as work:
+            io.write_json(work / "config.json", {"tyres": tyres, "quick": quick, "versions": versions(),
+                                                  "argv": sys.argv})
+            surrogate = identify_command(work, 0, quick, tyres)
+            results = {}
+            for cost, config in configs.items():
+                sub = work if cost == "U2" else work / "U1"
+                results[cost] = tune_command(sub, surrogate, config, label=str(final / "surrogate.json"))
+                print_tuning(cost, results[cost])
+            tuning_figures(results, work)
+            names = [c.name for c in TRAINING_CURVES]
+            curves = {c: (r[1].y_e, r[1].kpsi_history, names, CONTROL_TIMESTEP) for c, r in results.items()}
+            with progress_bar("validate (MuJoCo + surrogate)") as update:
+                validated = validate_stage(results["U2"][0], work, tyres=tyres, quick=quick, training_curves=curves,
+                                           progress=update, name=final.name)
+            tables.print_validation(console, validated)
+    console.print(f"run finished in {time.perf_counter() - start:.0f} s; wrote {final}")
 
 
 @app.command()
@@ -200,6 +222,8 @@ def validate(
 
     out = out or controller.parent
     with clear_errors():
+        check_tyres(tyres)
+        io.writable_dir(out)
         ctrl = TSKController.load(controller)
         with progress_bar("validate (MuJoCo + surrogate)") as update:
             results = validate_stage(ctrl, out, tyres=tyres, quick=quick, progress=update)

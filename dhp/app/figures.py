@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from dhp.learn.fuzzy import RHO_CENTRES, V_CENTRES  # noqa: E402
+from dhp.learn.antecedents import RHO_CENTRES, V_CENTRES  # noqa: E402
 
 
 def _save(fig, path: Path) -> Path:

@@ -113,13 +113,14 @@ def blueprint(road_names: list[str], training_costs: list[str], beside: bool = F
     return rrb.Blueprint(rrb.Tabs(*tabs), collapse_panels=True)
 
 
-def record_run(path: Path, results, controller, critic=None, training: dict | None = None) -> Path:
+def record_run(path: Path, results, controller, critic=None, training: dict | None = None,
+               recording_id: str | None = None) -> Path:
     """Write ``path`` (``.rrd``) from validation results (``dhp.evaluate.validate.RoadResult``) and,
     if given, ``training[cost] = (y_e (steps, cars), kpsi (snapshots, 25), curve names)``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    rec = rr.RecordingStream(APP_ID, recording_id=path.parent.name or "run")
+    rec = rr.RecordingStream(APP_ID, recording_id=recording_id or path.parent.name or "run")
     names = [r.name for r in results]
     rec.save(str(tmp), default_blueprint=blueprint(names, list(training or {}), any(r.beside for r in results)))
     try:

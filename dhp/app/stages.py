@@ -21,7 +21,6 @@ from dhp.evaluate.metrics import road_metrics
 from dhp.evaluate.rollout import drive_surrogate
 from dhp.evaluate.validate import RoadResult, roads, summarise, validate
 from dhp.learn.cost import PaperCost
-from dhp.learn.critic import TSKCritic
 from dhp.learn.fuzzy import TSKController
 from dhp.learn.tune import TuneConfig, TuneResult, make_surrogate, tune
 from dhp.surrogate.bicycle import BicycleParams
@@ -36,8 +35,9 @@ def params_hash(params: BicycleParams) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def load_surrogate(path: Path | None) -> tuple[BicycleParams, dict]:
-    """Parameters from ``surrogate.json`` (as ``identify`` writes it), or the nominal ones."""
+def load_surrogate(path: Path | None, label: str | None = None) -> tuple[BicycleParams, dict]:
+    """Parameters from ``surrogate.json`` (as ``identify`` writes it), or the nominal ones;
+    the provenance names ``label`` (default: the path) as the source."""
     if path is None:
         return BicycleParams(), {"source": "nominal (dhp.surrogate.bicycle defaults)"}
     d = io.read_json(path)
@@ -47,7 +47,7 @@ def load_surrogate(path: Path | None) -> tuple[BicycleParams, dict]:
         params = BicycleParams.from_dict(d["params"])
     except (TypeError, ValueError) as e:
         raise ValueError(f"{path}: bad surrogate parameters ({e})") from None
-    return params, {"source": str(path)}
+    return params, {"source": label or str(path)}
 
 
 def evaluate_on_surrogate(controller: TSKController, params: BicycleParams, previews: dict,
@@ -109,8 +109,10 @@ def tuning_figures(results: dict[str, tuple[TSKController, TuneResult, dict]], o
 
 
 def validate_stage(controller: TSKController, out: Path, tyres: str = "magic_formula", quick: bool = False,
-                   training_curves: dict | None = None, progress=None) -> list[RoadResult]:
-    """Validate, write ``metrics.json`` and record ``run.rrd``."""
+                   training_curves: dict | None = None, progress=None, name: str | None = None) -> list[RoadResult]:
+    """Validate, then write ``metrics.json`` and record ``run.rrd`` together (both or neither);
+    ``name`` is the recording's id (default: the folder's name)."""
+    critic = controller.critic()  # a bad critic stops the stage before any work
     start = time.perf_counter()
     results = validate(controller, roads(quick), tyres=tyres, progress=progress)
     wall = time.perf_counter() - start
@@ -121,9 +123,9 @@ def validate_stage(controller: TSKController, out: Path, tyres: str = "magic_for
         "validation_wall_time_s": wall,
         "tyres": tyres,
     }
-    io.write_json(out / "metrics.json", metrics)
-    record_run(out / "run.rrd", results, controller, TSKCritic.from_metadata(controller.metadata),
-               training_curves)
+    with io.written_together(out / "metrics.json", out / "run.rrd") as (metrics_path, recording_path):
+        io.write_json(metrics_path, metrics)
+        record_run(recording_path, results, controller, critic, training_curves, recording_id=name or out.name)
     return results
 
 

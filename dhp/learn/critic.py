@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from dhp.learn.fuzzy import N_RULES, Antecedents
+from dhp import io
+from dhp.learn.antecedents import N_RULES, Antecedents
 from tasks.guidance import RHO_HAT
 
 R_SCALE = np.array([0.05, 30.0, 0.2, 1.0, 0.1, 5.0, 2.0])  # beta, v, rho, y_e, psi_e, v_e, v_dot
@@ -54,14 +55,16 @@ class TSKCritic:
         return {"r_scale": self.r_scale.tolist(), "weights": self.weights.tolist()}
 
     @classmethod
-    def from_metadata(cls, metadata: dict) -> TSKCritic | None:
-        """The critic a controller file carries (``metadata["critic"]``), or ``None``."""
-        d = metadata.get("critic")
-        if d is None:
-            return None
-        critic = cls(r_scale=np.asarray(d["r_scale"], dtype=float))
-        weights = np.asarray(d["weights"], dtype=float)
-        if weights.shape != critic.weights.shape or not np.all(np.isfinite(weights)):
-            raise ValueError(f"critic weights must be {critic.weights.shape} finite numbers, got {weights.shape}")
-        critic.weights = weights
+    def from_dict(cls, d, name: str = "critic", antecedents: Antecedents | None = None) -> TSKCritic:
+        """A critic from ``to_dict``'s output; a missing, mistyped or non-finite field, or a
+        scale that is not positive, is a ``ValueError`` naming ``name`` and the field."""
+        d = io.mapping(d, name)
+        for key in ("r_scale", "weights"):
+            if key not in d:
+                raise ValueError(f"{name} has no {key!r}")
+        r_scale = io.array(d["r_scale"], f"{name}.r_scale", (7,))
+        if not np.all(r_scale > 0):
+            raise ValueError(f"{name}.r_scale must be > 0 in every component, got {r_scale.tolist()}")
+        critic = cls(antecedents, r_scale=r_scale)
+        critic.weights = io.array(d["weights"], f"{name}.weights", critic.weights.shape)
         return critic

@@ -35,42 +35,15 @@ from pathlib import Path
 import numpy as np
 
 from dhp import io
+from dhp.learn.antecedents import N_RULES, RHO_CENTRES, SIGMA_RANGES, V_CENTRES, Antecedents
+from dhp.learn.critic import TSKCritic
 from dhp.surrogate.bicycle import BicycleParams
-from tasks.guidance import PREVIEW_DEFAULTS, RHO_AHEAD, RHO_HAT
+from tasks.guidance import MAX_PREVIEW_TIME, PREVIEW_DEFAULTS, RHO_AHEAD, RHO_HAT
 from tasks.interface import clip_action
 
-RHO_CENTRES = np.array([-0.2, -0.1, 0.0, 0.1, 0.2])  # rad/s
-V_CENTRES = np.array([20.0, 25.0, 30.0, 35.0, 40.0])  # m/s
-SIGMA_RHO = 0.05  # rad/s
-SIGMA_V = 2.5  # m/s
 GAIN_NAMES = ("K0", "Ky", "Kpsi", "Kkap", "Kv", "Kvdot")
 INPUTS = {"steering": "rho_hat", "speed": "rho_ahead"}  # what each consequent's rules fire on
-N_RULES = 25
-
-
-class Antecedents:
-    """The 25 normalised firing strengths and their derivative w.r.t. ``v``."""
-
-    def __init__(self, sigma_rho: float = SIGMA_RHO, sigma_v: float = SIGMA_V):
-        if not (sigma_rho > 0 and sigma_v > 0):
-            raise ValueError(f"sigmas must be > 0, got sigma_rho={sigma_rho}, sigma_v={sigma_v}")
-        self.sigma_rho, self.sigma_v = float(sigma_rho), float(sigma_v)
-        rho, v = np.meshgrid(RHO_CENTRES, V_CENTRES, indexing="xy")  # rule r = 5 * iv + irho
-        self.rho_c, self.v_c = rho.ravel(), v.ravel()
-
-    def __call__(self, rho_hat: np.ndarray, v: np.ndarray):
-        """``(w (N, 25), dw/dv (N, 25))``, ``rho_hat = v k`` moving with ``v``."""
-        rho_hat = np.asarray(rho_hat, dtype=float)[:, None]
-        v = np.asarray(v, dtype=float)[:, None]
-        z_rho = (rho_hat - self.rho_c) / self.sigma_rho
-        z_v = (v - self.v_c) / self.sigma_v
-        log_m = -0.5 * (z_rho ** 2 + z_v ** 2)
-        m = np.exp(log_m - log_m.max(axis=1, keepdims=True))  # scaled: w is unchanged, no underflow
-        w = m / m.sum(axis=1, keepdims=True)
-        k = np.divide(rho_hat, v, out=np.zeros_like(rho_hat), where=np.abs(v) > 1e-9)
-        dlog_dv = -z_rho / self.sigma_rho * k - z_v / self.sigma_v
-        dw_dv = w * (dlog_dv - np.sum(w * dlog_dv, axis=1, keepdims=True))
-        return w, dw_dv
+GAIN_LIMIT = 1e6  # a file's gains beyond this are refused: the outputs could overflow, no tuning gets there
 
 
 class TSKController:
@@ -172,21 +145,56 @@ class TSKController:
             raise ValueError("refusing to write a controller with non-finite gains")
         return io.write_json(path, self.to_dict())
 
+    def critic(self) -> TSKCritic | None:
+        """The critic trained beside it (``metadata["critic"]``), or ``None``."""
+        d = self.metadata.get("critic")
+        return None if d is None else TSKCritic.from_dict(d, "metadata.critic", self.antecedents)
+
     @classmethod
     def from_dict(cls, d: dict, source: str = "controller") -> TSKController:
-        if d.get("kind") != "TSKController":
-            raise ValueError(f"{source}: not a TSK controller file (kind={d.get('kind')!r})")
-        if d.get("inputs") != INPUTS:
-            raise ValueError(f"{source}: rules fire on {d.get('inputs')!r}, this version expects {INPUTS} "
-                             "(a file from before the speed rules had their own preview): tune again")
+        """A controller from its file's contents; anything missing, mistyped or out of range
+        (here or in the metadata that the stages read) is one ``ValueError`` naming ``source``
+        and the field."""
         try:
-            gains = np.asarray(d["gains"], dtype=float)
-            ante = Antecedents(float(d["sigma_rho"]), float(d["sigma_v"]))
-        except (KeyError, TypeError, ValueError) as e:
-            raise ValueError(f"{source}: malformed controller ({e})") from None
-        if gains.shape != (N_RULES, 6) or not np.all(np.isfinite(gains)):
-            raise ValueError(f"{source}: gains must be {N_RULES}x6 finite numbers, got shape {gains.shape}")
-        return cls(gains, ante, d.get("metadata"))
+            return cls._from_dict(io.mapping(d, "the file"))
+        except ValueError as e:
+            raise ValueError(f"{source}: {e}") from None
+
+    @classmethod
+    def _from_dict(cls, d: dict) -> TSKController:
+        if d.get("kind") != "TSKController":
+            raise ValueError(f"not a TSK controller file (kind={io.shown(d.get('kind'))})")
+        if d.get("inputs") != INPUTS:
+            raise ValueError(f"rules fire on {io.shown(d.get('inputs'))}, this version expects {INPUTS} "
+                             "(a file from before the speed rules had their own preview): tune again")
+        for key in ("gains", "sigma_rho", "sigma_v"):
+            if key not in d:
+                raise ValueError(f"no {key!r}")
+        gains = io.array(d["gains"], "gains", (N_RULES, 6))
+        if np.max(np.abs(gains)) > GAIN_LIMIT:
+            rule, col = np.unravel_index(np.argmax(np.abs(gains)), gains.shape)
+            raise ValueError(f"gains[{rule}][{col}] ({GAIN_NAMES[col]} of rule {rule}) must be within "
+                             f"+/-{GAIN_LIMIT:g}, got {gains[rule, col]:g}")
+        ante = Antecedents(*(io.number(d[name], name, *SIGMA_RANGES[name]) for name in ("sigma_rho", "sigma_v")))
+        ctrl = cls(gains, ante, io.mapping(d.get("metadata", {}), "metadata"))
+        ctrl._check_metadata()
+        return ctrl
+
+    def _check_metadata(self) -> None:
+        """What the stages read from the metadata is checked once, here: the look-aheads, the
+        surrogate it was tuned on, the critic."""
+        m = self.metadata
+        config = io.mapping(m.get("config", {}), "metadata.config")
+        for name in PREVIEW_DEFAULTS:
+            if name in config:
+                io.number(config[name], f"metadata.config.{name}", 0.0, MAX_PREVIEW_TIME)
+        trained = io.mapping(m.get("trained_on", {}), "metadata.trained_on")
+        if "params" in trained:
+            try:
+                BicycleParams.from_dict(io.mapping(trained["params"], "metadata.trained_on.params"))
+            except ValueError as e:
+                raise ValueError(f"metadata.trained_on.params: {e}") from None
+        self.critic()
 
     @classmethod
     def load(cls, path: str | Path) -> TSKController:

@@ -22,6 +22,7 @@ the traces, :class:`Snapshots` the heading gains and the running sum for the ave
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -33,6 +34,7 @@ from dhp.learn.critic import TSKCritic
 from dhp.learn.fuzzy import TSKController, prestructure
 from dhp.learn.train import DHPConfig, train_loop
 from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, steady_turn
+from tasks.cost import check_cost
 from tasks.criteria import sustained_lat_acc
 from tasks.curves import CURVE_TIME, TRAINING_CURVES
 from tasks.guidance import SPEED_PREVIEW_TIME, STEER_PREVIEW_TIME, episode_end
@@ -43,6 +45,7 @@ CONVERGED_LATERAL_ERROR = 0.5  # m: the paper's "within +/-0.5 m in the latter s
 # controller (an unclipped 0.2 m std put a car 0.55 m off the line about once per 80 restarts,
 # which alone broke the 0.5 m criterion below).
 RESTART_NOISE_CLIP = 1.5
+PASSES_RANGE = (0.0, 1000.0)  # curve durations per car: above 0 (no training writes no controller)
 SNAPSHOT_STEPS = 50  # the Kpsi history and the averaged iterates are taken every this many steps
 STALL_SPEED = SPEED_RANGE[0]  # m/s, the bottom of the task's speed range; slower counts as a crash
 
@@ -61,6 +64,10 @@ class TuneConfig:
     dhp: DHPConfig = field(default_factory=DHPConfig)
 
     def __post_init__(self):
+        check_cost(self.cost)
+        lo, hi = PASSES_RANGE
+        if not (isinstance(self.passes, (int, float)) and math.isfinite(self.passes) and lo < self.passes <= hi):
+            raise ValueError(f"passes must be in ({lo}, {hi}] (curve durations per car), got {self.passes!r}")
         if not 0.0 <= self.average_from <= 1.0:
             raise ValueError(f"average_from must be in [0, 1] (fraction of training), got {self.average_from}")
 

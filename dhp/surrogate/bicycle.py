@@ -52,6 +52,7 @@ from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
+from dhp import io
 from dhp.surrogate import dual
 from dhp.surrogate.dual import Dual
 from tasks.guidance import SPEED_PREVIEW_TIME, STEER_PREVIEW_TIME, preview_curvature, sharpness_ahead, wrap_angle
@@ -90,14 +91,19 @@ class BicycleParams:
     low_speed: float = 3.0  # m/s, v_low
     cg_height: float = 0.0  # m; > 0 adds longitudinal load transfer (0 is the paper's model)
 
+    RANGES = {  # allowed values of the scalar parameters (SI units)
+        "mass": (50.0, 10000.0), "l_f": (0.1, 5.0), "l_b": (0.1, 5.0), "yaw_inertia": (1.0, 1e5),
+        "drag": (0.0, 10.0), "rolling": (0.0, 5000.0), "low_speed": (0.1, 10.0), "cg_height": (0.0, 2.0),
+    }
+
+    # What a file may give a tyre curve (D is the axle's peak force in N); MagicFormula itself
+    # checks only the signs and C's range.
+    CURVE_RANGES = {"B": (1e-3, 1e3), "C": (1e-3, 1.999), "D": (1.0, 1e6), "E": (-1e3, 1.0)}
+
     def __post_init__(self):
         if self.yaw_inertia is None:
             object.__setattr__(self, "yaw_inertia", self.mass * self.l_f * self.l_b)
-        checks = {
-            "mass": (50.0, 10000.0), "l_f": (0.1, 5.0), "l_b": (0.1, 5.0), "yaw_inertia": (1.0, 1e5),
-            "drag": (0.0, 10.0), "rolling": (0.0, 5000.0), "low_speed": (0.1, 10.0), "cg_height": (0.0, 2.0),
-        }
-        for name, (lo, hi) in checks.items():
+        for name, (lo, hi) in self.RANGES.items():
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and lo <= value <= hi):
                 raise ValueError(f"{name} must be in [{lo}, {hi}], got {value!r}")
@@ -119,15 +125,28 @@ class BicycleParams:
 
     @classmethod
     def from_dict(cls, d: dict) -> BicycleParams:
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
+        """Parameters from ``to_dict``'s output: every field present (a file that lacks one is
+        refused, not filled with a nominal value), each a number in its range, the tyre
+        curves objects of ``B, C, D, E``."""
+        d = io.mapping(d, "parameters")
+        known = [f.name for f in fields(cls)]
+        unknown = set(d) - set(known)
         if unknown:
             raise ValueError(f"unknown bicycle parameters {sorted(unknown)}; known: {sorted(known)}")
-        d = dict(d)
-        for name in ("front", "rear", "drive"):
-            if name in d:
-                d[name] = MagicFormula(**d[name])
-        return cls(**d)
+        missing = [name for name in known if name not in d]
+        if missing:
+            raise ValueError(f"missing bicycle parameters {missing}")
+        values = {}
+        for name in known:
+            if name in cls.RANGES:
+                values[name] = io.number(d[name], name, *cls.RANGES[name])
+            else:
+                curve = io.mapping(d[name], name)
+                if set(curve) != {"B", "C", "D", "E"}:
+                    raise ValueError(f"{name} must have exactly the keys B, C, D, E, got {sorted(curve)}")
+                values[name] = MagicFormula(**{k: io.number(curve[k], f"{name}.{k}", *cls.CURVE_RANGES[k])
+                                               for k in "BCDE"})
+        return cls(**values)
 
 
 # -- continuous dynamics --------------------------------------------------------------
