@@ -21,12 +21,12 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from tasks.curves import HELD_OUT_ROADS, TRAINING_CURVES, CurveSpec, RoadSpec  # noqa: E402
 from tasks.interface import ACTION_SPEC, CONTROL_TIMESTEP  # noqa: E402
-from tasks.suite import SUITE, TASK_NAMES, load, road, roads  # noqa: E402
+from tasks.suite import SUITE, TASK_NAMES, load, road, roads, tags_of  # noqa: E402
 from tasks.track import Track, s_curve  # noqa: E402
 
 __all__ = [
     "ACTION_SPEC", "CONTROL_TIMESTEP", "HELD_OUT_ROADS", "SUITE", "TASK_NAMES", "TRAINING_CURVES", "CurveSpec",
-    "Drive", "RoadSpec", "Track", "load", "make_environment", "road", "roads", "s_curve",
+    "Drive", "RoadSpec", "Track", "load", "make_environment", "road", "roads", "s_curve", "tags_of",
 ]
 
 

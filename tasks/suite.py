@@ -70,3 +70,8 @@ def road(name: str):
     if name not in SUITE:
         raise ValueError(f"unknown road {name!r}; known roads: {', '.join(SUITE)}")
     return SUITE[name].spec
+
+
+def tags_of(name: str) -> list[str]:
+    """The tags of the registered road ``name`` (none for a road that is not registered)."""
+    return [tag for tag in SUITE.tags() if name in SUITE.tagged(tag)]

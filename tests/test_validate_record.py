@@ -40,7 +40,7 @@ def test_recording_verifies_and_holds_what_was_logged(tmp_path, results, hand_tu
     critic = TSKCritic()
     critic.weights[:] = np.random.default_rng(0).normal(size=critic.weights.shape)
     curves = {"U2": (np.random.default_rng(1).normal(size=(100, 3)), np.zeros((4, 25)), ["a", "b", "c"], 0.02)}
-    path = record_run(tmp_path / "run.rrd", results, hand_tuned, critic, curves)
+    path = record_run(tmp_path / "run.rrd", results, hand_tuned, critic, curves, internals=True)
     assert path.exists() and not list(tmp_path.glob(".*tmp"))
     rerun_cli = shutil.which("rerun")
     assert rerun_cli, "the rerun CLI comes with rerun-sdk"
@@ -49,15 +49,37 @@ def test_recording_verifies_and_holds_what_was_logged(tmp_path, results, hand_tu
     chunks = rc.RrdReader(str(path)).stream().to_chunks()
     entities = {str(c.entity_path) for c in chunks}
     name = results[0].name
-    for expected in (f"/world/{name}/road/centre", f"/world/{name}/mujoco/chassis", f"/world/{name}/mujoco/wheel_fl",
-                     f"/world/{name}/surrogate/car", f"/validation/{name}/mujoco/y_e",
-                     f"/validation/{name}/surrogate/kappa", f"/validation/{name}/mujoco/firing/rule_12",
-                     f"/validation/{name}/mujoco/critic/lambda_y_e", "/training/U2/y_e/b"):
+    for expected in (f"/world/{name}/road/centre", f"/world/{name}/mujoco/chassis/geom_0",
+                     f"/world/{name}/mujoco/wheel_fl/geom_1", f"/world/{name}/surrogate/car",
+                     f"/validation/{name}/mujoco/y_e", f"/validation/{name}/surrogate/kappa",
+                     f"/validation/{name}/mujoco/firing/rule_12", f"/validation/{name}/mujoco/critic/lambda_y_e",
+                     f"/summary/{name}", "/training/U2/y_e/b", "/training/U2/Kpsi/rule_03"):
         assert expected in entities, expected
     t, y = recorded_series(chunks, f"/validation/{name}/mujoco/y_e")
     np.testing.assert_allclose(y, results[0].mujoco.state[:, 3])
     np.testing.assert_allclose(t, results[0].mujoco.time, atol=1e-6)
     _, lam = recorded_series(chunks, f"/validation/{name}/mujoco/critic/lambda_y_e")
     np.testing.assert_allclose(lam, critic(results[0].mujoco.state, results[0].mujoco.road)[:, 3])
-    _, train = recorded_series(chunks, "/training/U2/y_e/b", timeline="training_time")
-    np.testing.assert_allclose(train, curves["U2"][0][:, 1])
+    t_train, train = recorded_series(chunks, "/training/U2/y_e/b")  # on the same timeline, every 5th step
+    np.testing.assert_allclose(train, curves["U2"][0][::5, 1])
+    np.testing.assert_allclose(t_train, np.arange(0, 100, 5) * 0.02, atol=1e-6)
+
+
+def test_the_rules_firing_and_the_critic_are_recorded_only_when_asked(tmp_path, results, hand_tuned):
+    plain = record_run(tmp_path / "a" / "run.rrd", results, hand_tuned, TSKCritic())
+    entities = {str(c.entity_path) for c in rc.RrdReader(str(plain)).stream().to_chunks()}
+    assert not any("/firing/" in e or "/critic/" in e for e in entities)
+    full = record_run(tmp_path / "b" / "run.rrd", results, hand_tuned, TSKCritic(), internals=True)
+    assert full.stat().st_size > 1.3 * plain.stat().st_size
+
+
+def test_the_car_is_drawn_with_the_mjcf_geoms():
+    from dhp.app.record import car_geoms
+
+    geoms = car_geoms()
+    assert [kind for kind, *_ in geoms["chassis"]] == ["box", "box"]  # body and cabin
+    np.testing.assert_allclose(geoms["chassis"][0][1], [2.0, 0.85, 0.2])  # mjcf/car.xml's body_lower
+    for wheel in ("wheel_fl", "wheel_rr"):
+        kinds = [kind for kind, *_ in geoms[wheel]]
+        assert kinds == ["cylinder", "box"]  # the tyre, and the rim bar that shows it spin
+        assert geoms[wheel][0][1][0] == pytest.approx(0.3)  # wheel radius

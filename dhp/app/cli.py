@@ -23,6 +23,8 @@ console = Console(width=None if sys.stdout.isatty() else 140)
 Out = Annotated[Path, typer.Option("--out", help="Run directory (created if missing).")]
 Quick = Annotated[bool, typer.Option(help="Smoke run: a short version of the stage.")]
 Tyres = Annotated[str, typer.Option(help="MuJoCo tyre mode: magic_formula or contact.")]
+Video = Annotated[bool, typer.Option(help="frames of MuJoCo's chase camera in run.rrd (--no-video is faster)")]
+Internals = Annotated[bool, typer.Option(help="also record the rules' firing strengths and the critic's outputs")]
 
 
 def default_run_dir() -> Path:
@@ -175,6 +177,8 @@ def run(
     tyres: Tyres = "magic_formula",
     quick: Quick = False,
     overwrite: Annotated[bool, typer.Option(help="replace the contents of a non-empty --out")] = False,
+    video: Video = True,
+    internals: Internals = False,
 ):
     """The whole pipeline on embedded defaults: identify, tune (U2, and U1 for comparison),
     validate in MuJoCo, record for Rerun.
@@ -204,7 +208,7 @@ def run(
             curves = {c: (r[1].y_e, r[1].kpsi_history, names, CONTROL_TIMESTEP) for c, r in results.items()}
             with progress_bar("validate (MuJoCo + surrogate)") as update:
                 validated = validate_stage(results["U2"][0], work, tyres=tyres, quick=quick, training_curves=curves,
-                                           progress=update, name=final.name)
+                                           progress=update, name=final.name, video=video, internals=internals)
             tables.print_validation(console, validated)
     console.print(f"run finished in {time.perf_counter() - start:.0f} s; wrote {final}")
 
@@ -215,6 +219,8 @@ def validate(
     out: Out = None,
     tyres: Tyres = "magic_formula",
     quick: Quick = False,
+    video: Video = True,
+    internals: Internals = False,
 ):
     """Drive the tuned controller in MuJoCo and on its surrogate; writes metrics.json and run.rrd."""
     from dhp.app.stages import validate_stage
@@ -226,7 +232,8 @@ def validate(
         io.writable_dir(out)
         ctrl = TSKController.load(controller)
         with progress_bar("validate (MuJoCo + surrogate)") as update:
-            results = validate_stage(ctrl, out, tyres=tyres, quick=quick, progress=update)
+            results = validate_stage(ctrl, out, tyres=tyres, quick=quick, progress=update, video=video,
+                                     internals=internals)
         tables.print_validation(console, results)
     console.print(f"wrote {out / 'metrics.json'} and {out / 'run.rrd'}")
 

@@ -18,7 +18,7 @@ from dhp.app.record import record_run
 from dhp.evaluate import compare as compare_lib
 from dhp.evaluate import sweep as sweep_lib
 from dhp.evaluate.metrics import road_metrics
-from dhp.evaluate.rollout import drive_surrogate
+from dhp.evaluate.rollout import Camera, drive_surrogate
 from dhp.evaluate.validate import RoadResult, roads, summarise, validate
 from dhp.learn.cost import PaperCost
 from dhp.learn.fuzzy import TSKController
@@ -109,12 +109,14 @@ def tuning_figures(results: dict[str, tuple[TSKController, TuneResult, dict]], o
 
 
 def validate_stage(controller: TSKController, out: Path, tyres: str = "magic_formula", quick: bool = False,
-                   training_curves: dict | None = None, progress=None, name: str | None = None) -> list[RoadResult]:
+                   training_curves: dict | None = None, progress=None, name: str | None = None,
+                   video: bool = True, internals: bool = False) -> list[RoadResult]:
     """Validate, then write ``metrics.json`` and record ``run.rrd`` together (both or neither);
-    ``name`` is the recording's id (default: the folder's name)."""
+    ``name`` is the recording's id (default: the folder's name). ``video``: frames of MuJoCo's
+    chase camera in the recording; ``internals``: the rules' firing and the critic's outputs too."""
     critic = controller.critic()  # a bad critic stops the stage before any work
     start = time.perf_counter()
-    results = validate(controller, roads(quick), tyres=tyres, progress=progress)
+    results = validate(controller, roads(quick), tyres=tyres, progress=progress, camera=Camera() if video else None)
     wall = time.perf_counter() - start
     metrics = {
         "validation": {r.name: r.metrics for r in results},
@@ -125,7 +127,8 @@ def validate_stage(controller: TSKController, out: Path, tyres: str = "magic_for
     }
     with io.written_together(out / "metrics.json", out / "run.rrd") as (metrics_path, recording_path):
         io.write_json(metrics_path, metrics)
-        record_run(recording_path, results, controller, critic, training_curves, recording_id=name or out.name)
+        record_run(recording_path, results, controller, critic, training_curves, recording_id=name or out.name,
+                   internals=internals)
     return results
 
 
@@ -170,6 +173,8 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
     io.write_json(out / "sweep.json", {"summary": summary, "seed": seed, "cases": results})
     worst = [sweep_lib.run_case(case_list[i], controller.to_dict(), record=True) for i in summary["worst_cases"]]
     record_run(out / "sweep.rrd", [RoadResult(f"case_{w['case']['index']:03d}_{w['case']['road']}",
-                                              tasks.road(w["case"]["road"]).track, w["trace"], None, w["metrics"])
+                                              tasks.road(w["case"]["road"]).track, w["trace"], None,
+                                              {"mujoco": w["metrics"], "passed": w["metrics"]["passed"]},
+                                              group="worst cases")
                                    for w in worst], controller)
     return results, summary

@@ -43,7 +43,7 @@ class Comparison:
         J*'s trajectory beside it (what the comparison's recording shows)."""
         return [RoadResult(f"{name}/{r.name}", r.track, r.mujoco, r.surrogate, r.metrics,
                            beside={"optimal": self.optimal_traces[r.name]}
-                           if name == "dhp" and r.name in self.optimal_traces else {})
+                           if name == "dhp" and r.name in self.optimal_traces else {}, group=name)
                 for name, res in self.results.items() for r in res]
 
 

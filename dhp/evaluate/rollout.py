@@ -23,6 +23,8 @@ class Trace:
     cost: np.ndarray  # (T,) primary cost U at row t
     status: str  # "finished", "crashed" or "timeout"
     bodies: dict | None = None  # MuJoCo only: body name -> (T, 7) [x, y, z, qw, qx, qy, qz]
+    frames: np.ndarray | None = None  # MuJoCo with a camera only: (F, H, W, 3) uint8 frames
+    frame_time: np.ndarray | None = None  # (F,) s, when each frame was taken
 
     def __len__(self) -> int:
         return len(self.time)
@@ -31,9 +33,24 @@ class Trace:
 RECORDED_BODIES = ("chassis", "wheel_fl", "wheel_fr", "wheel_rl", "wheel_rr")
 
 
-def drive(env, policy: Policy, max_steps: int | None = None) -> Trace:
+@dataclass(frozen=True)
+class Camera:
+    """Frames of one of the car's MJCF cameras, taken while driving (offscreen, EGL)."""
+
+    name: str = "chase"
+    width: int = 320
+    height: int = 180
+    fps: float = 5.0
+
+    def __post_init__(self):
+        if not (16 <= self.width <= 1920 and 16 <= self.height <= 1080 and 0 < self.fps <= 50):
+            raise ValueError(f"camera size must be 16-1920 x 16-1080 px at 0-50 fps, got "
+                             f"{self.width}x{self.height} at {self.fps}")
+
+
+def drive(env, policy: Policy, max_steps: int | None = None, camera: Camera | None = None) -> Trace:
     """Run one episode of ``env`` (a ``tasks`` environment) under ``policy``; the poses of
-    the chassis and wheels are kept for the 3D recording."""
+    the chassis and wheels are kept for the 3D recording, and with ``camera`` its frames."""
     ts = env.reset()
     task = env.task
     dt = env.control_timestep()
@@ -49,7 +66,16 @@ def drive(env, policy: Policy, max_steps: int | None = None) -> Trace:
         rows["lateral_acceleration"].append(obs["lateral_acceleration"][0])
         rows["cost"].append(cost)
 
+    frames, frame_steps = [], []
+    every = max(1, int(round(1.0 / (camera.fps * dt)))) if camera is not None else 0
+
+    def film(step):
+        if camera is not None and step % every == 0:
+            frames.append(env.physics.render(camera.height, camera.width, camera_id=camera.name))
+            frame_steps.append(step)
+
     record(ts.observation, task.cost)
+    film(0)
     steps = 0
     while not ts.last() and (max_steps is None or steps < max_steps):
         action = np.asarray(policy(ts.observation), dtype=float)
@@ -57,12 +83,15 @@ def drive(env, policy: Policy, max_steps: int | None = None) -> Trace:
         ts = env.step(action)
         record(ts.observation, task.cost)
         steps += 1
+        film(steps)
     rows["action"].append(rows["action"][-1] if rows["action"] else np.zeros(2))
     status = task.status if task.status != "running" else "timeout"
     arrays = {k: np.asarray(v, dtype=float) for k, v in rows.items()}
     stacked = np.asarray(poses)  # (T, bodies, 7)
     bodies = {name: stacked[:, i] for i, name in enumerate(RECORDED_BODIES)}
-    return Trace(time=dt * np.arange(len(arrays["cost"])), status=status, bodies=bodies, **arrays)
+    film_arrays = {"frames": np.asarray(frames, dtype=np.uint8), "frame_time": dt * np.asarray(frame_steps)} \
+        if camera is not None else {}
+    return Trace(time=dt * np.arange(len(arrays["cost"])), status=status, bodies=bodies, **arrays, **film_arrays)
 
 
 def drive_surrogate(surrogate, policy_forward, cost, max_time: float = 60.0) -> list[Trace]:

@@ -16,7 +16,7 @@ import numpy as np
 
 import tasks
 from dhp.evaluate.metrics import road_metrics
-from dhp.evaluate.rollout import Trace, drive, drive_surrogate
+from dhp.evaluate.rollout import Camera, Trace, drive, drive_surrogate
 from dhp.learn.cost import PaperCost
 from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate
 from tasks.interface import CONTROL_TIMESTEP
@@ -32,6 +32,7 @@ class RoadResult:
     surrogate: Trace
     metrics: dict
     beside: dict = field(default_factory=dict)  # more surrogate traces to show with these (name -> Trace)
+    group: str = "roads"  # what the recording groups it under (its tab)
 
 
 QUICK_ROADS = ("s_curve_01", "s_curve_10", "held_multi_curve_v30")
@@ -47,12 +48,12 @@ def roads(quick: bool = False) -> list:
 
 def validate(controller, road_specs, tyres: str = "magic_formula", cost: str = "U2",
              previews: dict | None = None, params: BicycleParams | None = None,
-             progress=None) -> list[RoadResult]:
+             progress=None, camera: Camera | None = None) -> list[RoadResult]:
     """Drive every road in MuJoCo and on the surrogate; metrics and traces per road.
 
     ``controller`` has ``policy(R, road)`` and ``previews`` (a :class:`~dhp.learn.fuzzy.TSKController`
     or a baseline); ``previews`` and ``params`` default to the controller's own (its look-aheads,
-    the surrogate it was tuned on)."""
+    the surrogate it was tuned on). With ``camera`` the MuJoCo traces keep its frames."""
     previews = controller.previews if previews is None else previews
     params = params or controller.surrogate_params()
     sur = Surrogate(params, Roads([r.track for r in road_specs], np.arange(len(road_specs))),
@@ -63,17 +64,18 @@ def validate(controller, road_specs, tyres: str = "magic_formula", cost: str = "
     results = []
     for i, (spec, sur_trace) in enumerate(zip(road_specs, sur_traces)):
         env = tasks.load("drive", track=spec.track, speed=spec.speed, cost=cost, tyres=tyres, **previews)
-        mj_trace = drive(env, lambda obs: policy(obs["state"][None], obs["road"][None])[0])
+        mj_trace = drive(env, lambda obs: policy(obs["state"][None], obs["road"][None])[0], camera=camera)
         m_mj = road_metrics(mj_trace, CONTROL_TIMESTEP)
         m_sur = road_metrics(sur_trace, CONTROL_TIMESTEP)
+        tags = tasks.tags_of(spec.name)
         results.append(RoadResult(spec.name, spec.track, mj_trace, sur_trace, {
             "nominal_speed": spec.speed,
-            "held_out": spec.name.startswith("held_"),
+            "held_out": "held_out" in tags,
             "mujoco": m_mj,
             "surrogate": m_sur,
             "gap": {k: m_mj[k] - m_sur[k] for k in GAP_METRICS},
             "passed": m_mj["passed"],
-        }))
+        }, group=f"{tags[0].replace('_', '-')} roads" if tags else "roads"))
         if progress is not None:
             progress((i + 1) / len(road_specs))
     return results
