@@ -65,7 +65,8 @@ def main(argv: list[str] | None = None) -> None:
         start = time.time()
         while client.get_state().loading and time.time() - start < 120:
             time.sleep(1)
-        for tab, name, at in ((args.road, "recording_road.png", args.time), ("training", "recording_training.png", None)):
+        shots = ((args.road, "recording_road.png", args.time), ("training", "recording_training.png", None))
+        for tab, name, at in shots:
             activate(client, tab)
             if at is not None:
                 client.set_time("time", duration=at, play_state="paused")

@@ -62,7 +62,8 @@ def test_every_view_of_the_default_blueprint_shows_something(recorded, dataset):
 
 def test_each_plot_shows_both_plants(recorded, dataset):
     _, bp = recorded
-    plots = [v for v in views(bp.root_container) if isinstance(v, rrb.TimeSeriesView) and "validation/" in str(v.origin)]
+    plots = [v for v in views(bp.root_container)
+             if isinstance(v, rrb.TimeSeriesView) and str(v.origin).startswith("validation/")]
     assert len(plots) == 8
     for v in plots:
         plants = {path.split("/")[3] for path in shown(dataset, expressions(v))}
