@@ -6,6 +6,7 @@
   (4.5 m/s^2). The paper leaves "sustained" open; ours is the largest magnitude of
   the mean over any ``SUSTAIN_WINDOW`` (1 s) of the trace (every full window, so it
   does not matter whether a window is labelled by its start, middle or end).
+* The envelope goal (below) measures it against U2's own steady level instead.
 """
 
 from __future__ import annotations
@@ -14,6 +15,12 @@ import numpy as np
 
 SUSTAIN_WINDOW = 1.0  # s
 LATERAL_ERROR_LIMIT = 1.0  # m, the paper's lane requirement
+# The envelope goal (issue 16), on every road: max |y_e| within this, and the sustained lateral
+# acceleration at most this much above what an exact U2 optimiser holds in steady state on the
+# road's sharpest turn (``tasks.cost.u2_steady_speed``): the paper's U2 itself holds more than
+# 4.5 m/s^2 there, so a fixed limit cannot be met by any U2 minimiser.
+ENVELOPE_LATERAL_ERROR = 0.3  # m
+LAT_ACC_TOLERANCE = 0.2  # m/s^2 above U2's steady level
 
 
 def moving_average(x: np.ndarray, window_steps: int) -> np.ndarray:

@@ -1,7 +1,8 @@
 """The registry of named tasks, tagged as dm_control's suite is (``containers.TaggedTasks``).
 
-Every named road is a task: the paper's ten training s-curves (tag ``"training"``)
-and the held-out validation roads (tag ``"held_out"``). ``load(name, **kwargs)``
+Every named road is a task: the paper's ten training s-curves (tag ``"training"``),
+the held-out validation roads (tag ``"held_out"``) and the fixed evaluation set of 40
+generated roads over the paper's envelope (tag ``"evaluation"``, ``tasks.generator``). ``load(name, **kwargs)``
 builds one; ``"drive"`` takes any ``track=`` and ``speed=``. ``roads(tag)`` lists the
 roads of a tag in registration order, so every stage that drives "the training
 curves" or "the held-out roads" drives the same ones.
@@ -14,9 +15,10 @@ import collections.abc  # noqa: F401  (dm_control's containers module uses it wi
 from dm_control.utils import containers
 
 from tasks.curves import HELD_OUT_ROADS, TRAINING_CURVES
+from tasks.generator import evaluation_roads
 
 SUITE = containers.TaggedTasks()
-TAGS = {"training": TRAINING_CURVES, "held_out": HELD_OUT_ROADS}
+TAGS = {"training": TRAINING_CURVES, "held_out": HELD_OUT_ROADS, "evaluation": evaluation_roads()}
 
 
 def _register(spec, *tags) -> None:

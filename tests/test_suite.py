@@ -9,7 +9,7 @@ from tasks.curves import HELD_OUT_ROADS, TRAINING_CURVES
 def test_tags_list_their_roads_in_registration_order():
     assert [r.name for r in tasks.roads("training")] == [c.name for c in TRAINING_CURVES]
     assert [r.name for r in tasks.roads("held_out")] == [r.name for r in HELD_OUT_ROADS]
-    assert set(tasks.SUITE.tags()) == {"training", "held_out"}
+    assert set(tasks.SUITE.tags()) == {"training", "held_out", "evaluation"}
 
 
 def test_every_registered_road_loads_by_name_with_its_own_road_and_speed():

@@ -329,6 +329,31 @@ def plant_check(
 
 
 @app.command()
+def roads(
+    out: Annotated[Path, typer.Option("--out", help="Folder for evaluation_coverage.png")] = Path("."),
+    tag: Annotated[str, typer.Option(help="training, held_out or evaluation")] = "evaluation",
+):
+    """The registered roads of a tag (default: the evaluation set), and the set's coverage of the envelope."""
+    import tasks
+    from dhp.app import figures
+    from tasks.generator import sharpest_turn
+
+    with clear_errors():
+        io.writable_dir(out)
+        specs = tasks.roads(tag)
+        table = tables.table(f"{len(specs)} roads tagged {tag!r}",
+                             ("road", "speed m/s", "sharpest |rho_hat| rad/s", "asks m/s^2", "length m", "segments"))
+        for r in specs:
+            rho, v = sharpest_turn(r)
+            table.add_row(r.name, f"{v:.1f}", f"{rho:.3f}", f"{rho * v:.2f}", f"{r.track.length:.0f}",
+                          str(len(r.track.lengths)))
+        console.print(table)
+        path = figures.evaluation_coverage(tasks.roads("evaluation"), tasks.roads("training"),
+                                           out / "evaluation_coverage.png")
+    console.print(f"wrote {path}")
+
+
+@app.command()
 def version():
     """Print the versions of the simulation stack."""
     for k, v in versions().items():

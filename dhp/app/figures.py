@@ -68,6 +68,55 @@ def kpsi_by_velocity(gains: dict[str, np.ndarray], path: Path) -> Path:
     return _save(fig, path)
 
 
+def rule_visitation(visitation: dict[str, np.ndarray], path: Path) -> Path:
+    """How much of training each rule saw: its firing strength summed over every car and step
+    (s of full firing), steering and speed rules, one row per cost, on the rule grid."""
+    fig, axes = plt.subplots(len(visitation), 2, figsize=(10, 3.6 * len(visitation)), squeeze=False,
+                             layout="constrained")
+    for row, (name, seconds) in zip(axes, visitation.items()):
+        extent = [RHO_CENTRES[0] - 0.05, RHO_CENTRES[-1] + 0.05, V_CENTRES[0] - 2.5, V_CENTRES[-1] + 2.5]
+        parts = ((row[0], 0, "steering rules (fire on rho_hat)"), (row[1], 1, "speed rules (rho_ahead)"))
+        for ax, part, title in parts:
+            grid = np.asarray(seconds)[part].reshape(len(V_CENTRES), len(RHO_CENTRES))
+            im = ax.imshow(grid, origin="lower", cmap="viridis", aspect="auto", extent=extent)
+            for (iv, ir), value in np.ndenumerate(grid):
+                ax.text(RHO_CENTRES[ir], V_CENTRES[iv], f"{value:.0f}", ha="center", va="center", fontsize=8,
+                        color="white" if value < 0.5 * grid.max() else "black")
+            ax.set_title(f"{name}: {title}")
+            ax.set_xlabel("rule rho_hat centre (rad/s)")
+            ax.set_ylabel("rule velocity centre (m/s)")
+            fig.colorbar(im, ax=ax, label="s of full firing")
+    return _save(fig, path)
+
+
+def evaluation_coverage(roads, training, path: Path) -> Path:
+    """The (rho_hat, v) pairs the evaluation roads ask (every turn; its sharpest filled) beside the
+    training curves' and the rule centres: how evenly the set covers the envelope."""
+    from tasks.generator import sharpest_turn, turns_of
+
+    fig, ax = plt.subplots(figsize=(7.5, 4.8), layout="constrained")
+    rr, vv = np.meshgrid(RHO_CENTRES, V_CENTRES)
+    ax.scatter(rr, vv, marker="+", s=120, color="0.6", label="rule centres")
+    turns = np.array([t for r in roads for t in turns_of(r)])
+    ax.scatter(np.abs(turns[:, 0]), turns[:, 1], s=12, color="tab:blue", alpha=0.35, label="evaluation: every turn")
+    sharp = np.array([sharpest_turn(r) for r in roads])
+    ax.scatter(sharp[:, 0], sharp[:, 1], s=30, color="tab:blue", label="evaluation: sharpest turn")
+    paper = np.array([sharpest_turn(r) for r in training])
+    ax.scatter(paper[:, 0], paper[:, 1], s=70, marker="s", facecolors="none", edgecolors="tab:red",
+               label="the paper's ten training curves")
+    v = np.linspace(15, 45, 100)
+    for a in (4.5, 8.0):
+        ax.plot(a / v, v, "k:" if a == 4.5 else "k--", lw=0.8, label=f"asks {a} m/s^2")
+    ax.set_xlim(-0.01, 0.32)
+    ax.set_ylim(17, 43)
+    ax.set_xlabel("|rho_hat| asked at nominal speed (rad/s)")
+    ax.set_ylabel("nominal speed (m/s)")
+    ax.set_title(f"evaluation set: {len(roads)} generated roads over the paper's envelope")
+    ax.legend(fontsize=7, loc="upper right")
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
 def lateral_acceleration(traces: dict[str, dict[str, object]], path: Path) -> Path:
     """Lateral acceleration (1 s mean) on curves, one line per cost (paper Figs 6-7).
 

@@ -66,6 +66,13 @@ def kpsi_table(controller: TSKController) -> list[dict]:
     return [{"rho_hat": float(r), "v": float(v), "Kpsi": float(k)} for r, v, k in zip(a.rho_c, a.v_c, kpsi)]
 
 
+def visitation_table(result: TuneResult) -> list[dict]:
+    """Seconds of full firing per rule over training, as rows ``{rho_hat, v, steering_s, speed_s}``."""
+    a = result.controller.antecedents
+    return [{"rho_hat": float(r), "v": float(v), "steering_s": float(s), "speed_s": float(p)}
+            for r, v, s, p in zip(a.rho_c, a.v_c, *result.visitation)]
+
+
 def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneConfig,
                progress: Progress | None = None) -> tuple[TSKController, TuneResult, dict]:
     """Train, evaluate on the surrogate, and write ``controller.json`` (atomically)."""
@@ -82,6 +89,7 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
         "max_abs_ye_last_half": float(max((e.max_abs_ye for e in late), default=0.0)),
         "surrogate_evaluation": {name: m for name, (m, _) in evaluation.items()},
         "kpsi": kpsi_table(result.controller),
+        "rule_visitation": visitation_table(result),
     }
     ctrl = result.controller
     ctrl.metadata.update({
@@ -101,6 +109,8 @@ def tuning_figures(results: dict[str, tuple[TSKController, TuneResult, dict]], o
         figures.training_lateral_error({c: r[1].y_e for c, r in results.items()}, CONTROL_TIMESTEP,
                                        out / "figures" / "training_lateral_error.png"),
         figures.kpsi_by_velocity({c: r[0].gains for c, r in results.items()}, out / "figures" / "kpsi_by_velocity.png"),
+        figures.rule_visitation({c: r[1].visitation for c, r in results.items()},
+                                out / "figures" / "rule_visitation.png"),
     ]
     sharp, moderate = "s_curve_10", "s_curve_04"
     traces = {curve: {c: r[2][curve][1] for c, r in results.items()} for curve in (sharp, moderate)}

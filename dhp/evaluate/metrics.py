@@ -10,7 +10,12 @@ import numpy as np
 
 from dhp.evaluate.rollout import Trace
 from tasks.cost import LAT_ACC_LIMIT, u2_steady_speed  # LAT_ACC_LIMIT: the paper's comfort limit (U2's too)
-from tasks.criteria import LATERAL_ERROR_LIMIT, sustained_lat_acc
+from tasks.criteria import (
+    ENVELOPE_LATERAL_ERROR,
+    LAT_ACC_TOLERANCE,
+    LATERAL_ERROR_LIMIT,
+    sustained_lat_acc,
+)
 
 
 def u2_steady_lat_acc(trace: Trace) -> float:
@@ -45,5 +50,10 @@ def road_metrics(trace: Trace, dt: float) -> dict:
     m["passed"] = bool(
         not m["crashed"] and trace.status == "finished"
         and m["max_abs_ye"] <= LATERAL_ERROR_LIMIT and sustained <= LAT_ACC_LIMIT
+    )
+    m["lat_acc_over_u2_steady"] = sustained - m["u2_steady_lat_acc"]
+    m["meets_envelope_goal"] = bool(
+        not m["crashed"] and trace.status == "finished" and m["max_abs_ye"] <= ENVELOPE_LATERAL_ERROR
+        and m["lat_acc_over_u2_steady"] <= LAT_ACC_TOLERANCE
     )
     return m

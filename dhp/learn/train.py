@@ -96,6 +96,7 @@ class StepResult:
     u: np.ndarray
     cost: np.ndarray
     critic_error: np.ndarray = field(default=None)
+    firing: np.ndarray = field(default=None)  # (N, 2, 25) the steering and the speed rules' firing strengths
 
 
 def dhp_step(controller: TSKController, critic: TSKCritic, cost, model: Model, X: np.ndarray,
@@ -103,6 +104,7 @@ def dhp_step(controller: TSKController, critic: TSKCritic, cost, model: Model, X
     """One DHP update for the batch ``X`` (see the module docstring); returns the transition."""
     R, road = model.observe(X, u_prev)
     u, du_dR, phi = controller.forward(R, road)
+    firing = phi[..., 0]  # each rule's regressor starts with 1: phi[..., 0] is its firing strength
     if config.clip_actions:
         clipped = (u < ACTION_SPEC.minimum) | (u > ACTION_SPEC.maximum)
         u = clip_action(u)
@@ -111,7 +113,7 @@ def dhp_step(controller: TSKController, critic: TSKCritic, cost, model: Model, X
     tr = model.step(X, u, jac=True)
     value, dU_dR, dU_du = cost.evaluate(R, u, road)
     if not learn:
-        return StepResult(tr, u, value)
+        return StepResult(tr, u, value, firing=firing)
     lam_next = critic(tr.R, model.road(tr.X))
     total = tr.dR_dR + tr.dR_du @ du_dR  # dR'/dR along the policy
     target = dU_dR + np.einsum("nj,nji->ni", dU_du, du_dR) + config.gamma * np.einsum("nk,nki->ni", lam_next, total)
@@ -130,7 +132,7 @@ def dhp_step(controller: TSKController, critic: TSKCritic, cost, model: Model, X
     critic.update(R, road, target, config.critic_lr)
     _check_finite(step, critic_weights=critic.weights)
     controller.gains += delta
-    return StepResult(tr, u, value, critic_error=target - before)
+    return StepResult(tr, u, value, critic_error=target - before, firing=firing)
 
 
 def train_loop(controller, critic, cost, model, X0: np.ndarray, steps: int, config: DHPConfig,

@@ -102,6 +102,7 @@ class TuneResult:
     speed: np.ndarray  # (steps, cars)
     kpsi_history: np.ndarray  # (snapshots, 25)
     wall_time: float
+    visitation: np.ndarray  # (2, 25) s of full firing per rule over training: steering rules, speed rules
 
     @property
     def sim_seconds_per_car(self) -> float:
@@ -148,6 +149,18 @@ class History:
         X = res.transition.X
         self.y_e[k], self.speed[k] = X[:, 4], X[:, 1]
         self.lat_acc[k] = self.sur.lateral_acceleration(X, res.u)
+
+
+class Visitation:
+    """Observer: each rule's firing strength summed over every car and step (seconds of full
+    firing: how much of the training each rule's consequents saw), steering and speed rules."""
+
+    def __init__(self, dt: float):
+        self.dt = dt
+        self.seconds = np.zeros((2, 25))
+
+    def __call__(self, k: int, res) -> None:
+        self.seconds += res.firing.sum(axis=0) * self.dt
 
 
 class Restarts:
@@ -218,9 +231,10 @@ def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
     history = History(sur, steps)
     restarts = Restarts(sur, history, rng, config.restart_noise)
     snapshots = Snapshots(controller, config.average_from * steps, progress, steps)
+    visitation = Visitation(sur.dt)
     t0 = time.perf_counter()
     train_loop(controller, critic, PaperCost(config.cost), sur, sur.start(), steps, config.dhp,
-               restart=restarts, observers=(history, snapshots))
+               restart=restarts, observers=(history, snapshots, visitation))
     mean = snapshots.mean_gains()
     if mean is not None:
         controller.gains[:] = mean
@@ -228,4 +242,4 @@ def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
     if progress is not None:
         progress(1.0)
     return TuneResult(controller, critic, restarts.episodes, history.y_e, history.lat_acc, history.speed,
-                      np.array(snapshots.kpsi), time.perf_counter() - t0)
+                      np.array(snapshots.kpsi), time.perf_counter() - t0, visitation.seconds)
