@@ -132,3 +132,35 @@ def test_a_stalled_car_restarts_and_restart_offsets_stay_clipped():
     later = [e for e in res.episodes if e.start > 0]
     first_y = [abs(res.y_e[int(round(e.start / dt)), e.car]) for e in later]
     assert max(first_y) <= 0.5 * RESTART_NOISE_CLIP + 0.05  # one 20 ms step of drift at most
+
+
+def test_the_envelope_curriculum_drives_new_generated_roads(monkeypatch):
+    """Cars go on to a new generated road (training seeds only, none twice) when they finish one."""
+    import dhp.learn.tune as tune_lib
+    from tasks.generator import EVALUATION_SEED
+
+    drawn = []
+    real = tune_lib.generate
+    monkeypatch.setattr(tune_lib, "generate", lambda seed, *a, **k: drawn.append(seed) or real(seed, *a, **k))
+    envelope = tune(BicycleParams(), TuneConfig(passes=3.0, curriculum="envelope", cars=6))
+    finished = sum(not e.crashed for e in envelope.episodes)
+    assert len(drawn) == 6 + finished and max(drawn) < EVALUATION_SEED and len(set(drawn)) == len(drawn)
+    assert envelope.y_e.shape[1] == 6 and envelope.visitation.shape == (2, 25)
+    with pytest.raises(ValueError, match="curriculum must be one of"):
+        TuneConfig(curriculum="nope")
+
+
+def test_the_envelope_curriculum_places_each_cycle_of_roads_near_every_rule_centre():
+    from dhp.learn.antecedents import RHO_CENTRES, V_CENTRES
+    from dhp.learn.tune import EnvelopeCurriculum
+    from tasks.generator import sharpest_turn
+
+    curriculum = EnvelopeCurriculum(seed=3)
+    cells = set()
+    for _ in range(25):
+        rho, v = sharpest_turn(curriculum.next_road())
+        iv = int(np.argmin(np.abs(V_CENTRES - v)))
+        ir = int(np.argmin(np.abs(np.abs(RHO_CENTRES[2:]) - rho)))  # |rho_hat| centres 0, 0.1, 0.2
+        assert abs(v - V_CENTRES[iv]) <= 2.5 + 1e-9 and abs(rho - RHO_CENTRES[2 + ir]) <= 0.03 + 1e-9
+        cells.add((ir, iv))
+    assert cells == {(ir, iv) for ir in range(3) for iv in range(5)}  # every |rho_hat| centre at every speed

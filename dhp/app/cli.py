@@ -25,6 +25,7 @@ Quick = Annotated[bool, typer.Option(help="Smoke run: a short version of the sta
 Tyres = Annotated[str, typer.Option(help="MuJoCo tyre mode: magic_formula or contact.")]
 Video = Annotated[bool, typer.Option(help="frames of MuJoCo's chase camera in run.rrd (--no-video is faster)")]
 Internals = Annotated[bool, typer.Option(help="also record the rules' firing strengths and the critic's outputs")]
+Curriculum = Annotated[str, typer.Option(help="training roads: paper (the ten curves) or envelope (generated roads)")]
 
 
 def default_run_dir() -> Path:
@@ -113,11 +114,11 @@ def identify(
     console.print(f"wrote {path}")
 
 
-def tune_config(cost: str, passes: float, seed: int, quick: bool):
+def tune_config(cost: str, passes: float, seed: int, quick: bool, curriculum: str = "paper"):
     """The tuning's configuration from the CLI's options, checked (before any work)."""
     from dhp.learn.tune import TuneConfig
 
-    return TuneConfig(cost=cost, passes=2.0 if quick else passes, seed=seed)
+    return TuneConfig(cost=cost, passes=2.0 if quick else passes, seed=seed, curriculum=curriculum)
 
 
 def tune_command(out: Path, surrogate: Path | None, config, label: str | None = None):
@@ -160,11 +161,12 @@ def tune(
     passes: Annotated[float, typer.Option(help="training length per car, in nominal curve durations")] = 12.0,
     seed: int = 0,
     quick: Quick = False,
+    curriculum: Curriculum = "paper",
 ):
     """DHP-tune the TSK controller on the surrogate; writes controller.json and figures."""
     out = out or default_run_dir()
     with clear_errors():
-        config = tune_config(cost, passes, seed, quick)
+        config = tune_config(cost, passes, seed, quick, curriculum)
         io.writable_dir(out)
         result = tune_command(out, surrogate, config)
     print_tuning(cost, result)
@@ -179,6 +181,7 @@ def run(
     overwrite: Annotated[bool, typer.Option(help="replace the contents of a non-empty --out")] = False,
     video: Video = True,
     internals: Internals = False,
+    curriculum: Curriculum = "paper",
 ):
     """The whole pipeline on embedded defaults: identify, tune (U2, and U1 for comparison),
     validate in MuJoCo, record for Rerun.
@@ -193,7 +196,7 @@ def run(
     start = time.perf_counter()
     with clear_errors():
         check_tyres(tyres)
-        configs = {cost: tune_config(cost, 12.0, 0, quick) for cost in ("U2", "U1")}
+        configs = {cost: tune_config(cost, 12.0, 0, quick, curriculum) for cost in ("U2", "U1")}
         with io.staged_directory(final, overwrite=overwrite) as work:
             io.write_json(work / "config.json", {"tyres": tyres, "quick": quick, "versions": versions(),
                                                   "argv": sys.argv})
@@ -221,19 +224,26 @@ def validate(
     quick: Quick = False,
     video: Video = True,
     internals: Internals = False,
+    roads: Annotated[list[str] | None, typer.Option(
+        "--roads", help="registered roads of this tag (repeatable: training, held_out, evaluation) "
+                        "[default: training, held_out]")] = None,
 ):
     """Drive the tuned controller in MuJoCo and on its surrogate; writes metrics.json and run.rrd."""
+    import tasks
     from dhp.app.stages import validate_stage
+    from dhp.evaluate.validate import DEFAULT_TAGS
     from dhp.learn.fuzzy import TSKController
 
     out = out or controller.parent
     with clear_errors():
         check_tyres(tyres)
         io.writable_dir(out)
+        for tag in roads or ():
+            tasks.roads(tag)  # an unknown tag stops here, before any work
         ctrl = TSKController.load(controller)
         with progress_bar("validate (MuJoCo + surrogate)") as update:
             results = validate_stage(ctrl, out, tyres=tyres, quick=quick, progress=update, video=video,
-                                     internals=internals)
+                                     internals=internals, tags=tuple(roads or DEFAULT_TAGS))
         tables.print_validation(console, results)
     console.print(f"wrote {out / 'metrics.json'} and {out / 'run.rrd'}")
 

@@ -19,7 +19,7 @@ from dhp.evaluate import compare as compare_lib
 from dhp.evaluate import sweep as sweep_lib
 from dhp.evaluate.metrics import road_metrics
 from dhp.evaluate.rollout import Camera, drive_surrogate
-from dhp.evaluate.validate import RoadResult, roads, summarise, validate
+from dhp.evaluate.validate import DEFAULT_TAGS, RoadResult, roads, summarise, validate
 from dhp.learn.cost import PaperCost
 from dhp.learn.fuzzy import TSKController
 from dhp.learn.tune import TuneConfig, TuneResult, make_surrogate, tune
@@ -120,13 +120,16 @@ def tuning_figures(results: dict[str, tuple[TSKController, TuneResult, dict]], o
 
 def validate_stage(controller: TSKController, out: Path, tyres: str = "magic_formula", quick: bool = False,
                    training_curves: dict | None = None, progress=None, name: str | None = None,
-                   video: bool = True, internals: bool = False) -> list[RoadResult]:
-    """Validate, then write ``metrics.json`` and record ``run.rrd`` together (both or neither);
+                   video: bool = True, internals: bool = False,
+                   tags: tuple[str, ...] = DEFAULT_TAGS) -> list[RoadResult]:
+    """Validate on the roads of ``tags``, then write ``metrics.json`` and record ``run.rrd``
+    together (both or neither);
     ``name`` is the recording's id (default: the folder's name). ``video``: frames of MuJoCo's
     chase camera in the recording; ``internals``: the rules' firing and the critic's outputs too."""
     critic = controller.critic()  # a bad critic stops the stage before any work
     start = time.perf_counter()
-    results = validate(controller, roads(quick), tyres=tyres, progress=progress, camera=Camera() if video else None)
+    results = validate(controller, roads(quick, tags), tyres=tyres, progress=progress,
+                       camera=Camera() if video else None)
     wall = time.perf_counter() - start
     metrics = {
         "validation": {r.name: r.metrics for r in results},

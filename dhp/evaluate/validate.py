@@ -38,12 +38,15 @@ class RoadResult:
 QUICK_ROADS = ("s_curve_01", "s_curve_10", "held_multi_curve_v30")
 
 
-def roads(quick: bool = False) -> list:
-    """The validation roads: the registered training curves then the held-out roads
-    (``QUICK_ROADS`` of them when quick)."""
+DEFAULT_TAGS = ("training", "held_out")
+
+
+def roads(quick: bool = False, tags: tuple[str, ...] = DEFAULT_TAGS) -> list:
+    """The validation roads: the registered roads of ``tags`` in order (by default the training
+    curves then the held-out roads; ``QUICK_ROADS`` of them when quick)."""
     if quick:
         return [tasks.road(name) for name in QUICK_ROADS]
-    return [*tasks.roads("training"), *tasks.roads("held_out")]
+    return [spec for tag in tags for spec in tasks.roads(tag)]
 
 
 def validate(controller, road_specs, tyres: str = "magic_formula", cost: str = "U2",
@@ -82,11 +85,25 @@ def validate(controller, road_specs, tyres: str = "magic_formula", cost: str = "
 
 
 def summarise(results: list[RoadResult]) -> dict:
+    """Figures over all roads, and the same per group (training, held-out, evaluation roads)."""
+    summary = _summary(results)
+    groups = {}
+    for r in results:
+        groups.setdefault(r.group, []).append(r)
+    if len(groups) > 1:
+        summary["groups"] = {name: _summary(rs) for name, rs in groups.items()}
+    return summary
+
+
+def _summary(results: list[RoadResult]) -> dict:
     mj = [r.metrics["mujoco"] for r in results]
     return {
         "roads": len(results),
         "passed": int(sum(r.metrics["passed"] for r in results)),
+        "meet_envelope_goal": int(sum(m["meets_envelope_goal"] for m in mj)),
         "crashes": int(sum(m["crashed"] for m in mj)),
         "worst_max_abs_ye": float(max(m["max_abs_ye"] for m in mj)),
         "worst_sustained_lat_acc": float(max(m["max_sustained_lat_acc"] for m in mj)),
+        "worst_lat_acc_over_u2_steady": float(max(m["lat_acc_over_u2_steady"] for m in mj)),
+        "total_cost": float(sum(m["cost"] for m in mj)),
     }

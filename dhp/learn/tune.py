@@ -29,6 +29,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from dhp.learn.antecedents import RHO_CENTRES, V_CENTRES
 from dhp.learn.cost import PaperCost
 from dhp.learn.critic import TSKCritic
 from dhp.learn.fuzzy import TSKController, prestructure
@@ -37,6 +38,7 @@ from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, steady_turn
 from tasks.cost import check_cost
 from tasks.criteria import sustained_lat_acc
 from tasks.curves import CURVE_TIME, TRAINING_CURVES
+from tasks.generator import EVALUATION_SEED, Envelope, generate
 from tasks.guidance import SPEED_PREVIEW_TIME, STEER_PREVIEW_TIME, episode_end
 from tasks.interface import CONTROL_TIMESTEP, SPEED_RANGE
 
@@ -45,6 +47,7 @@ CONVERGED_LATERAL_ERROR = 0.5  # m: the paper's "within +/-0.5 m in the latter s
 # controller (an unclipped 0.2 m std put a car 0.55 m off the line about once per 80 restarts,
 # which alone broke the 0.5 m criterion below).
 RESTART_NOISE_CLIP = 1.5
+CURRICULA = ("paper", "envelope")
 PASSES_RANGE = (0.0, 1000.0)  # curve durations per car: above 0 (no training writes no controller)
 SNAPSHOT_STEPS = 50  # the Kpsi history and the averaged iterates are taken every this many steps
 STALL_SPEED = SPEED_RANGE[0]  # m/s, the bottom of the task's speed range; slower counts as a crash
@@ -61,10 +64,16 @@ class TuneConfig:
     speed_preview_time: float = SPEED_PREVIEW_TIME  # s, rho_ahead's look-ahead
     restart_noise: tuple[float, float] = (0.2, 0.02)  # std of y_e (m), psi_e (rad) at each restart
     average_from: float = 0.5  # the controller is the mean iterate after this fraction of training (1 = last)
+    curriculum: str = "paper"  # "paper": the ten training curves; "envelope": generated roads, a new one per pass
+    cars: int = 10  # cars driven at once with the envelope curriculum (the paper's: one per curve)
     dhp: DHPConfig = field(default_factory=DHPConfig)
 
     def __post_init__(self):
         check_cost(self.cost)
+        if self.curriculum not in CURRICULA:
+            raise ValueError(f"curriculum must be one of {CURRICULA}, got {self.curriculum!r}")
+        if not (isinstance(self.cars, int) and 1 <= self.cars <= 1000):
+            raise ValueError(f"cars must be an integer in [1, 1000], got {self.cars!r}")
         lo, hi = PASSES_RANGE
         if not (isinstance(self.passes, (int, float)) and math.isfinite(self.passes) and lo < self.passes <= hi):
             raise ValueError(f"passes must be in ({lo}, {hi}] (curve durations per car), got {self.passes!r}")
@@ -163,12 +172,40 @@ class Visitation:
         self.seconds += res.firing.sum(axis=0) * self.dt
 
 
+class EnvelopeCurriculum:
+    """Generated roads (``tasks.generator``, the paper's envelope) from training seeds only: each
+    car starts on its own, and a car that reaches the end of one goes on to a new one.
+
+    Each road's sharpest turn is placed near a rule centre ``(|rho_hat_i|, v_i)`` (within half
+    the grid spacing, inside the envelope), the centres taken in turn in a shuffled cycle, so
+    that every rule's consequents see roads that ask for them (uniform draws over the envelope
+    rarely reach its sharp, fast corner)."""
+
+    def __init__(self, seed: int, envelope: Envelope | None = None):
+        self.rng = np.random.default_rng([seed, 16])  # its own stream: the restart offsets keep theirs
+        self.envelope = envelope or Envelope()
+        self.cycle: list[tuple[float, float]] = []
+
+    def next_road(self):
+        if not self.cycle:
+            cells = [(abs(r), v) for r in RHO_CENTRES for v in V_CENTRES]
+            self.cycle = [cells[i] for i in self.rng.permutation(len(cells))]
+        rho_c, v_c = self.cycle.pop()
+        e = self.envelope
+        v = float(np.clip(v_c + self.rng.uniform(-2.5, 2.5), *e.speed))
+        rho = float(np.clip(rho_c + self.rng.uniform(-0.025, 0.025), e.rho_hat[0], e.rho_limit(v)))
+        return generate(int(self.rng.integers(EVALUATION_SEED)), e, sharpest=(rho, v))
+
+
 class Restarts:
     """Ends a car's episode on a crash, a stall or the end of its road, keeps its record, and
-    starts the car again from the start of its road with a small seeded offset."""
+    starts the car again from the start of its road with a small seeded offset (with a
+    curriculum, from the start of its next road when it finished this one)."""
 
-    def __init__(self, sur: Surrogate, history: History, rng: np.random.Generator, noise: tuple[float, float]):
+    def __init__(self, sur: Surrogate, history: History, rng: np.random.Generator, noise: tuple[float, float],
+                 curriculum: EnvelopeCurriculum | None = None):
         self.sur, self.history, self.rng, self.noise = sur, history, rng, np.array(noise)
+        self.curriculum = curriculum
         self.length = sur.roads.length()
         self.started = np.zeros(len(sur.v_hat), dtype=int)  # step at which each car's episode began
         self.episodes: list[Episode] = []
@@ -187,6 +224,10 @@ class Restarts:
                 crashed=bool(crashed[i]),
             ))
             self.started[i] = k + 1
+            if self.curriculum is not None and finished[i] and not crashed[i]:
+                road = self.curriculum.next_road()
+                self.sur.assign(int(i), road.track, road.speed)
+                self.length[i] = road.track.length
         if done.any():
             offset = np.clip(self.rng.normal(size=(len(X), 2)), -RESTART_NOISE_CLIP, RESTART_NOISE_CLIP) * self.noise
             X[done] = self.sur.start(y_e=offset[:, 0], psi_e=offset[:, 1])[done]
@@ -223,13 +264,15 @@ def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
          progress: Callable[[float], None] | None = None) -> TuneResult:
     """Train a controller on ``params``' surrogate; ``progress(fraction)`` is called as it goes."""
     rng = np.random.default_rng(config.seed)
-    sur = make_surrogate(params, **config.previews)
+    curriculum = EnvelopeCurriculum(config.seed) if config.curriculum == "envelope" else None
+    curves = TRAINING_CURVES if curriculum is None else [curriculum.next_road() for _ in range(config.cars)]
+    sur = make_surrogate(params, **config.previews, curves=curves)
     controller = controller or initial_controller(params)
     critic = TSKCritic(controller.antecedents)
     steps = int(round(config.passes * CURVE_TIME / CONTROL_TIMESTEP))
 
     history = History(sur, steps)
-    restarts = Restarts(sur, history, rng, config.restart_noise)
+    restarts = Restarts(sur, history, rng, config.restart_noise, curriculum)
     snapshots = Snapshots(controller, config.average_from * steps, progress, steps)
     visitation = Visitation(sur.dt)
     t0 = time.perf_counter()

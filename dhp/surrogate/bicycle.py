@@ -290,8 +290,20 @@ class Roads:
         self.index = np.zeros(1, dtype=int) if index is None else np.asarray(index, dtype=int)
         if self.index.min() < 0 or self.index.max() >= len(self.tracks):
             raise ValueError(f"road index must be in [0, {len(self.tracks) - 1}], got {self.index}")
-        self._groups = [(t, np.flatnonzero(self.index == i)) for i, t in enumerate(self.tracks)]
-        self._groups = [(t, g) for t, g in self._groups if g.size]
+        self._group()
+
+    def _group(self) -> None:
+        groups = [(t, np.flatnonzero(self.index == i)) for i, t in enumerate(self.tracks)]
+        self._groups = [(t, g) for t, g in groups if g.size]
+
+    def assign(self, car: int, track: Track) -> None:
+        """Car ``car`` drives ``track`` from now on (tracks no car drives any more are dropped)."""
+        self.tracks.append(track)
+        self.index[car] = len(self.tracks) - 1
+        used = sorted(set(self.index.tolist()))
+        self.tracks = [self.tracks[i] for i in used]
+        self.index = np.searchsorted(used, self.index)
+        self._group()
 
     def _per_track(self, fn, *arrays, out_shape=()):
         n = len(self.index)
@@ -372,6 +384,12 @@ class Surrogate:
         self.speed_preview_time = float(speed_preview_time)
         self.dt = float(dt)
         self._road_memo = None  # (s and v it was computed for, road): see road()
+
+    def assign(self, car: int, track: Track, v_hat: float) -> None:
+        """Car ``car`` drives ``track`` at target speed ``v_hat`` from now on (a curriculum's next road)."""
+        self.roads.assign(car, track)
+        self.v_hat[car] = float(v_hat)
+        self._road_memo = None
 
     def _road_over_step(self, X):
         """Curvature held over a step: the road's mean over the ``v dt`` metres ahead
