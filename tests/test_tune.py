@@ -109,12 +109,16 @@ def test_u1_runs_sharp_fast_curves_at_higher_lateral_acceleration_than_u2(full_r
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="the goal conflicts with the paper's U2: its best trajectory found (J*) holds 4.83 "
-                          "m/s^2 on s_curve_10 and 4.72 on s_curve_09; DHP 4.98 and 4.88 (README, issues #5/#6)",
+@pytest.mark.xfail(reason="not met yet (issue 16): on the surrogate s_curve_05, 06, 08, 09 and 10 end 0.28-0.40 "
+                          "m/s^2 above U2's steady level, the curvature steps' transient (README, the envelope)",
                    strict=False)
-def test_u2_keeps_sustained_lateral_acceleration_below_4_7_on_every_curve(full_runs):
+def test_u2_keeps_sustained_lateral_acceleration_near_u2s_own_steady_level_on_every_curve(full_runs):
+    """The envelope goal, decided in issue 16 (the fixed 4.7 m/s^2 before it is above what U2's own
+    optimum holds on the sharpest curves): at most 0.2 m/s^2 above U2's steady level."""
+    from tasks.criteria import LAT_ACC_TOLERANCE
+
     ev = evaluate_on_surrogate(full_runs["U2"].controller, _identified(), TuneConfig().previews, "U2")
-    assert max(m["max_sustained_lat_acc"] for m, _ in ev.values()) <= 4.7
+    assert max(m["lat_acc_over_u2_steady"] for m, _ in ev.values()) <= LAT_ACC_TOLERANCE
 
 
 def test_a_stalled_car_restarts_and_restart_offsets_stay_clipped():
