@@ -218,7 +218,11 @@ def run(
 
 @app.command()
 def validate(
-    controller: Annotated[Path, typer.Option(help="controller.json from tune")],
+    controller: Annotated[Path | None, typer.Option(help="controller.json from tune")] = None,
+    policy: Annotated[str | None, typer.Option(
+        help="any controller instead: lqr, untuned, or package.module:factory (returns act(observation))")] = None,
+    surrogate: Annotated[Path | None, typer.Option(
+        help="with --policy: surrogate.json for the surrogate and the baselines [default: nominal]")] = None,
     out: Out = None,
     tyres: Tyres = "magic_formula",
     quick: Quick = False,
@@ -228,22 +232,29 @@ def validate(
         "--roads", help="registered roads of this tag (repeatable: training, held_out, evaluation) "
                         "[default: training, held_out]")] = None,
 ):
-    """Drive the tuned controller in MuJoCo and on its surrogate; writes metrics.json and run.rrd."""
+    """Drive a controller in MuJoCo and on its surrogate; writes metrics.json and run.rrd."""
     import tasks
-    from dhp.app.stages import validate_stage
+    from dhp.app.stages import load_surrogate, validate_stage
+    from dhp.evaluate import policies
     from dhp.evaluate.validate import DEFAULT_TAGS
     from dhp.learn.fuzzy import TSKController
 
-    out = out or controller.parent
     with clear_errors():
+        if (controller is None) == (policy is None):
+            raise ValueError("give exactly one of --controller FILE and --policy NAME")
+        out = out or (controller.parent if controller is not None else default_run_dir())
         check_tyres(tyres)
         io.writable_dir(out)
         for tag in roads or ():
             tasks.roads(tag)  # an unknown tag stops here, before any work
-        ctrl = TSKController.load(controller)
+        if controller is not None:
+            ctrl = TSKController.load(controller)
+        else:
+            ctrl = policies.resolve(policy, load_surrogate(surrogate)[0])
         with progress_bar("validate (MuJoCo + surrogate)") as update:
             results = validate_stage(ctrl, out, tyres=tyres, quick=quick, progress=update, video=video,
-                                     internals=internals, tags=tuple(roads or DEFAULT_TAGS))
+                                     internals=internals and controller is not None,
+                                     tags=tuple(roads or DEFAULT_TAGS))
         tables.print_validation(console, results)
     console.print(f"wrote {out / 'metrics.json'} and {out / 'run.rrd'}")
 

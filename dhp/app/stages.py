@@ -126,7 +126,7 @@ def validate_stage(controller: TSKController, out: Path, tyres: str = "magic_for
     together (both or neither);
     ``name`` is the recording's id (default: the folder's name). ``video``: frames of MuJoCo's
     chase camera in the recording; ``internals``: the rules' firing and the critic's outputs too."""
-    critic = controller.critic()  # a bad critic stops the stage before any work
+    critic = controller.critic() if hasattr(controller, "critic") else None  # a bad one stops the stage here
     start = time.perf_counter()
     results = validate(controller, roads(quick, tags), tyres=tyres, progress=progress,
                        camera=Camera() if video else None)
@@ -135,6 +135,7 @@ def validate_stage(controller: TSKController, out: Path, tyres: str = "magic_for
         "validation": {r.name: r.metrics for r in results},
         "summary": summarise(results),
         "training": controller.metadata.get("training", {}),
+        "controller": {k: v for k, v in controller.metadata.items() if k in ("kind", "factory")},
         "validation_wall_time_s": wall,
         "tyres": tyres,
     }

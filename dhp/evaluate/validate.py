@@ -67,7 +67,10 @@ def validate(controller, road_specs, tyres: str = "magic_formula", cost: str = "
     results = []
     for i, (spec, sur_trace) in enumerate(zip(road_specs, sur_traces)):
         env = tasks.load("drive", track=spec.track, speed=spec.speed, cost=cost, tyres=tyres, **previews)
-        mj_trace = drive(env, lambda obs: policy(obs["state"][None], obs["road"][None])[0], camera=camera)
+        # A controller that wants the whole observation (dhp.evaluate.policies) gets it in MuJoCo.
+        act = controller.act if getattr(controller, "wants_observation", False) else \
+            (lambda obs: policy(obs["state"][None], obs["road"][None])[0])
+        mj_trace = drive(env, act, camera=camera)
         m_mj = road_metrics(mj_trace, CONTROL_TIMESTEP)
         m_sur = road_metrics(sur_trace, CONTROL_TIMESTEP)
         tags = tasks.tags_of(spec.name)

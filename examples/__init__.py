@@ -1,0 +1,1 @@
+"""Examples of bringing your own road, controller or car to the testbed."""
