@@ -130,6 +130,23 @@ def tune_command(out: Path, surrogate: Path | None, config, label: str | None = 
     return result
 
 
+def road_specs(files: list[Path] | None, speed: float | None) -> list | None:
+    """The roads of ``--road`` files (each fit reported), or ``None`` when there are none."""
+    if not files:
+        return None
+    from tasks.road_files import load_road
+
+    specs = []
+    for f in files:
+        loaded = load_road(f, speed)
+        fit = "" if loaded.fit_max_error is None else (
+            f", fitted to its waypoints within {loaded.fit_max_error:.3f} m (rms {loaded.fit_rms_error:.3f} m)")
+        console.print(f"road {loaded.spec.name}: {loaded.spec.track.length:.0f} m, "
+                      f"{len(loaded.spec.track.lengths)} segments, {loaded.spec.speed:g} m/s{fit}")
+        specs.append(loaded.spec)
+    return specs
+
+
 def check_tyres(tyres: str) -> str:
     from tasks.car import TYRE_MODES
 
@@ -231,6 +248,9 @@ def validate(
     roads: Annotated[list[str] | None, typer.Option(
         "--roads", help="registered roads of this tag (repeatable: training, held_out, evaluation) "
                         "[default: training, held_out]")] = None,
+    road: Annotated[list[Path] | None, typer.Option(
+        "--road", help="a road file instead (repeatable): .json segments or .csv waypoints")] = None,
+    speed: Annotated[float | None, typer.Option(help="nominal speed (m/s) for road files that give none")] = None,
 ):
     """Drive a controller in MuJoCo and on its surrogate; writes metrics.json and run.rrd."""
     import tasks
@@ -247,6 +267,7 @@ def validate(
         io.writable_dir(out)
         for tag in roads or ():
             tasks.roads(tag)  # an unknown tag stops here, before any work
+        specs = road_specs(road, speed)
         if controller is not None:
             ctrl = TSKController.load(controller)
         else:
@@ -254,7 +275,7 @@ def validate(
         with progress_bar("validate (MuJoCo + surrogate)") as update:
             results = validate_stage(ctrl, out, tyres=tyres, quick=quick, progress=update, video=video,
                                      internals=internals and controller is not None,
-                                     tags=tuple(roads or DEFAULT_TAGS))
+                                     tags=tuple(roads or DEFAULT_TAGS), specs=specs)
         tables.print_validation(console, results)
     console.print(f"wrote {out / 'metrics.json'} and {out / 'run.rrd'}")
 
@@ -264,7 +285,9 @@ def compare(
     run_dir: Annotated[Path, typer.Option("--run", help="a run directory (controller.json, surrogate.json)")],
     quick: Quick = False,
     optimal: Annotated[bool, typer.Option(help="compute the optimal reference J* (slow)")] = True,
-    road: Annotated[list[str] | None, typer.Option(help="compare on this road only (repeatable; default: all)")] = None,
+    road: Annotated[list[str] | None, typer.Option(
+        help="compare on this road only: a registered name or a .json/.csv road file "
+             "(repeatable; default: all)")] = None,
     knot_time: Annotated[float | None, typer.Option(min=0.02, max=10.0,
                                                     help="J*: seconds between correction knots [default: 1]")] = None,
     max_iter: Annotated[int | None, typer.Option(min=1, help="J*: L-BFGS-B iterations per warm start "

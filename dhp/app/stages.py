@@ -121,14 +121,14 @@ def tuning_figures(results: dict[str, tuple[TSKController, TuneResult, dict]], o
 def validate_stage(controller: TSKController, out: Path, tyres: str = "magic_formula", quick: bool = False,
                    training_curves: dict | None = None, progress=None, name: str | None = None,
                    video: bool = True, internals: bool = False,
-                   tags: tuple[str, ...] = DEFAULT_TAGS) -> list[RoadResult]:
-    """Validate on the roads of ``tags``, then write ``metrics.json`` and record ``run.rrd``
-    together (both or neither);
+                   tags: tuple[str, ...] = DEFAULT_TAGS, specs: list | None = None) -> list[RoadResult]:
+    """Validate on the roads of ``tags`` (or on ``specs``, road specs such as a road file's),
+    then write ``metrics.json`` and record ``run.rrd`` together (both or neither);
     ``name`` is the recording's id (default: the folder's name). ``video``: frames of MuJoCo's
     chase camera in the recording; ``internals``: the rules' firing and the critic's outputs too."""
     critic = controller.critic() if hasattr(controller, "critic") else None  # a bad one stops the stage here
     start = time.perf_counter()
-    results = validate(controller, roads(quick, tags), tyres=tyres, progress=progress,
+    results = validate(controller, specs or roads(quick, tags), tyres=tyres, progress=progress,
                        camera=Camera() if video else None)
     wall = time.perf_counter() - start
     metrics = {

@@ -19,13 +19,17 @@ from dhp.evaluate.optimal import optimal_cost
 from dhp.evaluate.validate import RoadResult, roads, validate
 from dhp.learn.fuzzy import TSKController
 from dhp.surrogate.bicycle import BicycleParams
+from tasks.road_files import load_road
 
 METRICS = ("cost", "max_abs_ye", "max_sustained_lat_acc", "min_speed")
 
 
 def select_roads(quick: bool = False, names: list[str] | None = None) -> list:
-    """The comparison's roads: the validation roads, or the registered roads named in ``names``."""
-    return [tasks.road(n) for n in names] if names else roads(quick)
+    """The comparison's roads: the validation roads, or those named in ``names`` (registered
+    roads, or road files ``*.json`` / ``*.csv`` with their own speed)."""
+    if not names:
+        return roads(quick)
+    return [load_road(n).spec if n.lower().endswith((".json", ".csv")) else tasks.road(n) for n in names]
 
 
 def controllers(dhp_controller: TSKController, params: BicycleParams) -> dict:
