@@ -70,6 +70,21 @@ def test_observation_arrays_do_not_share_memory(env):
             assert not np.shares_memory(x, y)
 
 
+def test_random_actions_inside_the_spec_give_a_first_step_then_rewards_and_discounts(env):
+    """As dm_control's suite_test: the first time step has no reward or discount; later ones have
+    a reward in [0, 1] and a discount of 1 (0 only on a crash)."""
+    spec = env.action_spec()
+    rng = np.random.default_rng(0)
+    ts = env.reset()
+    assert ts.first() and ts.reward is None and ts.discount is None
+    for _ in range(15):
+        ts = env.step(rng.uniform(spec.minimum, spec.maximum))
+        assert 0.0 <= ts.reward <= 1.0
+        assert ts.discount == (0.0 if env.task.status == "crashed" else 1.0)
+        if ts.last():
+            break
+
+
 def test_action_spec_has_real_bounds(env):
     spec = env.action_spec()
     assert spec.shape == (2,)
@@ -230,3 +245,27 @@ def test_a_road_may_start_anywhere_heading_anywhere(start):
     np.testing.assert_allclose(ts.observation["state"][3:5], 0.0, atol=1e-6)
     ts = env.step([0.0, 0.0])
     assert ts.mid() and ts.discount == 1.0 and env.task.status == "running"
+
+
+def test_flat_observations_and_environment_kwargs_pass_through():
+    """``environment_kwargs`` reach dm_control's Environment: a flattened observation, a time limit."""
+    env = tasks.load("s_curve_01", environment_kwargs={"flat_observation": True, "time_limit": 1.0})
+    ts = env.reset()
+    assert list(ts.observation) == ["observations"] and ts.observation["observations"].shape == (7 + 5 + 3 + 1 + 2,)
+    steps = 0
+    while not ts.last():
+        ts = env.step(np.zeros(2))
+        steps += 1
+    assert steps == 50 and ts.discount == 1.0  # a time limit ends the episode, not a crash
+
+
+@pytest.mark.parametrize("heading", [0.0, 1.0, np.pi, -2.5])
+def test_a_road_heading_anywhere_is_driven_the_same(heading):
+    """The same road, placed anywhere and heading anywhere, gives the same state at every step."""
+    segments = [(80.0, 0.0), (60.0, 0.02)]
+    here = tasks.load("drive", track=Track.from_segments(segments), speed=20.0)
+    there = tasks.load("drive", track=Track.from_segments(segments, start=(-300.0, 700.0, heading)), speed=20.0)
+    a, b = _rollout(here, 60, (0.02, 0.01)), _rollout(there, 60, (0.02, 0.01))
+    for ta, tb in zip(a, b):
+        np.testing.assert_allclose(ta.observation["state"], tb.observation["state"], atol=2e-6)
+        np.testing.assert_allclose(ta.observation["progress"], tb.observation["progress"], atol=1e-5)
