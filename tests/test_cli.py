@@ -127,3 +127,31 @@ def test_compare_names_the_roads_it_knows_when_given_an_unknown_one(quick_run):
     proc = _run("compare", "--run", str(out), "--road", "nowhere", "--no-optimal", "--out", str(out / "x.json"))
     assert proc.returncode == 2 and "nowhere" in proc.stdout and "s_curve_10" in proc.stdout
     assert not (out / "x.json").exists()
+
+
+def test_tune_settings_come_from_the_dataclasses_themselves(tmp_path):
+    proc = _run("tune", "--quick", "--set", "dhp.gamma=0.97", "--set", "restart_noise=0.1,0.01",
+                "--out", str(tmp_path / "t"))
+    assert proc.returncode == 0, proc.stdout[-2000:]
+    cfg = json.loads((tmp_path / "t" / "controller.json").read_text())["metadata"]["config"]
+    assert cfg["dhp"]["gamma"] == 0.97 and cfg["restart_noise"] == [0.1, 0.01] and cfg["passes"] == 2.0
+    bad = _run("tune", "--set", "dhp.gama=0.9", "--out", str(tmp_path / "u"))
+    assert bad.returncode == 2 and "unknown setting 'dhp.gama'; known: cost, passes" in bad.stdout
+    assert not (tmp_path / "u").exists()
+
+
+def test_run_writes_its_full_configuration_and_replays_it(quick_run, tmp_path):
+    from dhp.app import config as config_lib
+    from dhp.learn.tune import TuneConfig
+
+    out, _ = quick_run
+    written = json.loads((out / "config.json").read_text())
+    assert set(written["tune"]) == {"U2", "U1"}
+    assert config_lib.from_dict(written["tune"]["U1"]) == TuneConfig(cost="U1", passes=2.0)
+    replay = _run("run", "--config", str(out / "config.json"), "--no-video", "--out", str(tmp_path / "again"))
+    assert replay.returncode == 0, replay.stdout[-2000:]
+    again = json.loads((tmp_path / "again" / "config.json").read_text())
+    assert again["tune"] == written["tune"] and again["quick"] is True
+    a = json.loads((out / "controller.json").read_text())["gains"]
+    b = json.loads((tmp_path / "again" / "controller.json").read_text())["gains"]
+    assert a == b  # the same configuration and seed: the same controller

@@ -25,7 +25,10 @@ Quick = Annotated[bool, typer.Option(help="Smoke run: a short version of the sta
 Tyres = Annotated[str, typer.Option(help="MuJoCo tyre mode: magic_formula or contact.")]
 Video = Annotated[bool, typer.Option(help="frames of MuJoCo's chase camera in run.rrd (--no-video is faster)")]
 Internals = Annotated[bool, typer.Option(help="also record the rules' firing strengths and the critic's outputs")]
-Curriculum = Annotated[str, typer.Option(help="training roads: paper (the ten curves) or envelope (generated roads)")]
+Curriculum = Annotated[str | None, typer.Option(
+    help="training roads: paper (the ten curves) or envelope (generated roads) [default: TuneConfig's]")]
+Settings = Annotated[list[str] | None, typer.Option(
+    "--set", help="KEY=VALUE on TuneConfig's fields, DHPConfig's as dhp.KEY (repeatable; e.g. dhp.gamma=0.99)")]
 
 
 def default_run_dir() -> Path:
@@ -114,11 +117,19 @@ def identify(
     console.print(f"wrote {path}")
 
 
-def tune_config(cost: str, passes: float, seed: int, quick: bool, curriculum: str = "paper"):
-    """The tuning's configuration from the CLI's options, checked (before any work)."""
+def tune_config(base=None, settings: list[str] | None = None, quick: bool = False, **options):
+    """The tuning's configuration, checked before any work: ``base`` (default: the dataclass's
+    defaults), then the options given (``None`` leaves a field as it is), then ``--set``
+    settings (``dhp.app.config``); ``--quick`` trains 2 passes."""
+    import dataclasses
+
+    from dhp.app import config as config_lib
     from dhp.learn.tune import TuneConfig
 
-    return TuneConfig(cost=cost, passes=2.0 if quick else passes, seed=seed, curriculum=curriculum)
+    config = base or TuneConfig()
+    config = dataclasses.replace(config, **{k: v for k, v in options.items() if v is not None})
+    config = config_lib.apply(config, settings)
+    return dataclasses.replace(config, passes=2.0) if quick else config
 
 
 def tune_command(out: Path, surrogate: Path | None, config, label: str | None = None):
@@ -174,37 +185,45 @@ def print_tuning(cost: str, result) -> None:
 def tune(
     out: Out = None,
     surrogate: Annotated[Path | None, typer.Option(help="surrogate.json from identify (default: nominal)")] = None,
-    cost: Annotated[str, typer.Option(help="U1 or U2")] = "U2",
-    passes: Annotated[float, typer.Option(help="training length per car, in nominal curve durations")] = 12.0,
-    seed: int = 0,
+    cost: Annotated[str | None, typer.Option(help="U1 or U2 [default: TuneConfig's]")] = None,
+    passes: Annotated[float | None, typer.Option(
+        help="training length per car, in nominal curve durations [default: TuneConfig's]")] = None,
+    seed: Annotated[int | None, typer.Option(help="[default: TuneConfig's]")] = None,
     quick: Quick = False,
-    curriculum: Curriculum = "paper",
+    curriculum: Curriculum = None,
+    setting: Settings = None,
 ):
     """DHP-tune the TSK controller on the surrogate; writes controller.json and figures."""
     out = out or default_run_dir()
     with clear_errors():
-        config = tune_config(cost, passes, seed, quick, curriculum)
+        config = tune_config(settings=setting, quick=quick, cost=cost, passes=passes, seed=seed, curriculum=curriculum)
         io.writable_dir(out)
         result = tune_command(out, surrogate, config)
-    print_tuning(cost, result)
+    print_tuning(config.cost, result)
     console.print(f"wrote {out / 'controller.json'}")
 
 
 @app.command()
 def run(
     out: Out = None,
-    tyres: Tyres = "magic_formula",
+    tyres: Annotated[str | None, typer.Option(help="MuJoCo tyre mode: magic_formula or contact "
+                                                   "[default: magic_formula, or the replayed run's]")] = None,
     quick: Quick = False,
     overwrite: Annotated[bool, typer.Option(help="replace the contents of a non-empty --out")] = False,
     video: Video = True,
     internals: Internals = False,
-    curriculum: Curriculum = "paper",
+    curriculum: Curriculum = None,
+    setting: Settings = None,
+    config: Annotated[Path | None, typer.Option(
+        help="replay a run: its config.json (tyres, quick and both tunings' configurations)")] = None,
 ):
     """The whole pipeline on embedded defaults: identify, tune (U2, and U1 for comparison),
     validate in MuJoCo, record for Rerun.
 
     The run is assembled in a temporary folder beside --out and put in place when it is
-    complete: an interrupted or failed run leaves --out as it was."""
+    complete: an interrupted or failed run leaves --out as it was. config.json holds the full
+    configuration; --config replays it (options and --set given beside it apply on top)."""
+    from dhp.app import config as config_lib
     from dhp.app.stages import tuning_figures, validate_stage
     from tasks.curves import TRAINING_CURVES
     from tasks.interface import CONTROL_TIMESTEP
@@ -212,16 +231,26 @@ def run(
     final = out or default_run_dir()
     start = time.perf_counter()
     with clear_errors():
+        replayed = io.read_json(config) if config is not None else {}
+        try:
+            bases = {cost: config_lib.from_dict(d) for cost, d in replayed.get("tune", {}).items()}
+        except ValueError as e:
+            raise ValueError(f"{config}: {e}") from None
+        tyres = tyres or replayed.get("tyres", "magic_formula")
+        quick = quick or bool(replayed.get("quick", False))
         check_tyres(tyres)
-        configs = {cost: tune_config(cost, 12.0, 0, quick, curriculum) for cost in ("U2", "U1")}
+        configs = {cost: tune_config(bases.get(cost), setting, quick, cost=cost, curriculum=curriculum)
+                   for cost in ("U2", "U1")}
         with io.staged_directory(final, overwrite=overwrite) as work:
-            io.write_json(work / "config.json", {"tyres": tyres, "quick": quick, "versions": versions(),
-                                                  "argv": sys.argv})
+            io.write_json(work / "config.json", {
+                "tyres": tyres, "quick": quick, "video": video,
+                "tune": {cost: c.to_dict() for cost, c in configs.items()},
+                "versions": versions(), "argv": sys.argv})
             surrogate = identify_command(work, 0, quick, tyres)
             results = {}
-            for cost, config in configs.items():
+            for cost, cfg in configs.items():
                 sub = work if cost == "U2" else work / "U1"
-                results[cost] = tune_command(sub, surrogate, config, label=str(final / "surrogate.json"))
+                results[cost] = tune_command(sub, surrogate, cfg, label=str(final / "surrogate.json"))
                 print_tuning(cost, results[cost])
             tuning_figures(results, work)
             names = [c.name for c in TRAINING_CURVES]
