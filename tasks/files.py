@@ -12,6 +12,18 @@ from pathlib import Path
 import numpy as np
 
 
+def read_text(path: str | Path, kind: str) -> str:
+    """The UTF-8 text of a user's ``kind`` file (JSON, CSV), with an error naming it when it is
+    missing or not text."""
+    path = Path(path)
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such file") from None
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not a {kind} text file (byte {e.start} is not UTF-8)") from None
+
+
 def read_json(path: str | Path) -> dict:
     """Read a JSON object, with an error that names the file when it is missing or corrupt.
 
@@ -21,12 +33,7 @@ def read_json(path: str | Path) -> dict:
     too deep to parse, and anything but an object at the top.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: no such file") from None
-    except UnicodeDecodeError as e:
-        raise ValueError(f"{path}: not a JSON text file (byte {e.start} is not UTF-8)") from None
+    text = read_text(path, "JSON")
     try:
         obj = json.loads(text, parse_constant=_refuse_constant, parse_float=_finite_float)
     except json.JSONDecodeError as e:

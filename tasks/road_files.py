@@ -31,7 +31,7 @@ import numpy as np
 from scipy.interpolate import make_splprep
 
 from tasks.curves import RoadSpec
-from tasks.files import array, mapping, number, read_json
+from tasks.files import array, mapping, number, read_json, read_text
 from tasks.interface import SPEED_RANGE
 from tasks.track import Track
 
@@ -93,12 +93,7 @@ def _from_json(path: Path, speed: float | None) -> RoadFile:
 
 
 def _waypoints(path: Path) -> np.ndarray:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: no such file") from None
-    except UnicodeDecodeError as e:
-        raise ValueError(f"not a CSV text file (byte {e.start} is not UTF-8)") from None
+    text = read_text(path, "CSV")
     rows = [r for r in csv.reader(text.splitlines()) if r and any(c.strip() for c in r)]
     if rows and not _is_number(rows[0][0]):
         rows = rows[1:]  # a header

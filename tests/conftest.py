@@ -54,3 +54,33 @@ def recorded_series(reader_chunks, entity, timeline="time"):
     t, v = np.concatenate(t), np.concatenate(v)
     order = np.argsort(t)
     return t[order] * 1e-9, v[order]
+
+
+@pytest.fixture
+def interrupt_stage(monkeypatch):
+    """``interrupt_stage(prefix)``: Ctrl-C (``KeyboardInterrupt`` in the main thread, as SIGINT
+    gives) once a CLI stage whose progress bar starts with ``prefix`` is 10 % done, and at every
+    update after that: Python drops a KeyboardInterrupt that lands in a finaliser run by the
+    garbage collector ("Exception ignored")."""
+    import _thread
+    from contextlib import contextmanager
+
+    import dhp.app.cli as cli
+
+    real_bar = cli.progress_bar
+
+    def arm(prefix: str = ""):
+        @contextmanager
+        def interrupting_bar(description):
+            with real_bar(description) as update:
+                def hook(fraction):
+                    update(fraction)
+                    if description.startswith(prefix) and fraction > 0.1:
+                        _thread.interrupt_main()
+
+                yield hook
+
+        monkeypatch.setattr(cli, "progress_bar", interrupting_bar)
+
+    yield arm
+    monkeypatch.setattr(cli, "progress_bar", real_bar)

@@ -184,12 +184,9 @@ def test_run_refuses_a_non_empty_folder_and_a_bad_tyre_mode_writes_nothing(tmp_p
     assert sorted(p.name for p in tmp_path.iterdir()) == ["old"]
 
 
-def test_an_interrupted_run_leaves_the_old_run_as_it_was(tmp_path, monkeypatch):
+def test_an_interrupted_run_leaves_the_old_run_as_it_was(tmp_path, interrupt_stage):
     """Ctrl-C during tuning, over an old run with --overwrite: the old run stays whole (it used to
     be left mixed with the new run's first files), and no temporary folder is left."""
-    import _thread
-    from contextlib import contextmanager
-
     from typer.testing import CliRunner
 
     import dhp.app.cli as cli
@@ -197,19 +194,7 @@ def test_an_interrupted_run_leaves_the_old_run_as_it_was(tmp_path, monkeypatch):
     old = tmp_path / "run"
     old.mkdir()
     (old / "controller.json").write_text('{"old": true}')
-    real_bar = cli.progress_bar
-
-    @contextmanager
-    def interrupting_bar(description):
-        with real_bar(description) as update:
-            def hook(fraction):
-                update(fraction)
-                if description.startswith("tune") and fraction > 0.1:
-                    _thread.interrupt_main()
-
-            yield hook
-
-    monkeypatch.setattr(cli, "progress_bar", interrupting_bar)
+    interrupt_stage("tune")
     result = CliRunner().invoke(cli.app, ["run", "--quick", "--overwrite", "--out", str(old)])
     assert result.exit_code == 130, result.output
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]

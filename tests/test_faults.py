@@ -37,32 +37,15 @@ def test_an_unwritable_output_path_is_a_clear_error(tmp_path):
     assert proc.returncode == 2 and "error:" in proc.stdout and "Traceback" not in proc.stdout + proc.stderr
 
 
-def test_ctrl_c_stops_a_run_cleanly_and_a_rerun_completes(tmp_path, monkeypatch):
-    """Ctrl-C in the middle of training: Python turns SIGINT into KeyboardInterrupt in the
-    main thread, which is what ``_thread.interrupt_main`` does here once training is 10 % done.
-    It interrupts at every progress update from then on: Python drops a KeyboardInterrupt
-    that lands in a finaliser run by the garbage collector ("Exception ignored")."""
-    import _thread
-    from contextlib import contextmanager
-
+def test_ctrl_c_stops_a_run_cleanly_and_a_rerun_completes(tmp_path, monkeypatch, interrupt_stage):
+    """Ctrl-C in the middle of training (``conftest.interrupt_stage``), then the same command again."""
     from typer.testing import CliRunner
 
     import dhp.app.cli as cli
 
-    real_bar = cli.progress_bar
-
-    @contextmanager
-    def interrupting_bar(description):
-        with real_bar(description) as update:
-            def hook(fraction):
-                update(fraction)
-                if fraction > 0.1:  # again at every update: a KeyboardInterrupt that lands in a
-                    _thread.interrupt_main()  # finaliser run by the GC is dropped ("Exception ignored")
-
-            yield hook
-
     out = tmp_path / "run"
-    monkeypatch.setattr(cli, "progress_bar", interrupting_bar)
+    real_bar = cli.progress_bar
+    interrupt_stage("tune")
     result = CliRunner().invoke(cli.app, ["tune", "--out", str(out), "--passes", "20"])
     assert result.exit_code == 130, result.output
     assert "interrupted" in result.output and "Traceback" not in result.output
