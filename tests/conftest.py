@@ -63,11 +63,15 @@ def interrupt_stage(monkeypatch):
     update after that: Python drops a KeyboardInterrupt that lands in a finaliser run by the
     garbage collector ("Exception ignored")."""
     import _thread
+    import signal
     from contextlib import contextmanager
 
     import dhp.app.cli as cli
 
     real_bar = cli.progress_bar
+    # interrupt_main does nothing where SIGINT is ignored (a shell's background job, as a CI
+    # runner may start us): install Python's own handler for the test, as an interactive run has.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
 
     def arm(prefix: str = ""):
         @contextmanager
@@ -84,3 +88,4 @@ def interrupt_stage(monkeypatch):
 
     yield arm
     monkeypatch.setattr(cli, "progress_bar", real_bar)
+    signal.signal(signal.SIGINT, previous)
