@@ -57,3 +57,14 @@ def test_case_counts_either_make_cases_or_refuse(n):
             make_cases(n)
     else:
         assert len(make_cases(n)) == n
+
+
+def test_cases_draw_the_roads_of_the_tags_asked():
+    import tasks
+
+    evaluation = {r.name for r in tasks.roads("evaluation")}
+    cases = make_cases(30, seed=2, tags=("evaluation",))
+    assert {c.road for c in cases[1:]} <= evaluation and len({c.road for c in cases[1:]}) > 10
+    assert cases[0].road == "s_curve_10"  # the nominal car keeps its sharpest training curve
+    default = {r.name for r in [*tasks.roads("training"), *tasks.roads("held_out")]}
+    assert {c.road for c in make_cases(30, seed=2)} <= default

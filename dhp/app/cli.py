@@ -27,6 +27,9 @@ Video = Annotated[bool, typer.Option(help="frames of MuJoCo's chase camera in ru
 Internals = Annotated[bool, typer.Option(help="also record the rules' firing strengths and the critic's outputs")]
 Curriculum = Annotated[str | None, typer.Option(
     help="training roads: paper (the ten curves) or envelope (generated roads) [default: TuneConfig's]")]
+RoadTags = Annotated[list[str] | None, typer.Option(
+    "--roads", help="registered roads of this tag (repeatable: training, held_out, evaluation) "
+                    "[default: training, held_out]")]
 Settings = Annotated[list[str] | None, typer.Option(
     "--set", help="KEY=VALUE on TuneConfig's fields, DHPConfig's as dhp.KEY (repeatable; e.g. dhp.gamma=0.99)")]
 
@@ -274,9 +277,7 @@ def validate(
     quick: Quick = False,
     video: Video = True,
     internals: Internals = False,
-    roads: Annotated[list[str] | None, typer.Option(
-        "--roads", help="registered roads of this tag (repeatable: training, held_out, evaluation) "
-                        "[default: training, held_out]")] = None,
+    roads: RoadTags = None,
     road: Annotated[list[Path] | None, typer.Option(
         "--road", help="a road file instead (repeatable): .json segments or .csv waypoints")] = None,
     speed: Annotated[float | None, typer.Option(help="nominal speed (m/s) for road files that give none")] = None,
@@ -317,6 +318,7 @@ def compare(
     road: Annotated[list[str] | None, typer.Option(
         help="compare on this road only: a registered name or a .json/.csv road file "
              "(repeatable; default: all)")] = None,
+    roads: RoadTags = None,
     knot_time: Annotated[float | None, typer.Option(min=0.02, max=10.0,
                                                     help="J*: seconds between correction knots [default: 1]")] = None,
     max_iter: Annotated[int | None, typer.Option(min=1, help="J*: L-BFGS-B iterations per warm start "
@@ -330,10 +332,12 @@ def compare(
     `dhpcar compare --run RUN --road s_curve_10 --knot-time 0.25 --max-iter 200 --out RUN/optimum_10.json`.
     """
     from dhp.app.stages import compare_stage, comparison_figure_path, default_comparison
+    from dhp.evaluate.validate import DEFAULT_TAGS
 
     out = default_comparison(run_dir) if out is None else out
     with clear_errors(), progress_bar("compare controllers (MuJoCo + surrogate, J*)") as update:
         doc = compare_stage(run_dir, quick=quick, optimal=optimal, progress=update, road_names=road,
+                            tags=tuple(roads or DEFAULT_TAGS),
                             knot_time=knot_time, max_iter=max_iter, out=out)
     tables.print_comparison(console, doc)
     figure = comparison_figure_path(out)
@@ -347,16 +351,21 @@ def sweep(
     seed: int = 0,
     workers: Annotated[int, typer.Option(help="process-pool workers (without Ray)")] = 2,
     ray_address: Annotated[str | None, typer.Option(help="Ray cluster address (needs the [ray] extra)")] = None,
+    roads: RoadTags = None,
 ):
     """Robustness sweep over perturbed MuJoCo cars and roads; writes sweep.json and sweep.rrd."""
+    import tasks
     from dhp.app.stages import sweep_stage
+    from dhp.evaluate.validate import DEFAULT_TAGS
     from dhp.learn.fuzzy import TSKController
 
     with clear_errors():
+        for tag in roads or ():
+            tasks.roads(tag)  # an unknown tag stops here, before any work
         ctrl = TSKController.load(run_dir / "controller.json")
         with progress_bar(f"sweep ({cases} cases)") as update:
             results, summary = sweep_stage(ctrl, run_dir, cases, seed, workers=workers, ray_address=ray_address,
-                                           progress=update)
+                                           progress=update, tags=tuple(roads or DEFAULT_TAGS))
     tables.print_sweep(console, results, summary)
     console.print(f"pass rate {summary['pass_rate']:.0%}; worst max |y_e| {summary['worst_max_abs_ye']:.2f} m, "
                   f"worst sustained a_y {summary['worst_sustained_lat_acc']:.1f} m/s^2; wrote {run_dir / 'sweep.json'}")

@@ -156,7 +156,8 @@ def comparison_figure_path(out: Path) -> Path:
 
 
 def compare_stage(run_dir: Path, quick: bool = False, optimal: bool = True, progress=None, road_names=None,
-                  knot_time: float | None = None, max_iter: int | None = None, out: Path | None = None) -> dict:
+                  knot_time: float | None = None, max_iter: int | None = None, out: Path | None = None,
+                  tags: tuple[str, ...] = DEFAULT_TAGS) -> dict:
     """Compare the run's controller with the baselines (:func:`dhp.evaluate.compare.compare`) and
     write ``out`` (default ``run_dir/comparison.json``), a recording beside it and, with J*,
     the figure of the three roads where DHP's sustained lateral acceleration is highest."""
@@ -165,7 +166,7 @@ def compare_stage(run_dir: Path, quick: bool = False, optimal: bool = True, prog
     surrogate = run_dir / "surrogate.json"
     params, _ = load_surrogate(surrogate if surrogate.exists() else None)
     result = compare_lib.compare(ctrl, params, quick=quick, optimal=optimal, progress=progress,
-                                 road_names=road_names, knot_time=knot_time, max_iter=max_iter)
+                                 road_names=road_names, knot_time=knot_time, max_iter=max_iter, tags=tags)
     io.write_json(out, result.doc)
     record_run(out.with_suffix(".rrd"), result.flat_results(), ctrl)
     if result.optimal_traces:
@@ -177,10 +178,11 @@ def compare_stage(run_dir: Path, quick: bool = False, optimal: bool = True, prog
 
 
 def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0, workers: int = 2,
-                ray_address: str | None = None, progress=None) -> tuple[list[dict], dict]:
-    """Run ``cases`` seeded cases, write ``sweep.json`` and record the worst three again,
-    with their traces, in ``sweep.rrd``; returns the per-case results and the summary."""
-    case_list = sweep_lib.make_cases(cases, seed)
+                ray_address: str | None = None, progress=None,
+                tags: tuple[str, ...] = DEFAULT_TAGS) -> tuple[list[dict], dict]:
+    """Run ``cases`` seeded cases on the roads of ``tags``, write ``sweep.json`` and record the
+    worst three again, with their traces, in ``sweep.rrd``; returns the per-case results and the summary."""
+    case_list = sweep_lib.make_cases(cases, seed, tags)
     results = sweep_lib.run_cases(case_list, controller, workers=workers, ray_address=ray_address,
                                   progress=progress)
     summary = sweep_lib.summarise(results)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import tasks
 from dhp.evaluate.baselines import ScheduledLQR, untuned
 from dhp.evaluate.optimal import optimal_cost
-from dhp.evaluate.validate import RoadResult, roads, validate
+from dhp.evaluate.validate import DEFAULT_TAGS, RoadResult, roads, validate
 from dhp.learn.fuzzy import TSKController
 from dhp.surrogate.bicycle import BicycleParams
 from tasks.road_files import load_road
@@ -24,11 +24,11 @@ from tasks.road_files import load_road
 METRICS = ("cost", "max_abs_ye", "max_sustained_lat_acc", "min_speed")
 
 
-def select_roads(quick: bool = False, names: list[str] | None = None) -> list:
-    """The comparison's roads: the validation roads, or those named in ``names`` (registered
-    roads, or road files ``*.json`` / ``*.csv`` with their own speed)."""
+def select_roads(quick: bool = False, names: list[str] | None = None, tags: tuple[str, ...] = DEFAULT_TAGS) -> list:
+    """The comparison's roads: the registered roads of ``tags`` (the validation roads), or those
+    named in ``names`` (registered roads, or road files ``*.json`` / ``*.csv`` with their own speed)."""
     if not names:
-        return roads(quick)
+        return roads(quick, tags)
     return [load_road(n).spec if n.lower().endswith((".json", ".csv")) else tasks.road(n) for n in names]
 
 
@@ -52,12 +52,13 @@ class Comparison:
 
 
 def compare(ctrl: TSKController, params: BicycleParams, quick: bool = False, optimal: bool = True, progress=None,
-            road_names=None, knot_time: float | None = None, max_iter: int | None = None) -> Comparison:
+            road_names=None, knot_time: float | None = None, max_iter: int | None = None,
+            tags: tuple[str, ...] = DEFAULT_TAGS) -> Comparison:
     """Run every controller on the validation roads (or those in ``road_names``); J* on the
     surrogate ``params`` (``knot_time``, ``max_iter``: its resolution; defaults 1 s and 10, 3
     when quick)."""
     start = time.perf_counter()
-    specs = select_roads(quick, road_names)
+    specs = select_roads(quick, road_names, tags)
     knot_time = 1.0 if knot_time is None else knot_time
     max_iter = (3 if quick else 10) if max_iter is None else max_iter
     ctrls = controllers(ctrl, params)

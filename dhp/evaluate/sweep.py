@@ -27,6 +27,7 @@ import numpy as np
 import tasks
 from dhp.evaluate.metrics import road_metrics
 from dhp.evaluate.rollout import drive
+from dhp.evaluate.validate import DEFAULT_TAGS
 from dhp.evaluate.validate import roads as validation_roads
 from dhp.learn.fuzzy import TSKController
 from tasks.car import Physics
@@ -58,12 +59,13 @@ def nominal_case(road: str = "s_curve_04") -> Case:
     return Case(0, road, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0)
 
 
-def make_cases(n: int, seed: int = 0) -> list[Case]:
-    """``n`` random cases from ``seed`` (case 0 is always the nominal car on the sharpest curve)."""
+def make_cases(n: int, seed: int = 0, tags: tuple[str, ...] = DEFAULT_TAGS) -> list[Case]:
+    """``n`` random cases from ``seed``, each on a registered road of ``tags`` (by default the
+    validation roads); case 0 is always the nominal car on the sharpest training curve."""
     if n < 1:
         raise ValueError(f"number of cases must be >= 1, got {n}")
     rng = np.random.default_rng(seed)
-    names = [r.name for r in validation_roads()]  # a case draws one of the validation roads
+    names = [r.name for r in validation_roads(tags=tags)]
     cases = [replace(nominal_case("s_curve_10"), seed=int(rng.integers(2 ** 31)))]
     for i in range(1, n):
         cases.append(Case(
