@@ -196,7 +196,7 @@ def _road_tab(r) -> rrb.Container:
                                        position=[-30.0, -16.0, 12.0], look_target=[0.0, 0.0, 0.0],
                                        eye_up=[0.0, 0.0, 1.0]))
     left = [scene]
-    if getattr(r.mujoco, "frames", None) is not None and len(r.mujoco.frames):
+    if r.mujoco.frames is not None and len(r.mujoco.frames):
         left.append(rrb.Spatial2DView(origin=f"camera/{name}", name="MuJoCo chase camera"))
     side = rrb.Vertical(rrb.TextDocumentView(origin=f"summary/{name}", name="summary"), *plots,
                         row_shares=[1.6, 1, 1, 1, 1])
@@ -246,7 +246,7 @@ def record_run(path: Path, results, controller, critic=None, training: dict | No
             for plant, trace in (("mujoco", r.mujoco), ("surrogate", r.surrogate), *r.beside.items()):
                 if trace is not None:
                     _signals(rec, f"validation/{r.name}/{plant}", trace, plant)
-            if getattr(r.mujoco, "frames", None) is not None:
+            if r.mujoco.frames is not None:
                 _camera(rec, f"camera/{r.name}", r.mujoco)
             rec.log(f"summary/{r.name}", rr.TextDocument(summary_markdown(r), media_type=rr.MediaType.MARKDOWN),
                     static=True)
