@@ -117,7 +117,7 @@ _STRIPS = (  # (name, half width m, lateral offset m, height m, material, dashed
     ("edge_right", 0.06, -LANE_HALF_WIDTH, 0.005, "paint_white", False),
     ("centre", 0.05, 0.0, 0.005, "paint_yellow", True),
 )
-_DASH, _GAP = 3.0, 6.0  # m, centre-line dash and gap
+CENTRE_DASH, CENTRE_GAP = 3.0, 6.0  # m, the centre line's dash and gap (the recording draws them alike)
 
 
 def _stations(track: Track) -> np.ndarray:
@@ -136,9 +136,9 @@ def _ribbon(track: Track, half_width: float, offset: float, z: float, dashed: bo
     of the line ``offset`` metres left of the centreline, solid or dashed."""
     s = _stations(track)
     if dashed:  # each dash its own run of quads, split where the road bends
-        starts = np.arange(0.0, track.length - _DASH, _DASH + _GAP)
-        inner = zip(np.searchsorted(s, starts, side="right"), np.searchsorted(s, starts + _DASH, side="left"))
-        runs = [np.concatenate([[a], s[lo:hi], [a + _DASH]]) for a, (lo, hi) in zip(starts, inner)]
+        starts = np.arange(0.0, track.length - CENTRE_DASH, CENTRE_DASH + CENTRE_GAP)
+        inner = zip(np.searchsorted(s, starts, side="right"), np.searchsorted(s, starts + CENTRE_DASH, side="left"))
+        runs = [np.concatenate([[a], s[lo:hi], [a + CENTRE_DASH]]) for a, (lo, hi) in zip(starts, inner)]
     else:
         runs = [s]
     c = np.concatenate(runs)

@@ -161,6 +161,14 @@ def road_specs(files: list[Path] | None, speed: float | None) -> list | None:
     return specs
 
 
+def check_road_tags(tags: list[str] | None) -> None:
+    """An unknown ``--roads`` tag stops the command here, before any work."""
+    import tasks
+
+    for tag in tags or ():
+        tasks.roads(tag)
+
+
 def check_tyres(tyres: str) -> str:
     from tasks.car import TYRE_MODES
 
@@ -283,7 +291,6 @@ def validate(
     speed: Annotated[float | None, typer.Option(help="nominal speed (m/s) for road files that give none")] = None,
 ):
     """Drive a controller in MuJoCo and on its surrogate; writes metrics.json and run.rrd."""
-    import tasks
     from dhp.app.stages import load_surrogate, validate_stage
     from dhp.evaluate import policies
     from dhp.evaluate.validate import DEFAULT_TAGS
@@ -295,8 +302,7 @@ def validate(
         out = out or (controller.parent if controller is not None else default_run_dir())
         check_tyres(tyres)
         io.writable_dir(out)
-        for tag in roads or ():
-            tasks.roads(tag)  # an unknown tag stops here, before any work
+        check_road_tags(roads)
         specs = road_specs(road, speed)
         if controller is not None:
             ctrl = TSKController.load(controller)
@@ -335,6 +341,8 @@ def compare(
     from dhp.evaluate.validate import DEFAULT_TAGS
 
     out = default_comparison(run_dir) if out is None else out
+    with clear_errors():
+        check_road_tags(roads)
     with clear_errors(), progress_bar("compare controllers (MuJoCo + surrogate, J*)") as update:
         doc = compare_stage(run_dir, quick=quick, optimal=optimal, progress=update, road_names=road,
                             tags=tuple(roads or DEFAULT_TAGS),
@@ -354,14 +362,12 @@ def sweep(
     roads: RoadTags = None,
 ):
     """Robustness sweep over perturbed MuJoCo cars and roads; writes sweep.json and sweep.rrd."""
-    import tasks
     from dhp.app.stages import sweep_stage
     from dhp.evaluate.validate import DEFAULT_TAGS
     from dhp.learn.fuzzy import TSKController
 
     with clear_errors():
-        for tag in roads or ():
-            tasks.roads(tag)  # an unknown tag stops here, before any work
+        check_road_tags(roads)
         ctrl = TSKController.load(run_dir / "controller.json")
         with progress_bar(f"sweep ({cases} cases)") as update:
             results, summary = sweep_stage(ctrl, run_dir, cases, seed, workers=workers, ray_address=ray_address,

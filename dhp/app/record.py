@@ -36,7 +36,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from dhp.evaluate.rollout import RECORDED_BODIES
-from tasks.car import LANE_HALF_WIDTH, ROAD_HALF_WIDTH
+from tasks.car import CENTRE_DASH, CENTRE_GAP, LANE_HALF_WIDTH, ROAD_HALF_WIDTH
 from tasks.interface import STATE_NAMES
 
 APP_ID = "dhpcar"
@@ -50,7 +50,6 @@ PLANTS = {"mujoco": ("MuJoCo", (220, 50, 47)), "surrogate": ("surrogate", (38, 1
 _COLOUR_NAMES = {"mujoco": "red", "surrogate": "blue", "optimal": "green"}
 TRAINING_EVERY = 5  # steps between the training lateral errors recorded (0.1 s)
 POSE_EVERY = 2  # steps between the car poses recorded (25 Hz: smooth to the eye, half the bytes)
-_DASH, _GAP = 3.0, 6.0  # m, the centre line's dashes (as tasks.car draws them)
 
 
 def _wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
@@ -75,8 +74,8 @@ def _road_geometry(rec, base: str, track) -> None:
     tri = np.concatenate([np.stack([i, i + 1, n + i], 1), np.stack([i + 1, n + i + 1, n + i], 1)])
     rec.log(f"{base}/surface", rr.Mesh3D(vertex_positions=verts, triangle_indices=tri,
                                          albedo_factor=[70, 70, 75, 255]), static=True)
-    starts = np.arange(0.0, track.length - _DASH, _DASH + _GAP)
-    dashes = [z(track.point_at(np.linspace(a, a + _DASH, 4)), 0.03) for a in starts]
+    starts = np.arange(0.0, track.length - CENTRE_DASH, CENTRE_DASH + CENTRE_GAP)
+    dashes = [z(track.point_at(np.linspace(a, a + CENTRE_DASH, 4)), 0.03) for a in starts]
     rec.log(f"{base}/centre", rr.LineStrips3D(dashes, colors=[240, 200, 30], radii=0.06), static=True)
     for side, sign in (("lane_left", 1.0), ("lane_right", -1.0)):
         rec.log(f"{base}/{side}", rr.LineStrips3D([z(track.sample(2.0, sign * LANE_HALF_WIDTH), 0.03)],
