@@ -33,9 +33,11 @@ from dm_control.mujoco import engine
 from dm_control.rl import control
 
 from tasks import tyre as tyre_lib
+from tasks import vehicles
 from tasks.interface import KAPPA_LIMITS, STEER_LIMIT, STEER_RATE
 from tasks.track import Track
 from tasks.tyre import TyreParams
+from tasks.vehicles import Vehicle
 
 MJCF_DIR = Path(__file__).resolve().parent.parent / "mjcf"
 CAR_XML = MJCF_DIR / "car.xml"
@@ -54,7 +56,7 @@ NAMES = {
                *(f"hub_vel_{w}" for w in WHEELS), *(f"wheel_speed_{w}" for w in WHEELS),
                "steer_angle_fl", "steer_angle_fr"),
 }
-DRAG_COEFFICIENT = 0.4  # N s^2/m^2: 0.5 * 1.2 kg/m^3 * Cd 0.32 * 2.0 m^2 frontal area
+DRAG_COEFFICIENT = vehicles.PAPER.drag_coefficient  # N s^2/m^2: 0.5 * 1.2 kg/m^3 * Cd 0.32 * 2.0 m^2 frontal area
 SETTLE_TIME = 1.5  # s of simulation to find the static ride height
 
 # Road markings (visual only; the driving surface is the ground plane).
@@ -63,12 +65,16 @@ ROAD_HALF_WIDTH = 2.5  # m, asphalt surface
 _MAX_CHORD_ERROR = 0.02  # m, sagitta of the straight boxes that draw an arc
 
 
-def build_model(tyres: str = "magic_formula", mass_scale: float = 1.0, cg_shift: float = 0.0) -> mjcf.RootElement:
+def build_model(tyres: str = "magic_formula", mass_scale: float = 1.0, cg_shift: float = 0.0,
+                vehicle: str | Vehicle = "paper") -> mjcf.RootElement:
     """The car's MJCF with the wheel contacts set for ``tyres`` (no road: see :func:`model_xml`).
 
+    ``vehicle`` is a registered car's name, a JSON file or a :class:`tasks.vehicles.Vehicle`
+    (the paper's car is ``mjcf/car.xml`` as written; others are derived from it);
     ``mass_scale`` scales the chassis mass and inertia (a loaded or light car);
     ``cg_shift`` moves the chassis centre of mass forward (m, negative: aft).
     """
+    vehicle = vehicles.vehicle(vehicle)
     if tyres not in TYRE_MODES:
         raise ValueError(f"tyres must be one of {TYRE_MODES}, got {tyres!r}")
     if not (math.isfinite(mass_scale) and 0.5 <= mass_scale <= 2.0):
@@ -76,10 +82,12 @@ def build_model(tyres: str = "magic_formula", mass_scale: float = 1.0, cg_shift:
     if not (math.isfinite(cg_shift) and abs(cg_shift) <= 0.5):
         raise ValueError(f"cg_shift must be in [-0.5, 0.5] m, got {cg_shift}")
     root = mjcf.from_path(str(CAR_XML))
+    if vehicle != vehicles.PAPER:
+        vehicle.apply(root)
     inertial = root.find("body", "chassis").inertial
     inertial.mass = inertial.mass * mass_scale
     inertial.diaginertia = [i * mass_scale for i in inertial.diaginertia]
-    inertial.pos = [cg_shift, 0.0, 0.0]
+    inertial.pos = [inertial.pos[0] + cg_shift, 0.0, 0.0]
     condim = 3 if tyres == "contact" else 1
     for wheel in WHEELS:
         root.find("geom", f"tyre_{wheel}").condim = condim
@@ -164,16 +172,23 @@ class Physics(engine.Physics):
         cls,
         track: Track,
         tyres: str = "magic_formula",
-        front_tyre: TyreParams = tyre_lib.FRONT,
-        rear_tyre: TyreParams = tyre_lib.REAR,
-        drag_coefficient: float = DRAG_COEFFICIENT,
+        front_tyre: TyreParams | None = None,
+        rear_tyre: TyreParams | None = None,
+        drag_coefficient: float | None = None,
         mass_scale: float = 1.0,
         cg_shift: float = 0.0,
+        vehicle: str | Vehicle = "paper",
     ) -> Physics:
+        """The car ``vehicle`` on ``track``; tyres and drag default to the vehicle's own."""
+        vehicle = vehicles.vehicle(vehicle)
+        front, rear = vehicle.tyres()
+        front_tyre, rear_tyre = front_tyre or front, rear_tyre or rear
+        drag_coefficient = vehicle.drag_coefficient if drag_coefficient is None else drag_coefficient
         if not (math.isfinite(drag_coefficient) and 0.0 <= drag_coefficient <= 5.0):
             raise ValueError(f"drag_coefficient must be in [0, 5] N s^2/m^2, got {drag_coefficient}")
-        root = build_model(tyres, mass_scale, cg_shift)
+        root = build_model(tyres, mass_scale, cg_shift, vehicle)
         physics = cls.from_xml_string(model_xml(track, root), assets=root.get_assets())
+        physics.vehicle = vehicle
         physics._configure(tyres, front_tyre, rear_tyre, drag_coefficient)
         return physics
 
@@ -196,7 +211,10 @@ class Physics(engine.Physics):
         fl, rl = (m.body_pos[m.body(f"upright_{w}").id] for w in ("fl", "rl"))
         self.wheelbase = float(fl[0] - rl[0])
         self.track_width = float(2 * fl[1])
-        self.l_front = float(fl[0] - m.body_ipos[self._chassis][0])  # from the chassis CG
+        rest = mujoco.MjData(m.ptr)  # the model's reference pose: the whole car's centre of mass
+        mujoco.mj_kinematics(m.ptr, rest)
+        mujoco.mj_comPos(m.ptr, rest)
+        self.l_front = float(fl[0] - (rest.subtree_com[self._chassis, 0] - rest.xpos[self._chassis, 0]))
         self.total_mass = float(m.body_subtreemass[self._chassis])
         self._wheel_of_geom = np.full(m.ngeom, -1)
         self._wheel_of_geom[self._tyre_geom] = np.arange(4)

@@ -49,10 +49,10 @@ DEFAULT_LAT_TARGETS = tuple(np.linspace(0.5, 9.0, 10))  # m/s^2
 
 
 def cornering_sweep(speeds=(20.0, 30.0, 40.0), lat_targets=DEFAULT_LAT_TARGETS,
-                    tyres: str = "magic_formula", settle: float = 6.0) -> list[SweepPoint]:
+                    tyres: str = "magic_formula", settle: float = 6.0, vehicle="paper") -> list[SweepPoint]:
     """Steady cornering at each speed for steering angles that ask for ``lat_targets`` m/s^2
     (kinematically, ``delta = l a / v^2``; the car's own understeer asks for more)."""
-    physics = Physics.build(Track.from_segments([(8000.0, 0.0)]), tyres=tyres)
+    physics = Physics.build(Track.from_segments([(8000.0, 0.0)]), tyres=tyres, vehicle=vehicle)
     m, l_f, base = physics.total_mass, physics.l_front, physics.wheelbase
     l_b = base - l_f
     points = []

@@ -23,6 +23,8 @@ console = Console(width=None if sys.stdout.isatty() else 140)
 Out = Annotated[Path, typer.Option("--out", help="Run directory (created if missing).")]
 Quick = Annotated[bool, typer.Option(help="Smoke run: a short version of the stage.")]
 Tyres = Annotated[str, typer.Option(help="MuJoCo tyre mode: magic_formula or contact.")]
+VehicleOption = Annotated[str, typer.Option(
+    "--vehicle", help="the MuJoCo car: paper (650 kg), sedan (1500 kg), suv (2100 kg) or a .json file of its fields")]
 Video = Annotated[bool, typer.Option(help="frames of MuJoCo's chase camera in run.rrd (--no-video is faster)")]
 Internals = Annotated[bool, typer.Option(help="also record the rules' firing strengths and the critic's outputs")]
 Curriculum = Annotated[str | None, typer.Option(
@@ -72,11 +74,12 @@ def clear_errors():
         raise typer.Exit(code=130) from None
 
 
-def identify_command(out: Path, seed: int, quick: bool, tyres: str) -> Path:
+def identify_command(out: Path, seed: int, quick: bool, tyres: str, vehicle) -> Path:
+    """``vehicle``: a ``tasks.vehicles.Vehicle``."""
     from dhp.surrogate.identify import identify
 
-    with progress_bar("identify (MuJoCo manoeuvres, then the fit)") as update:
-        result, doc = identify(seed=seed, quick=quick, tyres=tyres, progress=update)
+    with progress_bar(f"identify (the {vehicle.name} car: MuJoCo manoeuvres, then the fit)") as update:
+        result, doc = identify(seed=seed, quick=quick, tyres=tyres, progress=update, vehicle=vehicle)
     path = io.write_json(out / "surrogate.json", doc)
     table = tables.table("Identified surrogate (95 % intervals)",
                          ("parameter", "value", "ci95", "nominal", "identified"))
@@ -110,13 +113,17 @@ def identify(
     seed: int = 0,
     tyres: Tyres = "magic_formula",
     quick: Quick = False,
+    vehicle: VehicleOption = "paper",
 ):
     """Identify the surrogate from MuJoCo manoeuvres; writes surrogate.json."""
+    from tasks import vehicles
+
     out = out or default_run_dir()
     with clear_errors():
         check_tyres(tyres)
+        car = vehicles.vehicle(vehicle)
         io.writable_dir(out)
-        path = identify_command(out, seed, quick, tyres)
+        path = identify_command(out, seed, quick, tyres, car)
     console.print(f"wrote {path}")
 
 
@@ -226,7 +233,10 @@ def run(
     curriculum: Curriculum = None,
     setting: Settings = None,
     config: Annotated[Path | None, typer.Option(
-        help="replay a run: its config.json (tyres, quick and both tunings' configurations)")] = None,
+        help="replay a run: its config.json (tyres, vehicle, quick and both tunings' configurations)")] = None,
+    vehicle: Annotated[str | None, typer.Option(
+        help="the MuJoCo car: paper (650 kg), sedan (1500 kg), suv (2100 kg) or a .json file of its fields "
+             "[default: paper, or the replayed run's]")] = None,
 ):
     """The whole pipeline on embedded defaults: identify, tune (U2, and U1 for comparison),
     validate in MuJoCo, record for Rerun.
@@ -236,6 +246,7 @@ def run(
     configuration; --config replays it (options and --set given beside it apply on top)."""
     from dhp.app import config as config_lib
     from dhp.app.stages import tuning_figures, validate_stage
+    from tasks import vehicles
     from tasks.curves import TRAINING_CURVES
     from tasks.interface import CONTROL_TIMESTEP
 
@@ -250,14 +261,17 @@ def run(
         tyres = tyres or replayed.get("tyres", "magic_formula")
         quick = quick or bool(replayed.get("quick", False))
         check_tyres(tyres)
+        car = vehicles.vehicle(vehicle) if vehicle is not None else (
+            vehicles.Vehicle.from_dict(replayed["vehicle"], f"{config}: vehicle") if "vehicle" in replayed
+            else vehicles.PAPER)
         configs = {cost: tune_config(bases.get(cost), setting, quick, cost=cost, curriculum=curriculum)
                    for cost in ("U2", "U1")}
         with io.staged_directory(final, overwrite=overwrite) as work:
             io.write_json(work / "config.json", {
-                "tyres": tyres, "quick": quick, "video": video,
+                "tyres": tyres, "quick": quick, "video": video, "vehicle": car.to_dict(),
                 "tune": {cost: c.to_dict() for cost, c in configs.items()},
                 "versions": versions(), "argv": sys.argv})
-            surrogate = identify_command(work, 0, quick, tyres)
+            surrogate = identify_command(work, 0, quick, tyres, car)
             results = {}
             for cost, cfg in configs.items():
                 sub = work if cost == "U2" else work / "U1"
@@ -289,12 +303,16 @@ def validate(
     road: Annotated[list[Path] | None, typer.Option(
         "--road", help="a road file instead (repeatable): .json segments or .csv waypoints")] = None,
     speed: Annotated[float | None, typer.Option(help="nominal speed (m/s) for road files that give none")] = None,
+    vehicle: Annotated[str | None, typer.Option(
+        help="the MuJoCo car: paper, sedan, suv or a .json file [default: the one the controller's surrogate "
+             "was identified on; with --policy, --surrogate's, else paper]")] = None,
 ):
     """Drive a controller in MuJoCo and on its surrogate; writes metrics.json and run.rrd."""
     from dhp.app.stages import load_surrogate, validate_stage
     from dhp.evaluate import policies
     from dhp.evaluate.validate import DEFAULT_TAGS
     from dhp.learn.fuzzy import TSKController
+    from tasks import vehicles
 
     with clear_errors():
         if (controller is None) == (policy is None):
@@ -304,14 +322,18 @@ def validate(
         io.writable_dir(out)
         check_road_tags(roads)
         specs = road_specs(road, speed)
+        car = vehicles.vehicle(vehicle) if vehicle is not None else None
         if controller is not None:
             ctrl = TSKController.load(controller)
         else:
-            ctrl = policies.resolve(policy, load_surrogate(surrogate)[0])
+            params, provenance = load_surrogate(surrogate)
+            ctrl = policies.resolve(policy, params)
+            if car is None and "vehicle" in provenance:
+                car = vehicles.Vehicle.from_dict(provenance["vehicle"])
         with progress_bar("validate (MuJoCo + surrogate)") as update:
             results = validate_stage(ctrl, out, tyres=tyres, quick=quick, progress=update, video=video,
                                      internals=internals and controller is not None,
-                                     tags=tuple(roads or DEFAULT_TAGS), specs=specs)
+                                     tags=tuple(roads or DEFAULT_TAGS), specs=specs, vehicle=car)
         tables.print_validation(console, results)
     console.print(f"wrote {out / 'metrics.json'} and {out / 'run.rrd'}")
 
@@ -331,6 +353,8 @@ def compare(
                                                             "[default: 10, 3 with --quick]")] = None,
     out: Annotated[Path | None, typer.Option(help="where to write [default: RUN/comparison.json]; "
                                                   "the recording goes beside it (.rrd)")] = None,
+    vehicle: Annotated[str | None, typer.Option(
+        help="drive another MuJoCo car: paper, sedan, suv or a .json file [default: the controller's own]")] = None,
 ):
     """DHP beside the untuned start, a scheduled LQR and J*; writes comparison.json and comparison.rrd.
 
@@ -339,14 +363,16 @@ def compare(
     """
     from dhp.app.stages import compare_stage, comparison_figure_path, default_comparison
     from dhp.evaluate.validate import DEFAULT_TAGS
+    from tasks import vehicles
 
     out = default_comparison(run_dir) if out is None else out
     with clear_errors():
         check_road_tags(roads)
+        car = vehicles.vehicle(vehicle) if vehicle is not None else None
     with clear_errors(), progress_bar("compare controllers (MuJoCo + surrogate, J*)") as update:
         doc = compare_stage(run_dir, quick=quick, optimal=optimal, progress=update, road_names=road,
                             tags=tuple(roads or DEFAULT_TAGS),
-                            knot_time=knot_time, max_iter=max_iter, out=out)
+                            knot_time=knot_time, max_iter=max_iter, out=out, vehicle=car)
     tables.print_comparison(console, doc)
     figure = comparison_figure_path(out)
     console.print(f"wrote {out}, {out.with_suffix('.rrd')}" + (f" and {figure}" if optimal else ""))
@@ -360,18 +386,27 @@ def sweep(
     workers: Annotated[int, typer.Option(help="process-pool workers (without Ray)")] = 2,
     ray_address: Annotated[str | None, typer.Option(help="Ray cluster address (needs the [ray] extra)")] = None,
     roads: RoadTags = None,
+    road: Annotated[list[Path] | None, typer.Option(
+        "--road", help="road files instead (repeatable): .json segments or .csv waypoints")] = None,
+    speed: Annotated[float | None, typer.Option(help="nominal speed (m/s) for road files that give none")] = None,
+    vehicle: Annotated[str | None, typer.Option(
+        help="perturb another MuJoCo car: paper, sedan, suv or a .json file [default: the controller's own]")] = None,
 ):
     """Robustness sweep over perturbed MuJoCo cars and roads; writes sweep.json and sweep.rrd."""
     from dhp.app.stages import sweep_stage
     from dhp.evaluate.validate import DEFAULT_TAGS
     from dhp.learn.fuzzy import TSKController
+    from tasks import vehicles
 
     with clear_errors():
         check_road_tags(roads)
+        specs = road_specs(road, speed)
+        car = vehicles.vehicle(vehicle) if vehicle is not None else None
         ctrl = TSKController.load(run_dir / "controller.json")
         with progress_bar(f"sweep ({cases} cases)") as update:
             results, summary = sweep_stage(ctrl, run_dir, cases, seed, workers=workers, ray_address=ray_address,
-                                           progress=update, tags=tuple(roads or DEFAULT_TAGS))
+                                           progress=update, tags=tuple(roads or DEFAULT_TAGS), specs=specs,
+                                           vehicle=car)
     tables.print_sweep(console, results, summary)
     console.print(f"pass rate {summary['pass_rate']:.0%}; worst max |y_e| {summary['worst_max_abs_ye']:.2f} m, "
                   f"worst sustained a_y {summary['worst_sustained_lat_acc']:.1f} m/s^2; wrote {run_dir / 'sweep.json'}")
@@ -397,20 +432,23 @@ def view(recording: Annotated[Path, typer.Argument(help="a run.rrd")]):
 def plant_check(
     out: Annotated[Path, typer.Option("--out", help="Folder for cornering_sweep.png")] = Path("."),
     tyres: Tyres = "magic_formula",
+    vehicle: VehicleOption = "paper",
 ):
     """Steady cornering sweep of the MuJoCo car (20, 30, 40 m/s): plot and understeer gradient."""
     import numpy as np
 
     from dhp.app import figures
     from tasks import plant_check as pc
-    from tasks.tyre import FRONT, REAR
+    from tasks import vehicles
 
     with clear_errors(), console.status("cornering sweep in MuJoCo"):
-        points = pc.cornering_sweep(tyres=tyres, lat_targets=np.linspace(0.5, 9.0, 8))
+        car = vehicles.vehicle(vehicle)
+        front, rear = car.tyres()
+        points = pc.cornering_sweep(tyres=tyres, lat_targets=np.linspace(0.5, 9.0, 8), vehicle=car)
         path = out / "cornering_sweep.png"
-        figures.cornering_sweep(points, FRONT, REAR, path)
-    measured = pc.understeer_gradient(points, 2.5)
-    predicted = pc.predicted_understeer_gradient(FRONT, REAR, 650.0, 1.25, 1.25)
+        figures.cornering_sweep(points, front, rear, path)
+    measured = pc.understeer_gradient(points, car.wheelbase)
+    predicted = pc.predicted_understeer_gradient(front, rear, car.mass, car.l_f, car.l_b)
     console.print(f"understeer gradient: measured {measured * 1e3:.3f}e-3, single-track prediction "
                   f"{predicted * 1e3:.3f}e-3 rad s^2/m ({measured / predicted - 1:+.1%})")
     console.print(f"wrote {path}")

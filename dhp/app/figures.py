@@ -154,8 +154,9 @@ def cornering_sweep(points, front, rear, path: Path) -> Path:
             alpha = [np.mean(p.alpha[wheels]) for p in pts]
             ax.plot(alpha, [p.lat_acc for p in pts], "o-", label=f"MuJoCo {v:.0f} m/s")
         x = np.linspace(0, 0.25, 200)
-        share = 0.5  # each axle carries half the weight: a_y = 2 F(alpha) / (m / 2)
-        ax.plot(x, 2 * tyre.lateral(x, tyre.peak(tyre.nominal_load)) / (650.0 * share), "k--",
+        # The tyres' nominal load is the corner's static load, so an axle carries 2 Fz0 / g of the
+        # car's mass: a_y = 2 F(alpha) / (2 Fz0 / g).
+        ax.plot(x, tyre.lateral(x, tyre.peak(tyre.nominal_load)) * 9.81 / tyre.nominal_load, "k--",
                 label="configured MF, static load")
         ax.set_xlabel(f"{name} slip angle (rad, axle mean)")
         ax.set_title(f"{name} axle")

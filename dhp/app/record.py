@@ -36,6 +36,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from dhp.evaluate.rollout import RECORDED_BODIES
+from tasks import vehicles
 from tasks.car import CENTRE_DASH, CENTRE_GAP, LANE_HALF_WIDTH, ROAD_HALF_WIDTH
 from tasks.interface import STATE_NAMES
 
@@ -85,14 +86,15 @@ def _road_geometry(rec, base: str, track) -> None:
 _KINDS = {int(mujoco.mjtGeom.mjGEOM_BOX): "box", int(mujoco.mjtGeom.mjGEOM_CYLINDER): "cylinder"}  # the car's shapes
 
 
-@lru_cache(maxsize=1)
-def car_geoms() -> dict:
-    """The visual geoms of each recorded body, from the compiled MJCF (``mjcf/car.xml``):
+@lru_cache(maxsize=8)
+def car_geoms(vehicle=None) -> dict:
+    """The visual geoms of each recorded body of ``vehicle`` (a ``tasks.vehicles.Vehicle``; default
+    the paper's car), from its compiled MJCF:
     ``body -> [(kind, size, centre, quaternion xyzw, rgba 0-255)]`` in the body's frame."""
     from tasks.car import Physics
     from tasks.track import Track
 
-    m = Physics.build(Track.from_segments([(10.0, 0.0)])).model.ptr
+    m = Physics.build(Track.from_segments([(10.0, 0.0)]), vehicle=vehicle or "paper").model.ptr
     out = {}
     for body in RECORDED_BODIES:
         b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, body)
@@ -111,7 +113,7 @@ def car_geoms() -> dict:
 
 def _mujoco_car(rec, base: str, trace) -> None:
     for body, pose in trace.bodies.items():
-        for j, (kind, size, centre, quat, rgba) in enumerate(car_geoms()[body]):
+        for j, (kind, size, centre, quat, rgba) in enumerate(car_geoms(trace.vehicle)[body]):
             rgba = [*rgba[:3], 255]
             if kind == "box":
                 shape = rr.Boxes3D(half_sizes=[size], centers=[centre], quaternions=[quat], colors=[rgba],
@@ -126,13 +128,14 @@ def _mujoco_car(rec, base: str, trace) -> None:
                                                         quaternion=_wxyz_to_xyzw(pose[:, 3:])))
 
 
-def _ghost_car(rec, base: str, trace, color) -> None:
-    """A single-track car as the outline of the MuJoCo chassis, at the trace's poses."""
-    kind, size, centre, _, _ = car_geoms()["chassis"][0]
+def _ghost_car(rec, base: str, trace, color, vehicle=None) -> None:
+    """A single-track car as the outline of the MuJoCo chassis (``vehicle``'s), at the trace's poses."""
+    kind, size, centre, _, _ = car_geoms(vehicle)["chassis"][0]
     pose, times = trace.pose[::POSE_EVERY], trace.time[::POSE_EVERY]
     half = pose[:, 2] / 2
     quat = np.column_stack([np.zeros_like(half), np.zeros_like(half), np.sin(half), np.cos(half)])
-    translation = np.column_stack([pose[:, :2], np.full(len(pose), 0.5)])
+    height = (vehicle or vehicles.PAPER).cg_height  # the chassis origin's height at rest
+    translation = np.column_stack([pose[:, :2], np.full(len(pose), height)])
     rec.log(base, rr.Boxes3D(half_sizes=[size * 1.02], centers=[centre], colors=[color], radii=0.015,
                              fill_mode="majorwireframe"), static=True)
     rec.send_columns(base, indexes=[rr.TimeColumn("time", duration=times)],
@@ -239,9 +242,11 @@ def record_run(path: Path, results, controller, critic=None, training: dict | No
             _road_geometry(rec, f"world/{r.name}/road", r.track)
             _mujoco_car(rec, f"world/{r.name}/mujoco", r.mujoco)
             if r.surrogate is not None:  # robustness cases have no surrogate run
-                _ghost_car(rec, f"world/{r.name}/surrogate/car", r.surrogate, [*PLANTS["surrogate"][1], 255])
+                _ghost_car(rec, f"world/{r.name}/surrogate/car", r.surrogate, [*PLANTS["surrogate"][1], 255],
+                           r.mujoco.vehicle)
             for label, trace in r.beside.items():  # e.g. the J* trajectory beside a controller's
-                _ghost_car(rec, f"world/{r.name}/{label}/car", trace, [*PLANTS.get(label, PLANTS["optimal"])[1], 255])
+                _ghost_car(rec, f"world/{r.name}/{label}/car", trace, [*PLANTS.get(label, PLANTS["optimal"])[1], 255],
+                           r.mujoco.vehicle)
             for plant, trace in (("mujoco", r.mujoco), ("surrogate", r.surrogate), *r.beside.items()):
                 if trace is not None:
                     _signals(rec, f"validation/{r.name}/{plant}", trace, plant)

@@ -26,6 +26,7 @@ from dhp.learn.tune import TuneConfig, TuneResult, make_surrogate, tune
 from dhp.surrogate.bicycle import BicycleParams
 from tasks.curves import TRAINING_CURVES
 from tasks.interface import CONTROL_TIMESTEP
+from tasks.vehicles import PAPER, Vehicle
 
 Progress = Callable[[float], None]
 
@@ -47,7 +48,11 @@ def load_surrogate(path: Path | None, label: str | None = None) -> tuple[Bicycle
         params = BicycleParams.from_dict(d["params"])
     except (TypeError, ValueError) as e:
         raise ValueError(f"{path}: bad surrogate parameters ({e})") from None
-    return params, {"source": label or str(path)}
+    provenance = {"source": label or str(path)}
+    car = io.mapping(d.get("provenance", {}), f"{path}: provenance").get("vehicle")
+    if car is not None:  # the MuJoCo car it was identified on (files before vehicles: the paper's)
+        provenance["vehicle"] = Vehicle.from_dict(car, f"{path}: provenance.vehicle").to_dict()
+    return params, provenance
 
 
 def evaluate_on_surrogate(controller: TSKController, params: BicycleParams, previews: dict,
@@ -93,7 +98,9 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
     }
     ctrl = result.controller
     ctrl.metadata.update({
-        "trained_on": {"surrogate": provenance, "params_hash": params_hash(params), "params": params.to_dict()},
+        "trained_on": {"surrogate": {k: v for k, v in provenance.items() if k != "vehicle"},
+                       "params_hash": params_hash(params), "params": params.to_dict(),
+                       "vehicle": provenance.get("vehicle", PAPER.to_dict())},
         "config": config.to_dict(),
         "seed": config.seed,
         "training": summary,
@@ -121,15 +128,16 @@ def tuning_figures(results: dict[str, tuple[TSKController, TuneResult, dict]], o
 def validate_stage(controller: TSKController, out: Path, tyres: str = "magic_formula", quick: bool = False,
                    training_curves: dict | None = None, progress=None, name: str | None = None,
                    video: bool = True, internals: bool = False,
-                   tags: tuple[str, ...] = DEFAULT_TAGS, specs: list | None = None) -> list[RoadResult]:
+                   tags: tuple[str, ...] = DEFAULT_TAGS, specs: list | None = None, vehicle=None) -> list[RoadResult]:
     """Validate on the roads of ``tags`` (or on ``specs``, road specs such as a road file's),
     then write ``metrics.json`` and record ``run.rrd`` together (both or neither);
     ``name`` is the recording's id (default: the folder's name). ``video``: frames of MuJoCo's
-    chase camera in the recording; ``internals``: the rules' firing and the critic's outputs too."""
+    chase camera in the recording; ``internals``: the rules' firing and the critic's outputs too;
+    ``vehicle``: the MuJoCo car (default: the controller's own, see :func:`dhp.evaluate.validate.validate`)."""
     critic = controller.critic() if hasattr(controller, "critic") else None  # a bad one stops the stage here
     start = time.perf_counter()
     results = validate(controller, specs or roads(quick, tags), tyres=tyres, progress=progress,
-                       camera=Camera() if video else None)
+                       camera=Camera() if video else None, vehicle=vehicle)
     wall = time.perf_counter() - start
     metrics = {
         "validation": {r.name: r.metrics for r in results},
@@ -138,6 +146,7 @@ def validate_stage(controller: TSKController, out: Path, tyres: str = "magic_for
         "controller": {k: v for k, v in controller.metadata.items() if k in ("kind", "factory")},
         "validation_wall_time_s": wall,
         "tyres": tyres,
+        "vehicle": results[0].mujoco.vehicle.to_dict(),
     }
     with io.written_together(out / "metrics.json", out / "run.rrd") as (metrics_path, recording_path):
         io.write_json(metrics_path, metrics)
@@ -157,7 +166,7 @@ def comparison_figure_path(out: Path) -> Path:
 
 def compare_stage(run_dir: Path, quick: bool = False, optimal: bool = True, progress=None, road_names=None,
                   knot_time: float | None = None, max_iter: int | None = None, out: Path | None = None,
-                  tags: tuple[str, ...] = DEFAULT_TAGS) -> dict:
+                  tags: tuple[str, ...] = DEFAULT_TAGS, vehicle=None) -> dict:
     """Compare the run's controller with the baselines (:func:`dhp.evaluate.compare.compare`) and
     write ``out`` (default ``run_dir/comparison.json``), a recording beside it and, with J*,
     the figure of the three roads where DHP's sustained lateral acceleration is highest."""
@@ -166,7 +175,8 @@ def compare_stage(run_dir: Path, quick: bool = False, optimal: bool = True, prog
     surrogate = run_dir / "surrogate.json"
     params, _ = load_surrogate(surrogate if surrogate.exists() else None)
     result = compare_lib.compare(ctrl, params, quick=quick, optimal=optimal, progress=progress,
-                                 road_names=road_names, knot_time=knot_time, max_iter=max_iter, tags=tags)
+                                 road_names=road_names, knot_time=knot_time, max_iter=max_iter, tags=tags,
+                                 vehicle=vehicle)
     io.write_json(out, result.doc)
     record_run(out.with_suffix(".rrd"), result.flat_results(), ctrl)
     if result.optimal_traces:
@@ -179,17 +189,23 @@ def compare_stage(run_dir: Path, quick: bool = False, optimal: bool = True, prog
 
 def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0, workers: int = 2,
                 ray_address: str | None = None, progress=None,
-                tags: tuple[str, ...] = DEFAULT_TAGS) -> tuple[list[dict], dict]:
-    """Run ``cases`` seeded cases on the roads of ``tags``, write ``sweep.json`` and record the
+                tags: tuple[str, ...] = DEFAULT_TAGS, specs: list | None = None,
+                vehicle=None) -> tuple[list[dict], dict]:
+    """Run ``cases`` seeded cases on the roads of ``tags`` (or on ``specs``, e.g. road files') with
+    ``vehicle`` (default: the controller's own car), write ``sweep.json`` and record the
     worst three again, with their traces, in ``sweep.rrd``; returns the per-case results and the summary."""
-    case_list = sweep_lib.make_cases(cases, seed, tags)
+    case_list = sweep_lib.make_cases(cases, seed, tags, specs)
     results = sweep_lib.run_cases(case_list, controller, workers=workers, ray_address=ray_address,
-                                  progress=progress)
+                                  progress=progress, specs=specs, vehicle=vehicle)
     summary = sweep_lib.summarise(results)
-    io.write_json(out / "sweep.json", {"summary": summary, "seed": seed, "cases": results})
-    worst = [sweep_lib.run_case(case_list[i], controller.to_dict(), record=True) for i in summary["worst_cases"]]
+    car = controller.vehicle if vehicle is None else vehicle
+    io.write_json(out / "sweep.json", {"summary": summary, "seed": seed, "vehicle": car.to_dict(), "cases": results})
+    by_name = {s.name: s for s in specs or ()}
+    spec_of = lambda name: by_name.get(name) or tasks.road(name)  # noqa: E731
+    worst = [sweep_lib.run_case(case_list[i], controller.to_dict(), record=True, spec=spec_of(case_list[i].road),
+                                vehicle=vehicle) for i in summary["worst_cases"]]
     record_run(out / "sweep.rrd", [RoadResult(f"case_{w['case']['index']:03d}_{w['case']['road']}",
-                                              tasks.road(w["case"]["road"]).track, w["trace"], None,
+                                              spec_of(w["case"]["road"]).track, w["trace"], None,
                                               {"mujoco": w["metrics"], "passed": w["metrics"]["passed"]},
                                               group="worst cases")
                                    for w in worst], controller)

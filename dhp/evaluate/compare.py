@@ -19,6 +19,7 @@ from dhp.evaluate.optimal import optimal_cost
 from dhp.evaluate.validate import DEFAULT_TAGS, RoadResult, roads, validate
 from dhp.learn.fuzzy import TSKController
 from dhp.surrogate.bicycle import BicycleParams
+from tasks import vehicles
 from tasks.road_files import load_road
 
 METRICS = ("cost", "max_abs_ye", "max_sustained_lat_acc", "min_speed")
@@ -53,10 +54,12 @@ class Comparison:
 
 def compare(ctrl: TSKController, params: BicycleParams, quick: bool = False, optimal: bool = True, progress=None,
             road_names=None, knot_time: float | None = None, max_iter: int | None = None,
-            tags: tuple[str, ...] = DEFAULT_TAGS) -> Comparison:
-    """Run every controller on the validation roads (or those in ``road_names``); J* on the
+            tags: tuple[str, ...] = DEFAULT_TAGS, vehicle=None) -> Comparison:
+    """Run every controller on the validation roads (or those in ``road_names``) in the MuJoCo car
+    ``vehicle`` (default: the one DHP's surrogate was identified on); J* on the
     surrogate ``params`` (``knot_time``, ``max_iter``: its resolution; defaults 1 s and 10, 3
     when quick)."""
+    car = ctrl.vehicle if vehicle is None else vehicle
     start = time.perf_counter()
     specs = select_roads(quick, road_names, tags)
     knot_time = 1.0 if knot_time is None else knot_time
@@ -66,7 +69,7 @@ def compare(ctrl: TSKController, params: BicycleParams, quick: bool = False, opt
     steps = len(ctrls) + (len(specs) if optimal else 0)
     done = 0
     for name, c in ctrls.items():
-        results[name] = validate(c, specs, params=params)
+        results[name] = validate(c, specs, params=params, vehicle=car)  # the baselines drive the same car
         done += 1
         if progress is not None:
             progress(done / steps)
@@ -96,5 +99,6 @@ def compare(ctrl: TSKController, params: BicycleParams, quick: bool = False, opt
             row["ratio_dhp_optimal_surrogate"] = row["dhp"]["surrogate"]["cost"] / max(row["optimal"]["surrogate"]
                                                                                         ["cost"], 1e-12)
         table[spec.name] = row
-    doc = {"roads": table, "controllers": list(ctrls), "quick": quick, "wall_time_s": time.perf_counter() - start}
+    doc = {"roads": table, "controllers": list(ctrls), "quick": quick, "vehicle": vehicles.vehicle(car).to_dict(),
+           "wall_time_s": time.perf_counter() - start}
     return Comparison(doc, results, optimal_traces)

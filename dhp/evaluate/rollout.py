@@ -25,6 +25,7 @@ class Trace:
     bodies: dict | None = None  # MuJoCo only: body name -> (T, 7) [x, y, z, qw, qx, qy, qz]
     frames: np.ndarray | None = None  # MuJoCo with a camera only: (F, H, W, 3) uint8 frames
     frame_time: np.ndarray | None = None  # (F,) s, when each frame was taken
+    vehicle: object = None  # MuJoCo only: the tasks.vehicles.Vehicle that drove (its shapes are recorded)
 
     def __len__(self) -> int:
         return len(self.time)
@@ -91,7 +92,8 @@ def drive(env, policy: Policy, max_steps: int | None = None, camera: Camera | No
     bodies = {name: stacked[:, i] for i, name in enumerate(RECORDED_BODIES)}
     film_arrays = {"frames": np.asarray(frames, dtype=np.uint8), "frame_time": dt * np.asarray(frame_steps)} \
         if camera is not None else {}
-    return Trace(time=dt * np.arange(len(arrays["cost"])), status=status, bodies=bodies, **arrays, **film_arrays)
+    return Trace(time=dt * np.arange(len(arrays["cost"])), status=status, bodies=bodies,
+                 vehicle=getattr(env.physics, "vehicle", None), **arrays, **film_arrays)
 
 
 def drive_surrogate(surrogate, policy_forward, cost, max_time: float = 60.0) -> list[Trace]:

@@ -1,7 +1,8 @@
 """Robustness sweep: the tuned controller on perturbed MuJoCo cars and roads.
 
-Each case (seeded, :func:`make_cases`) draws one road (training or held-out) and
-a perturbed car:
+Each case (seeded, :func:`make_cases`) draws one road (training or held-out, the roads
+of other tags, or roads from files) and a perturbed car (by default the car the
+controller's surrogate was identified on; any ``tasks.vehicles`` car can be given):
 
 * mass +/-20 % (chassis mass and inertia scaled), CG shifted fore/aft up to 0.2 m
   (the sensors stay at the geometric centre, where they are mounted);
@@ -30,10 +31,10 @@ from dhp.evaluate.rollout import drive
 from dhp.evaluate.validate import DEFAULT_TAGS
 from dhp.evaluate.validate import roads as validation_roads
 from dhp.learn.fuzzy import TSKController
+from tasks import vehicles
 from tasks.car import Physics
 from tasks.criteria import LATERAL_ERROR_LIMIT
 from tasks.interface import CONTROL_TIMESTEP
-from tasks.tyre import FRONT, REAR
 
 SENSOR_NOISE = np.array([0.005, 0.2, 0.005, 0.05, 0.005, 0.2, 0.3])  # std on R at noise 1
 GUST_PERIOD, GUST_LENGTH = 4.0, 0.5  # s
@@ -59,14 +60,15 @@ def nominal_case(road: str = "s_curve_04") -> Case:
     return Case(0, road, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0)
 
 
-def make_cases(n: int, seed: int = 0, tags: tuple[str, ...] = DEFAULT_TAGS) -> list[Case]:
+def make_cases(n: int, seed: int = 0, tags: tuple[str, ...] = DEFAULT_TAGS, specs: list | None = None) -> list[Case]:
     """``n`` random cases from ``seed``, each on a registered road of ``tags`` (by default the
-    validation roads); case 0 is always the nominal car on the sharpest training curve."""
+    validation roads) or on one of ``specs`` (road specs, e.g. from files); case 0 is always the
+    nominal car, on the sharpest training curve (or on the first of ``specs``)."""
     if n < 1:
         raise ValueError(f"number of cases must be >= 1, got {n}")
     rng = np.random.default_rng(seed)
-    names = [r.name for r in validation_roads(tags=tags)]
-    cases = [replace(nominal_case("s_curve_10"), seed=int(rng.integers(2 ** 31)))]
+    names = [r.name for r in (specs or validation_roads(tags=tags))]
+    cases = [replace(nominal_case(specs[0].name if specs else "s_curve_10"), seed=int(rng.integers(2 ** 31)))]
     for i in range(1, n):
         cases.append(Case(
             index=i, road=names[int(rng.integers(len(names)))],
@@ -82,12 +84,16 @@ def _tyre(base, friction):
     return replace(base, lateral=replace(base.lateral, D=friction), longitudinal=replace(base.longitudinal, D=friction))
 
 
-def run_case(case: Case, controller: dict, record: bool = False) -> dict:
-    """Drive one case in MuJoCo; returns its metrics (and the trace when ``record``)."""
+def run_case(case: Case, controller: dict, record: bool = False, spec=None, vehicle=None) -> dict:
+    """Drive one case in MuJoCo on ``spec`` (default: the registered road ``case.road``) with the car
+    ``vehicle`` perturbed (default: the one the controller's surrogate was identified on); returns
+    its metrics (and the trace when ``record``)."""
     ctrl = TSKController.from_dict(controller)
-    spec = tasks.road(case.road)
-    physics = Physics.build(spec.track, front_tyre=_tyre(FRONT, case.friction), rear_tyre=_tyre(REAR, case.friction),
-                            mass_scale=case.mass_scale, cg_shift=case.cg_shift)
+    spec = spec or tasks.road(case.road)
+    car = ctrl.vehicle if vehicle is None else vehicles.vehicle(vehicle)
+    front, rear = car.tyres()
+    physics = Physics.build(spec.track, front_tyre=_tyre(front, case.friction), rear_tyre=_tyre(rear, case.friction),
+                            mass_scale=case.mass_scale, cg_shift=case.cg_shift, vehicle=car)
     env = tasks.make_environment(spec.track, spec.speed, physics=physics, **ctrl.previews)
     rng = np.random.default_rng(case.seed)
     policy = ctrl.policy
@@ -121,9 +127,12 @@ def run_case(case: Case, controller: dict, record: bool = False) -> dict:
 
 
 def run_cases(cases: list[Case], controller: TSKController, workers: int = 2, ray_address: str | None = None,
-              progress=None) -> list[dict]:
-    """All cases in parallel (Ray if installed, else a process pool), in case order."""
+              progress=None, specs: list | None = None, vehicle=None) -> list[dict]:
+    """All cases in parallel (Ray if installed, else a process pool), in case order; ``specs``: the
+    roads the cases name when they are not registered ones; ``vehicle``: see :func:`run_case`."""
     payload = controller.to_dict()
+    by_name = {s.name: s for s in specs or ()}
+    spec_of = [by_name.get(c.road) for c in cases]
     try:
         import ray
     except ImportError:
@@ -131,7 +140,7 @@ def run_cases(cases: list[Case], controller: TSKController, workers: int = 2, ra
     if ray is not None:
         ray.init(address=ray_address, ignore_reinit_error=True, log_to_driver=False)
         remote = ray.remote(run_case)
-        futures = [remote.remote(c, payload) for c in cases]
+        futures = [remote.remote(c, payload, False, s, vehicle) for c, s in zip(cases, spec_of)]
         results = []
         for i, f in enumerate(futures):
             results.append(ray.get(f))
@@ -143,7 +152,8 @@ def run_cases(cases: list[Case], controller: TSKController, workers: int = 2, ra
                          "pip install 'dhp-car[ray]'")
     results = []
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        for i, r in enumerate(pool.map(run_case, cases, [payload] * len(cases))):
+        n = len(cases)
+        for i, r in enumerate(pool.map(run_case, cases, [payload] * n, [False] * n, spec_of, [vehicle] * n)):
             results.append(r)
             if progress is not None:
                 progress((i + 1) / len(cases))

@@ -19,6 +19,7 @@ from dhp.evaluate.metrics import road_metrics
 from dhp.evaluate.rollout import Camera, Trace, drive, drive_surrogate
 from dhp.learn.cost import PaperCost
 from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate
+from tasks import vehicles
 from tasks.interface import CONTROL_TIMESTEP
 
 GAP_METRICS = ("max_abs_ye", "rms_ye", "max_sustained_lat_acc", "mean_speed", "cost")
@@ -51,13 +52,16 @@ def roads(quick: bool = False, tags: tuple[str, ...] = DEFAULT_TAGS) -> list:
 
 def validate(controller, road_specs, tyres: str = "magic_formula", cost: str = "U2",
              previews: dict | None = None, params: BicycleParams | None = None,
-             progress=None, camera: Camera | None = None) -> list[RoadResult]:
+             progress=None, camera: Camera | None = None, vehicle=None) -> list[RoadResult]:
     """Drive every road in MuJoCo and on the surrogate; metrics and traces per road.
 
     ``controller`` has ``policy(R, road)`` and ``previews`` (a :class:`~dhp.learn.fuzzy.TSKController`
     or a baseline); ``previews`` and ``params`` default to the controller's own (its look-aheads,
-    the surrogate it was tuned on). With ``camera`` the MuJoCo traces keep its frames."""
+    the surrogate it was tuned on, the car it was identified on: ``vehicle``, a name, file or
+    ``tasks.vehicles.Vehicle``, else the controller's ``vehicle``, else the paper's car). With
+    ``camera`` the MuJoCo traces keep its frames."""
     previews = controller.previews if previews is None else previews
+    car = vehicles.vehicle(vehicle if vehicle is not None else getattr(controller, "vehicle", vehicles.PAPER))
     params = params or controller.surrogate_params()
     sur = Surrogate(params, Roads([r.track for r in road_specs], np.arange(len(road_specs))),
                     [r.speed for r in road_specs], **previews)
@@ -66,7 +70,7 @@ def validate(controller, road_specs, tyres: str = "magic_formula", cost: str = "
                                  max_time=max(2.5 * r.track.length / r.speed + 10.0 for r in road_specs))
     results = []
     for i, (spec, sur_trace) in enumerate(zip(road_specs, sur_traces)):
-        env = tasks.load("drive", track=spec.track, speed=spec.speed, cost=cost, tyres=tyres, **previews)
+        env = tasks.load("drive", track=spec.track, speed=spec.speed, cost=cost, tyres=tyres, vehicle=car, **previews)
         # A controller that wants the whole observation (dhp.evaluate.policies) gets it in MuJoCo.
         act = controller.act if getattr(controller, "wants_observation", False) else \
             (lambda obs: policy(obs["state"][None], obs["road"][None])[0])

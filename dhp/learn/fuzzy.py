@@ -40,6 +40,7 @@ from dhp.learn.critic import TSKCritic
 from dhp.surrogate.bicycle import BicycleParams
 from tasks.guidance import MAX_PREVIEW_TIME, PREVIEW_DEFAULTS, RHO_AHEAD, RHO_HAT
 from tasks.interface import clip_action
+from tasks.vehicles import PAPER, Vehicle
 
 GAIN_NAMES = ("K0", "Ky", "Kpsi", "Kkap", "Kv", "Kvdot")
 INPUTS = {"steering": "rho_hat", "speed": "rho_ahead"}  # what each consequent's rules fire on
@@ -112,6 +113,13 @@ class TSKController:
         """The surrogate it was tuned on (``metadata["trained_on"]``), else the nominal one."""
         trained = self.metadata.get("trained_on", {})
         return BicycleParams.from_dict(trained["params"]) if "params" in trained else BicycleParams()
+
+    @property
+    def vehicle(self) -> Vehicle:
+        """The MuJoCo car its surrogate was identified on (``metadata["trained_on"]["vehicle"]``),
+        else the paper's."""
+        trained = self.metadata.get("trained_on", {})
+        return Vehicle.from_dict(trained["vehicle"], "metadata.trained_on.vehicle") if "vehicle" in trained else PAPER
 
     def firing(self, road: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Steering rules' firing strengths (N, 25) (the speed rules': :meth:`firing_both`)."""
@@ -194,6 +202,7 @@ class TSKController:
                 BicycleParams.from_dict(io.mapping(trained["params"], "metadata.trained_on.params"))
             except ValueError as e:
                 raise ValueError(f"metadata.trained_on.params: {e}") from None
+        self.vehicle  # noqa: B018  (a bad car is refused here, with its field named)
         self.critic()
 
     @classmethod

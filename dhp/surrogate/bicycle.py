@@ -48,17 +48,19 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 
 import numpy as np
 
 from dhp import io
 from dhp.surrogate import dual
 from dhp.surrogate.dual import Dual
+from tasks import vehicles
 from tasks.guidance import SPEED_PREVIEW_TIME, STEER_PREVIEW_TIME, preview_curvature, sharpness_ahead, wrap_angle
 from tasks.interface import CONTROL_TIMESTEP
 from tasks.track import Track
 from tasks.tyre import MagicFormula
+from tasks.vehicles import Vehicle
 
 STATE_FRENET = ("beta", "v", "rho", "s", "y_e", "psi_e")
 STATE_WORLD = ("beta", "v", "rho", "psi", "x0", "y0")
@@ -147,6 +149,20 @@ class BicycleParams:
                 values[name] = MagicFormula(**{k: io.number(curve[k], f"{name}.{k}", *cls.CURVE_RANGES[k])
                                                for k in "BCDE"})
         return cls(**values)
+
+
+def nominal_params(vehicle: Vehicle | str = "paper") -> BicycleParams:
+    """The single-track model of a MuJoCo car (``tasks.vehicles``): its mass, axle positions and
+    yaw inertia, and its tyres summed per axle at static load (drag and rolling resistance
+    likewise). For the paper's car this is ``BicycleParams()`` exactly."""
+    car = vehicles.vehicle(vehicle)
+    if car == vehicles.PAPER:
+        return BicycleParams()
+    front, rear = car.axle_loads()
+    ref = BicycleParams()
+    return replace(ref, mass=car.mass, l_f=car.l_f, l_b=car.l_b, yaw_inertia=car.yaw_inertia,
+                   front=replace(ref.front, D=front), rear=replace(ref.rear, D=rear), drive=replace(ref.drive, D=front),
+                   drag=car.drag_coefficient, rolling=0.012 * car.mass * _G)
 
 
 # -- continuous dynamics --------------------------------------------------------------

@@ -11,7 +11,9 @@
    is cut into 1 s windows; each window is simulated open-loop from its measured
    initial state with the recorded actions and compared with MuJoCo in sideslip,
    speed, yaw rate and lateral acceleration (each divided by a typical magnitude).
-   Mass and axle positions are the car's, known from its model; the E shape
+   Mass and axle positions are the car's, known from its model (``tasks.vehicles``; the
+   fit starts from :func:`~dhp.surrogate.bicycle.nominal_params` of that car, and the
+   bounds of the forces and the inertia scale with its weight); the E shape
    factors stay at their nominal values (the data hardly constrain them).
 3. Confidence intervals (95 %) from the residual Jacobian at the solution,
    ``cov = s^2 (J^T J)^-1``; a parameter is flagged *unidentified* when its interval's
@@ -34,7 +36,8 @@ import numpy as np
 from scipy.optimize import least_squares
 
 import tasks
-from dhp.surrogate.bicycle import BicycleParams, step_world, world_derivatives
+from dhp.surrogate.bicycle import BicycleParams, nominal_params, step_world, world_derivatives
+from tasks import vehicles
 from tasks.car import CAR_XML
 from tasks.driver import SpeedHold
 from tasks.interface import CONTROL_TIMESTEP
@@ -146,10 +149,10 @@ def validation_set(seed: int = 1000, count: int = 6) -> list[Manoeuvre]:
     return out
 
 
-def run_manoeuvre(m: Manoeuvre, tyres: str = "magic_formula") -> Record:
+def run_manoeuvre(m: Manoeuvre, tyres: str = "magic_formula", vehicle="paper") -> Record:
     """Drive ``m`` in the MuJoCo task on a straight road (no crash termination)."""
     track = Track.from_segments([(max(60.0 * m.duration, 100.0), 0.0)])
-    env = tasks.load("drive", track=track, speed=float(np.clip(m.speed, 5.0, 45.0)), tyres=tyres,
+    env = tasks.load("drive", track=track, speed=float(np.clip(m.speed, 5.0, 45.0)), tyres=tyres, vehicle=vehicle,
                      crash_lateral_error=None, environment_kwargs={"time_limit": m.duration + 1.0})
     ts = env.reset()
     R, U, A = [], [], []
@@ -239,8 +242,23 @@ class FitResult:
     wall_time: float
 
 
-def fit(records: list[Record], held_out: list[Record], initial: BicycleParams | None = None) -> FitResult:
-    """Fit ``FITTED`` parameters by multiple shooting; score on ``held_out``."""
+def bounds(initial: BicycleParams) -> tuple[np.ndarray, np.ndarray]:
+    """``FITTED``'s bounds for a car like ``initial``: forces scale with its weight, the yaw
+    inertia with ``m l_f l_b`` (the paper's car: ``FITTED`` as written)."""
+    ref = BicycleParams()
+    weight = initial.mass / ref.mass
+    inertia = initial.mass * initial.l_f * initial.l_b / (ref.mass * ref.l_f * ref.l_b)
+    factor = np.array([weight if name.endswith(".D") or name == "rolling" else
+                       inertia if name == "yaw_inertia" else 1.0 for name, _, _ in FITTED])
+    lo = np.array([b[1] for b in FITTED]) * factor
+    hi = np.array([b[2] for b in FITTED]) * factor
+    return lo, hi
+
+
+def fit(records: list[Record], held_out: list[Record], initial: BicycleParams | None = None,
+        nominal: BicycleParams | None = None) -> FitResult:
+    """Fit ``FITTED`` parameters by multiple shooting from ``initial`` (default: the paper's
+    car); score on ``held_out``, beside ``nominal`` (default: :func:`paper_nominal`)."""
     if not records:
         raise ValueError("no fitting records")
     if not held_out:
@@ -251,8 +269,7 @@ def fit(records: list[Record], held_out: list[Record], initial: BicycleParams | 
     initial = initial or BicycleParams()
     steps = int(round(WINDOW / CONTROL_TIMESTEP))
     X0, U, Y = _windows(records, steps)
-    lo = np.array([b[1] for b in FITTED])
-    hi = np.array([b[2] for b in FITTED])
+    lo, hi = bounds(initial)
     theta0 = np.clip([_get(initial, n) for n, _, _ in FITTED], lo, hi)
     theta0 = np.where(theta0 > lo, theta0, lo + 0.1 * (hi - lo))  # off the bound (cg_height starts at 0)
     scale = np.abs(theta0) + 1e-3  # optimise in relative units
@@ -280,53 +297,68 @@ def fit(records: list[Record], held_out: list[Record], initial: BicycleParams | 
     for i, (name, _, _) in enumerate(FITTED):
         ok = bool(half[i] <= 0.5 * abs(theta[i]) and not in_weak[i])
         estimates[name] = {"value": float(theta[i]), "ci95": [float(theta[i] - half[i]), float(theta[i] + half[i])],
-                           "nominal": _get(BicycleParams(), name), "identified": ok}
+                           "nominal": _get(initial, name), "identified": ok}
     pred = simulate(params, X0, U)
     return FitResult(
         params=params, estimates=estimates,
         fit_nrmse={n: float(v) for n, v in zip(SIGNALS, nrmse(pred, Y))},
         held_out_nrmse=held_out_nrmse(params, held_out),
-        held_out_nrmse_nominal=held_out_nrmse(paper_nominal(), held_out),
+        held_out_nrmse_nominal=held_out_nrmse(nominal or paper_nominal(), held_out),
         cost=float(sol.cost), nfev=int(sol.nfev), wall_time=time.perf_counter() - start,
     )
 
 
-def car_model_hash() -> str:
-    """Hash of what defines the MuJoCo plant: the car XML and the tyre coefficients."""
+def car_model_hash(vehicle="paper") -> str:
+    """Hash of what defines the MuJoCo plant: the car XML, the tyre coefficients and, for a car
+    other than the paper's, its :class:`~tasks.vehicles.Vehicle`."""
+    car = vehicles.vehicle(vehicle)
     h = hashlib.sha256(CAR_XML.read_bytes())
     h.update(repr((FRONT.to_dict(), REAR.to_dict())).encode())
+    if car != vehicles.PAPER:
+        h.update(repr(car.to_dict()).encode())
     return h.hexdigest()[:16]
 
 
-def paper_nominal() -> BicycleParams:
+def paper_nominal(vehicle="paper") -> BicycleParams:
     """The paper's model with textbook numbers, the baseline a fit must beat: identical
     front and rear tyres of 60 kN/rad per axle (the cornering stiffness of the paper's sample curve), peak mu = 1,
-    drag 0.4 N s^2/m^2, no rolling resistance."""
+    drag 0.4 N s^2/m^2, no rolling resistance. For another car: its mass, axles and drag, and
+    tyres with the same cornering stiffness per unit axle load (60 kN/rad at 3.19 kN)."""
     from tasks.tyre import MagicFormula
 
-    d = 650.0 * 9.81 / 2
-    axle = MagicFormula(B=60000.0 / (1.3 * d), C=1.3, D=d, E=-1.0)
-    return replace(BicycleParams(), front=axle, rear=axle, rolling=0.0)
+    car = vehicles.vehicle(vehicle)
+    d_ref = 650.0 * 9.81 / 2
+    if car == vehicles.PAPER:
+        axle = MagicFormula(B=60000.0 / (1.3 * d_ref), C=1.3, D=d_ref, E=-1.0)
+        return replace(BicycleParams(), front=axle, rear=axle, rolling=0.0)
+    base = nominal_params(car)
+    front, rear = car.axle_loads()
+    B = 60000.0 / (1.3 * d_ref)
+    return replace(base, front=MagicFormula(B=B, C=1.3, D=front, E=-1.0), rear=MagicFormula(B=B, C=1.3, D=rear, E=-1.0),
+                   yaw_inertia=car.mass * car.l_f * car.l_b, rolling=0.0)
 
 
-def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", progress=None) -> tuple[FitResult, dict]:
-    """Run the manoeuvres in MuJoCo, fit, validate; returns the fit and ``surrogate.json``'s content."""
+def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", progress=None,
+             vehicle="paper") -> tuple[FitResult, dict]:
+    """Run the manoeuvres in MuJoCo on the car ``vehicle``, fit, validate; returns the fit and
+    ``surrogate.json``'s content."""
     import mujoco
 
+    car = vehicles.vehicle(vehicle)
     fitting = excitation_set(seed, quick)
     held = validation_set(seed + 1000, 3 if quick else 6)
     total = len(fitting) + len(held) + 1
     records, held_records = [], []
     for i, m in enumerate([*fitting, *held]):
         try:
-            rec = run_manoeuvre(m, tyres)
+            rec = run_manoeuvre(m, tyres, car)
         except tasks.car.PhysicsError as e:
             raise ValueError(f"manoeuvre {m.name!r} crashed the simulation: {e}") from None
         (records if i < len(fitting) else held_records).append(rec)
         if progress is not None:
             progress((i + 1) / total)
-    result = fit(records, held_records)
-    jacobians = compare_jacobians(result.params, tyres)
+    result = fit(records, held_records, initial=nominal_params(car), nominal=paper_nominal(car))
+    jacobians = compare_jacobians(result.params, tyres, car)
     if progress is not None:
         progress(1.0)
     doc = {
@@ -343,7 +375,8 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
             "jacobian_comparison": jacobians,
         },
         "provenance": {
-            "mujoco": mujoco.__version__, "car_model_hash": car_model_hash(), "tyres": tyres, "seed": seed,
+            "mujoco": mujoco.__version__, "car_model_hash": car_model_hash(car), "tyres": tyres, "seed": seed,
+            "vehicle": car.to_dict(),
             "manoeuvres": [m.name for m in fitting], "held_out": [m.name for m in held],
             "simulated_seconds": float(sum(len(r.R) for r in (*records, *held_records)) * CONTROL_TIMESTEP),
         },
@@ -358,7 +391,8 @@ OPERATING_POINTS = (("straight", 20.0, 0.0), ("straight", 40.0, 0.0), ("cornerin
 _R_COORDS = (0, 1, 2, 3, 4)  # beta, v, rho, y_e, psi_e: the coordinates a perturbation can move
 
 
-def mujoco_transition_jacobians(speed: float, lat_acc: float, tyres: str = "magic_formula", eps: float = 1e-4):
+def mujoco_transition_jacobians(speed: float, lat_acc: float, tyres: str = "magic_formula", eps: float = 1e-4,
+                                vehicle="paper"):
     """``dR'/dR`` (7, 7) and ``dR'/du`` (7, 2) of one 20 ms control period of the MuJoCo task,
     by central differences of the full plant (tyre forces and servos included), plus the
     operating point ``(R, u)``.
@@ -373,10 +407,10 @@ def mujoco_transition_jacobians(speed: float, lat_acc: float, tyres: str = "magi
     """
     track = Track.from_segments([(3000.0, 0.0)])
     env = tasks.load("drive", track=track, speed=speed, tyres=tyres, crash_lateral_error=None,
-                     environment_kwargs={"time_limit": 60.0})
+                     environment_kwargs={"time_limit": 60.0}, vehicle=vehicle)
     physics = env.physics
     env.reset()
-    delta = 1.3 * 2.5 * lat_acc / speed ** 2
+    delta = 1.3 * env.physics.wheelbase * lat_acc / speed ** 2
     for _ in range(300):  # settle 6 s at the operating point
         ts = env.step(np.array([delta, SpeedHold()(speed, physics.speed())]))
     u0 = np.array(physics.command())
@@ -409,7 +443,7 @@ def mujoco_transition_jacobians(speed: float, lat_acc: float, tyres: str = "magi
     return dR, du, R0, u0
 
 
-def compare_jacobians(params: BicycleParams, tyres: str = "magic_formula") -> list[dict]:
+def compare_jacobians(params: BicycleParams, tyres: str = "magic_formula", vehicle="paper") -> list[dict]:
     """The surrogate's exact Jacobians against MuJoCo's at ``OPERATING_POINTS``.
 
     Reported per point: the relative Frobenius error of ``dR'/dR`` over the rows and columns
@@ -419,7 +453,7 @@ def compare_jacobians(params: BicycleParams, tyres: str = "magic_formula") -> li
 
     rows = []
     for kind, speed, lat in OPERATING_POINTS:
-        mj_R, mj_u, R0, u0 = mujoco_transition_jacobians(speed, lat, tyres)
+        mj_R, mj_u, R0, u0 = mujoco_transition_jacobians(speed, lat, tyres, vehicle=vehicle)
         sur = Surrogate(params, Roads([Track.from_segments([(3000.0, 0.0)])]), v_hat=speed)
         X = np.array([[R0[0], R0[1], R0[2], 100.0, R0[3], R0[4]]])
         tr = sur.step(X, u0[None], jac=True)
