@@ -239,3 +239,13 @@ def test_pipeline_meets_its_own_criteria_on_each_new_car(name, tmp_path):
     for road, m in training.items():
         assert not m["mujoco"]["crashed"], road
         assert m["mujoco"]["max_abs_ye"] <= 0.5, (road, m["mujoco"]["max_abs_ye"])
+
+
+def test_the_example_vehicle_file_builds_a_car_that_drives():
+    car = vehicles.vehicle("examples/vehicles/hatchback.json")
+    env = tasks.load("s_curve_04", vehicle=car)
+    ts = env.reset()
+    for _ in range(50):
+        ts = env.step(np.array([0.0, 0.01]))
+    assert env.physics.total_mass == pytest.approx(1150.0)
+    assert ts.observation["state"][1] == pytest.approx(30.0, abs=1.0) and env.task.status == "running"
