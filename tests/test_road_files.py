@@ -76,3 +76,39 @@ def test_a_missing_road_file_is_named(tmp_path):
         load_road(tmp_path / "none.json")
     (tmp_path / "b.json").write_text(json.dumps({"segments": [[10, 0]], "speed": 20}))
     assert load_road(tmp_path / "b.json").spec.track.length == 10.0
+
+
+def test_tuning_trains_on_road_files_and_says_how_to_give_a_csv_its_speed(tmp_path):
+    import shutil
+    import subprocess
+    import sys
+
+    cmd = (shutil.which("dhpcar") or f"{sys.executable} -m dhp").split()
+    run = lambda *a: subprocess.run([*cmd, "tune", "--quick", *a], capture_output=True, text=True, timeout=600)  # noqa: E731
+    bad = run("--road", "examples/roads/circuit.csv", "--out", str(tmp_path / "bad"))
+    assert bad.returncode == 2
+    assert "circuit.csv: the file gives no nominal speed; train on it as examples/roads/circuit.csv@SPEED" in bad.stdout
+    assert not (tmp_path / "bad" / "controller.json").exists()
+    ok = run("--road", "examples/roads/hairpin.json", "--road", "examples/roads/circuit.csv@20", "--out", str(tmp_path))
+    assert ok.returncode == 0, ok.stdout[-2000:] + ok.stderr[-2000:]
+    meta = json.loads((tmp_path / "controller.json").read_text())["metadata"]
+    assert meta["config"]["roads"] == ["examples/roads/hairpin.json", "examples/roads/circuit.csv@20"]
+    # What it was trained on is what it is evaluated on, at the speeds asked.
+    assert set(meta["training"]["surrogate_evaluation"]) == {"hairpin", "circuit"}
+    assert meta["training"]["sim_seconds_trained"] > 0
+
+
+def test_training_roads_are_settable_as_data():
+    from dhp.app import config as config_lib
+    from dhp.learn.tune import TuneConfig, training_roads
+
+    cfg = config_lib.apply(TuneConfig(), ["roads=examples/roads/hairpin.json,examples/roads/circuit.csv@25"])
+    assert cfg.roads == ("examples/roads/hairpin.json", "examples/roads/circuit.csv@25")
+    assert config_lib.from_dict(cfg.to_dict()) == cfg
+    specs = training_roads(cfg)
+    assert [s.name for s in specs] == ["hairpin", "circuit"] and specs[1].speed == 25.0
+    assert len(training_roads(TuneConfig())) == 10  # no files: the paper's curves
+    with pytest.raises(ValueError, match="roads must be road files"):
+        TuneConfig(roads=("s_curve_01",))
+    with pytest.raises(ValueError, match="do not go with curriculum='envelope'"):
+        TuneConfig(roads=("examples/roads/hairpin.json",), curriculum="envelope")

@@ -210,11 +210,18 @@ def tune(
     quick: Quick = False,
     curriculum: Curriculum = None,
     setting: Settings = None,
+    road: Annotated[list[str] | None, typer.Option(
+        "--road", help="train on road files instead of the ten curves (repeatable; each .json/.csv must give "
+                       "its speed; TuneConfig.roads)")] = None,
 ):
     """DHP-tune the TSK controller on the surrogate; writes controller.json and figures."""
+    from dhp.learn.tune import training_roads
+
     out = out or default_run_dir()
     with clear_errors():
-        config = tune_config(settings=setting, quick=quick, cost=cost, passes=passes, seed=seed, curriculum=curriculum)
+        config = tune_config(settings=setting, quick=quick, cost=cost, passes=passes, seed=seed, curriculum=curriculum,
+                             roads=tuple(road) if road else None)
+        training_roads(config)  # a bad road file stops the stage here
         io.writable_dir(out)
         result = tune_command(out, surrogate, config)
     print_tuning(config.cost, result)
@@ -246,8 +253,8 @@ def run(
     configuration; --config replays it (options and --set given beside it apply on top)."""
     from dhp.app import config as config_lib
     from dhp.app.stages import tuning_figures, validate_stage
+    from dhp.learn.tune import training_roads
     from tasks import vehicles
-    from tasks.curves import TRAINING_CURVES
     from tasks.interface import CONTROL_TIMESTEP
 
     final = out or default_run_dir()
@@ -278,7 +285,7 @@ def run(
                 results[cost] = tune_command(sub, surrogate, cfg, label=str(final / "surrogate.json"))
                 print_tuning(cost, results[cost])
             tuning_figures(results, work)
-            names = [c.name for c in TRAINING_CURVES]
+            names = [c.name for c in training_roads(configs["U2"])]
             curves = {c: (r[1].y_e, r[1].kpsi_history, names, CONTROL_TIMESTEP) for c, r in results.items()}
             with progress_bar("validate (MuJoCo + surrogate)") as update:
                 validated = validate_stage(results["U2"][0], work, tyres=tyres, quick=quick, training_curves=curves,

@@ -38,6 +38,8 @@ def _parse(text: str, kind, key: str):
     if origin is tuple:
         parts = [p for p in text.split(",") if p.strip()]
         args = typing.get_args(kind)
+        if len(args) == 2 and args[1] is Ellipsis:  # tuple[X, ...]: any number of values
+            return tuple(_parse(p.strip(), args[0], key) for p in parts)
         if len(parts) != len(args):
             raise ValueError(f"{key} takes {len(args)} comma-separated values, got {text!r}")
         return tuple(_parse(p.strip(), a, key) for p, a in zip(parts, args))

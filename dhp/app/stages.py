@@ -22,7 +22,7 @@ from dhp.evaluate.rollout import Camera, drive_surrogate
 from dhp.evaluate.validate import DEFAULT_TAGS, RoadResult, roads, summarise, validate
 from dhp.learn.cost import PaperCost
 from dhp.learn.fuzzy import TSKController
-from dhp.learn.tune import TuneConfig, TuneResult, make_surrogate, tune
+from dhp.learn.tune import TuneConfig, TuneResult, make_surrogate, training_roads, tune
 from dhp.surrogate.bicycle import BicycleParams
 from tasks.curves import TRAINING_CURVES
 from tasks.interface import CONTROL_TIMESTEP
@@ -82,8 +82,9 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
                progress: Progress | None = None) -> tuple[TSKController, TuneResult, dict]:
     """Train, evaluate on the surrogate, and write ``controller.json`` (atomically)."""
     result = tune(params, config, progress=progress)
-    evaluation = evaluate_on_surrogate(result.controller, params, config.previews, config.cost)
-    n_cars = len(TRAINING_CURVES)
+    curves = training_roads(config)  # the paper's curves, or the road files trained on
+    evaluation = evaluate_on_surrogate(result.controller, params, config.previews, config.cost, curves=curves)
+    n_cars = len(curves)
     late = result.late_episodes()
     summary = {
         "sim_seconds_to_converge": result.sim_seconds_to_converge(n_cars),
@@ -119,8 +120,12 @@ def tuning_figures(results: dict[str, tuple[TSKController, TuneResult, dict]], o
         figures.rule_visitation({c: r[1].visitation for c, r in results.items()},
                                 out / "figures" / "rule_visitation.png"),
     ]
+    evaluation = next(iter(results.values()))[2]
     sharp, moderate = "s_curve_10", "s_curve_04"
-    traces = {curve: {c: r[2][curve][1] for c, r in results.items()} for curve in (sharp, moderate)}
+    if not {sharp, moderate} <= evaluation.keys():  # trained on road files: their sharpest and gentlest
+        ranked = sorted(evaluation, key=lambda name: evaluation[name][0]["max_sustained_lat_acc"])
+        sharp, moderate = ranked[-1], ranked[0]
+    traces = {curve: {c: r[2][curve][1] for c, r in results.items()} for curve in dict.fromkeys((sharp, moderate))}
     paths.append(figures.lateral_acceleration(traces, out / "figures" / "lateral_acceleration.png"))
     return paths
 

@@ -41,6 +41,7 @@ from tasks.curves import CURVE_TIME, TRAINING_CURVES
 from tasks.generator import EVALUATION_SEED, Envelope, generate
 from tasks.guidance import SPEED_PREVIEW_TIME, STEER_PREVIEW_TIME, episode_end
 from tasks.interface import CONTROL_TIMESTEP, SPEED_RANGE
+from tasks.road_files import load_road
 
 CONVERGED_LATERAL_ERROR = 0.5  # m: the paper's "within +/-0.5 m in the latter stages"
 # Restart offsets are clipped at this many standard deviations: exploration, not a test of the
@@ -66,12 +67,19 @@ class TuneConfig:
     average_from: float = 0.5  # the controller is the mean iterate after this fraction of training (1 = last)
     curriculum: str = "paper"  # "paper": the ten training curves; "envelope": generated roads, a new one per pass
     cars: int = 10  # cars driven at once with the envelope curriculum (the paper's: one per curve)
+    roads: tuple[str, ...] = ()  # road files to train on, one car each, not the ten curves: PATH or PATH@SPEED
     dhp: DHPConfig = field(default_factory=DHPConfig)
 
     def __post_init__(self):
         check_cost(self.cost)
         if self.curriculum not in CURRICULA:
             raise ValueError(f"curriculum must be one of {CURRICULA}, got {self.curriculum!r}")
+        for road in self.roads:
+            if not (isinstance(road, str) and _road_file(road)[0].lower().endswith((".json", ".csv"))):
+                raise ValueError(f"roads must be road files (.json or .csv, optionally @SPEED m/s), got {road!r}")
+        if self.roads and self.curriculum != "paper":
+            raise ValueError(f"roads (files to train on) replace the paper's curves; they do not go with "
+                             f"curriculum={self.curriculum!r}")
         if not (isinstance(self.cars, int) and 1 <= self.cars <= 1000):
             raise ValueError(f"cars must be an integer in [1, 1000], got {self.cars!r}")
         lo, hi = PASSES_RANGE
@@ -83,6 +91,7 @@ class TuneConfig:
     def to_dict(self) -> dict:
         d = asdict(self)
         d["restart_noise"] = list(self.restart_noise)
+        d["roads"] = list(self.roads)
         return d
 
     @property
@@ -137,6 +146,33 @@ def make_surrogate(params: BicycleParams, preview_time: float = STEER_PREVIEW_TI
     roads = Roads([c.track for c in curves], np.arange(len(curves)))
     return Surrogate(params, roads, [c.speed for c in curves], preview_time=preview_time,
                      speed_preview_time=speed_preview_time)
+
+
+def _road_file(road: str) -> tuple[str, float | None]:
+    """``PATH@SPEED`` -> ``(PATH, SPEED)``; a plain path -> ``(PATH, None)``."""
+    path, sep, speed = road.rpartition("@")
+    if sep:
+        try:
+            return path, float(speed)
+        except ValueError:
+            pass
+    return road, None
+
+
+def training_roads(config: TuneConfig) -> list:
+    """The roads the cars drive with a fixed curriculum: ``config.roads``' files (``PATH@SPEED``
+    where the file gives no nominal speed) or the paper's ten training curves."""
+    specs = []
+    for road in config.roads:
+        path, speed = _road_file(road)
+        try:
+            specs.append(load_road(path, speed).spec)
+        except ValueError as e:
+            if "no nominal speed" in str(e):
+                raise ValueError(f"{path}: the file gives no nominal speed; train on it as {path}@SPEED "
+                                 f"(m/s)") from None
+            raise
+    return specs or list(TRAINING_CURVES)
 
 
 def initial_controller(params: BicycleParams) -> TSKController:
@@ -265,7 +301,7 @@ def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
     """Train a controller on ``params``' surrogate; ``progress(fraction)`` is called as it goes."""
     rng = np.random.default_rng(config.seed)
     curriculum = EnvelopeCurriculum(config.seed) if config.curriculum == "envelope" else None
-    curves = TRAINING_CURVES if curriculum is None else [curriculum.next_road() for _ in range(config.cars)]
+    curves = training_roads(config) if curriculum is None else [curriculum.next_road() for _ in range(config.cars)]
     sur = make_surrogate(params, **config.previews, curves=curves)
     controller = controller or initial_controller(params)
     critic = TSKCritic(controller.antecedents)
