@@ -263,6 +263,14 @@ class Physics(engine.Physics):
                 if np.any(self._warnings > self._warnings_before):  # stop at the first bad step
                     break
 
+    def after_reset(self) -> None:
+        """dm_control's reset ends with ``mj_forward`` with actuation disabled, which leaves the
+        implicit integrator's velocity derivatives without the servos' damping; the first
+        ``mj_step2`` after it then kicks the wheels (100 to 183 rad/s at 30 m/s). One
+        ``mj_step1`` with actuation on brings them back, as every later step has them."""
+        super().after_reset()
+        mujoco.mj_step1(self.model.ptr, self.data.ptr)
+
     def _actuate(self) -> None:
         # Hot path (every 2 ms): four-element numpy ops on cached views of mjData.
         tp, r, ctrl, xfrc = self._wheelset, self.wheel_radius, self._ctrl, self._xfrc

@@ -269,3 +269,19 @@ def test_a_road_heading_anywhere_is_driven_the_same(heading):
     for ta, tb in zip(a, b):
         np.testing.assert_allclose(ta.observation["state"], tb.observation["state"], atol=2e-6)
         np.testing.assert_allclose(ta.observation["progress"], tb.observation["progress"], atol=1e-5)
+
+
+@pytest.mark.parametrize("tyres", ["magic_formula", "contact"])
+def test_wheel_speeds_are_continuous_across_the_first_step_after_a_reset(tyres):
+    """dm_control's reset ends with a forward pass with actuation off; the first step after it
+    once kicked all four wheels from 100 to 183 rad/s at 30 m/s."""
+    env = tasks.load("drive", track=Track.from_segments([(500.0, 0.0)]), speed=30.0, tyres=tyres)
+    for _ in range(2):  # the first episode and a later one
+        env.reset()
+        physics = env.physics
+        before = physics.wheel_speeds()
+        physics.set_command(0.0, 0.0)
+        physics.step(1)
+        np.testing.assert_allclose(physics.wheel_speeds(), before, rtol=1e-3)
+        physics.step(1)
+        np.testing.assert_allclose(physics.wheel_speeds(), before, rtol=1e-3)
