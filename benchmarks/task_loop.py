@@ -1,4 +1,5 @@
-"""Real-time factor of the MuJoCo task loop against raw ``mj_step``, both tyre modes.
+"""Real-time factor of the MuJoCo task loop and of ``Physics.step`` against raw ``mj_step``, both
+tyre modes, both actuations (the compiled callback and the Python reference).
 
 All figures are measured side by side in this one run on the same model; the
 ratios are what to compare across machines. Each figure is the median of
@@ -22,7 +23,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 import tasks  # noqa: E402
-from tasks.car import TYRE_MODES  # noqa: E402
+from tasks.car import ACTUATIONS, TYRE_MODES  # noqa: E402
 
 
 def _median_time(fn, repeats):
@@ -43,12 +44,15 @@ def main(argv: list[str] | None = None) -> None:
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
           f"python {platform.python_version()}, mujoco {mujoco.__version__}")
     print(f"road {spec.name}, {args.seconds:g} s simulated per timing, median of {args.repeats}\n")
-    print(f"{'tyres':>14} {'raw mj_step RTF':>16} {'Physics.step RTF':>17} {'task loop RTF':>14} "
-          f"{'task/raw':>9}")
+    print("Physics.step is driven as the task drives it: step(10) per 20 ms control period.\n")
+    print(f"{'tyres':>14} {'actuation':>10} {'raw mj_step RTF':>16} {'Physics.step RTF':>17} {'step/raw':>9} "
+          f"{'task loop RTF':>14} {'task/raw':>9}")
     for mode in TYRE_MODES:
-        rtf = measure(tasks.load(spec.name, tyres=mode), spec.speed, args.seconds, args.repeats)
-        print(f"{mode:>14} {rtf['raw']:16.0f} {rtf['physics']:17.1f} {rtf['task']:14.1f} "
-              f"{rtf['task'] / rtf['raw']:9.3f}")
+        for actuation in ACTUATIONS:
+            rtf = measure(tasks.load(spec.name, tyres=mode, actuation=actuation), spec.speed, args.seconds,
+                          args.repeats)
+            print(f"{mode:>14} {actuation:>10} {rtf['raw']:16.0f} {rtf['physics']:17.1f} "
+                  f"{rtf['physics'] / rtf['raw']:9.3f} {rtf['task']:14.1f} {rtf['task'] / rtf['raw']:9.3f}")
 
 
 def measure(env, speed, seconds, repeats):
@@ -66,7 +70,8 @@ def measure(env, speed, seconds, repeats):
         with physics.reset_context():
             physics.place(0.0, 0.0, 0.0, speed)
         physics.set_command(0.0, 0.0)
-        physics.step(n_physics)
+        for _ in range(n_control):
+            physics.step(10)
 
     def task_loop():
         env.reset()

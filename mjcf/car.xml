@@ -101,6 +101,7 @@
             <geom name="tyre_fl_visual" class="wheel_visual"/>
             <geom type="box" size="0.2 0.105 0.03" material="rim"/>
             <site name="hub_fl" size="0.03"/>
+            <site name="touch_fl" type="sphere" size="0.33" group="4"/>
           </body>
         </body>
       </body>
@@ -118,6 +119,7 @@
             <geom name="tyre_fr_visual" class="wheel_visual"/>
             <geom type="box" size="0.2 0.105 0.03" material="rim"/>
             <site name="hub_fr" size="0.03"/>
+            <site name="touch_fr" type="sphere" size="0.33" group="4"/>
           </body>
         </body>
       </body>
@@ -132,6 +134,7 @@
           <geom name="tyre_rl_visual" class="wheel_visual"/>
           <geom type="box" size="0.2 0.105 0.03" material="rim"/>
           <site name="hub_rl" size="0.03"/>
+          <site name="touch_rl" type="sphere" size="0.33" group="4"/>
         </body>
       </body>
 
@@ -145,6 +148,7 @@
           <geom name="tyre_rr_visual" class="wheel_visual"/>
           <geom type="box" size="0.2 0.105 0.03" material="rim"/>
           <site name="hub_rr" size="0.03"/>
+          <site name="touch_rr" type="sphere" size="0.33" group="4"/>
         </body>
       </body>
     </body>
@@ -177,5 +181,10 @@
     <jointvel name="wheel_speed_rr" joint="spin_rr"/>
     <jointpos name="steer_angle_fl" joint="steer_fl"/>
     <jointpos name="steer_angle_fr" joint="steer_fr"/>
+    <!-- The wheels' normal loads (the compiled actuation reads them: tasks/actuation.py). -->
+    <touch name="load_fl" site="touch_fl"/>
+    <touch name="load_fr" site="touch_fr"/>
+    <touch name="load_rl" site="touch_rl"/>
+    <touch name="load_rr" site="touch_rr"/>
   </sensor>
 </mujoco>

@@ -32,6 +32,7 @@ from dm_control import mjcf
 from dm_control.mujoco import engine
 from dm_control.rl import control
 
+from tasks import actuation as actuation_lib
 from tasks import tyre as tyre_lib
 from tasks import vehicles
 from tasks.interface import KAPPA_LIMITS, STEER_LIMIT, STEER_RATE
@@ -43,18 +44,19 @@ MJCF_DIR = Path(__file__).resolve().parent.parent / "mjcf"
 CAR_XML = MJCF_DIR / "car.xml"
 
 TYRE_MODES = ("contact", "magic_formula")
+ACTUATIONS = ("compiled", "python")
 WHEELS = ("fl", "fr", "rl", "rr")
 # Every MJCF element the code reads or drives, by kind (a test checks they exist).
 NAMES = {
     "body": ("chassis", *(f"upright_{w}" for w in WHEELS), *(f"wheel_{w}" for w in WHEELS)),
     "joint": ("root", *(f"susp_{w}" for w in WHEELS), *(f"spin_{w}" for w in WHEELS), "steer_fl", "steer_fr"),
     "geom": ("ground", *(f"tyre_{w}" for w in WHEELS)),
-    "site": ("cg", *(f"hub_{w}" for w in WHEELS)),
+    "site": ("cg", *(f"hub_{w}" for w in WHEELS), *(f"touch_{w}" for w in WHEELS)),
     "camera": ("chase", "top"),
     "actuator": ("steer_fl", "steer_fr", "drive_fl", "drive_fr", "roll_rl", "roll_rr"),
     "sensor": ("cg_pos", "cg_vel", "cg_acc", "cg_angvel", "speed_local", "gyro", "accelerometer",
                *(f"hub_vel_{w}" for w in WHEELS), *(f"wheel_speed_{w}" for w in WHEELS),
-               "steer_angle_fl", "steer_angle_fr"),
+               "steer_angle_fl", "steer_angle_fr", *(f"load_{w}" for w in WHEELS)),
 }
 DRAG_COEFFICIENT = vehicles.PAPER.drag_coefficient  # N s^2/m^2: 0.5 * 1.2 kg/m^3 * Cd 0.32 * 2.0 m^2 frontal area
 SETTLE_TIME = 1.5  # s of simulation to find the static ride height
@@ -178,8 +180,13 @@ class Physics(engine.Physics):
         mass_scale: float = 1.0,
         cg_shift: float = 0.0,
         vehicle: str | Vehicle = "paper",
+        actuation: str = "compiled",
     ) -> Physics:
-        """The car ``vehicle`` on ``track``; tyres and drag default to the vehicle's own."""
+        """The car ``vehicle`` on ``track``; tyres and drag default to the vehicle's own.
+        ``actuation``: ``"compiled"`` (the tyres and servos as a compiled MuJoCo callback,
+        :mod:`tasks.actuation`) or ``"python"`` (the reference, :meth:`_actuate`)."""
+        if actuation not in ACTUATIONS:
+            raise ValueError(f"actuation must be one of {ACTUATIONS}, got {actuation!r}")
         vehicle = vehicles.vehicle(vehicle)
         front, rear = vehicle.tyres()
         front_tyre, rear_tyre = front_tyre or front, rear_tyre or rear
@@ -189,10 +196,11 @@ class Physics(engine.Physics):
         root = build_model(tyres, mass_scale, cg_shift, vehicle)
         physics = cls.from_xml_string(model_xml(track, root), assets=root.get_assets())
         physics.vehicle = vehicle
-        physics._configure(tyres, front_tyre, rear_tyre, drag_coefficient)
+        physics._configure(tyres, front_tyre, rear_tyre, drag_coefficient, actuation)
         return physics
 
-    def _configure(self, tyres: str, front: TyreParams, rear: TyreParams, drag_coefficient: float) -> None:
+    def _configure(self, tyres: str, front: TyreParams, rear: TyreParams, drag_coefficient: float,
+                   actuation: str = "compiled") -> None:
         m = self.model
         self.tyres = tyres
         self.front_tyre, self.rear_tyre = front, rear
@@ -207,6 +215,7 @@ class Physics(engine.Physics):
         self._drive_act = ids(mujoco.mjtObj.mjOBJ_ACTUATOR, ["drive_fl", "drive_fr", "roll_rl", "roll_rr"])
         sensor = lambda name: m.sensor_adr[mujoco.mj_name2id(m.ptr, mujoco.mjtObj.mjOBJ_SENSOR, name)]  # noqa: E731
         self._hub_vel = np.array([sensor(f"hub_vel_{w}") + np.arange(3) for w in WHEELS])
+        self._touch = np.array([sensor(f"load_{w}") for w in WHEELS])
         self.wheel_radius = float(m.geom_size[self._tyre_geom[0], 0])
         fl, rl = (m.body_pos[m.body(f"upright_{w}").id] for w in ("fl", "rl"))
         self.wheelbase = float(fl[0] - rl[0])
@@ -226,6 +235,12 @@ class Physics(engine.Physics):
         self._xfrc, self._qfrc_applied = raw.xfrc_applied, raw.qfrc_applied
         self._timestep = float(m.opt.timestep)
         self.disturbance = np.zeros(2)  # N, extra horizontal world-frame force on the chassis (gusts)
+        self.actuation = actuation
+        self._block = None if actuation == "python" else actuation_lib.Block(
+            m.ptr, raw, {"wheel_body": self._wheel_body, "spin_dof": self._spin_dof, "drive_act": self._drive_act,
+                         "hub_vel": self._hub_vel[:, 0], "touch": self._touch, "steer_act": self._steer_act,
+                         "chassis": self._chassis},
+            self._wheelset, front.longitudinal, tyres, self.wheel_radius, self.wheelbase, self.track_width)
         self._settle()
 
     # -- commands -----------------------------------------------------------------------
@@ -255,6 +270,16 @@ class Physics(engine.Physics):
     def step(self, nstep: int = 1) -> None:
         m, d = self.model.ptr, self.data.ptr
         with self.check_invalid_state():
+            if self._block is not None:  # the whole batch in C: mj_step runs the compiled actuation
+                self._block.arm(self._command, self._steer_target, self._loads, self.drag_coefficient,
+                                self.disturbance)
+                try:
+                    mujoco.mj_step(m, d, nstep)
+                finally:
+                    self._steer_target, self.tyre_forces = self._block.disarm()
+                self._loads = self._sensordata[self._touch]  # this step's contact solution, for the next
+                mujoco.mj_step1(m, d)  # positions and velocities up to date, as after the Python path
+                return
             for _ in range(nstep):
                 self._actuate()
                 mujoco.mj_step2(m, d)

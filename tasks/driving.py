@@ -36,12 +36,14 @@ def make_environment(
     physics: car.Physics | None = None,
     environment_kwargs: dict | None = None,
     vehicle="paper",
+    actuation: str = "compiled",
 ) -> control.Environment:
     """An Environment driving ``track`` at nominal ``speed``; see :class:`Drive`. ``vehicle``: a
-    registered car's name (``tasks.vehicles``), a JSON file of one, or a ``Vehicle``."""
+    registered car's name (``tasks.vehicles``), a JSON file of one, or a ``Vehicle``; ``actuation``:
+    ``"compiled"`` or the Python reference ``"python"`` (``tasks.car.Physics.build``)."""
     task = Drive(track, speed, cost=cost, preview_time=preview_time, speed_preview_time=speed_preview_time,
                  init_noise=init_noise, random=random, crash_lateral_error=crash_lateral_error)
-    physics = physics or car.Physics.build(track, tyres=tyres, vehicle=vehicle)
+    physics = physics or car.Physics.build(track, tyres=tyres, vehicle=vehicle, actuation=actuation)
     nominal = track.length / speed
     kwargs = dict(time_limit=2.5 * nominal + 10.0, control_timestep=CONTROL_TIMESTEP)
     kwargs.update(environment_kwargs or {})

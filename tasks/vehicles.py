@@ -186,6 +186,7 @@ class Vehicle:
             body.inertial.mass = parts["wheel"]
             body.inertial.diaginertia = [i * si for i in _REF_WHEEL_INERTIA]
             root.find("geom", f"tyre_{wheel}").size = [r]
+            root.find("site", f"touch_{wheel}").size = [1.1 * r]  # holds the contact point below the hub
             root.find("geom", f"tyre_{wheel}_visual").size = [r, 0.1 * r / _REF_RADIUS]
             root.find("joint", f"spin_{wheel}").armature = _REF_GAINS["spin_armature"] * si
             drive = root.find("actuator", f"{'drive' if front else 'roll'}_{wheel}")

@@ -18,7 +18,8 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 STAGES = ("tasks", "dhp.io", "dhp.surrogate", "dhp.learn", "dhp.evaluate", "dhp.app")
 # Names with a leading underscore that are public by convention (namedtuple's API).
-PUBLIC_UNDERSCORE = {"_asdict", "_replace", "_fields", "_make"}
+# namedtuple's API, and MuJoCo's MjModel/MjData._address (the struct's address: the bindings' handle for C interop)
+PUBLIC_UNDERSCORE = {"_asdict", "_replace", "_fields", "_make", "_address"}
 
 
 def module_name(path: Path) -> str:

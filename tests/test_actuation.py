@@ -1,0 +1,80 @@
+"""The compiled actuation (tasks.actuation) against the Python reference (Physics._actuate)."""
+
+import subprocess
+import sys
+
+import mujoco
+import numpy as np
+import pytest
+
+from tasks.car import Physics
+from tasks.driver import SpeedHold
+from tasks.track import Track
+from tasks.vehicles import SUV
+
+STRAIGHT = Track.from_segments([(3000.0, 0.0)])
+
+
+def manoeuvre(physics, steps=400):
+    """Weave at 30 m/s holding speed, then brake hard: (qpos, qvel, loads, tyre forces) per control step."""
+    with physics.reset_context():
+        physics.place(0.0, 0.0, 0.0, 30.0)
+    hold = SpeedHold()
+    rows = []
+    for k in range(steps):
+        delta = 0.04 * np.sin(0.04 * k) if k > 20 else 0.0
+        kappa = hold(30.0, physics.speed()) if k < 250 else -0.15
+        physics.disturbance = np.array([0.0, 800.0 if 100 <= k < 120 else 0.0])
+        physics.set_command(delta, kappa)
+        physics.step(10)
+        rows.append((physics.data.qpos.copy(), physics.data.qvel.copy(), physics.wheel_loads(),
+                     np.concatenate(physics.tyre_forces)))
+    return [np.array(x) for x in zip(*rows)]
+
+
+@pytest.mark.parametrize("tyres", ["magic_formula", "contact"])
+@pytest.mark.parametrize("vehicle", ["paper", SUV])
+def test_compiled_actuation_drives_the_car_as_the_python_reference(tyres, vehicle):
+    ref = manoeuvre(Physics.build(STRAIGHT, tyres=tyres, vehicle=vehicle, actuation="python"))
+    out = manoeuvre(Physics.build(STRAIGHT, tyres=tyres, vehicle=vehicle, actuation="compiled"))
+    qpos, qvel, loads, forces = ref
+    assert np.ptp(qvel[:, 5]) > 0.1 and np.ptp(loads) > 500  # the manoeuvre turns, shifting the loads
+    np.testing.assert_allclose(out[0], qpos, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(out[1], qvel, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(out[2], loads, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(out[3], forces, rtol=1e-9, atol=1e-6)
+
+
+def test_the_callback_leaves_other_models_and_forward_passes_alone():
+    physics = Physics.build(STRAIGHT)
+    with physics.reset_context():
+        physics.place(0.0, 0.0, 0.0, 30.0)
+    physics.set_command(0.2, 0.0)
+    physics.step(10)  # installs the callback
+    target = physics._steer_target
+    physics.forward()  # mj_forward calls mjcb_control too: the block is not armed for it
+    assert physics._steer_target == target
+    other = mujoco.MjModel.from_xml_string(
+        '<mujoco><worldbody><body><joint name="j" type="slide" axis="1 0 0"/><geom size="0.1"/></body></worldbody>'
+        '<actuator><motor joint="j"/></actuator></mujoco>')
+    data = mujoco.MjData(other)
+    data.ctrl[0] = 1.5
+    mujoco.mj_step(other, data, 50)
+    assert data.ctrl[0] == 1.5 and np.all(data.xfrc_applied == 0)  # another model's step: untouched
+
+
+def test_a_missing_compiler_is_named():
+    code = ("import sys; sys.modules['numba'] = None\n"
+            "from tasks.car import Physics; from tasks.track import Track\n"
+            "Physics.build(Track.from_segments([(100.0, 0.0)]))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0
+    assert "the compiled actuation needs numba" in proc.stderr and "actuation='python'" in proc.stderr
+    ok = subprocess.run([sys.executable, "-c", code.replace("(100.0, 0.0)]))", "(100.0, 0.0)]), actuation='python')")],
+                        capture_output=True, text=True, timeout=120)
+    assert ok.returncode == 0, ok.stderr
+
+
+def test_an_unknown_actuation_is_refused():
+    with pytest.raises(ValueError, match=r"actuation must be one of \('compiled', 'python'\), got 'numpy'"):
+        Physics.build(STRAIGHT, actuation="numpy")
