@@ -216,6 +216,10 @@ class Physics(engine.Physics):
         sensor = lambda name: m.sensor_adr[mujoco.mj_name2id(m.ptr, mujoco.mjtObj.mjOBJ_SENSOR, name)]  # noqa: E731
         self._hub_vel = np.array([sensor(f"hub_vel_{w}") + np.arange(3) for w in WHEELS])
         self._touch = np.array([sensor(f"load_{w}") for w in WHEELS])
+        # The chassis' sensors as slices of sensordata: the accessors below run every control step.
+        self._cg_pos, self._cg_vel, self._cg_acc = (slice(sensor(n), sensor(n) + 3) for n in ("cg_pos", "cg_vel",
+                                                                                             "cg_acc"))
+        self._cg_yaw_rate = sensor("cg_angvel") + 2
         self.wheel_radius = float(m.geom_size[self._tyre_geom[0], 0])
         fl, rl = (m.body_pos[m.body(f"upright_{w}").id] for w in ("fl", "rl"))
         self.wheelbase = float(fl[0] - rl[0])
@@ -250,8 +254,8 @@ class Physics(engine.Physics):
         if not (math.isfinite(delta_f) and math.isfinite(kappa)):
             raise ValueError(f"command must be finite, got delta_f={delta_f}, kappa={kappa}")
         self._command = (
-            float(np.clip(delta_f, -STEER_LIMIT, STEER_LIMIT)),
-            float(np.clip(kappa, *KAPPA_LIMITS)),
+            min(max(float(delta_f), -STEER_LIMIT), STEER_LIMIT),  # np.clip, without its cost per call
+            min(max(float(kappa), KAPPA_LIMITS[0]), KAPPA_LIMITS[1]),
         )
 
     def ackermann(self, delta_f: float) -> tuple[float, float]:
@@ -406,34 +410,35 @@ class Physics(engine.Physics):
 
     def position(self) -> np.ndarray:
         """CG position in the world, m (3,)."""
-        return self.named.data.sensordata["cg_pos"].copy()
+        return self._sensordata[self._cg_pos].copy()
 
     def velocity(self) -> np.ndarray:
         """CG velocity in the world, m/s (3,)."""
-        return self.named.data.sensordata["cg_vel"].copy()
+        return self._sensordata[self._cg_vel].copy()
 
     def acceleration(self) -> np.ndarray:
         """CG acceleration in the world, m/s^2 (3,), gravity included on z (as MuJoCo reports)."""
-        return self.named.data.sensordata["cg_acc"].copy()
+        return self._sensordata[self._cg_acc].copy()
 
     def heading(self) -> float:
         """Yaw angle of the body x axis, rad, in (-pi, pi]."""
-        xmat = self.named.data.xmat["chassis"]
-        return math.atan2(xmat[3], xmat[0])
+        xmat = self._xmat[self._chassis]
+        return math.atan2(float(xmat[3]), float(xmat[0]))
 
     def speed(self) -> float:
         """Horizontal speed of the CG, m/s."""
-        return float(np.hypot(*self.velocity()[:2]))
+        v = self._sensordata[self._cg_vel]
+        return math.hypot(float(v[0]), float(v[1]))
 
     def yaw_rate(self) -> float:
         """World z angular velocity of the chassis, rad/s."""
-        return float(self.named.data.sensordata["cg_angvel"][2])
+        return float(self._sensordata[self._cg_yaw_rate])
 
     def sideslip(self) -> float:
         """Angle from the body x axis to the horizontal CG velocity, rad."""
-        v = self.velocity()
+        vx, vy = self._sensordata[self._cg_vel][:2].tolist()
         h = self.heading()
-        return math.atan2(-math.sin(h) * v[0] + math.cos(h) * v[1], math.cos(h) * v[0] + math.sin(h) * v[1])
+        return math.atan2(-math.sin(h) * vx + math.cos(h) * vy, math.cos(h) * vx + math.sin(h) * vy)
 
     def path_accelerations(self) -> tuple[float, float]:
         """(tangential, normal) horizontal acceleration along the CG's velocity, m/s^2.
@@ -441,13 +446,13 @@ class Physics(engine.Physics):
         The tangential one is ``v_dot``; the normal one (positive to the left) is the
         lateral acceleration ``v (beta_dot + rho)`` of the single-track model.
         """
-        v = self.velocity()[:2]
-        a = self.acceleration()[:2]
-        speed = float(np.hypot(*v))
+        vx, vy = self._sensordata[self._cg_vel][:2].tolist()
+        ax, ay = self._sensordata[self._cg_acc][:2].tolist()
+        speed = math.hypot(vx, vy)
         if speed < 1e-6:
             return 0.0, 0.0
-        t = v / speed
-        return float(a @ t), float(t[0] * a[1] - t[1] * a[0])
+        tx, ty = vx / speed, vy / speed
+        return ax * tx + ay * ty, tx * ay - ty * ax
 
     def wheel_speeds(self) -> np.ndarray:
         """Wheel spin rates fl, fr, rl, rr, rad/s."""

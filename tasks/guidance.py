@@ -25,10 +25,12 @@ steering starts turning too early (the measurements: ``docs/NOTES.md``).
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
 
+from tasks import track as track_lib
 from tasks.track import Track
 
 CRASH_LATERAL_ERROR = 1.5  # m: the paper's "off the road"
@@ -105,7 +107,10 @@ def guidance(track: Track, x, y, psi, v, preview_time: float = 0.0, speed_previe
              near=None) -> Guidance:
     """Road terms for cars at ``(x, y, psi)`` moving at ``v`` (all broadcastable); both
     previews 0 is the paper (``rho_ahead = |rho_hat|``). ``near``: the cars' last arc
-    lengths, to follow them along the road (:meth:`Track.project`)."""
+    lengths, to follow them along the road (:meth:`Track.project`). One car followed along
+    the road (floats, the MuJoCo task's case) takes :func:`follow_one`."""
+    if near is not None and all(isinstance(a, float) for a in (x, y, psi, v, near)):
+        return follow_one(track, x, y, psi, v, preview_time, speed_preview_time, near)
     p = track.project(x, y, near=near)
     v = np.asarray(v, dtype=float)
     return Guidance(
@@ -117,3 +122,23 @@ def guidance(track: Track, x, y, psi, v, preview_time: float = 0.0, speed_previe
         rho_hat=v * preview_curvature(track, p.s, v, preview_time),
         rho_ahead=np.abs(v) * sharpness_ahead(track, p.s, v, speed_preview_time),
     )
+
+
+def follow_one(track: Track, x: float, y: float, psi: float, v: float, preview_time: float,
+               speed_preview_time: float, near: float) -> Guidance:
+    """:func:`guidance` for one car followed from ``near``, in plain Python (floats; ``tasks.track``'s
+    scalar queries): the same terms as the batched path, without numpy's cost per call."""
+    p = track_lib.follow(track, x, y, near)
+    s, speed = p.s, abs(v)
+    if preview_time <= 0:
+        k_ahead = track_lib.curvature_at(track, s)
+    else:
+        k_ahead = track_lib.mean_curvature(track, s, preview_time * speed)
+    if speed_preview_time <= 0:
+        k_sharp = abs(track_lib.curvature_at(track, s))
+    else:
+        ahead = track_lib.mean_curvature(track, s, speed_preview_time * speed, absolute=True)
+        back = max(s - SPEED_HOLD_TIME * speed, 0.0)
+        k_sharp = max(ahead, track_lib.mean_curvature(track, back, s - back, absolute=True))
+    return Guidance(s=s, y_e=p.y_e, psi_e=math.pi - (math.pi - (psi - p.psi_road)) % (2.0 * math.pi),
+                    psi_road=p.psi_road, curvature=p.curvature, rho_hat=v * k_ahead, rho_ahead=speed * k_sharp)

@@ -253,3 +253,33 @@ def test_progress_follows_the_car_on_random_roads(segments):
     assert np.all(ds >= 0.0), f"progress went back by {-ds.min():.3f} m at s = {s[np.argmin(ds)]:.1f}"
     assert np.all(ds <= 1.2 * speed * dt), f"progress jumped by {ds.max():.1f} m at s = {s[np.argmax(ds)]:.1f}"
     assert s[-1] >= track.length - 0.1 and np.max(np.abs(y_e)) < 1.0
+
+
+def test_one_car_followed_in_plain_python_matches_the_batched_projection_and_previews():
+    """tasks.guidance.follow_one (the MuJoCo task's path) against the numpy path, on the training
+    curves, generated roads and the fitted waypoint road, from points on and off the road."""
+    import tasks
+    from tasks import guidance as guidance_lib
+    from tasks.road_files import load_road
+
+    rng = np.random.default_rng(7)
+    roads = [r.track for r in tasks.roads("training")] + [r.track for r in tasks.roads("evaluation")[::8]]
+    roads.append(load_road("examples/roads/circuit.csv", 20.0).spec.track)
+    worst = 0.0
+    for track in roads:
+        for _ in range(60):
+            s = float(rng.uniform(-5.0, track.length + 5.0))
+            h = float(track.heading_at(s))
+            off = float(rng.normal() * 2.0)
+            px, py = track.point_at(s)
+            x, y = float(px - np.sin(h) * off + rng.normal() * 0.3), float(py + np.cos(h) * off + rng.normal() * 0.3)
+            psi, v = float(h + rng.normal() * 0.1), float(rng.uniform(-1.0, 45.0))
+            near = float(np.clip(s + rng.normal() * 3.0, 0.0, track.length))
+            for preview, speed_preview in ((0.25, 2.0), (0.0, 0.0), (0.5, 0.0)):
+                a = guidance_lib.follow_one(track, x, y, psi, v, preview, speed_preview, near)
+                b = guidance_lib.guidance(track, np.array(x), y, psi, v, preview, speed_preview, near=np.array(near))
+                worst = max(worst, *(abs(float(getattr(a, f)) - float(getattr(b, f))) for f in a._fields))
+    assert worst < 1e-9
+    # Floats in take the plain path (what the task passes), and give floats.
+    g = guidance_lib.guidance(roads[0], 10.0, 0.5, 0.0, 20.0, 0.25, 2.0, near=10.0)
+    assert isinstance(g.y_e, float) and g.y_e == pytest.approx(0.5)
