@@ -256,6 +256,69 @@ class Track:
         )
 
 
+class Batch:
+    """Several roads queried together: car ``i`` drives ``tracks[index[i]]``.
+
+    The segments of every road are laid end to end in one table, so each query is one
+    vectorised pass over all cars (not one per road); every arc length is the car's own
+    road's and is clamped to that road, so the answers are :class:`Track`'s, road by road
+    (tests hold them equal). It has the queries ``tasks.guidance`` previews with
+    (``curvature_at``, ``mean_curvature``, ``mean_abs_curvature``), so the one guidance
+    rule serves a road and a batch alike.
+    """
+
+    def __init__(self, tracks: Sequence[Track], index: np.ndarray):
+        index = np.asarray(index, dtype=int)
+        starts = np.cumsum([0.0] + [t.length for t in tracks])[:-1]
+        first = np.cumsum([0] + [len(t.lengths) for t in tracks])[:-1]
+        self.lengths = np.concatenate([t.lengths for t in tracks])
+        self.curvatures = np.concatenate([t.curvatures for t in tracks])
+        self.s0 = np.concatenate([t.s0 + a for t, a in zip(tracks, starts)])  # global arc length
+        self.local_s0 = np.concatenate([t.s0 for t in tracks])
+        self.x0, self.y0, self.h0 = (np.concatenate([getattr(t, f) for t in tracks]) for f in ("x0", "y0", "h0"))
+        self.turned_before = np.concatenate([t._turned_before[:-1] for t in tracks])
+        self.offset = starts[index]  # per car: where its road starts in the table
+        self.length = np.array([t.length for t in tracks])[index]  # per car: its road's length
+        self.first = first[index]
+        self.last = (first + np.array([len(t.lengths) for t in tracks]) - 1)[index]
+
+    def _clamp(self, s) -> np.ndarray:
+        return np.minimum(np.maximum(np.asarray(s, dtype=float), 0.0), self.length)
+
+    def segment_index(self, s) -> np.ndarray:
+        """Index into the table of the segment holding each car's ``s`` (clamped to its road)."""
+        idx = np.searchsorted(self.s0, np.asarray(s, dtype=float) + self.offset, side="right") - 1
+        return np.minimum(np.maximum(idx, self.first), self.last)
+
+    def curvature_at(self, s) -> np.ndarray:
+        return self.curvatures[self.segment_index(s)]
+
+    def heading_at(self, s) -> np.ndarray:
+        s = self._clamp(s)
+        i = self.segment_index(s)
+        return self.h0[i] + self.curvatures[i] * (s - self.local_s0[i])
+
+    def turned_at(self, s) -> np.ndarray:
+        s = self._clamp(s)
+        i = self.segment_index(s)
+        return self.turned_before[i] + np.abs(self.curvatures[i]) * (s - self.local_s0[i])
+
+    def point_at(self, s) -> np.ndarray:
+        s = self._clamp(s)
+        i = self.segment_index(s)
+        px, py = _advance(self.x0[i], self.y0[i], self.h0[i], self.curvatures[i], s - self.local_s0[i])
+        return np.stack([px, py], axis=-1)
+
+    def mean_curvature(self, s, ahead) -> np.ndarray:
+        return Track._window_mean(self, s, ahead, self.heading_at, self.curvature_at)
+
+    def mean_abs_curvature(self, s, ahead) -> np.ndarray:
+        return Track._window_mean(self, s, ahead, self.turned_at, lambda s: np.abs(self.curvature_at(s)))
+
+    def mean_curvature_derivatives(self, s, ahead):
+        return Track.mean_curvature_derivatives(self, s, ahead)
+
+
 class _Scalar(NamedTuple):
     """The track's arrays as Python lists, for one car's queries without numpy's per-call cost."""
 

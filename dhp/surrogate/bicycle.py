@@ -58,7 +58,7 @@ from dhp.surrogate.dual import Dual
 from tasks import vehicles
 from tasks.guidance import SPEED_PREVIEW_TIME, STEER_PREVIEW_TIME, preview_curvature, sharpness_ahead, wrap_angle
 from tasks.interface import CONTROL_TIMESTEP
-from tasks.track import Track
+from tasks.track import Batch, Track
 from tasks.tyre import MagicFormula
 from tasks.vehicles import Vehicle
 
@@ -309,8 +309,7 @@ class Roads:
         self._group()
 
     def _group(self) -> None:
-        groups = [(t, np.flatnonzero(self.index == i)) for i, t in enumerate(self.tracks)]
-        self._groups = [(t, g) for t, g in groups if g.size]
+        self._batch = Batch(self.tracks, self.index)  # every car's road in one table (tasks.track.Batch)
 
     def assign(self, car: int, track: Track) -> None:
         """Car ``car`` drives ``track`` from now on (tracks no car drives any more are dropped)."""
@@ -321,39 +320,29 @@ class Roads:
         self.index = np.searchsorted(used, self.index)
         self._group()
 
-    def _per_track(self, fn, *arrays, out_shape=()):
-        n = len(self.index)
-        out = np.empty((n, *out_shape))
-        for track, rows in self._groups:
-            out[rows] = fn(track, *(a[rows] for a in arrays))
-        return out
-
     def curvature(self, s):
-        return self._per_track(lambda t, s: t.curvature_at(s), np.broadcast_to(s, self.index.shape))
+        return self._batch.curvature_at(np.broadcast_to(s, self.index.shape))
 
     def heading(self, s):
-        return self._per_track(lambda t, s: t.heading_at(s), np.broadcast_to(s, self.index.shape))
+        return self._batch.heading_at(np.broadcast_to(s, self.index.shape))
 
     def point(self, s):
-        s = np.broadcast_to(s, self.index.shape)
-        return self._per_track(lambda t, s: t.point_at(s), s, out_shape=(2,))
+        return self._batch.point_at(np.broadcast_to(s, self.index.shape))
 
     def preview_curvature(self, s, v, preview_time: float):
         """``k_ahead`` per car, exactly as the MuJoCo task computes it (``tasks.guidance``)."""
         s, v = np.broadcast_arrays(s, v)
-        return self._per_track(lambda t, s, v: preview_curvature(t, s, v, preview_time), s, v)
+        return preview_curvature(self._batch, s, v, preview_time)
 
     def sharpness_ahead(self, s, v, speed_preview_time: float):
         """``k_sharp`` per car (``tasks.guidance``)."""
         s, v = np.broadcast_arrays(s, v)
-        return self._per_track(lambda t, s, v: sharpness_ahead(t, s, v, speed_preview_time), s, v)
+        return sharpness_ahead(self._batch, s, v, speed_preview_time)
 
     def mean_curvature_derivatives(self, s, ahead):
         """(mean, d/ds, d/dahead), each (N,): see ``Track.mean_curvature_derivatives``."""
         s, ahead = np.broadcast_arrays(s, ahead)
-        out = self._per_track(lambda t, s, a: np.stack(t.mean_curvature_derivatives(s, a), axis=-1),
-                              s, ahead, out_shape=(3,))
-        return out[:, 0], out[:, 1], out[:, 2]
+        return self._batch.mean_curvature_derivatives(s, ahead)
 
     def length(self):
         return np.array([self.tracks[i].length for i in self.index])
