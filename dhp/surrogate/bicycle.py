@@ -208,7 +208,9 @@ def _stack(outputs, jac):
         return np.stack(outputs, axis=1), None
     xdot = np.stack([o.val for o in outputs], axis=1)
     k = outputs[0].grad.shape[0]
-    grads = np.stack([np.broadcast_to(o.grad, (k, xdot.shape[0])) for o in outputs])  # (6, K, N)
+    grads = np.empty((len(outputs), k, xdot.shape[0]))  # (6, K, N); a constant output's grad is 0.0
+    for j, o in enumerate(outputs):
+        grads[j] = o.grad
     return xdot, np.moveaxis(grads, 2, 0)  # (N, 6, K): [dxdot/dX | dxdot/du | dxdot/dextra]
 
 

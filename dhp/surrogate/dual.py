@@ -24,8 +24,9 @@ class Dual:
     def seeds(columns: np.ndarray) -> list[Dual]:
         """One Dual per column of ``columns`` (N, K), seeded with the identity."""
         n, k = columns.shape
-        eye = np.eye(k)[:, :, None]
-        return [Dual(columns[:, i], np.broadcast_to(eye[i], (k, n))) for i in range(k)]
+        grads = np.zeros((k, k, n))
+        grads[np.arange(k), np.arange(k)] = 1.0  # seed i's gradient: row i of the identity, per car
+        return [Dual(columns[:, i], grads[i]) for i in range(k)]
 
     def _lift(self, other):
         return other if isinstance(other, Dual) else Dual(other, 0.0)
