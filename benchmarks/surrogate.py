@@ -1,9 +1,14 @@
-"""Surrogate throughput: car-steps per second with and without Jacobians, by batch size.
+"""Surrogate throughput: car-steps per second with and without Jacobians, by batch size, beside
+CommonRoad's single-track model.
 
     python benchmarks/surrogate.py [--seconds 1.0]
 
 Each figure is the median of five timings of repeated steps along an s-curve,
-all in this one run; the last column is the price of the Jacobians as a ratio.
+all in this one run; the last column is the price of the Jacobians as a ratio. The
+reference row is CommonRoad's single-track model (``vehicle_dynamics_st`` of
+``commonroad-vehicle-models``, its Python function, one car, with an RK4 step around it at
+the same 20 ms): installed for the benchmark only (``pip install
+commonroad-vehicle-models==3.0.2``), never a dependency; the row is skipped without it.
 """
 
 from __future__ import annotations
@@ -47,6 +52,43 @@ def main(argv: list[str] | None = None) -> None:
         u = np.column_stack([np.full(n, 0.01), np.full(n, 0.02)])
         plain, with_jac = rate(sur, X, u, False, args.seconds), rate(sur, X, u, True, args.seconds)
         print(f"{n:>7} {plain:>14,.0f} {with_jac:>14,.0f} {plain / with_jac:>8.1f}x")
+        if n == 1:
+            batch_one = plain
+    reference = commonroad_rate(args.seconds)
+    if reference is None:
+        print("\nCommonRoad's single-track model: not installed (pip install commonroad-vehicle-models==3.0.2)")
+    else:
+        print(f"\nCommonRoad single-track (Python, RK4, 1 car): {reference:,.0f} steps/s; "
+              f"the surrogate at batch 1 runs {batch_one / reference:.2f}x its rate")
+
+
+def commonroad_rate(seconds: float) -> float | None:
+    """Steps per second of CommonRoad's single-track model with an RK4 step (or None if absent)."""
+    try:
+        from vehiclemodels.parameters_vehicle2 import parameters_vehicle2
+        from vehiclemodels.vehicle_dynamics_st import vehicle_dynamics_st
+    except ImportError:
+        return None
+    p = parameters_vehicle2()
+    dt = 0.02
+    u = [0.0, 0.5]  # steering rate rad/s, longitudinal acceleration m/s^2
+
+    def f(x):
+        return np.asarray(vehicle_dynamics_st(list(x), u, p))
+
+    x = np.array([0.0, 0.0, 0.02, 25.0, 0.0, 0.0, 0.0])
+    reps = max(50, int(seconds * 2e4))
+    times = []
+    for _ in range(5):
+        t = time.perf_counter()
+        for _ in range(reps):
+            k1 = f(x)
+            k2 = f(x + 0.5 * dt * k1)
+            k3 = f(x + 0.5 * dt * k2)
+            k4 = f(x + dt * k3)
+            x = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        times.append((time.perf_counter() - t) / reps)
+    return 1.0 / statistics.median(times)
 
 
 if __name__ == "__main__":

@@ -6,7 +6,8 @@ Runs the default tuning (``dhp.learn.tune.TuneConfig``) on a surrogate (the nomi
 ``surrogate.json`` as ``dhpcar identify`` writes it) with seeds 0..repeats-1 and prints,
 per cost, the median simulated driving time until every later episode stays within
 0.5 m without a crash (all ten cars together, comparable with the paper's ~600 s of
-sequential driving) and the median wall time.
+sequential driving), the median wall time, and the training's speed: simulated car-seconds
+driven (all ten cars) per wall second, i.e. how many times faster than real time DHP trains.
 """
 
 from __future__ import annotations
@@ -30,17 +31,20 @@ def main(argv: list[str] | None = None) -> None:
     params, provenance = load_surrogate(args.surrogate)
     print(f"surrogate: {provenance['source']}")
     print(f"machine: {platform.machine()}, {os.cpu_count()} cpus, python {platform.python_version()}\n")
-    print(f"{'cost':>5} {'converged runs':>15} {'sim s to converge (median)':>27} {'wall s (median)':>16}")
+    print(f"{'cost':>5} {'converged runs':>15} {'sim s to converge (median)':>27} {'wall s (median)':>16} "
+          f"{'car-s per wall s':>17}")
     for cost in ("U2", "U1"):
-        conv, wall = [], []
+        conv, wall, rate = [], [], []
         for seed in range(args.repeats):
             res = tune(params, TuneConfig(cost=cost, seed=seed))
             wall.append(res.wall_time)
+            rate.append(res.sim_seconds_per_car * 10 / res.wall_time)
             c = res.sim_seconds_to_converge(10)
             if c is not None:
                 conv.append(c)
         med = f"{statistics.median(conv):.0f}" if conv else "-"
-        print(f"{cost:>5} {len(conv):>7}/{args.repeats:<7} {med:>27} {statistics.median(wall):>16.1f}")
+        print(f"{cost:>5} {len(conv):>7}/{args.repeats:<7} {med:>27} {statistics.median(wall):>16.1f} "
+              f"{statistics.median(rate):>16.0f}x")
 
 
 if __name__ == "__main__":

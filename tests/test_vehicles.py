@@ -204,7 +204,7 @@ def test_run_on_another_car_identifies_tunes_and_validates_that_car(suv_run):
     assert json.loads((suv_run / "config.json").read_text())["vehicle"]["name"] == "suv"
     assert len(metrics["validation"]) > 0  # a --quick tuning is a smoke run: no quality asked of it
     # The recording draws the SUV's body (4.9 m long), not the paper car's (4 m).
-    np.testing.assert_allclose(_chassis_half_sizes(suv_run / "run.rrd", "world/")[:2],
+    np.testing.assert_allclose(_chassis_half_sizes(suv_run / "run.rrd", "/world/")[:2],
                                [SUV.body_size[0] / 2, SUV.body_size[1] / 2])
 
 
