@@ -420,6 +420,44 @@ def sweep(
 
 
 @app.command()
+def adapt(
+    run_dir: Annotated[Path, typer.Option("--run", help="a run directory (controller.json with its critic)")],
+    roads: RoadTags = None,
+    road: Annotated[list[Path] | None, typer.Option(
+        "--road", help="road files instead (repeatable): .json segments or .csv waypoints")] = None,
+    speed: Annotated[float | None, typer.Option(help="nominal speed (m/s) for road files that give none")] = None,
+    tyres: Tyres = "magic_formula",
+    vehicle: Annotated[str | None, typer.Option(
+        help="the MuJoCo car: paper, sedan, suv or a .json file [default: the controller's own]")] = None,
+    quick: Quick = False,
+    setting: Annotated[list[str] | None, typer.Option(
+        "--set", help="KEY=VALUE on AdaptConfig's fields, its DHPConfig's as dhp.KEY (e.g. dhp.actor_lr=1e-3)")] = None,
+):
+    """Online DHP in MuJoCo: each road driven frozen, then learning while it drives; writes adapt.json and adapt.rrd."""
+    from dhp.app import config as config_lib
+    from dhp.app.stages import adapt_stage
+    from dhp.evaluate.adapt import AdaptConfig
+    from dhp.evaluate.validate import DEFAULT_TAGS
+    from dhp.evaluate.validate import roads as validation_roads
+    from dhp.learn.fuzzy import TSKController
+    from tasks import vehicles
+
+    with clear_errors():
+        check_tyres(tyres)
+        check_road_tags(roads)
+        settings = config_lib.apply(AdaptConfig(), setting)
+        specs = road_specs(road, speed) or validation_roads(quick, tuple(roads or DEFAULT_TAGS))
+        car = vehicles.vehicle(vehicle) if vehicle is not None else None
+        ctrl = TSKController.load(run_dir / "controller.json")
+        if ctrl.critic() is None:
+            raise ValueError(f"{run_dir / 'controller.json'} has no critic to adapt with (tune writes one)")
+        with progress_bar(f"adapt ({len(specs)} roads, frozen and learning, MuJoCo)") as update:
+            doc = adapt_stage(ctrl, run_dir, specs, tyres=tyres, vehicle=car, config=settings, progress=update)
+    tables.print_adapt(console, doc)
+    console.print(f"wrote {run_dir / 'adapt.json'} and {run_dir / 'adapt.rrd'}")
+
+
+@app.command()
 def view(recording: Annotated[Path, typer.Argument(help="a run.rrd")]):
     """Open a recording in the Rerun viewer."""
     import shutil

@@ -53,27 +53,29 @@ def _parse(text: str, kind, key: str):
         raise ValueError(f"{key} must be a {kind.__name__}, got {text!r}") from None
 
 
-def apply(config: TuneConfig, settings: list[str] | None) -> TuneConfig:
-    """``config`` with each ``KEY=VALUE`` of ``settings`` set (checked by the dataclasses)."""
+def apply(config, settings: list[str] | None):
+    """``config`` (a ``TuneConfig``, an ``AdaptConfig``: any configuration dataclass) with each
+    ``KEY=VALUE`` of ``settings`` set (checked by the dataclasses)."""
+    known = keys(type(config))
     for setting in settings or ():
         key, sep, value = setting.partition("=")
         if not sep:
             raise ValueError(f"--set takes KEY=VALUE, got {setting!r}")
-        config = _set(config, key.strip().split("."), value.strip(), key.strip())
+        config = _set(config, key.strip().split("."), value.strip(), key.strip(), known)
     return config
 
 
-def _set(obj, path: list[str], value: str, key: str):
+def _set(obj, path: list[str], value: str, key: str, known: list[str]):
     fields = _fields(type(obj))
     if path[0] not in fields:
-        raise ValueError(f"unknown setting {key!r}; known: {', '.join(keys())}")
+        raise ValueError(f"unknown setting {key!r}; known: {', '.join(known)}")
     kind = fields[path[0]]
     if dataclasses.is_dataclass(kind):
         if len(path) == 1:
             raise ValueError(f"{key} is a group; set one of its fields, e.g. {keys(kind, key + '.')[0]}")
-        return dataclasses.replace(obj, **{path[0]: _set(getattr(obj, path[0]), path[1:], value, key)})
+        return dataclasses.replace(obj, **{path[0]: _set(getattr(obj, path[0]), path[1:], value, key, known)})
     if len(path) > 1:
-        raise ValueError(f"unknown setting {key!r}; known: {', '.join(keys())}")
+        raise ValueError(f"unknown setting {key!r}; known: {', '.join(known)}")
     return dataclasses.replace(obj, **{path[0]: _parse(value, kind, key)})
 
 

@@ -47,8 +47,8 @@ SIGNALS = {  # name -> (trace field, column or None, unit)
 }
 PLOTTED = ("y_e", "lat_acc", "v", "delta_f")
 PLANTS = {"mujoco": ("MuJoCo", (220, 50, 47)), "surrogate": ("surrogate", (38, 139, 210)),
-          "optimal": ("J*", (40, 170, 80))}
-_COLOUR_NAMES = {"mujoco": "red", "surrogate": "blue", "optimal": "green"}
+          "optimal": ("J*", (40, 170, 80)), "frozen": ("frozen controller, MuJoCo", (230, 140, 20))}
+_COLOUR_NAMES = {"mujoco": "red", "surrogate": "blue", "optimal": "green", "frozen": "orange"}
 TRAINING_EVERY = 5  # steps between the training lateral errors recorded (0.1 s)
 POSE_EVERY = 2  # steps between the car poses recorded (25 Hz: smooth to the eye, half the bytes)
 
@@ -190,6 +190,9 @@ def _road_tab(r) -> rrb.Container:
                                 contents=[f"+ validation/{name}/{p}/{sig}" for p in plants],
                                 plot_legend=rrb.PlotLegend(visible=False))
              for sig in PLOTTED]
+    if r.series:
+        plots.append(rrb.TimeSeriesView(origin=f"validation/{name}/series", name="over time: " + ", ".join(r.series),
+                                        plot_legend=rrb.PlotLegend(visible=True)))
     # The eye follows the chassis' first geom: tracking needs an entity that draws something.
     scene = rrb.Spatial3DView(
         origin=f"world/{name}", name=f"{name}: MuJoCo car (solid), " + ", ".join(
@@ -201,7 +204,7 @@ def _road_tab(r) -> rrb.Container:
     if r.mujoco.frames is not None and len(r.mujoco.frames):
         left.append(rrb.Spatial2DView(origin=f"camera/{name}", name="MuJoCo chase camera"))
     side = rrb.Vertical(rrb.TextDocumentView(origin=f"summary/{name}", name="summary"), *plots,
-                        row_shares=[1.6, 1, 1, 1, 1])
+                        row_shares=[1.6] + [1] * len(plots))
     return rrb.Horizontal(rrb.Vertical(*left, row_shares=[3, 2][:len(left)]), side, column_shares=[3, 2], name=name)
 
 
@@ -250,6 +253,8 @@ def record_run(path: Path, results, controller, critic=None, training: dict | No
             for plant, trace in (("mujoco", r.mujoco), ("surrogate", r.surrogate), *r.beside.items()):
                 if trace is not None:
                     _signals(rec, f"validation/{r.name}/{plant}", trace, plant)
+            for key, (t, values) in r.series.items():
+                _series(rec, f"validation/{r.name}/series/{key}", t, values)
             if r.mujoco.frames is not None:
                 _camera(rec, f"camera/{r.name}", r.mujoco)
             rec.log(f"summary/{r.name}", rr.TextDocument(summary_markdown(r), media_type=rr.MediaType.MARKDOWN),

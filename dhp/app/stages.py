@@ -11,19 +11,23 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 import tasks
 from dhp import io
 from dhp.app import figures
 from dhp.app.record import record_run
 from dhp.evaluate import compare as compare_lib
 from dhp.evaluate import sweep as sweep_lib
+from dhp.evaluate.adapt import AdaptConfig, adapt_drive
 from dhp.evaluate.metrics import road_metrics
-from dhp.evaluate.rollout import Camera, drive_surrogate
+from dhp.evaluate.rollout import Camera, drive, drive_surrogate
 from dhp.evaluate.validate import DEFAULT_TAGS, RoadResult, roads, summarise, validate
 from dhp.learn.cost import PaperCost
 from dhp.learn.fuzzy import TSKController
 from dhp.learn.tune import TuneConfig, TuneResult, make_surrogate, training_roads, tune
 from dhp.surrogate.bicycle import BicycleParams
+from tasks import vehicles
 from tasks.curves import TRAINING_CURVES
 from tasks.interface import CONTROL_TIMESTEP
 from tasks.vehicles import PAPER, Vehicle
@@ -158,6 +162,47 @@ def validate_stage(controller: TSKController, out: Path, tyres: str = "magic_for
         record_run(recording_path, results, controller, critic, training_curves, recording_id=name or out.name,
                    internals=internals)
     return results
+
+
+def adapt_stage(controller: TSKController, out: Path, specs: list, tyres: str = "magic_formula", vehicle=None,
+                config: AdaptConfig | None = None, progress=None) -> dict:
+    """Each road driven in MuJoCo twice: the frozen controller, then the same controller learning
+    online (:func:`dhp.evaluate.adapt.adapt_drive`); writes ``adapt.json`` (both drives' metrics,
+    the adapting one's events) and ``adapt.rrd`` (the adapting car with the frozen one beside
+    it, and the effective gains over time) together."""
+    car = controller.vehicle if vehicle is None else vehicle
+    config = config or AdaptConfig()
+    rows, results = {}, []
+
+    def env(spec):
+        return tasks.load("drive", track=spec.track, speed=spec.speed, tyres=tyres, vehicle=car, **controller.previews)
+
+    for i, spec in enumerate(specs):
+        frozen = drive(env(spec), lambda obs: controller.policy(obs["state"][None], obs["road"][None])[0])
+        res = adapt_drive(env(spec), controller, config=config)
+        m_frozen, m_adapt = road_metrics(frozen, CONTROL_TIMESTEP), road_metrics(res.trace, CONTROL_TIMESTEP)
+        rows[spec.name] = {"frozen": m_frozen, "adapting": m_adapt, "updates": res.updates, "events": res.events,
+                           "cost_ratio": m_adapt["cost"] / max(m_frozen["cost"], 1e-12),
+                           "max_abs_ye_change": m_adapt["max_abs_ye"] - m_frozen["max_abs_ye"]}
+        t = res.trace.time[1:len(res.gains) + 1]
+        w = controller.firing(res.trace.road[:len(res.gains)], res.trace.state[:len(res.gains), 1])
+        effective = np.einsum("tr,trc->tc", w, res.gains)  # the gains acting at the car's rules, over time
+        results.append(RoadResult(spec.name, spec.track, res.trace, None, {"mujoco": m_adapt,
+                                  "passed": m_adapt["passed"]}, beside={"frozen": frozen}, group="adapting",
+                                  series={"Ky": (t, effective[:, 1]), "Kpsi": (t, effective[:, 2]),
+                                          "Kv": (t, effective[:, 4])}))
+        if progress is not None:
+            progress((i + 1) / len(specs))
+    doc = {"roads": rows, "config": config.to_dict(), "tyres": tyres, "vehicle": vehicles.vehicle(car).to_dict(),
+           "summary": {"roads": len(rows), "rolled_back": sum(any(e["kind"] == "rollback" for e in r["events"])
+                                                               for r in rows.values()),
+                       "diverged": sum(any(e["kind"] == "diverged" for e in r["events"]) for r in rows.values()),
+                       "worst_cost_ratio": max(r["cost_ratio"] for r in rows.values()),
+                       "worst_max_abs_ye_change": max(r["max_abs_ye_change"] for r in rows.values())}}
+    with io.written_together(out / "adapt.json", out / "adapt.rrd") as (doc_path, recording_path):
+        io.write_json(doc_path, doc)
+        record_run(recording_path, results, controller, recording_id=f"{out.name}-adapt")
+    return doc
 
 
 def default_comparison(run_dir: Path) -> Path:

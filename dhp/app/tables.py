@@ -60,6 +60,20 @@ def print_comparison(console, doc: dict) -> None:
     console.print(t)
 
 
+def print_adapt(console, doc: dict) -> None:
+    """Each road frozen beside adapting (``dhpcar adapt``), a worse adapting J in yellow."""
+    s = doc["summary"]
+    t = table(f"Online DHP in MuJoCo: {s['roads']} roads, {s['rolled_back']} rolled back, {s['diverged']} diverged",
+              ("road", "J frozen", "J adapting", "ratio", "max |y_e| frozen", "adapting", "updates", "events"))
+    for name, r in doc["roads"].items():
+        ratio = f"{r['cost_ratio']:.2f}"
+        t.add_row(name, f"{r['frozen']['cost']:.2f}", f"{r['adapting']['cost']:.2f}",
+                  ratio if r["cost_ratio"] <= 1.05 else f"[yellow]{ratio}[/]", f"{r['frozen']['max_abs_ye']:.2f}",
+                  f"{r['adapting']['max_abs_ye']:.2f}", str(r["updates"]),
+                  ", ".join(f"{e['kind']} at {e['time']:.1f} s" for e in r["events"]) or "-")
+    console.print(t)
+
+
 def print_sweep(console, results: list[dict], summary: dict) -> None:
     """The robustness sweep's cases (``dhp.evaluate.sweep``), failures in red."""
     t = table(f"Robustness sweep: {summary['passed']}/{summary['cases']} cases within 1 m, no crash",

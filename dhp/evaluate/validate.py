@@ -34,6 +34,7 @@ class RoadResult:
     metrics: dict
     beside: dict = field(default_factory=dict)  # more surrogate traces to show with these (name -> Trace)
     group: str = "roads"  # what the recording groups it under (its tab)
+    series: dict = field(default_factory=dict)  # more signals to plot: name -> (time (T,), values (T,))
 
 
 QUICK_ROADS = ("s_curve_01", "s_curve_10", "held_multi_curve_v30")

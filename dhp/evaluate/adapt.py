@@ -1,0 +1,190 @@
+"""Online DHP inside MuJoCo: the tuned controller and critic keep learning while they drive.
+
+DHP is an online method; the paper's point is that the model is needed only for its
+derivatives. Here the plant *is* MuJoCo: every 20 ms control step
+
+* the controller acts on MuJoCo's measured state ``R`` (and ``du/dR``);
+* the surrogate, evaluated at that measured state and action, gives only the Jacobians
+  ``dR'/dR`` and ``dR'/du``;
+* MuJoCo steps, and its measured next state ``R'`` feeds the critic (``lambda(R')``);
+* the critic and the controller's consequents take the same update as offline
+  (:func:`dhp.learn.train.dhp_step`, with this module's :class:`MuJoCoPlant` as its model),
+  at a smaller rate.
+
+Guards (:class:`AdaptConfig`): the trust region of ``dhp_step`` caps every gain step; a
+non-finite quantity or an exploding update (``TrainingDiverged``) is caught before any
+gain is written; and when the running cost (mean ``U`` over the last second) rises past
+``rollback_factor`` times what the offline controller is expected to cost there (its own
+drive of the same road on the surrogate, plus ``rollback_floor``), or ``|y_e|`` past
+``rollback_lateral_error``, the controller goes back to the offline gains and stops
+adapting for the rest of the drive. Each such event is
+reported, and the gains after every update are kept (``AdaptResult.gains``) for the
+recording. The offline controller passed in is never modified (adaptation works on a copy).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+
+from dhp.evaluate.rollout import RECORDED_BODIES, Trace, drive_surrogate
+from dhp.learn.cost import PaperCost
+from dhp.learn.fuzzy import TSKController
+from dhp.learn.train import DHPConfig, TrainingDiverged, dhp_step
+from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, Transition
+
+
+@dataclass(frozen=True)
+class AdaptConfig:
+    """Online learning settings (one line each)."""
+
+    dhp: DHPConfig = field(default_factory=lambda: DHPConfig(actor_lr=2e-4, actor_lr_decay=0.0, critic_lr=0.02,
+                                                             trust_gain_step=0.02))
+    rollback_factor: float = 2.0  # running cost above this x the offline controller's expected: roll back, stop
+    rollback_floor: float = 0.05  # added to the expected running cost (where the road asks nothing)
+    rollback_lateral_error: float = 1.0  # m, |y_e| above this: the same
+    window: float = 1.0  # s, the running cost's window
+
+    def __post_init__(self):
+        if not self.rollback_factor >= 1.0:
+            raise ValueError(f"rollback_factor must be >= 1, got {self.rollback_factor}")
+        if not self.rollback_floor >= 0:
+            raise ValueError(f"rollback_floor must be >= 0, got {self.rollback_floor}")
+        if not 0 < self.rollback_lateral_error <= 1.5:
+            raise ValueError(f"rollback_lateral_error must be in (0, 1.5] m (the crash line), "
+                             f"got {self.rollback_lateral_error}")
+        if not 0.02 <= self.window <= 10.0:
+            raise ValueError(f"window must be in [0.02, 10] s, got {self.window}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class MuJoCoPlant:
+    """``dhp.learn.train``'s model protocol over a MuJoCo task: the states are measured, the
+    Jacobians are the surrogate's at the measured state. ``applied(u)`` maps the controller's
+    action to what reaches the car (a delay, for instance; default: as it is)."""
+
+    def __init__(self, env, surrogate: Surrogate, applied: Callable[[np.ndarray], np.ndarray] | None = None):
+        self.env, self.sur = env, surrogate
+        self.applied = applied or (lambda u: u)
+        self.ts = env.reset()
+
+    def frenet(self) -> np.ndarray:
+        """MuJoCo's state as the surrogate's ``X = [beta, v, rho, s, y_e, psi_e]`` (1, 6)."""
+        obs = self.ts.observation
+        R = obs["state"]
+        return np.array([[R[0], R[1], R[2], obs["progress"][0], R[3], R[4]]])
+
+    def observe(self, X, u_prev):
+        obs = self.ts.observation
+        return obs["state"][None].copy(), obs["road"][None].copy()
+
+    def step(self, X, u, jac: bool = False) -> Transition:
+        model = self.sur.step(self.frenet(), u, jac=True)  # the derivatives only
+        self.ts = self.env.step(self.applied(u[0]))
+        obs = self.ts.observation
+        return Transition(self.frenet(), obs["state"][None].copy(), model.dR_dR, model.dR_du)
+
+    def road(self, X) -> np.ndarray:
+        return self.ts.observation["road"][None].copy()
+
+
+@dataclass
+class AdaptResult:
+    trace: Trace  # the adapting drive in MuJoCo
+    gains: np.ndarray  # (T, 25, 6) the controller's gains after each update
+    events: list[dict]  # rollbacks and caught divergences: {"time", "kind", "detail"}
+    controller: TSKController  # the adapted controller at the end (a copy)
+    updates: int  # gain updates made
+
+
+def adapt_drive(env, controller: TSKController, params: BicycleParams | None = None, cost: str = "U2",
+                config: AdaptConfig = AdaptConfig(), applied=None) -> AdaptResult:
+    """Drive one episode of ``env`` (a ``tasks`` environment) with ``controller`` learning online
+    (see the module docstring); ``params``: the surrogate for the derivatives (default: the one
+    the controller was tuned on)."""
+    offline = controller.gains.copy()
+    ctrl = TSKController(offline.copy(), controller.antecedents, dict(controller.metadata))
+    critic = controller.critic()
+    params = params or controller.surrogate_params()
+    spec_track, speed = env.task.track, env.task.speed
+    sur = Surrogate(params, Roads([spec_track]), v_hat=speed, **controller.previews)
+    pc = PaperCost(cost)
+    dt = env.control_timestep()
+    window = max(1, int(round(config.window / dt)))
+    # What the offline controller is expected to cost along this road, step by step: its own
+    # drive on the surrogate, as a running mean (the rollback's reference).
+    expected = drive_surrogate(Surrogate(params, Roads([spec_track]), v_hat=speed, **controller.previews),
+                               controller.policy, pc, max_time=2.5 * spec_track.length / speed + 10.0)[0].cost
+    expected = np.convolve(expected, np.ones(window) / window)[:len(expected)]
+    plant = MuJoCoPlant(env, sur, applied)
+    data = env.physics.named.data
+    rows = {k: [] for k in ("state", "road", "pose", "lateral_acceleration", "action", "cost")}
+    poses, gains, events, recent = [], [], [], []
+    adapting, updates, step = True, 0, 0
+
+    def record(cost_value):
+        obs = plant.ts.observation
+        poses.append(np.concatenate([data.xpos[list(RECORDED_BODIES)], data.xquat[list(RECORDED_BODIES)]], axis=1))
+        for key in ("state", "road", "pose"):
+            rows[key].append(obs[key])
+        rows["lateral_acceleration"].append(obs["lateral_acceleration"][0])
+        rows["cost"].append(cost_value)
+
+    record(env.task.cost)
+    while not plant.ts.last():
+        X = plant.frenet()
+        if adapting:
+            before = ctrl.gains.copy()
+            try:
+                res = dhp_step(ctrl, critic, pc, plant, X, np.zeros((1, 2)), config.dhp, step=step)
+                updates += 1
+            except TrainingDiverged as e:  # nothing was written: roll back and drive on frozen
+                ctrl.gains[:] = offline
+                adapting = False
+                events.append({"time": step * dt, "kind": "diverged", "detail": str(e)})
+                res = None
+            if res is not None and not np.all(np.isfinite(ctrl.gains)):  # never a non-finite gain
+                ctrl.gains[:] = before
+        else:
+            res = None
+        if res is None:  # frozen: act and step without learning
+            R, road = plant.observe(X, None)
+            u = ctrl.policy(R, road)
+            plant.step(X, u)
+            u = u[0]
+        else:
+            u = res.u[0]
+        rows["action"].append(np.asarray(plant.applied(np.asarray(u)), dtype=float))
+        record(env.task.cost)
+        gains.append(ctrl.gains.copy())
+        step += 1
+        recent.append(env.task.cost)
+        recent = recent[-window:]
+        y_e = float(plant.ts.observation["state"][3])
+        limit = config.rollback_factor * (expected[min(step, len(expected) - 1)] + config.rollback_floor)
+        if adapting and (np.mean(recent) > limit or abs(y_e) > config.rollback_lateral_error):
+            ctrl.gains[:] = offline
+            adapting = False
+            events.append({"time": step * dt, "kind": "rollback",
+                           "detail": f"running cost {np.mean(recent):.3g} (limit {limit:.3g}), "
+                                     f"|y_e| {abs(y_e):.3g} m (limit {config.rollback_lateral_error})"})
+    rows["action"].append(rows["action"][-1] if rows["action"] else np.zeros(2))
+    status = env.task.status if env.task.status != "running" else "timeout"
+    arrays = {k: np.asarray(v, dtype=float) for k, v in rows.items()}
+    stacked = np.asarray(poses)
+    trace = Trace(time=dt * np.arange(len(arrays["cost"])), status=status,
+                  bodies={name: stacked[:, i] for i, name in enumerate(RECORDED_BODIES)},
+                  vehicle=getattr(env.physics, "vehicle", None), **arrays)
+    adapted = TSKController(ctrl.gains.copy(), ctrl.antecedents,
+                            {**controller.metadata, "adapted": {"updates": updates, "events": events,
+                                                                "config": config.to_dict()}})
+    return AdaptResult(trace, np.asarray(gains), events, adapted, updates)
+
+
+def with_rates(config: AdaptConfig, **dhp_changes) -> AdaptConfig:
+    """``config`` with some of its DHP settings changed (e.g. ``actor_lr``)."""
+    return replace(config, dhp=replace(config.dhp, **dhp_changes))

@@ -1,0 +1,102 @@
+"""Online DHP in MuJoCo (dhp.evaluate.adapt, `dhpcar adapt`): it learns, its guards hold, and
+the stage writes its files whole or not at all."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import rerun.chunk as rc
+
+import tasks
+from dhp.evaluate.adapt import AdaptConfig, adapt_drive, with_rates
+from dhp.learn.fuzzy import TSKController
+from dhp.learn.train import DHPConfig
+
+CONTROLLER = "tests/data/controller.json"
+
+
+@pytest.fixture(scope="module")
+def controller():
+    return TSKController.load(CONTROLLER)
+
+
+def _env(ctrl, road="s_curve_04"):
+    return tasks.load(road, **ctrl.previews)
+
+
+def test_adapting_learns_while_driving_and_leaves_the_offline_controller_alone(controller):
+    offline = controller.gains.copy()
+    res = adapt_drive(_env(controller), controller)
+    assert res.trace.status == "finished" and res.events == []
+    assert res.updates == len(res.gains) > 500  # one update per control step
+    assert np.all(np.isfinite(res.gains))
+    moved = np.max(np.abs(res.gains[-1] - offline))
+    assert 1e-4 < moved < 0.5  # it learned, within the trust region's reach
+    np.testing.assert_array_equal(controller.gains, offline)  # the offline controller is not modified
+    np.testing.assert_array_equal(res.controller.gains, res.gains[-1])
+    assert res.controller.metadata["adapted"]["updates"] == res.updates
+
+
+def test_a_diverging_update_is_caught_rolled_back_and_reported(controller):
+    # Every update "explodes" past a tiny max_gain_step: the first one is caught before any gain moves.
+    exploding = AdaptConfig(dhp=DHPConfig(trust_gain_step=1e-12, max_gain_step=1e-12))
+    res = adapt_drive(_env(controller), controller, config=exploding)
+    assert [e["kind"] for e in res.events] == ["diverged"] and "exceeds max_gain_step" in res.events[0]["detail"]
+    assert res.updates == 0
+    for g in res.gains:
+        np.testing.assert_array_equal(g, controller.gains)
+    assert res.trace.status == "finished"  # it drove on, frozen
+
+
+def test_a_rising_running_cost_rolls_back_to_the_offline_gains(controller):
+    # A fast learner and a rollback at any cost above the offline controller's own expected cost.
+    strict = with_rates(AdaptConfig(rollback_factor=1.0, rollback_floor=0.0), actor_lr=5e-3)
+    res = adapt_drive(_env(controller, "s_curve_09"), controller, config=strict)
+    kinds = [e["kind"] for e in res.events]
+    assert kinds == ["rollback"], res.events
+    when = int(round(res.events[0]["time"] / 0.02))
+    np.testing.assert_array_equal(res.gains[-1], controller.gains)  # back to the offline gains ...
+    assert all(np.array_equal(g, controller.gains) for g in res.gains[when:])  # ... and frozen after
+    assert res.updates == when
+
+
+def test_bad_adapt_settings_are_refused():
+    with pytest.raises(ValueError, match=r"rollback_factor must be >= 1, got 0.5"):
+        AdaptConfig(rollback_factor=0.5)
+    with pytest.raises(ValueError, match=r"rollback_lateral_error must be in \(0, 1.5\] m"):
+        AdaptConfig(rollback_lateral_error=2.0)
+
+
+def test_adapt_stage_writes_both_drives_and_the_gains_over_time(tmp_path):
+    from typer.testing import CliRunner
+
+    import dhp.app.cli as cli
+
+    shutil.copy(CONTROLLER, tmp_path / "controller.json")
+    result = CliRunner().invoke(cli.app, ["adapt", "--run", str(tmp_path), "--road", "examples/roads/hairpin.json",
+                                          "--set", "dhp.actor_lr=1e-3"])
+    assert result.exit_code == 0, result.output
+    doc = json.loads((tmp_path / "adapt.json").read_text())
+    row = doc["roads"]["hairpin"]
+    assert set(row) >= {"frozen", "adapting", "updates", "events", "cost_ratio"}
+    assert doc["config"]["dhp"]["actor_lr"] == 1e-3
+    assert row["cost_ratio"] == pytest.approx(row["adapting"]["cost"] / row["frozen"]["cost"])
+    entities = {str(c.entity_path) for c in rc.RrdReader(str(tmp_path / "adapt.rrd")).stream().to_chunks()}
+    assert {"/validation/hairpin/series/Kpsi", "/validation/hairpin/frozen/y_e",
+            "/validation/hairpin/mujoco/y_e"} <= entities
+    bad = CliRunner().invoke(cli.app, ["adapt", "--run", str(tmp_path), "--set", "dhp.gama=1"])
+    assert bad.exit_code == 2 and "unknown setting 'dhp.gama'" in bad.output
+
+
+def test_ctrl_c_during_adapt_writes_nothing(tmp_path, interrupt_stage):
+    from typer.testing import CliRunner
+
+    import dhp.app.cli as cli
+
+    shutil.copy(CONTROLLER, tmp_path / "controller.json")
+    interrupt_stage("adapt")
+    result = CliRunner().invoke(cli.app, ["adapt", "--run", str(tmp_path), "--quick"])
+    assert result.exit_code == 130, result.output
+    assert "interrupted" in result.output and "Traceback" not in result.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["controller.json"]
