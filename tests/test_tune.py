@@ -168,3 +168,33 @@ def test_the_envelope_curriculum_places_each_cycle_of_roads_near_every_rule_cent
         assert abs(v - V_CENTRES[iv]) <= 2.5 + 1e-9 and abs(rho - RHO_CENTRES[2 + ir]) <= 0.03 + 1e-9
         cells.add((ir, iv))
     assert cells == {(ir, iv) for ir in range(3) for iv in range(5)}  # every |rho_hat| centre at every speed
+
+
+def test_a_tuning_that_leaves_the_road_is_tried_again_with_the_next_seed(tmp_path, monkeypatch, hand_tuned):
+    """tune_stage keeps the first attempt whose controller drives every training road on the
+    surrogate; an attempt that fails (here: seed 0's, made to crash) is reported, not kept.
+    (One pass of training is too short to converge: the attempts' controllers are set to a
+    failing one for seed 0 and to a hand-tuned one that drives every curve after it.)"""
+    from dhp.app import stages
+
+    real = stages.tune
+
+    def seed_zero_fails(params, config, progress=None):
+        result = real(params, config, progress)
+        if config.seed == 0:
+            result.controller.gains[:, 1] = 5.0  # Ky of the wrong sign and size: off the road at once
+        else:
+            result.controller.gains[:] = hand_tuned.gains
+        return result
+
+    monkeypatch.setattr(stages, "tune", seed_zero_fails)
+    ctrl, _, evaluation = stages.tune_stage(BicycleParams(), {"source": "test"}, tmp_path,
+                                            TuneConfig(passes=1.0, attempts=3))
+    tried = ctrl.metadata["training"]["attempts"]
+    assert [a["seed"] for a in tried] == [0, 1]
+    assert tried[0]["crashed"] and not tried[0]["drives_every_road"]
+    assert ctrl.metadata["seed"] == 1 and np.array_equal(ctrl.gains, hand_tuned.gains)
+    one = stages.tune_stage(BicycleParams(), {"source": "test"}, tmp_path / "one", TuneConfig(passes=1.0, attempts=1))
+    assert one[0].metadata["seed"] == 0 and len(one[0].metadata["training"]["attempts"]) == 1
+    with pytest.raises(ValueError, match=r"attempts must be an integer in \[1, 20\], got 0"):
+        TuneConfig(attempts=0)

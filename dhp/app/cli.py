@@ -197,6 +197,11 @@ def print_tuning(cost: str, result) -> None:
     console.print(f"converged after {conv:.0f} s of simulated driving" if conv is not None
                   else "did not converge (some curve still left 0.5 m or crashed late in training)")
     console.print(f"tuning wall time {t['wall_time_s']:.1f} s")
+    tried = t.get("attempts", [])
+    if len(tried) > 1:
+        console.print("[yellow]" + "; ".join(
+            f"seed {a['seed']}: {'crashed' if a['crashed'] else 'worst'} {a['worst_max_abs_ye']:.2f} m" for a in tried)
+            + f"[/] on the surrogate; kept seed {ctrl.metadata['seed']}")
 
 
 @app.command()

@@ -5,6 +5,7 @@ The CLI (``dhp.app.cli``) is a thin layer over these.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import time
@@ -25,7 +26,7 @@ from dhp.evaluate.rollout import Camera, drive, drive_surrogate
 from dhp.evaluate.validate import DEFAULT_TAGS, RoadResult, roads, summarise, validate
 from dhp.learn.cost import PaperCost
 from dhp.learn.fuzzy import TSKController
-from dhp.learn.tune import TuneConfig, TuneResult, make_surrogate, training_roads, tune
+from dhp.learn.tune import CONVERGED_LATERAL_ERROR, TuneConfig, TuneResult, make_surrogate, training_roads, tune
 from dhp.surrogate.bicycle import BicycleParams
 from tasks import vehicles
 from tasks.curves import TRAINING_CURVES
@@ -84,10 +85,28 @@ def visitation_table(result: TuneResult) -> list[dict]:
 
 def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneConfig,
                progress: Progress | None = None) -> tuple[TSKController, TuneResult, dict]:
-    """Train, evaluate on the surrogate, and write ``controller.json`` (atomically)."""
-    result = tune(params, config, progress=progress)
+    """Train, evaluate on the surrogate, and write ``controller.json`` (atomically).
+
+    DHP's tuning can drift off after converging, depending on its seed (an SUV's surrogate,
+    seed 0: clean by the fourth pass, crashing on every curve by the last). Up to
+    ``config.attempts`` tunings run, seeds ``seed, seed + 1, ...``, until one's controller
+    drives every training road on the surrogate without a crash and within 0.5 m; else the
+    best of them is kept. Every attempt is reported in ``training.attempts``."""
     curves = training_roads(config)  # the paper's curves, or the road files trained on
-    evaluation = evaluate_on_surrogate(result.controller, params, config.previews, config.cost, curves=curves)
+    attempts, best = [], None
+    for attempt in range(config.attempts):
+        result = tune(params, dataclasses.replace(config, seed=config.seed + attempt), progress=progress)
+        evaluation = evaluate_on_surrogate(result.controller, params, config.previews, config.cost, curves=curves)
+        worst = max(m["max_abs_ye"] for m, _ in evaluation.values())
+        crashed = any(m["crashed"] for m, _ in evaluation.values())
+        good = not crashed and worst <= CONVERGED_LATERAL_ERROR
+        attempts.append({"seed": config.seed + attempt, "worst_max_abs_ye": worst, "crashed": crashed,
+                         "drives_every_road": good, "wall_time_s": result.wall_time})
+        if best is None or (good, -worst) > best[0]:
+            best = ((good, -worst), result, evaluation, config.seed + attempt)
+        if good:
+            break
+    _, result, evaluation, seed = best
     n_cars = len(curves)
     late = result.late_episodes()
     summary = {
@@ -100,6 +119,7 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
         "surrogate_evaluation": {name: m for name, (m, _) in evaluation.items()},
         "kpsi": kpsi_table(result.controller),
         "rule_visitation": visitation_table(result),
+        "attempts": attempts,
     }
     ctrl = result.controller
     ctrl.metadata.update({
@@ -107,7 +127,7 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
                        "params_hash": params_hash(params), "params": params.to_dict(),
                        "vehicle": provenance.get("vehicle", PAPER.to_dict())},
         "config": config.to_dict(),
-        "seed": config.seed,
+        "seed": seed,
         "training": summary,
         "critic": result.critic.to_dict(),
     })

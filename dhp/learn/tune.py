@@ -67,6 +67,7 @@ class TuneConfig:
     average_from: float = 0.5  # the controller is the mean iterate after this fraction of training (1 = last)
     curriculum: str = "paper"  # "paper": the ten training curves; "envelope": generated roads, a new one per pass
     cars: int = 10  # cars driven at once with the envelope curriculum (the paper's: one per curve)
+    attempts: int = 3  # tunings tried (seed, seed + 1, ...) until one drives every training road on the surrogate
     roads: tuple[str, ...] = ()  # road files to train on, one car each, not the ten curves: PATH or PATH@SPEED
     dhp: DHPConfig = field(default_factory=DHPConfig)
 
@@ -80,6 +81,8 @@ class TuneConfig:
         if self.roads and self.curriculum != "paper":
             raise ValueError(f"roads (files to train on) replace the paper's curves; they do not go with "
                              f"curriculum={self.curriculum!r}")
+        if not (isinstance(self.attempts, int) and 1 <= self.attempts <= 20):
+            raise ValueError(f"attempts must be an integer in [1, 20], got {self.attempts!r}")
         if not (isinstance(self.cars, int) and 1 <= self.cars <= 1000):
             raise ValueError(f"cars must be an integer in [1, 1000], got {self.cars!r}")
         lo, hi = PASSES_RANGE
