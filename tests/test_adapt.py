@@ -83,7 +83,7 @@ def test_adapt_stage_writes_both_drives_and_the_gains_over_time(tmp_path):
     assert doc["config"]["dhp"]["actor_lr"] == 1e-3
     assert row["cost_ratio"] == pytest.approx(row["adapting"]["cost"] / row["frozen"]["cost"])
     entities = {str(c.entity_path) for c in rc.RrdReader(str(tmp_path / "adapt.rrd")).stream().to_chunks()}
-    assert {"/validation/hairpin/series/Kpsi", "/validation/hairpin/frozen/y_e",
+    assert {"/validation/hairpin/series/dKpsi", "/validation/hairpin/frozen/y_e",
             "/validation/hairpin/mujoco/y_e"} <= entities
     bad = CliRunner().invoke(cli.app, ["adapt", "--run", str(tmp_path), "--set", "dhp.gama=1"])
     assert bad.exit_code == 2 and "unknown setting 'dhp.gama'" in bad.output

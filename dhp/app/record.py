@@ -191,7 +191,7 @@ def _road_tab(r) -> rrb.Container:
                                 plot_legend=rrb.PlotLegend(visible=False))
              for sig in PLOTTED]
     if r.series:
-        plots.append(rrb.TimeSeriesView(origin=f"validation/{name}/series", name="over time: " + ", ".join(r.series),
+        plots.append(rrb.TimeSeriesView(origin=f"validation/{name}/series", name=", ".join(r.series) + " over time",
                                         plot_legend=rrb.PlotLegend(visible=True)))
     # The eye follows the chassis' first geom: tracking needs an entity that draws something.
     scene = rrb.Spatial3DView(

@@ -206,11 +206,12 @@ def adapt_stage(controller: TSKController, out: Path, specs: list, tyres: str = 
                            "max_abs_ye_change": m_adapt["max_abs_ye"] - m_frozen["max_abs_ye"]}
         t = res.trace.time[1:len(res.gains) + 1]
         w = controller.firing(res.trace.road[:len(res.gains)], res.trace.state[:len(res.gains), 1])
-        effective = np.einsum("tr,trc->tc", w, res.gains)  # the gains acting at the car's rules, over time
+        # What learning changed: the gains acting at the car's rules, adapted minus the frozen controller's
+        effective = np.einsum("tr,trc->tc", w, res.gains - controller.gains[None])
         results.append(RoadResult(spec.name, spec.track, res.trace, None, {"mujoco": m_adapt,
                                   "passed": m_adapt["passed"]}, beside={"frozen": frozen}, group="adapting",
-                                  series={"Ky": (t, effective[:, 1]), "Kpsi": (t, effective[:, 2]),
-                                          "Kv": (t, effective[:, 4])}))
+                                  series={"dKy": (t, effective[:, 1]), "dKpsi": (t, effective[:, 2]),
+                                          "dKv": (t, effective[:, 4])}))
         if progress is not None:
             progress((i + 1) / len(specs))
     doc = {"roads": rows, "config": config.to_dict(), "tyres": tyres, "vehicle": vehicles.vehicle(car).to_dict(),
