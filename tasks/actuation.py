@@ -49,21 +49,18 @@ def _build():
     from numba import carray, cfunc, types
     from numba.extending import intrinsic
 
-    @intrinsic
-    def f64(typingctx, address):
-        sig = types.CPointer(types.float64)(types.intp)
+    def pointer_to(kind):
+        """An intrinsic turning an address (an integer) into a typed pointer, for ``carray``."""
+        @intrinsic
+        def cast(typingctx, address):
+            sig = types.CPointer(kind)(types.intp)
 
-        def codegen(context, builder, signature, args):
-            return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.float64)))
-        return sig, codegen
+            def codegen(context, builder, signature, args):
+                return builder.inttoptr(args[0], context.get_value_type(types.CPointer(kind)))
+            return sig, codegen
+        return cast
 
-    @intrinsic
-    def i64(typingctx, address):
-        sig = types.CPointer(types.int64)(types.intp)
-
-        def codegen(context, builder, signature, args):
-            return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.int64)))
-        return sig, codegen
+    f64, i64 = pointer_to(types.float64), pointer_to(types.int64)
 
     @intrinsic
     def address_of(typingctx, pointer):

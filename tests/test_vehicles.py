@@ -80,15 +80,21 @@ def test_paper_car_derived_from_its_numbers_reproduces_the_file():
     np.testing.assert_allclose(b.body_inertia[1, 2], a.body_inertia[1, 2], rtol=0.01)  # the chassis' yaw inertia
 
 
+def steady_turn(vehicle, delta: float, seconds: float, speed: float = 25.0):
+    """The car after ``seconds`` at a fixed steering angle, its speed held."""
+    physics = Physics.build(STRAIGHT, vehicle=vehicle)
+    with physics.reset_context():
+        physics.place(0.0, 0.0, 0.0, speed)
+    hold = SpeedHold()
+    for _ in range(int(round(seconds / 0.02))):
+        physics.set_command(delta, hold(speed, physics.speed()))
+        physics.step(10)
+    return physics
+
+
 def test_anti_roll_bars_reduce_body_roll_in_a_turn():
     def roll(v):
-        physics = Physics.build(STRAIGHT, vehicle=v)
-        with physics.reset_context():
-            physics.place(0.0, 0.0, 0.0, 25.0)
-        hold = SpeedHold()
-        for _ in range(200):
-            physics.set_command(0.025, hold(25.0, physics.speed()))
-            physics.step(10)
+        physics = steady_turn(v, 0.025, 4.0)
         xmat = physics.named.data.xmat["chassis"].reshape(3, 3)
         return abs(math.asin(xmat[2, 1])), physics.speed() * physics.yaw_rate()
 
@@ -103,14 +109,7 @@ def test_larger_cars_steer_like_cars_of_their_size(name):
     """With tyres sized to their loads, a small steering angle turns a heavier car about as
     hard as the paper car (the same cornering stiffness per unit load): within 25 %."""
     def yaw_gain(v):
-        physics = Physics.build(STRAIGHT, vehicle=v)
-        with physics.reset_context():
-            physics.place(0.0, 0.0, 0.0, 25.0)
-        hold = SpeedHold()
-        for _ in range(250):
-            physics.set_command(0.01, hold(25.0, physics.speed()))
-            physics.step(10)
-        return physics.yaw_rate() / 0.01
+        return steady_turn(v, 0.01, 5.0).yaw_rate() / 0.01
 
     ref, other = yaw_gain(PAPER), yaw_gain(VEHICLES[name])
     assert other == pytest.approx(ref, rel=0.25)
