@@ -100,3 +100,19 @@ def test_ctrl_c_during_adapt_writes_nothing(tmp_path, interrupt_stage):
     assert result.exit_code == 130, result.output
     assert "interrupted" in result.output and "Traceback" not in result.output
     assert sorted(p.name for p in tmp_path.iterdir()) == ["controller.json"]
+
+
+def test_learning_is_carried_from_drive_to_drive_but_not_from_a_rolled_back_one(controller):
+    from dhp.evaluate.adapt import adapt_drives
+
+    runs = adapt_drives(lambda: _env(controller), controller, 2)
+    assert [r.events for r in runs] == [[], []]
+    # Drive 2 starts where drive 1 ended (its first update moves the gains by at most the trust region).
+    assert np.max(np.abs(runs[1].gains[0] - runs[0].gains[-1])) <= 0.02 + 1e-12
+    assert np.max(np.abs(runs[1].gains[0] - controller.gains)) > 1e-4
+    strict = with_rates(AdaptConfig(rollback_factor=1.0, rollback_floor=0.0), actor_lr=5e-3)
+    rolled = adapt_drives(lambda: _env(controller, "s_curve_09"), controller, 2, config=strict)
+    assert [e["kind"] for r in rolled for e in r.events] == ["rollback", "rollback"]
+    np.testing.assert_array_equal(rolled[1].gains[0] - rolled[0].gains[0], 0)  # drive 2 started afresh
+    with pytest.raises(ValueError, match=r"drives must be an integer in \[1, 100\], got 0"):
+        adapt_drives(lambda: _env(controller), controller, 0)

@@ -437,6 +437,8 @@ def adapt(
     quick: Quick = False,
     setting: Annotated[list[str] | None, typer.Option(
         "--set", help="KEY=VALUE on AdaptConfig's fields, its DHPConfig's as dhp.KEY (e.g. dhp.actor_lr=1e-3)")] = None,
+    drives: Annotated[int, typer.Option(min=1, max=100, help="adapting drives per road, learning carried from "
+                                                             "one to the next")] = 1,
 ):
     """Online DHP in MuJoCo: each road driven frozen, then learning while it drives; writes adapt.json and adapt.rrd."""
     from dhp.app import config as config_lib
@@ -457,7 +459,8 @@ def adapt(
         if ctrl.critic() is None:
             raise ValueError(f"{run_dir / 'controller.json'} has no critic to adapt with (tune writes one)")
         with progress_bar(f"adapt ({len(specs)} roads, frozen and learning, MuJoCo)") as update:
-            doc = adapt_stage(ctrl, run_dir, specs, tyres=tyres, vehicle=car, config=settings, progress=update)
+            doc = adapt_stage(ctrl, run_dir, specs, tyres=tyres, vehicle=car, config=settings, progress=update,
+                              drives=drives)
     tables.print_adapt(console, doc)
     console.print(f"wrote {run_dir / 'adapt.json'} and {run_dir / 'adapt.rrd'}")
 

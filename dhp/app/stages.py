@@ -20,7 +20,7 @@ from dhp.app import figures
 from dhp.app.record import record_run
 from dhp.evaluate import compare as compare_lib
 from dhp.evaluate import sweep as sweep_lib
-from dhp.evaluate.adapt import AdaptConfig, adapt_drive
+from dhp.evaluate.adapt import AdaptConfig, adapt_drives
 from dhp.evaluate.metrics import road_metrics
 from dhp.evaluate.rollout import Camera, drive, drive_surrogate
 from dhp.evaluate.validate import DEFAULT_TAGS, RoadResult, roads, summarise, validate
@@ -185,11 +185,13 @@ def validate_stage(controller: TSKController, out: Path, tyres: str = "magic_for
 
 
 def adapt_stage(controller: TSKController, out: Path, specs: list, tyres: str = "magic_formula", vehicle=None,
-                config: AdaptConfig | None = None, progress=None) -> dict:
-    """Each road driven in MuJoCo twice: the frozen controller, then the same controller learning
-    online (:func:`dhp.evaluate.adapt.adapt_drive`); writes ``adapt.json`` (both drives' metrics,
-    the adapting one's events) and ``adapt.rrd`` (the adapting car with the frozen one beside
-    it, and the effective gains over time) together."""
+                config: AdaptConfig | None = None, progress=None, drives: int = 1) -> dict:
+    """Each road driven in MuJoCo by the frozen controller, then ``drives`` times by the same
+    controller learning online, carried from drive to drive
+    (:func:`dhp.evaluate.adapt.adapt_drives`); writes ``adapt.json`` (the frozen drive's and
+    every adapting drive's metrics and events; ``adapting`` is the last drive's) and
+    ``adapt.rrd`` (the last adapting drive with the frozen one beside it, and what learning
+    changed in the gains over it) together."""
     car = controller.vehicle if vehicle is None else vehicle
     config = config or AdaptConfig()
     rows, results = {}, []
@@ -199,11 +201,15 @@ def adapt_stage(controller: TSKController, out: Path, specs: list, tyres: str = 
 
     for i, spec in enumerate(specs):
         frozen = drive(env(spec), lambda obs: controller.policy(obs["state"][None], obs["road"][None])[0])
-        res = adapt_drive(env(spec), controller, config=config)
+        runs = adapt_drives(lambda spec=spec: env(spec), controller, drives, config=config)
+        res = runs[-1]
         m_frozen, m_adapt = road_metrics(frozen, CONTROL_TIMESTEP), road_metrics(res.trace, CONTROL_TIMESTEP)
         rows[spec.name] = {"frozen": m_frozen, "adapting": m_adapt, "updates": res.updates, "events": res.events,
                            "cost_ratio": m_adapt["cost"] / max(m_frozen["cost"], 1e-12),
-                           "max_abs_ye_change": m_adapt["max_abs_ye"] - m_frozen["max_abs_ye"]}
+                           "max_abs_ye_change": m_adapt["max_abs_ye"] - m_frozen["max_abs_ye"],
+                           "drives": [{"max_abs_ye": road_metrics(r.trace, CONTROL_TIMESTEP)["max_abs_ye"],
+                                       "cost": road_metrics(r.trace, CONTROL_TIMESTEP)["cost"],
+                                       "updates": r.updates, "events": r.events} for r in runs]}
         t = res.trace.time[1:len(res.gains) + 1]
         w = controller.firing(res.trace.road[:len(res.gains)], res.trace.state[:len(res.gains), 1])
         # What learning changed: the gains acting at the car's rules, adapted minus the frozen controller's
@@ -214,7 +220,8 @@ def adapt_stage(controller: TSKController, out: Path, specs: list, tyres: str = 
                                           "dKv": (t, effective[:, 4])}))
         if progress is not None:
             progress((i + 1) / len(specs))
-    doc = {"roads": rows, "config": config.to_dict(), "tyres": tyres, "vehicle": vehicles.vehicle(car).to_dict(),
+    doc = {"roads": rows, "config": config.to_dict(), "drives": drives, "tyres": tyres,
+           "vehicle": vehicles.vehicle(car).to_dict(),
            "summary": {"roads": len(rows), "rolled_back": sum(any(e["kind"] == "rollback" for e in r["events"])
                                                                for r in rows.values()),
                        "diverged": sum(any(e["kind"] == "diverged" for e in r["events"]) for r in rows.values()),

@@ -24,6 +24,7 @@ recording. The offline controller passed in is never modified (adaptation works 
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 
@@ -31,6 +32,7 @@ import numpy as np
 
 from dhp.evaluate.rollout import RECORDED_BODIES, Trace, drive_surrogate
 from dhp.learn.cost import PaperCost
+from dhp.learn.critic import TSKCritic
 from dhp.learn.fuzzy import TSKController
 from dhp.learn.train import DHPConfig, TrainingDiverged, dhp_step
 from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, Transition
@@ -99,16 +101,21 @@ class AdaptResult:
     events: list[dict]  # rollbacks and caught divergences: {"time", "kind", "detail"}
     controller: TSKController  # the adapted controller at the end (a copy)
     updates: int  # gain updates made
+    critic: TSKCritic  # the critic at the end (to go on from in a later drive)
 
 
 def adapt_drive(env, controller: TSKController, params: BicycleParams | None = None, cost: str = "U2",
-                config: AdaptConfig = AdaptConfig(), applied=None) -> AdaptResult:
+                config: AdaptConfig = AdaptConfig(), applied=None, critic: TSKCritic | None = None,
+                reference: TSKController | None = None) -> AdaptResult:
     """Drive one episode of ``env`` (a ``tasks`` environment) with ``controller`` learning online
     (see the module docstring); ``params``: the surrogate for the derivatives (default: the one
-    the controller was tuned on)."""
-    offline = controller.gains.copy()
-    ctrl = TSKController(offline.copy(), controller.antecedents, dict(controller.metadata))
-    critic = controller.critic()
+    the controller was tuned on). To go on from an earlier drive, pass its ``controller`` and
+    ``critic`` with ``reference`` the offline controller (what a rollback returns to and what
+    the running cost is compared with; default: ``controller``)."""
+    reference = reference or controller
+    offline = reference.gains.copy()
+    ctrl = TSKController(controller.gains.copy(), controller.antecedents, dict(controller.metadata))
+    critic = copy.deepcopy(critic) if critic is not None else controller.critic()
     params = params or controller.surrogate_params()
     spec_track, speed = env.task.track, env.task.speed
     sur = Surrogate(params, Roads([spec_track]), v_hat=speed, **controller.previews)
@@ -118,7 +125,7 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
     # What the offline controller is expected to cost along this road, step by step: its own
     # drive on the surrogate, as a running mean (the rollback's reference).
     expected = drive_surrogate(Surrogate(params, Roads([spec_track]), v_hat=speed, **controller.previews),
-                               controller.policy, pc, max_time=2.5 * spec_track.length / speed + 10.0)[0].cost
+                               reference.policy, pc, max_time=2.5 * spec_track.length / speed + 10.0)[0].cost
     expected = np.convolve(expected, np.ones(window) / window)[:len(expected)]
     plant = MuJoCoPlant(env, sur, applied)
     data = env.physics.named.data
@@ -182,7 +189,24 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
     adapted = TSKController(ctrl.gains.copy(), ctrl.antecedents,
                             {**controller.metadata, "adapted": {"updates": updates, "events": events,
                                                                 "config": config.to_dict()}})
-    return AdaptResult(trace, np.asarray(gains), events, adapted, updates)
+    return AdaptResult(trace, np.asarray(gains), events, adapted, updates, critic)
+
+
+def adapt_drives(make_env, controller: TSKController, drives: int, params: BicycleParams | None = None,
+                 cost: str = "U2", config: AdaptConfig = AdaptConfig(), applied=None) -> list[AdaptResult]:
+    """The same road ``drives`` times, learning carried from drive to drive: each drive starts
+    from the controller and critic the last clean drive (no rollback, no divergence) ended
+    with; a drive that rolled back is not carried on from. Every drive's rollback reference is
+    ``controller`` itself. ``make_env()``: a fresh environment of the road."""
+    if not (isinstance(drives, int) and 1 <= drives <= 100):
+        raise ValueError(f"drives must be an integer in [1, 100], got {drives!r}")
+    out, ctrl, critic = [], controller, None
+    for _ in range(drives):
+        res = adapt_drive(make_env(), ctrl, params, cost, config, applied, critic=critic, reference=controller)
+        out.append(res)
+        if not res.events:
+            ctrl, critic = res.controller, res.critic
+    return out
 
 
 def with_rates(config: AdaptConfig, **dhp_changes) -> AdaptConfig:
