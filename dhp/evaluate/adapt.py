@@ -13,7 +13,8 @@ derivatives. Here the plant *is* MuJoCo: every 20 ms control step
 
 Guards (:class:`AdaptConfig`): the trust region of ``dhp_step`` caps every gain step; a
 non-finite quantity or an exploding update (``TrainingDiverged``) is caught before any
-gain is written; and when the running cost (mean ``U`` over the last second) rises past
+gain is written; and when the running cost (mean ``U`` over the last second, once a second
+has been driven) rises past
 ``rollback_factor`` times what the offline controller is expected to cost there (its own
 drive of the same road on the surrogate, plus ``rollback_floor``), or ``|y_e|`` past
 ``rollback_lateral_error``, the controller goes back to the offline gains and stops
@@ -173,7 +174,8 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
         recent = recent[-window:]
         y_e = float(plant.ts.observation["state"][3])
         limit = config.rollback_factor * (expected[min(step, len(expected) - 1)] + config.rollback_floor)
-        if adapting and (np.mean(recent) > limit or abs(y_e) > config.rollback_lateral_error):
+        full = len(recent) == window  # the running cost is judged over a whole window, not its first steps
+        if adapting and ((full and np.mean(recent) > limit) or abs(y_e) > config.rollback_lateral_error):
             ctrl.gains[:] = offline
             adapting = False
             events.append({"time": step * dt, "kind": "rollback",
