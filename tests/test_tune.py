@@ -57,7 +57,8 @@ def test_an_exploding_update_stops_training_and_writes_nothing(tmp_path):
 
 
 def test_tuned_controller_file_records_config_seed_and_surrogate(tmp_path):
-    ctrl, _, _ = tune_stage(BicycleParams(), {"source": "nominal"}, tmp_path, TuneConfig(passes=0.5, seed=7))
+    config = TuneConfig(passes=0.5, seed=7, attempts=1)
+    ctrl, _, _ = tune_stage(BicycleParams(), {"source": "nominal"}, tmp_path, config)
     back = TSKController.load(tmp_path / "controller.json")
     meta = back.metadata
     assert meta["seed"] == 7 and meta["config"]["passes"] == 0.5

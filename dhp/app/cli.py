@@ -130,7 +130,7 @@ def identify(
 def tune_config(base=None, settings: list[str] | None = None, quick: bool = False, **options):
     """The tuning's configuration, checked before any work: ``base`` (default: the dataclass's
     defaults), then the options given (``None`` leaves a field as it is), then ``--set``
-    settings (``dhp.app.config``); ``--quick`` trains 2 passes."""
+    settings (``dhp.app.config``); ``--quick`` trains 2 passes, once (no retry with another seed)."""
     import dataclasses
 
     from dhp.app import config as config_lib
@@ -139,7 +139,7 @@ def tune_config(base=None, settings: list[str] | None = None, quick: bool = Fals
     config = base or TuneConfig()
     config = dataclasses.replace(config, **{k: v for k, v in options.items() if v is not None})
     config = config_lib.apply(config, settings)
-    return dataclasses.replace(config, passes=2.0) if quick else config
+    return dataclasses.replace(config, passes=2.0, attempts=1) if quick else config
 
 
 def tune_command(out: Path, surrogate: Path | None, config, label: str | None = None):
