@@ -147,7 +147,7 @@ def test_run_writes_its_full_configuration_and_replays_it(quick_run, tmp_path):
     out, _ = quick_run
     written = json.loads((out / "config.json").read_text())
     assert set(written["tune"]) == {"U2", "U1"}
-    assert config_lib.from_dict(written["tune"]["U1"]) == TuneConfig(cost="U1", passes=2.0)
+    assert config_lib.from_dict(written["tune"]["U1"]) == TuneConfig(cost="U1", passes=2.0, attempts=1)
     replay = _run("run", "--config", str(out / "config.json"), "--no-video", "--out", str(tmp_path / "again"))
     assert replay.returncode == 0, replay.stdout[-2000:]
     again = json.loads((tmp_path / "again" / "config.json").read_text())
