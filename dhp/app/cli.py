@@ -216,8 +216,8 @@ def tune(
     curriculum: Curriculum = None,
     setting: Settings = None,
     road: Annotated[list[str] | None, typer.Option(
-        "--road", help="train on road files instead of the ten curves (repeatable; each .json/.csv must give "
-                       "its speed; TuneConfig.roads)")] = None,
+        "--road", help="train on road files instead of the ten curves (repeatable): FILE, or FILE@SPEED (m/s) "
+                       "for a file that gives no speed (TuneConfig.roads)")] = None,
 ):
     """DHP-tune the TSK controller on the surrogate; writes controller.json and figures."""
     from dhp.learn.tune import training_roads
