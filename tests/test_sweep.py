@@ -1,5 +1,6 @@
 """The robustness sweep (``dhp.evaluate.sweep``): seeded cases, perturbations that act, parallel = serial."""
 
+import json
 from dataclasses import replace
 
 import pytest
@@ -68,3 +69,23 @@ def test_cases_draw_the_roads_of_the_tags_asked():
     assert cases[0].road == "s_curve_10"  # the nominal car keeps its sharpest training curve
     default = {r.name for r in [*tasks.roads("training"), *tasks.roads("held_out")]}
     assert {c.road for c in make_cases(30, seed=2)} <= default
+
+
+def test_sweep_drives_each_case_frozen_and_adapting_side_by_side(tmp_path):
+    from dhp.app.stages import sweep_stage
+    from dhp.learn.fuzzy import TSKController
+
+    ctrl = TSKController.load("tests/data/controller.json")
+    results, summary = sweep_stage(ctrl, tmp_path, 3, seed=5, workers=1, adapt=True)
+    doc = json.loads((tmp_path / "sweep.json").read_text())
+    adapting = doc["adapting"]
+    assert [c["case"] for c in adapting["cases"]] == [c["case"] for c in doc["cases"]]  # the same cases
+    assert summary["adapting"]["cases"] == 3 and "worst_max_abs_ye_change" in summary["adapting"]
+    for mode in (doc["summary"], adapting["summary"]):
+        bins = mode["by_steering_delay"]
+        assert [b["steer_delay_ms"] for b in bins] == [[0, 25], [25, 50], [50, 75], [75, 100]]
+        assert sum(b["cases"] for b in bins) == 3 and sum(b["passed"] for b in bins) == mode["passed"]
+    # The frozen drive is the sweep's own (run_case without adapt), the adapting one differs from it.
+    again = run_case(make_cases(3, 5)[0], ctrl.to_dict())["metrics"]
+    assert doc["cases"][0]["metrics"] == json.loads(json.dumps(again))
+    assert any(a["metrics"]["cost"] != f["metrics"]["cost"] for a, f in zip(adapting["cases"], doc["cases"]))

@@ -403,6 +403,8 @@ def sweep(
     speed: Annotated[float | None, typer.Option(help="nominal speed (m/s) for road files that give none")] = None,
     vehicle: Annotated[str | None, typer.Option(
         help="perturb another MuJoCo car: paper, sedan, suv or a .json file [default: the controller's own]")] = None,
+    adapt: Annotated[bool, typer.Option(help="drive every case again with online DHP (dhpcar adapt), side by side")]
+    = False,
 ):
     """Robustness sweep over perturbed MuJoCo cars and roads; writes sweep.json and sweep.rrd."""
     from dhp.app.stages import sweep_stage
@@ -418,7 +420,7 @@ def sweep(
         with progress_bar(f"sweep ({cases} cases)") as update:
             results, summary = sweep_stage(ctrl, run_dir, cases, seed, workers=workers, ray_address=ray_address,
                                            progress=update, tags=tuple(roads or DEFAULT_TAGS), specs=specs,
-                                           vehicle=car)
+                                           vehicle=car, adapt=adapt)
     tables.print_sweep(console, results, summary)
     console.print(f"pass rate {summary['pass_rate']:.0%}; worst max |y_e| {summary['worst_max_abs_ye']:.2f} m, "
                   f"worst sustained a_y {summary['worst_sustained_lat_acc']:.1f} m/s^2; wrote {run_dir / 'sweep.json'}")

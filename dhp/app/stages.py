@@ -268,16 +268,27 @@ def compare_stage(run_dir: Path, quick: bool = False, optimal: bool = True, prog
 def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0, workers: int = 2,
                 ray_address: str | None = None, progress=None,
                 tags: tuple[str, ...] = DEFAULT_TAGS, specs: list | None = None,
-                vehicle=None) -> tuple[list[dict], dict]:
+                vehicle=None, adapt: bool = False) -> tuple[list[dict], dict]:
     """Run ``cases`` seeded cases on the roads of ``tags`` (or on ``specs``, e.g. road files') with
     ``vehicle`` (default: the controller's own car), write ``sweep.json`` and record the
-    worst three again, with their traces, in ``sweep.rrd``; returns the per-case results and the summary."""
+    worst three again, with their traces, in ``sweep.rrd``; returns the per-case results and the summary.
+    ``adapt``: every case is driven again with the controller learning online
+    (``dhp.evaluate.adapt``), and ``sweep.json`` holds both modes side by side (``adapting``)."""
     case_list = sweep_lib.make_cases(cases, seed, tags, specs)
     results = sweep_lib.run_cases(case_list, controller, workers=workers, ray_address=ray_address,
                                   progress=progress, specs=specs, vehicle=vehicle)
     summary = sweep_lib.summarise(results)
     car = controller.vehicle if vehicle is None else vehicle
-    io.write_json(out / "sweep.json", {"summary": summary, "seed": seed, "vehicle": car.to_dict(), "cases": results})
+    doc = {"summary": summary, "seed": seed, "vehicle": car.to_dict(), "cases": results}
+    if adapt:
+        adapted = sweep_lib.run_cases(case_list, controller, workers=workers, ray_address=ray_address,
+                                      progress=progress, specs=specs, vehicle=vehicle, adapt=True)
+        change = [a["metrics"]["max_abs_ye"] - f["metrics"]["max_abs_ye"] for a, f in zip(adapted, results)]
+        doc["adapting"] = {"summary": {**sweep_lib.summarise(adapted), "worst_max_abs_ye_change": float(max(change)),
+                                       "cases_worse_by_over_0.1_m": int(sum(c > 0.1 for c in change))},
+                           "cases": adapted}
+        summary["adapting"] = doc["adapting"]["summary"]
+    io.write_json(out / "sweep.json", doc)
     by_name = {s.name: s for s in specs or ()}
     spec_of = lambda name: by_name.get(name) or tasks.road(name)  # noqa: E731
     worst = [sweep_lib.run_case(case_list[i], controller.to_dict(), record=True, spec=spec_of(case_list[i].road),

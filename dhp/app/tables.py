@@ -86,3 +86,11 @@ def print_sweep(console, results: list[dict], summary: dict) -> None:
                   f"{c['sensor_noise']:.2f}", f"{c['gust']:.0f}", f"{m['max_abs_ye']:.2f}",
                   f"{m['max_sustained_lat_acc']:.1f}", m["status"] if m["passed"] else f"[red]{m['status']}[/]")
     console.print(t)
+    bins = table("Pass rate by steering delay" + (": frozen / adapting" if "adapting" in summary else ""),
+                 ("steering delay ms", "cases", "frozen", *(("adapting",) if "adapting" in summary else ())))
+    adapting = {tuple(b["steer_delay_ms"]): b for b in summary.get("adapting", {}).get("by_steering_delay", [])}
+    for b in summary["by_steering_delay"]:
+        key = tuple(b["steer_delay_ms"])
+        bins.add_row(f"{key[0]:.0f}-{key[1]:.0f}", str(b["cases"]), str(b["passed"]),
+                     *((str(adapting[key]["passed"]),) if adapting else ()))
+    console.print(bins)

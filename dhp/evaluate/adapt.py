@@ -68,28 +68,35 @@ class AdaptConfig:
 class MuJoCoPlant:
     """``dhp.learn.train``'s model protocol over a MuJoCo task: the states are measured, the
     Jacobians are the surrogate's at the measured state. ``applied(u)`` maps the controller's
-    action to what reaches the car (a delay, for instance; default: as it is)."""
+    action to what reaches the car (a delay, for instance; default: as it is); ``sensed(R)``
+    the true state to the measured one, once per step (sensor noise; default: exact)."""
 
-    def __init__(self, env, surrogate: Surrogate, applied: Callable[[np.ndarray], np.ndarray] | None = None):
+    def __init__(self, env, surrogate: Surrogate, applied: Callable[[np.ndarray], np.ndarray] | None = None,
+                 sensed: Callable[[np.ndarray], np.ndarray] | None = None):
         self.env, self.sur = env, surrogate
         self.applied = applied or (lambda u: u)
-        self.ts = env.reset()
+        self.sensed = sensed or (lambda R: R)
+        self.steps = 0
+        self._reached(env.reset())
+
+    def _reached(self, ts) -> None:
+        self.ts = ts
+        self.measured = np.asarray(self.sensed(ts.observation["state"]), dtype=float).copy()
 
     def frenet(self) -> np.ndarray:
-        """MuJoCo's state as the surrogate's ``X = [beta, v, rho, s, y_e, psi_e]`` (1, 6)."""
-        obs = self.ts.observation
-        R = obs["state"]
-        return np.array([[R[0], R[1], R[2], obs["progress"][0], R[3], R[4]]])
+        """The measured state as the surrogate's ``X = [beta, v, rho, s, y_e, psi_e]`` (1, 6)."""
+        R = self.measured
+        return np.array([[R[0], R[1], R[2], self.ts.observation["progress"][0], R[3], R[4]]])
 
     def observe(self, X, u_prev):
-        obs = self.ts.observation
-        return obs["state"][None].copy(), obs["road"][None].copy()
+        return self.measured[None].copy(), self.ts.observation["road"][None].copy()
 
     def step(self, X, u, jac: bool = False) -> Transition:
         model = self.sur.step(self.frenet(), u, jac=True)  # the derivatives only
-        self.ts = self.env.step(self.applied(u[0]))
-        obs = self.ts.observation
-        return Transition(self.frenet(), obs["state"][None].copy(), model.dR_dR, model.dR_du)
+        self.last_applied = np.asarray(self.applied(u[0]), dtype=float)  # once per step: it may hold state
+        self._reached(self.env.step(self.last_applied))
+        self.steps += 1
+        return Transition(self.frenet(), self.measured[None].copy(), model.dR_dR, model.dR_du)
 
     def road(self, X) -> np.ndarray:
         return self.ts.observation["road"][None].copy()
@@ -107,7 +114,7 @@ class AdaptResult:
 
 def adapt_drive(env, controller: TSKController, params: BicycleParams | None = None, cost: str = "U2",
                 config: AdaptConfig = AdaptConfig(), applied=None, critic: TSKCritic | None = None,
-                reference: TSKController | None = None) -> AdaptResult:
+                reference: TSKController | None = None, sensed=None) -> AdaptResult:
     """Drive one episode of ``env`` (a ``tasks`` environment) with ``controller`` learning online
     (see the module docstring); ``params``: the surrogate for the derivatives (default: the one
     the controller was tuned on). To go on from an earlier drive, pass its ``controller`` and
@@ -128,7 +135,7 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
     expected = drive_surrogate(Surrogate(params, Roads([spec_track]), v_hat=speed, **controller.previews),
                                reference.policy, pc, max_time=2.5 * spec_track.length / speed + 10.0)[0].cost
     expected = np.convolve(expected, np.ones(window) / window)[:len(expected)]
-    plant = MuJoCoPlant(env, sur, applied)
+    plant = MuJoCoPlant(env, sur, applied, sensed)
     data = env.physics.named.data
     rows = {k: [] for k in ("state", "road", "pose", "lateral_acceleration", "action", "cost")}
     poses, gains, events, recent = [], [], [], []
@@ -145,28 +152,22 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
     record(env.task.cost)
     while not plant.ts.last():
         X = plant.frenet()
+        stepped_before = plant.steps
         if adapting:
             before = ctrl.gains.copy()
             try:
-                res = dhp_step(ctrl, critic, pc, plant, X, np.zeros((1, 2)), config.dhp, step=step)
+                dhp_step(ctrl, critic, pc, plant, X, np.zeros((1, 2)), config.dhp, step=step)
                 updates += 1
-            except TrainingDiverged as e:  # nothing was written: roll back and drive on frozen
+            except TrainingDiverged as e:  # caught before any gain is written: roll back, drive on frozen
                 ctrl.gains[:] = offline
                 adapting = False
                 events.append({"time": step * dt, "kind": "diverged", "detail": str(e)})
-                res = None
-            if res is not None and not np.all(np.isfinite(ctrl.gains)):  # never a non-finite gain
+            if not np.all(np.isfinite(ctrl.gains)):  # never a non-finite gain
                 ctrl.gains[:] = before
-        else:
-            res = None
-        if res is None:  # frozen: act and step without learning
+        if plant.steps == stepped_before:  # frozen (or diverged before the plant stepped): act without learning
             R, road = plant.observe(X, None)
-            u = ctrl.policy(R, road)
-            plant.step(X, u)
-            u = u[0]
-        else:
-            u = res.u[0]
-        rows["action"].append(np.asarray(plant.applied(np.asarray(u)), dtype=float))
+            plant.step(X, ctrl.policy(R, road))
+        rows["action"].append(plant.last_applied)
         record(env.task.cost)
         gains.append(ctrl.gains.copy())
         step += 1

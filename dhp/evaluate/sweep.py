@@ -26,6 +26,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 import tasks
+from dhp.evaluate.adapt import adapt_drive
 from dhp.evaluate.metrics import road_metrics
 from dhp.evaluate.rollout import drive
 from dhp.evaluate.validate import DEFAULT_TAGS
@@ -84,10 +85,12 @@ def _tyre(base, friction):
     return replace(base, lateral=replace(base.lateral, D=friction), longitudinal=replace(base.longitudinal, D=friction))
 
 
-def run_case(case: Case, controller: dict, record: bool = False, spec=None, vehicle=None) -> dict:
+def run_case(case: Case, controller: dict, record: bool = False, spec=None, vehicle=None,
+             adapt: bool = False) -> dict:
     """Drive one case in MuJoCo on ``spec`` (default: the registered road ``case.road``) with the car
     ``vehicle`` perturbed (default: the one the controller's surrogate was identified on); returns
-    its metrics (and the trace when ``record``)."""
+    its metrics (and the trace when ``record``). ``adapt``: the controller learns while it drives
+    (``dhp.evaluate.adapt``), through the same delays, noise and gusts."""
     ctrl = TSKController.from_dict(controller)
     spec = spec or tasks.road(case.road)
     car = ctrl.vehicle if vehicle is None else vehicles.vehicle(vehicle)
@@ -101,9 +104,10 @@ def run_case(case: Case, controller: dict, record: bool = False, spec=None, vehi
     queues = [collections.deque([0.0] * d) for d in delays]
     step = [0]
 
-    def act(obs):
-        state = obs["state"] + rng.normal(size=7) * SENSOR_NOISE * case.sensor_noise
-        u = policy(state[None], obs["road"][None])[0]
+    def sensed(state):
+        return state + rng.normal(size=7) * SENSOR_NOISE * case.sensor_noise
+
+    def applied(u):
         out = np.empty(2)
         for j in range(2):
             queues[j].append(float(u[j]))
@@ -112,12 +116,15 @@ def run_case(case: Case, controller: dict, record: bool = False, spec=None, vehi
         step[0] += 1
         in_gust = (t % GUST_PERIOD) > GUST_PERIOD - GUST_LENGTH
         side = 1.0 if int(t // GUST_PERIOD) % 2 == 0 else -1.0
-        psi = obs["pose"][2]
+        psi = physics.heading()
         force = side * case.gust if in_gust else 0.0
         physics.disturbance = force * np.array([-np.sin(psi), np.cos(psi)])  # across the car
         return out
 
-    trace = drive(env, act)
+    if adapt:
+        trace = adapt_drive(env, ctrl, applied=applied, sensed=sensed).trace
+    else:
+        trace = drive(env, lambda obs: applied(policy(sensed(obs["state"])[None], obs["road"][None])[0]))
     m = road_metrics(trace, CONTROL_TIMESTEP)
     m["passed"] = bool(not m["crashed"] and m["status"] == "finished" and m["max_abs_ye"] <= LATERAL_ERROR_LIMIT)
     out = {"case": asdict(case), "metrics": m}
@@ -127,7 +134,7 @@ def run_case(case: Case, controller: dict, record: bool = False, spec=None, vehi
 
 
 def run_cases(cases: list[Case], controller: TSKController, workers: int = 2, ray_address: str | None = None,
-              progress=None, specs: list | None = None, vehicle=None) -> list[dict]:
+              progress=None, specs: list | None = None, vehicle=None, adapt: bool = False) -> list[dict]:
     """All cases in parallel (Ray if installed, else a process pool), in case order; ``specs``: the
     roads the cases name when they are not registered ones; ``vehicle``: see :func:`run_case`."""
     payload = controller.to_dict()
@@ -140,7 +147,7 @@ def run_cases(cases: list[Case], controller: TSKController, workers: int = 2, ra
     if ray is not None:
         ray.init(address=ray_address, ignore_reinit_error=True, log_to_driver=False)
         remote = ray.remote(run_case)
-        futures = [remote.remote(c, payload, False, s, vehicle) for c, s in zip(cases, spec_of)]
+        futures = [remote.remote(c, payload, False, s, vehicle, adapt) for c, s in zip(cases, spec_of)]
         results = []
         for i, f in enumerate(futures):
             results.append(ray.get(f))
@@ -153,11 +160,26 @@ def run_cases(cases: list[Case], controller: TSKController, workers: int = 2, ra
     results = []
     with ProcessPoolExecutor(max_workers=workers) as pool:
         n = len(cases)
-        for i, r in enumerate(pool.map(run_case, cases, [payload] * n, [False] * n, spec_of, [vehicle] * n)):
+        for i, r in enumerate(pool.map(run_case, cases, [payload] * n, [False] * n, spec_of, [vehicle] * n,
+                                       [adapt] * n)):
             results.append(r)
             if progress is not None:
                 progress((i + 1) / len(cases))
     return results
+
+
+DELAY_BINS = ((0.0, 0.025), (0.025, 0.05), (0.05, 0.075), (0.075, 0.1))  # s, steering delay
+
+
+def by_steering_delay(results: list[dict]) -> list[dict]:
+    """Cases and passes per steering-delay bin (0-25, 25-50, 50-75, 75-100 ms)."""
+    rows = []
+    for lo, hi in DELAY_BINS:
+        inside = [r for r in results if lo <= r["case"]["steer_delay"] < hi or (hi == DELAY_BINS[-1][1]
+                                                                                 and r["case"]["steer_delay"] == hi)]
+        rows.append({"steer_delay_ms": [lo * 1e3, hi * 1e3], "cases": len(inside),
+                     "passed": int(sum(r["metrics"]["passed"] for r in inside))})
+    return rows
 
 
 def summarise(results: list[dict]) -> dict:
@@ -171,4 +193,5 @@ def summarise(results: list[dict]) -> dict:
         "worst_max_abs_ye": float(max(m["max_abs_ye"] for m in ms)),
         "worst_sustained_lat_acc": float(max(m["max_sustained_lat_acc"] for m in ms)),
         "worst_cases": [results[i]["case"]["index"] for i in worst[:3]],
+        "by_steering_delay": by_steering_delay(results),
     }
