@@ -216,7 +216,10 @@ class Vehicle:
             raise ValueError(f"{source}: missing vehicle fields {missing}")
         if not isinstance(d["body_size"], (list, tuple)):
             raise ValueError(f"{source}: body_size must be a list [length, width, height], got {d['body_size']!r}")
-        return cls(**d)
+        try:
+            return cls(**d)
+        except ValueError as e:  # a value out of range: name the file it came from
+            raise ValueError(f"{source}: {e}") from None
 
 
 PAPER = Vehicle(

@@ -248,3 +248,18 @@ def test_the_example_vehicle_file_builds_a_car_that_drives():
         ts = env.step(np.array([0.0, 0.01]))
     assert env.physics.total_mass == pytest.approx(1150.0)
     assert ts.observation["state"][1] == pytest.approx(30.0, abs=1.0) and env.task.status == "running"
+
+
+def test_a_replayed_configuration_brings_its_car(tmp_path):
+    """`run --config` reads the car from config.json (a bad one is refused naming the file and the
+    field, before any work)."""
+    from typer.testing import CliRunner
+
+    import dhp.app.cli as cli
+
+    config = tmp_path / "config.json"
+    config.write_text(json.dumps({"tyres": "magic_formula", "quick": True, "vehicle": {**SUV.to_dict(), "mass": 9e9}}))
+    result = CliRunner().invoke(cli.app, ["run", "--config", str(config), "--out", str(tmp_path / "run")])
+    assert result.exit_code == 2
+    assert "config.json: vehicle: vehicle suv: mass must be a number in [100.0, 5000.0]" in result.output
+    assert not (tmp_path / "run").exists()
