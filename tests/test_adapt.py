@@ -116,3 +116,17 @@ def test_learning_is_carried_from_drive_to_drive_but_not_from_a_rolled_back_one(
     np.testing.assert_array_equal(rolled[1].gains[0] - rolled[0].gains[0], 0)  # drive 2 started afresh
     with pytest.raises(ValueError, match=r"drives must be an integer in \[1, 100\], got 0"):
         adapt_drives(lambda: _env(controller), controller, 0)
+
+
+def test_the_kept_controller_is_the_best_clean_drive_that_beat_the_frozen_one(controller):
+    from dhp.evaluate.adapt import adapt_drives, keep_best
+    from dhp.evaluate.metrics import road_metrics
+
+    runs = adapt_drives(lambda: _env(controller, "s_curve_05"), controller, 2)
+    costs = [road_metrics(r.trace, 0.02)["cost"] for r in runs]
+    best, kept = keep_best(runs, frozen_cost=1e9, dt=0.02)
+    assert best == int(np.argmin(costs)) and kept is runs[best].controller
+    assert keep_best(runs, frozen_cost=min(costs), dt=0.02) == (None, None)  # nothing beat the frozen drive
+    runs[best].events.append({"time": 1.0, "kind": "rollback", "detail": "test"})
+    other = 1 - best
+    assert keep_best(runs, frozen_cost=1e9, dt=0.02)[0] == other  # a rolled-back drive is never kept

@@ -20,7 +20,7 @@ from dhp.app import figures
 from dhp.app.record import record_run
 from dhp.evaluate import compare as compare_lib
 from dhp.evaluate import sweep as sweep_lib
-from dhp.evaluate.adapt import AdaptConfig, adapt_drives
+from dhp.evaluate.adapt import AdaptConfig, adapt_drives, keep_best
 from dhp.evaluate.metrics import road_metrics
 from dhp.evaluate.rollout import Camera, drive, drive_surrogate
 from dhp.evaluate.validate import DEFAULT_TAGS, RoadResult, roads, summarise, validate
@@ -189,7 +189,9 @@ def adapt_stage(controller: TSKController, out: Path, specs: list, tyres: str = 
     """Each road driven in MuJoCo by the frozen controller, then ``drives`` times by the same
     controller learning online, carried from drive to drive
     (:func:`dhp.evaluate.adapt.adapt_drives`); writes ``adapt.json`` (the frozen drive's and
-    every adapting drive's metrics and events; ``adapting`` is the last drive's) and
+    every adapting drive's metrics and events; ``adapting`` is the last drive's; ``kept``: the
+    controller of the best clean drive if it beat the frozen one (``keep_best``), driven frozen
+    once more) and
     ``adapt.rrd`` (the last adapting drive with the frozen one beside it, and what learning
     changed in the gains over it) together."""
     car = controller.vehicle if vehicle is None else vehicle
@@ -204,12 +206,16 @@ def adapt_stage(controller: TSKController, out: Path, specs: list, tyres: str = 
         runs = adapt_drives(lambda spec=spec: env(spec), controller, drives, config=config)
         res = runs[-1]
         m_frozen, m_adapt = road_metrics(frozen, CONTROL_TIMESTEP), road_metrics(res.trace, CONTROL_TIMESTEP)
+        best, kept = keep_best(runs, m_frozen["cost"], CONTROL_TIMESTEP)
+        kept_metrics = m_frozen if kept is None else road_metrics(  # the kept controller, driven frozen once more
+            drive(env(spec), lambda obs, k=kept: k.policy(obs["state"][None], obs["road"][None])[0]), CONTROL_TIMESTEP)
         rows[spec.name] = {"frozen": m_frozen, "adapting": m_adapt, "updates": res.updates, "events": res.events,
                            "cost_ratio": m_adapt["cost"] / max(m_frozen["cost"], 1e-12),
                            "max_abs_ye_change": m_adapt["max_abs_ye"] - m_frozen["max_abs_ye"],
                            "drives": [{"max_abs_ye": road_metrics(r.trace, CONTROL_TIMESTEP)["max_abs_ye"],
                                        "cost": road_metrics(r.trace, CONTROL_TIMESTEP)["cost"],
-                                       "updates": r.updates, "events": r.events} for r in runs]}
+                                       "updates": r.updates, "events": r.events} for r in runs],
+                           "kept": {"drive": best, "metrics": kept_metrics}}
         t = res.trace.time[1:len(res.gains) + 1]
         w = controller.firing(res.trace.road[:len(res.gains)], res.trace.state[:len(res.gains), 1])
         # What learning changed: the gains acting at the car's rules, adapted minus the frozen controller's

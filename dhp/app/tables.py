@@ -72,6 +72,14 @@ def print_adapt(console, doc: dict) -> None:
                   f"{r['adapting']['max_abs_ye']:.2f}", str(r["updates"]),
                   ", ".join(f"{e['kind']} at {e['time']:.1f} s" for e in r["events"]) or "-")
     console.print(t)
+    if doc.get("drives", 1) > 1:
+        rows = doc["roads"].values()
+        kept = sum(r["kept"]["drive"] is not None for r in rows)
+        console.print(f"kept an adapted controller on {kept} of {len(rows)} roads (the best clean drive that beat the "
+                      f"frozen one), driven frozen once more: ΣJ {sum(r['frozen']['cost'] for r in rows):.2f} -> "
+                      f"{sum(r['kept']['metrics']['cost'] for r in rows):.2f}, worst max |y_e| "
+                      f"{max(r['frozen']['max_abs_ye'] for r in rows):.2f} -> "
+                      f"{max(r['kept']['metrics']['max_abs_ye'] for r in rows):.2f} m")
 
 
 def print_sweep(console, results: list[dict], summary: dict) -> None:

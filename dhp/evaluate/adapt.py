@@ -31,6 +31,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
+from dhp.evaluate.metrics import road_metrics
 from dhp.evaluate.rollout import RECORDED_BODIES, Trace, drive_surrogate
 from dhp.learn.cost import PaperCost
 from dhp.learn.critic import TSKCritic
@@ -210,6 +211,17 @@ def adapt_drives(make_env, controller: TSKController, drives: int, params: Bicyc
         if not res.events:
             ctrl, critic = res.controller, res.critic
     return out
+
+
+def keep_best(runs: list[AdaptResult], frozen_cost: float, dt: float) -> tuple[int | None, TSKController | None]:
+    """The controller worth keeping after carried drives: the one a clean drive (no rollback, no
+    divergence) ended with at the lowest J, if that J is below ``frozen_cost``; ``(None, None)``
+    when no drive improved on the frozen controller. ``dt``: the control period."""
+    clean = [(road_metrics(r.trace, dt)["cost"], i) for i, r in enumerate(runs) if not r.events]
+    if not clean or min(clean)[0] >= frozen_cost:
+        return None, None
+    best = min(clean)[1]
+    return best, runs[best].controller
 
 
 def with_rates(config: AdaptConfig, **dhp_changes) -> AdaptConfig:
