@@ -271,52 +271,32 @@ class Batch:
         index = np.asarray(index, dtype=int)
         starts = np.cumsum([0.0] + [t.length for t in tracks])[:-1]
         first = np.cumsum([0] + [len(t.lengths) for t in tracks])[:-1]
-        self.lengths = np.concatenate([t.lengths for t in tracks])
-        self.curvatures = np.concatenate([t.curvatures for t in tracks])
-        self.s0 = np.concatenate([t.s0 + a for t, a in zip(tracks, starts)])  # global arc length
-        self.local_s0 = np.concatenate([t.s0 for t in tracks])
-        self.x0, self.y0, self.h0 = (np.concatenate([getattr(t, f) for t in tracks]) for f in ("x0", "y0", "h0"))
-        self.turned_before = np.concatenate([t._turned_before[:-1] for t in tracks])
+        # Track's arrays, concatenated: each segment's s0 stays its own road's (Track's formulas read it)
+        for name in ("lengths", "curvatures", "s0", "x0", "y0", "h0"):
+            setattr(self, name, np.concatenate([getattr(t, name) for t in tracks]))
+        self._turned_before = np.concatenate([t._turned_before[:-1] for t in tracks])
+        self.table_s0 = np.concatenate([t.s0 + a for t, a in zip(tracks, starts)])  # along the whole table
         self.offset = starts[index]  # per car: where its road starts in the table
         self.length = np.array([t.length for t in tracks])[index]  # per car: its road's length
         self.first = first[index]
         self.last = (first + np.array([len(t.lengths) for t in tracks]) - 1)[index]
 
-    def _clamp(self, s) -> np.ndarray:
-        return np.minimum(np.maximum(np.asarray(s, dtype=float), 0.0), self.length)
-
     def segment_index(self, s) -> np.ndarray:
         """Index into the table of the segment holding each car's ``s`` (clamped to its road)."""
-        idx = np.searchsorted(self.s0, np.asarray(s, dtype=float) + self.offset, side="right") - 1
+        idx = np.searchsorted(self.table_s0, np.asarray(s, dtype=float) + self.offset, side="right") - 1
         return np.minimum(np.maximum(idx, self.first), self.last)
 
-    def curvature_at(self, s) -> np.ndarray:
-        return self.curvatures[self.segment_index(s)]
-
-    def heading_at(self, s) -> np.ndarray:
-        s = self._clamp(s)
-        i = self.segment_index(s)
-        return self.h0[i] + self.curvatures[i] * (s - self.local_s0[i])
-
-    def turned_at(self, s) -> np.ndarray:
-        s = self._clamp(s)
-        i = self.segment_index(s)
-        return self.turned_before[i] + np.abs(self.curvatures[i]) * (s - self.local_s0[i])
-
-    def point_at(self, s) -> np.ndarray:
-        s = self._clamp(s)
-        i = self.segment_index(s)
-        px, py = _advance(self.x0[i], self.y0[i], self.h0[i], self.curvatures[i], s - self.local_s0[i])
-        return np.stack([px, py], axis=-1)
-
-    def mean_curvature(self, s, ahead) -> np.ndarray:
-        return Track._window_mean(self, s, ahead, self.heading_at, self.curvature_at)
-
-    def mean_abs_curvature(self, s, ahead) -> np.ndarray:
-        return Track._window_mean(self, s, ahead, self.turned_at, lambda s: np.abs(self.curvature_at(s)))
-
-    def mean_curvature_derivatives(self, s, ahead):
-        return Track.mean_curvature_derivatives(self, s, ahead)
+    # Every other query is Track's own, on the table: its clamp takes the per-car lengths and
+    # its segment lookup is the one above.
+    _clamp = Track._clamp
+    curvature_at = Track.curvature_at
+    heading_at = Track.heading_at
+    turned_at = Track.turned_at
+    point_at = Track.point_at
+    _window_mean = Track._window_mean
+    mean_curvature = Track.mean_curvature
+    mean_abs_curvature = Track.mean_abs_curvature
+    mean_curvature_derivatives = Track.mean_curvature_derivatives
 
 
 class _Scalar(NamedTuple):

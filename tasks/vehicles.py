@@ -38,6 +38,7 @@ G = 9.81
 # The paper car's parts (mjcf/car.xml), the reference the others are scaled from.
 _REF_MASS, _REF_RADIUS = 650.0, 0.3
 _REF_PARTS = {"wheel": 12.0, "upright_front": 3.0, "knuckle": 1.0, "upright_rear": 4.0}  # kg
+_REF_CORNER = _REF_PARTS["wheel"] + _REF_PARTS["upright_front"] + _REF_PARTS["knuckle"]  # = wheel + upright_rear
 _REF_WHEEL_INERTIA = (0.45, 0.8, 0.45)  # kg m^2, about the wheel's x, y (spin), z
 _REF_SMALL_INERTIA = {"upright_front": 0.05, "knuckle": 0.01, "upright_rear": 0.06}  # kg m^2, each axis
 _REF_GAINS = {"steer_kp": 3000.0, "steer_kv": 60.0, "drive_kv": 2000.0, "steer_damping": 5.0,
@@ -145,7 +146,7 @@ class Vehicle:
         chassis = root.find("body", "chassis")
         chassis.pos = [0.0, 0.0, self.cg_height]
         iz = self.yaw_inertia - self.unsprung_yaw_inertia() - m_s * x_s ** 2
-        scale = m_s / (_REF_MASS - 4 * 16.0)
+        scale = m_s / (_REF_MASS - 4 * _REF_CORNER)
         chassis.inertial.mass = m_s
         chassis.inertial.pos = [x_s, 0.0, 0.0]
         chassis.inertial.diaginertia = [180.0 * scale * (self.track_width / 1.5) ** 2, max(850.0 / 878.0 * iz, 1.0), iz]

@@ -124,9 +124,9 @@ def test_the_kept_controller_is_the_best_clean_drive_that_beat_the_frozen_one(co
 
     runs = adapt_drives(lambda: _env(controller, "s_curve_05"), controller, 2)
     costs = [road_metrics(r.trace, 0.02)["cost"] for r in runs]
-    best, kept = keep_best(runs, frozen_cost=1e9, dt=0.02)
+    best, kept = keep_best(runs, costs, frozen_cost=1e9)
     assert best == int(np.argmin(costs)) and kept is runs[best].controller
-    assert keep_best(runs, frozen_cost=min(costs), dt=0.02) == (None, None)  # nothing beat the frozen drive
+    assert keep_best(runs, costs, frozen_cost=min(costs)) == (None, None)  # nothing beat the frozen drive
     runs[best].events.append({"time": 1.0, "kind": "rollback", "detail": "test"})
     other = 1 - best
-    assert keep_best(runs, frozen_cost=1e9, dt=0.02)[0] == other  # a rolled-back drive is never kept
+    assert keep_best(runs, costs, frozen_cost=1e9)[0] == other  # a rolled-back drive is never kept

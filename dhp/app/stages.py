@@ -205,16 +205,17 @@ def adapt_stage(controller: TSKController, out: Path, specs: list, tyres: str = 
         frozen = drive(env(spec), lambda obs: controller.policy(obs["state"][None], obs["road"][None])[0])
         runs = adapt_drives(lambda spec=spec: env(spec), controller, drives, config=config)
         res = runs[-1]
-        m_frozen, m_adapt = road_metrics(frozen, CONTROL_TIMESTEP), road_metrics(res.trace, CONTROL_TIMESTEP)
-        best, kept = keep_best(runs, m_frozen["cost"], CONTROL_TIMESTEP)
+        m_frozen = road_metrics(frozen, CONTROL_TIMESTEP)
+        m_runs = [road_metrics(r.trace, CONTROL_TIMESTEP) for r in runs]
+        m_adapt = m_runs[-1]
+        best, kept = keep_best(runs, [m["cost"] for m in m_runs], m_frozen["cost"])
         kept_metrics = m_frozen if kept is None else road_metrics(  # the kept controller, driven frozen once more
             drive(env(spec), lambda obs, k=kept: k.policy(obs["state"][None], obs["road"][None])[0]), CONTROL_TIMESTEP)
         rows[spec.name] = {"frozen": m_frozen, "adapting": m_adapt, "updates": res.updates, "events": res.events,
                            "cost_ratio": m_adapt["cost"] / max(m_frozen["cost"], 1e-12),
                            "max_abs_ye_change": m_adapt["max_abs_ye"] - m_frozen["max_abs_ye"],
-                           "drives": [{"max_abs_ye": road_metrics(r.trace, CONTROL_TIMESTEP)["max_abs_ye"],
-                                       "cost": road_metrics(r.trace, CONTROL_TIMESTEP)["cost"],
-                                       "updates": r.updates, "events": r.events} for r in runs],
+                           "drives": [{"max_abs_ye": m["max_abs_ye"], "cost": m["cost"], "updates": r.updates,
+                                       "events": r.events} for r, m in zip(runs, m_runs)],
                            "kept": {"drive": best, "metrics": kept_metrics}}
         t = res.trace.time[1:len(res.gains) + 1]
         w = controller.firing(res.trace.road[:len(res.gains)], res.trace.state[:len(res.gains), 1])

@@ -31,8 +31,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from dhp.evaluate.metrics import road_metrics
-from dhp.evaluate.rollout import RECORDED_BODIES, Trace, drive_surrogate
+from dhp.evaluate.rollout import Recorder, Trace, drive_surrogate
 from dhp.learn.cost import PaperCost
 from dhp.learn.critic import TSKCritic
 from dhp.learn.fuzzy import TSKController
@@ -133,24 +132,14 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
     window = max(1, int(round(config.window / dt)))
     # What the offline controller is expected to cost along this road, step by step: its own
     # drive on the surrogate, as a running mean (the rollback's reference).
-    expected = drive_surrogate(Surrogate(params, Roads([spec_track]), v_hat=speed, **controller.previews),
-                               reference.policy, pc, max_time=2.5 * spec_track.length / speed + 10.0)[0].cost
+    expected = drive_surrogate(sur, reference.policy, pc, max_time=2.5 * spec_track.length / speed + 10.0)[0].cost
     expected = np.convolve(expected, np.ones(window) / window)[:len(expected)]
     plant = MuJoCoPlant(env, sur, applied, sensed)
-    data = env.physics.named.data
-    rows = {k: [] for k in ("state", "road", "pose", "lateral_acceleration", "action", "cost")}
-    poses, gains, events, recent = [], [], [], []
+    recorder = Recorder(env)
+    gains, events, recent = [], [], []
     adapting, updates, step = True, 0, 0
 
-    def record(cost_value):
-        obs = plant.ts.observation
-        poses.append(np.concatenate([data.xpos[list(RECORDED_BODIES)], data.xquat[list(RECORDED_BODIES)]], axis=1))
-        for key in ("state", "road", "pose"):
-            rows[key].append(obs[key])
-        rows["lateral_acceleration"].append(obs["lateral_acceleration"][0])
-        rows["cost"].append(cost_value)
-
-    record(env.task.cost)
+    recorder.observed(plant.ts.observation, env.task.cost)
     while not plant.ts.last():
         X = plant.frenet()
         stepped_before = plant.steps
@@ -168,8 +157,8 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
         if plant.steps == stepped_before:  # frozen (or diverged before the plant stepped): act without learning
             R, road = plant.observe(X, None)
             plant.step(X, ctrl.policy(R, road))
-        rows["action"].append(plant.last_applied)
-        record(env.task.cost)
+        recorder.applied(plant.last_applied)
+        recorder.observed(plant.ts.observation, env.task.cost)
         gains.append(ctrl.gains.copy())
         step += 1
         recent.append(env.task.cost)
@@ -183,13 +172,7 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
             events.append({"time": step * dt, "kind": "rollback",
                            "detail": f"running cost {np.mean(recent):.3g} (limit {limit:.3g}), "
                                      f"|y_e| {abs(y_e):.3g} m (limit {config.rollback_lateral_error})"})
-    rows["action"].append(rows["action"][-1] if rows["action"] else np.zeros(2))
-    status = env.task.status if env.task.status != "running" else "timeout"
-    arrays = {k: np.asarray(v, dtype=float) for k, v in rows.items()}
-    stacked = np.asarray(poses)
-    trace = Trace(time=dt * np.arange(len(arrays["cost"])), status=status,
-                  bodies={name: stacked[:, i] for i, name in enumerate(RECORDED_BODIES)},
-                  vehicle=getattr(env.physics, "vehicle", None), **arrays)
+    trace = recorder.trace()
     adapted = TSKController(ctrl.gains.copy(), ctrl.antecedents,
                             {**controller.metadata, "adapted": {"updates": updates, "events": events,
                                                                 "config": config.to_dict()}})
@@ -213,11 +196,12 @@ def adapt_drives(make_env, controller: TSKController, drives: int, params: Bicyc
     return out
 
 
-def keep_best(runs: list[AdaptResult], frozen_cost: float, dt: float) -> tuple[int | None, TSKController | None]:
+def keep_best(runs: list[AdaptResult], costs: list[float],
+              frozen_cost: float) -> tuple[int | None, TSKController | None]:
     """The controller worth keeping after carried drives: the one a clean drive (no rollback, no
-    divergence) ended with at the lowest J, if that J is below ``frozen_cost``; ``(None, None)``
-    when no drive improved on the frozen controller. ``dt``: the control period."""
-    clean = [(road_metrics(r.trace, dt)["cost"], i) for i, r in enumerate(runs) if not r.events]
+    divergence) ended with at the lowest J (``costs``, one per drive), if that J is below
+    ``frozen_cost``; ``(None, None)`` when no drive improved on the frozen controller."""
+    clean = [(cost, i) for i, (r, cost) in enumerate(zip(runs, costs)) if not r.events]
     if not clean or min(clean)[0] >= frozen_cost:
         return None, None
     best = min(clean)[1]

@@ -49,24 +49,48 @@ class Camera:
                              f"{self.width}x{self.height} at {self.fps}")
 
 
+class Recorder:
+    """The rows of one MuJoCo episode as it is driven, and the :class:`Trace` they make: every
+    observation with its cost and the poses of the recorded bodies, every applied action."""
+
+    def __init__(self, env):
+        self.env = env
+        self.data = env.physics.named.data
+        self.rows = {k: [] for k in ("state", "road", "pose", "lateral_acceleration", "action", "cost")}
+        self.poses = []
+
+    def observed(self, obs, cost: float) -> None:
+        data = self.data
+        self.poses.append(np.concatenate([data.xpos[list(RECORDED_BODIES)], data.xquat[list(RECORDED_BODIES)]],
+                                         axis=1))
+        for key in ("state", "road", "pose"):
+            self.rows[key].append(obs[key])
+        self.rows["lateral_acceleration"].append(obs["lateral_acceleration"][0])
+        self.rows["cost"].append(cost)
+
+    def applied(self, action) -> None:
+        self.rows["action"].append(np.asarray(action, dtype=float))
+
+    def trace(self, **extra) -> Trace:
+        """The episode so far (the last action repeats on the last row); ``extra``: more Trace fields."""
+        rows = self.rows
+        rows["action"].append(rows["action"][-1] if rows["action"] else np.zeros(2))
+        task = self.env.task
+        status = task.status if task.status != "running" else "timeout"
+        arrays = {k: np.asarray(v, dtype=float) for k, v in rows.items()}
+        stacked = np.asarray(self.poses)  # (T, bodies, 7)
+        bodies = {name: stacked[:, i] for i, name in enumerate(RECORDED_BODIES)}
+        return Trace(time=self.env.control_timestep() * np.arange(len(arrays["cost"])), status=status, bodies=bodies,
+                     vehicle=getattr(self.env.physics, "vehicle", None), **arrays, **extra)
+
+
 def drive(env, policy: Policy, max_steps: int | None = None, camera: Camera | None = None) -> Trace:
     """Run one episode of ``env`` (a ``tasks`` environment) under ``policy``; the poses of
     the chassis and wheels are kept for the 3D recording, and with ``camera`` its frames."""
     ts = env.reset()
     task = env.task
     dt = env.control_timestep()
-    rows = {k: [] for k in ("state", "road", "pose", "lateral_acceleration", "action", "cost")}
-    data = env.physics.named.data
-    poses = []
-
-    def record(obs, cost):
-        poses.append(np.concatenate([data.xpos[list(RECORDED_BODIES)], data.xquat[list(RECORDED_BODIES)]], axis=1))
-        rows["state"].append(obs["state"])
-        rows["road"].append(obs["road"])
-        rows["pose"].append(obs["pose"])
-        rows["lateral_acceleration"].append(obs["lateral_acceleration"][0])
-        rows["cost"].append(cost)
-
+    recorder = Recorder(env)
     frames, frame_steps = [], []
     every = max(1, int(round(1.0 / (camera.fps * dt)))) if camera is not None else 0
 
@@ -75,25 +99,19 @@ def drive(env, policy: Policy, max_steps: int | None = None, camera: Camera | No
             frames.append(env.physics.render(camera.height, camera.width, camera_id=camera.name))
             frame_steps.append(step)
 
-    record(ts.observation, task.cost)
+    recorder.observed(ts.observation, task.cost)
     film(0)
     steps = 0
     while not ts.last() and (max_steps is None or steps < max_steps):
         action = np.asarray(policy(ts.observation), dtype=float)
-        rows["action"].append(action)
+        recorder.applied(action)
         ts = env.step(action)
-        record(ts.observation, task.cost)
+        recorder.observed(ts.observation, task.cost)
         steps += 1
         film(steps)
-    rows["action"].append(rows["action"][-1] if rows["action"] else np.zeros(2))
-    status = task.status if task.status != "running" else "timeout"
-    arrays = {k: np.asarray(v, dtype=float) for k, v in rows.items()}
-    stacked = np.asarray(poses)  # (T, bodies, 7)
-    bodies = {name: stacked[:, i] for i, name in enumerate(RECORDED_BODIES)}
     film_arrays = {"frames": np.asarray(frames, dtype=np.uint8), "frame_time": dt * np.asarray(frame_steps)} \
         if camera is not None else {}
-    return Trace(time=dt * np.arange(len(arrays["cost"])), status=status, bodies=bodies,
-                 vehicle=getattr(env.physics, "vehicle", None), **arrays, **film_arrays)
+    return recorder.trace(**film_arrays)
 
 
 def drive_surrogate(surrogate, policy_forward, cost, max_time: float = 60.0) -> list[Trace]:
