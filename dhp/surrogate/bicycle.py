@@ -53,7 +53,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 import numpy as np
 
 from dhp import io
-from dhp.surrogate import dual
+from dhp.surrogate import dual, kernels
 from dhp.surrogate.dual import Dual
 from tasks import vehicles
 from tasks.guidance import SPEED_PREVIEW_TIME, STEER_PREVIEW_TIME, preview_curvature, sharpness_ahead, wrap_angle
@@ -214,9 +214,26 @@ def _stack(outputs, jac):
     return xdot, np.moveaxis(grads, 2, 0)  # (N, 6, K): [dxdot/dX | dxdot/du | dxdot/dextra]
 
 
-def frenet_derivatives(p: BicycleParams, X, u, curvature, jac=False):
+BACKENDS = ("compiled", "numpy")  # the kernels (dhp.surrogate.kernels) or the dual-number reference below
+
+
+def _check_backend(backend: str) -> str:
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    return backend
+
+
+def _contiguous(*arrays):
+    return tuple(np.ascontiguousarray(a, dtype=float) for a in arrays)
+
+
+def frenet_derivatives(p: BicycleParams, X, u, curvature, jac=False, backend: str = "compiled"):
     """``X_dot`` (N, 6) along a road of curvature ``k`` (N,); with ``jac`` also the
     Jacobian (N, 6, 9) w.r.t. ``[X, u, k]``."""
+    if _check_backend(backend) == "compiled":
+        X, u, k = _contiguous(X, u, np.reshape(curvature, -1))
+        xdot, J = kernels.derivatives(kernels.pack(p), True, X, u, k, jac)
+        return xdot, (J if jac else None)
     beta, v, rho, _s, y_e, psi_e, delta, kappa, curvature = _as_duals((X, u, curvature), jac)
     beta_dot, v_dot, rho_dot = _vehicle(p, beta, v, rho, delta, kappa)
     theta = beta + psi_e
@@ -225,8 +242,12 @@ def frenet_derivatives(p: BicycleParams, X, u, curvature, jac=False):
     return _stack(outputs, jac)
 
 
-def world_derivatives(p: BicycleParams, X, u, jac=False):
+def world_derivatives(p: BicycleParams, X, u, jac=False, backend: str = "compiled"):
     """``X_dot`` (N, 6) for ``X = [beta, v, rho, psi, x0, y0]``; with ``jac`` also (N, 6, 8)."""
+    if _check_backend(backend) == "compiled":
+        X, u = _contiguous(X, u)
+        xdot, J = kernels.derivatives(kernels.pack(p), False, X, u, np.zeros(len(X)), jac)
+        return xdot, (J[:, :, :8] if jac else None)
     beta, v, rho, psi, _x, _y, delta, kappa = _as_duals((X, u), jac)
     beta_dot, v_dot, rho_dot = _vehicle(p, beta, v, rho, delta, kappa)
     heading = beta + psi
@@ -278,8 +299,8 @@ def rk4(f, X, u, dt, jac=False, extra=None):
 
 
 def _check_batch(X, u):
-    X = np.asarray(X, dtype=float)
-    u = np.asarray(u, dtype=float)
+    X = np.ascontiguousarray(X, dtype=float)
+    u = np.ascontiguousarray(u, dtype=float)
     if X.ndim != 2 or X.shape[1] != 6:
         raise ValueError(f"state must have shape (N, 6), got {X.shape}")
     if u.shape != (X.shape[0], 2):
@@ -289,10 +310,14 @@ def _check_batch(X, u):
     return X, u
 
 
-def step_world(p: BicycleParams, X, u, dt: float = CONTROL_TIMESTEP, jac: bool = False):
+def step_world(p: BicycleParams, X, u, dt: float = CONTROL_TIMESTEP, jac: bool = False, backend: str = "compiled"):
     """The plant alone: one control period for ``X = [beta, v, rho, psi, x0, y0]``."""
     X, u = _check_batch(X, u)
-    return rk4(lambda x, a, j: world_derivatives(p, x, a, j), X, u, dt, jac)
+    if _check_backend(backend) == "compiled":
+        n = len(X)
+        X_next, dX, dU = kernels.rk4(kernels.pack(p), False, X, u, np.zeros(n), np.zeros((n, 8)), float(dt), jac)
+        return (X_next, dX, dU) if jac else X_next
+    return rk4(lambda x, a, j: world_derivatives(p, x, a, j, backend), X, u, dt, jac)
 
 
 # -- along roads: the paper's augmented state -----------------------------------------
@@ -383,8 +408,10 @@ class Surrogate:
     """
 
     def __init__(self, params: BicycleParams, roads: Roads, v_hat, preview_time: float = STEER_PREVIEW_TIME,
-                 speed_preview_time: float = SPEED_PREVIEW_TIME, dt: float = CONTROL_TIMESTEP):
+                 speed_preview_time: float = SPEED_PREVIEW_TIME, dt: float = CONTROL_TIMESTEP,
+                 backend: str = "compiled"):
         self.params = params
+        self.backend = _check_backend(backend)
         self.roads = roads
         self.v_hat = np.broadcast_to(np.asarray(v_hat, dtype=float), roads.index.shape).copy()
         self.preview_time = float(preview_time)
@@ -408,7 +435,7 @@ class Surrogate:
         return k[:, None], tangent
 
     def _f(self, X, u, k, jac):
-        return frenet_derivatives(self.params, X, u, k, jac)
+        return frenet_derivatives(self.params, X, u, k, jac, self.backend)
 
     def start(self, s=0.0, y_e=0.0, psi_e=0.0, speed=None) -> np.ndarray:
         """Frenet states (N, 6) on the roads' centrelines at ``v_hat`` (or ``speed``)."""
@@ -466,7 +493,11 @@ class Surrogate:
         """One control period in Frenet coordinates: ``X_next`` (N, 6), or with ``jac``
         ``(X_next, dX_next/dX (N, 6, 6), dX_next/du (N, 6, 2))`` (exact, see :func:`rk4`)."""
         X, u = _check_batch(X, u)
-        return rk4(self._f, X, u, self.dt, jac=jac, extra=self._road_over_step(X))
+        k, k_tangent = self._road_over_step(X)
+        if self.backend == "compiled":
+            X_next, dX, dU = kernels.rk4(kernels.pack(self.params), True, X, u, k[:, 0], k_tangent[:, 0], self.dt, jac)
+            return (X_next, dX, dU) if jac else X_next
+        return rk4(self._f, X, u, self.dt, jac=jac, extra=(k, k_tangent))
 
     def step(self, X, u, jac: bool = False) -> Transition:
         """One control period in the paper's augmented state (DHP's view of the plant)."""
@@ -475,6 +506,10 @@ class Surrogate:
             X_next = self.frenet_step(X, u)
             return Transition(X_next, self.augmented(X_next, u), None, None)
         X_next, dX, dU = self.frenet_step(X, u, jac=True)
+        if self.backend == "compiled":
+            k_next = np.ascontiguousarray(self.roads.curvature(X_next[:, 3]), dtype=float)
+            v_dot, dR_dR, dR_du = kernels.augment(kernels.pack(self.params), X_next, u, k_next, dX, dU)
+            return Transition(X_next, self._R(X_next, v_dot), dR_dR, dR_du)
         xdot, J = self._f(X_next, u, self.roads.curvature(X_next[:, 3]), True)  # v_dot row of R
         H = np.broadcast_to(_R_OF_X, (X.shape[0], 7, 6)).copy()  # dR/dX_next
         H[:, 6, :] = J[:, 1, :6]

@@ -1,0 +1,326 @@
+"""The single-track model and its exact Jacobians, compiled (numba): the surrogate's hot path.
+
+:mod:`dhp.surrogate.bicycle` writes the model once with forward-mode dual numbers over
+numpy arrays (:mod:`dhp.surrogate.dual`); that is the reference, and it costs about fifty
+numpy calls per RK4 stage whatever the batch, so a small batch runs at a few thousand
+car-steps per second. These kernels are the same arithmetic per car in compiled loops:
+
+* the vehicle part (sideslip, speed and yaw-rate equations) with a dual number as a
+  6-tuple ``(value, d/dbeta, d/dv, d/drho, d/ddelta, d/dkappa)``: tuples live in registers,
+  so the chain rule costs no allocation;
+* the kinematics (Frenet or world) with their partial derivatives written out;
+* classical RK4 over the control period with the tangent propagated through the four
+  stages exactly as :func:`dhp.surrogate.bicycle.rk4` does.
+
+``tests/test_kernels.py`` holds them equal to the reference within 1e-9 (values and
+Jacobians, both kinematics, with and without load transfer, at low speed and on a
+curvature step). Compiled on first use and cached on disk by numba (``cache=True``).
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+from numba import njit
+
+# Parameter vector layout (pack): scalars, then B C D E of the front, rear and drive curves.
+MASS, L_F, L_B, INERTIA, DRAG, ROLLING, LOW_SPEED, CG_HEIGHT, FRONT, REAR, DRIVE = 0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16
+N_PARAMS = 20
+_G = 9.81
+
+
+@lru_cache(maxsize=64)
+def pack(p) -> np.ndarray:
+    """``BicycleParams`` as the kernels' float vector (cached: parameters are frozen)."""
+    out = np.empty(N_PARAMS)
+    out[:8] = (p.mass, p.l_f, p.l_b, p.yaw_inertia, p.drag, p.rolling, p.low_speed, p.cg_height)
+    for start, curve in ((FRONT, p.front), (REAR, p.rear), (DRIVE, p.drive)):
+        out[start:start + 4] = (curve.B, curve.C, curve.D, curve.E)
+    out.flags.writeable = False
+    return out
+
+
+# -- dual numbers as 6-tuples ---------------------------------------------------------------
+
+
+@njit(inline="always")
+def _lin(a, ca, b, cb, val):
+    """A dual of value ``val`` whose gradient is ``ca grad(a) + cb grad(b)``."""
+    return (val, ca * a[1] + cb * b[1], ca * a[2] + cb * b[2], ca * a[3] + cb * b[3], ca * a[4] + cb * b[4],
+            ca * a[5] + cb * b[5])
+
+
+@njit(inline="always")
+def _chain(a, val, slope):
+    """``f(a)`` for a scalar ``f`` with ``f(a) = val`` and ``f'(a) = slope``."""
+    return (val, slope * a[1], slope * a[2], slope * a[3], slope * a[4], slope * a[5])
+
+
+@njit(inline="always")
+def _seed(val, i):
+    """Seed variable ``i`` of the five (beta, v, rho, delta, kappa) at ``val``."""
+    return (val, 1.0 if i == 0 else 0.0, 1.0 if i == 1 else 0.0, 1.0 if i == 2 else 0.0, 1.0 if i == 3 else 0.0,
+            1.0 if i == 4 else 0.0)
+
+
+@njit(inline="always")
+def _add(a, b):
+    return _lin(a, 1.0, b, 1.0, a[0] + b[0])
+
+
+@njit(inline="always")
+def _sub(a, b):
+    return _lin(a, 1.0, b, -1.0, a[0] - b[0])
+
+
+@njit(inline="always")
+def _mul(a, b):
+    return _lin(a, b[0], b, a[0], a[0] * b[0])
+
+
+@njit(inline="always")
+def _div(a, b):
+    inv = 1.0 / b[0]
+    q = a[0] * inv
+    return _lin(a, inv, b, -q * inv, q)
+
+
+@njit(inline="always")
+def _scale(a, c):
+    return _chain(a, a[0] * c, c)
+
+
+@njit(inline="always")
+def _sin(a):
+    return _chain(a, math.sin(a[0]), math.cos(a[0]))
+
+
+@njit(inline="always")
+def _cos(a):
+    return _chain(a, math.cos(a[0]), -math.sin(a[0]))
+
+
+@njit(inline="always")
+def _atan(a):
+    return _chain(a, math.atan(a[0]), 1.0 / (1.0 + a[0] * a[0]))
+
+
+@njit(inline="always")
+def _tanh(a):
+    t = math.tanh(a[0])
+    return _chain(a, t, 1.0 - t * t)
+
+
+@njit(inline="always")
+def _floor_at(a, low):
+    if a[0] > low:
+        return a
+    return (low, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@njit(inline="always")
+def _magic(p, start, a):
+    """Magic Formula ``D sin(C atan(B x - E (B x - atan(B x))))`` and its slope (tasks.tyre)."""
+    B, C, D, E = p[start], p[start + 1], p[start + 2], p[start + 3]
+    bx = B * a[0]
+    phi = bx - E * (bx - math.atan(bx))
+    dphi = B * (1.0 - E + E / (1.0 + bx * bx))
+    angle = C * math.atan(phi)
+    return _chain(a, D * math.sin(angle), D * math.cos(angle) * C * dphi / (1.0 + phi * phi))
+
+
+@njit(inline="always")
+def _vehicle(p, beta, v, rho, delta, kappa):
+    """(beta_dot, v_dot, rho_dot) as duals: ``dhp.surrogate.bicycle._vehicle`` term by term."""
+    sb, cb = _sin(beta), _cos(beta)
+    ux = _floor_at(_mul(v, cb), p[LOW_SPEED])
+    vs = _mul(v, sb)
+    alpha_f = _sub(delta, _atan(_div(_add(vs, _scale(rho, p[L_F])), ux)))
+    alpha_b = _scale(_atan(_div(_sub(vs, _scale(rho, p[L_B])), ux)), -1.0)
+    f_lf = _magic(p, FRONT, alpha_f)
+    f_lb = _magic(p, REAR, alpha_b)
+    f_d = _magic(p, DRIVE, kappa)
+    f_drag = _add(_mul(_scale(v, p[DRAG]), v), _scale(_tanh(_scale(v, 2.0)), p[ROLLING]))
+    d_b = _sub(delta, beta)
+    cdb, sdb = _cos(d_b), _sin(d_b)
+    passive = _sub(_add(_scale(_mul(f_lf, sdb), -1.0), _mul(f_lb, sb)), f_drag)  # v_dot m, less the drive's part
+    if p[CG_HEIGHT] > 0:
+        first = _scale(_add(_mul(f_d, cdb), passive), 1.0 / p[MASS])
+        f_d = _mul(f_d, _chain(first, 1.0 - first[0] * (p[CG_HEIGHT] / (_G * p[L_B])),
+                               -(p[CG_HEIGHT] / (_G * p[L_B]))))
+    lateral = _add(_add(_mul(f_lf, cdb), _mul(f_lb, cb)), _mul(f_d, sdb))
+    beta_dot = _sub(_div(lateral, _scale(_floor_at(v, p[LOW_SPEED]), p[MASS])), rho)
+    v_dot = _scale(_add(_mul(f_d, cdb), passive), 1.0 / p[MASS])
+    yaw = _add(_sub(_mul(_scale(_cos(delta), p[L_F]), f_lf), _scale(f_lb, p[L_B])),
+               _mul(_scale(_sin(delta), p[L_F]), f_d))
+    rho_dot = _scale(yaw, 1.0 / p[INERTIA])
+    return beta_dot, v_dot, rho_dot
+
+
+# -- one car's derivatives: f(x, u, k) and its Jacobian (6, 9) ---------------------------------
+
+@njit(inline="always")
+def _put(f, J, row, d):
+    """Row ``row`` of ``f`` and ``J`` from a dual over (beta, v, rho, delta, kappa): columns 0, 1, 2, 6, 7."""
+    f[row] = d[0]
+    J[row, 0], J[row, 1], J[row, 2], J[row, 6], J[row, 7] = d[1], d[2], d[3], d[4], d[5]
+
+
+@njit(inline="always")
+def _derivatives(p, frenet, x, u, k, f, J):
+    """``f`` (6,) and ``J`` (6, 9) w.r.t. ``[x, u, k]`` (the last column is zero in world mode)."""
+    beta, v, rho = _seed(x[0], 0), _seed(x[1], 1), _seed(x[2], 2)
+    bd, vd, rd = _vehicle(p, beta, v, rho, _seed(u[0], 3), _seed(u[1], 4))
+    J[:, :] = 0.0
+    _put(f, J, 0, bd)
+    _put(f, J, 1, vd)
+    _put(f, J, 2, rd)
+    vel = x[1]
+    if frenet:
+        # s_dot = v cos(theta) / (1 - k y_e), y_e_dot = v sin(theta), psi_e_dot = rho - k s_dot
+        y_e, theta = x[4], x[0] + x[5]
+        c, s = math.cos(theta), math.sin(theta)
+        den = 1.0 - k * y_e
+        s_dot = vel * c / den
+        f[3], f[4], f[5] = s_dot, vel * s, x[2] - k * s_dot
+        ds_dtheta = -vel * s / den
+        J[3, 0], J[3, 5], J[3, 1] = ds_dtheta, ds_dtheta, c / den
+        J[3, 4], J[3, 8] = s_dot * k / den, s_dot * y_e / den
+        J[4, 0], J[4, 5], J[4, 1] = vel * c, vel * c, s
+        for col in (0, 1, 4, 5, 8):
+            J[5, col] = -k * J[3, col]
+        J[5, 2] = 1.0
+        J[5, 8] -= s_dot
+    else:
+        # psi_dot = rho, x0_dot = v cos(heading), y0_dot = v sin(heading)
+        heading = x[0] + x[3]
+        c, s = math.cos(heading), math.sin(heading)
+        f[3], f[4], f[5] = x[2], vel * c, vel * s
+        J[3, 2] = 1.0
+        J[4, 0], J[4, 3], J[4, 1] = -vel * s, -vel * s, c
+        J[5, 0], J[5, 3], J[5, 1] = vel * c, vel * c, s
+
+
+@njit(cache=True)
+def derivatives(p, frenet, X, u, k, jac):
+    """``X_dot`` (N, 6) and, with ``jac``, the Jacobian (N, 6, 9) w.r.t. ``[X, u, k]``
+    (world mode: the last column is zero)."""
+    n = X.shape[0]
+    xdot = np.empty((n, 6))
+    J_all = np.zeros((n if jac else 0, 6, 9))
+    J = np.empty((6, 9))
+    for i in range(n):
+        _derivatives(p, frenet, X[i], u[i], k[i], xdot[i], J)
+        if jac:
+            J_all[i] = J
+    return xdot, J_all
+
+
+@njit(cache=True)
+def rk4(p, frenet, X, u, k, k_tangent, dt, jac):
+    """One RK4 step for N cars with ``u`` and the curvature ``k`` (N,) held; ``k_tangent``
+    (N, 8) is dk/d[X, u] at the start. Returns ``X_next`` (N, 6) and, with ``jac``,
+    ``dX_next/dX`` (N, 6, 6) and ``dX_next/du`` (N, 6, 2): :func:`dhp.surrogate.bicycle.rk4`.
+
+    The tangent of a stage's input ``[x_stage, u, k]`` w.r.t. ``[X, u]`` is ``T`` (6, 8) on
+    top of the rows ``[0 | I]`` of ``u`` and ``k_tangent`` of ``k``; those constant rows
+    are applied directly, not multiplied."""
+    n = X.shape[0]
+    X_next = np.empty((n, 6))
+    m = n if jac else 0
+    dX = np.empty((m, 6, 6))
+    dU = np.empty((m, 6, 2))
+    f = np.empty(6)
+    J = np.empty((6, 9))
+    x_stage = np.empty(6)
+    total = np.empty(6)
+    T = np.empty((6, 8))  # d x_stage / d[X, u]
+    dk = np.empty((6, 8))
+    d_total = np.empty((6, 8))
+    weights = (1.0, 2.0, 2.0, 1.0)
+    offsets = (0.5, 0.5, 1.0, 0.0)
+    for i in range(n):
+        x_stage[:] = X[i]
+        total[:] = 0.0
+        if jac:
+            T[:, :] = 0.0
+            for r in range(6):
+                T[r, r] = 1.0
+            d_total[:, :] = 0.0
+        for stage in range(4):
+            w = weights[stage]
+            _derivatives(p, frenet, x_stage, u[i], k[i], f, J)
+            for r in range(6):
+                total[r] += w * f[r]
+            if jac:
+                for r in range(6):
+                    for c in range(8):
+                        acc = J[r, 8] * k_tangent[i, c]
+                        for q in range(6):
+                            acc += J[r, q] * T[q, c]
+                        if c >= 6:
+                            acc += J[r, c]
+                        dk[r, c] = acc
+                        d_total[r, c] += w * acc
+            if stage < 3:
+                h = offsets[stage] * dt
+                for r in range(6):
+                    x_stage[r] = X[i, r] + h * f[r]
+                if jac:
+                    for r in range(6):
+                        for c in range(8):
+                            T[r, c] = h * dk[r, c]
+                        T[r, r] += 1.0
+        for r in range(6):
+            X_next[i, r] = X[i, r] + (dt / 6.0) * total[r]
+        if jac:
+            for r in range(6):
+                for c in range(8):
+                    value = (dt / 6.0) * d_total[r, c]
+                    if c < 6:
+                        dX[i, r, c] = value + (1.0 if r == c else 0.0)
+                    else:
+                        dU[i, r, c - 6] = value
+    return X_next, dX, dU
+
+
+# R = [beta, v, rho, y_e, psi_e, v_e, v_dot] from X = [beta, v, rho, s, y_e, psi_e]: the X
+# component each of R's first six rows is, and the X coordinate each of R's coordinates is
+# (v_e and v_dot are outputs, not coordinates: their columns of dR/dR are zero).
+_X_OF_R_ROW = (0, 1, 2, 4, 5, 1)
+_X_OF_R_COLUMN = (0, 1, 2, 4, 5)
+
+
+@njit(cache=True)
+def augment(p, X_next, u, k_next, dX, dU):
+    """DHP's view of a step (``dhp.surrogate.bicycle.Surrogate.step``): ``v_dot`` (N,) at
+    ``X_next`` under the held ``u`` on curvature ``k_next``, and ``dR'/dR`` (N, 7, 7) and
+    ``dR'/du`` (N, 7, 2) from the Frenet step's ``dX`` and ``dU``; ``v_dot``'s row is the
+    model's gradient at ``X_next`` chained through the step."""
+    n = X_next.shape[0]
+    v_dot = np.empty(n)
+    dR_dR = np.zeros((n, 7, 7))
+    dR_du = np.empty((n, 7, 2))
+    f = np.empty(6)
+    J = np.empty((6, 9))
+    for i in range(n):
+        _derivatives(p, True, X_next[i], u[i], k_next[i], f, J)
+        v_dot[i] = f[1]
+        for r in range(6):
+            x = _X_OF_R_ROW[r]
+            for c in range(5):
+                dR_dR[i, r, c] = dX[i, x, _X_OF_R_COLUMN[c]]
+            dR_du[i, r, 0], dR_du[i, r, 1] = dU[i, x, 0], dU[i, x, 1]
+        for c in range(5):
+            acc = 0.0
+            for q in range(6):
+                acc += J[1, q] * dX[i, q, _X_OF_R_COLUMN[c]]
+            dR_dR[i, 6, c] = acc
+        for j in range(2):
+            acc = J[1, 6 + j]
+            for q in range(6):
+                acc += J[1, q] * dU[i, q, j]
+            dR_du[i, 6, j] = acc
+    return v_dot, dR_dR, dR_du

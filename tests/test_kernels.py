@@ -1,0 +1,93 @@
+"""The compiled surrogate (dhp.surrogate.kernels) against the dual-number reference."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from dhp.surrogate.bicycle import (
+    BicycleParams,
+    Roads,
+    Surrogate,
+    frenet_derivatives,
+    nominal_params,
+    step_world,
+    world_derivatives,
+)
+from tasks.track import Track, s_curve
+
+P = BicycleParams()
+CARS = {"paper": P, "load-transfer": replace(P, cg_height=0.5), "suv": nominal_params("suv")}
+
+
+def _states(n, seed):
+    """Cars in every regime: saturated tyres, braking, low speed (below v_low), large offsets."""
+    rng = np.random.default_rng(seed)
+    X = np.column_stack([rng.normal(0, 0.1, n), rng.uniform(0.5, 45, n), rng.normal(0, 0.4, n),
+                         rng.uniform(0, 400, n), rng.normal(0, 1.0, n), rng.normal(0, 0.2, n)])
+    u = np.column_stack([rng.normal(0, 0.2, n), rng.uniform(-1.0, 0.5, n)])
+    return X, u
+
+
+def _close(a, b):
+    """Equal within 1e-9 of the quantity's own scale (Jacobian entries reach 1e4)."""
+    np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * max(1.0, float(np.max(np.abs(b)))))
+
+
+@pytest.mark.parametrize("car", CARS)
+def test_derivatives_and_their_jacobians_equal_the_reference(car):
+    p = CARS[car]
+    X, u = _states(300, 0)
+    k = np.random.default_rng(1).normal(0, 0.01, 300)
+    for f, args in ((frenet_derivatives, (X, u, k)), (world_derivatives, (X, u))):
+        (fast, J_fast), (ref, J_ref) = (f(p, *args, jac=True, backend=b) for b in ("compiled", "numpy"))
+        assert J_fast.shape == J_ref.shape
+        _close(fast, ref)
+        _close(J_fast, J_ref)
+
+
+@pytest.mark.parametrize("car", CARS)
+def test_plant_step_equals_the_reference(car):
+    p = CARS[car]
+    X, u = _states(200, 2)
+    fast, ref = (step_world(p, X, u, jac=True, backend=b) for b in ("compiled", "numpy"))
+    for a, b in zip(fast, ref):
+        _close(a, b)
+    _close(step_world(p, X, u, backend="compiled"), ref[0])
+
+
+@pytest.mark.parametrize("car", CARS)
+def test_road_step_equals_the_reference_across_curvature_steps(car):
+    """Cars placed on and just before the segment boundaries, where the held curvature's
+    tangent (its dependence on s and v) is non-zero."""
+    p = CARS[car]
+    tracks = [s_curve(100.0), s_curve(300.0, -1), Track.from_segments([(500.0, 0.0)])]
+    X, u = _states(240, 3)
+    boundaries = np.concatenate([t.s0[1:] for t in tracks[:2]])
+    X[:120, 3] = np.resize(boundaries, 120) - np.random.default_rng(4).uniform(0, 0.9, 120)
+    roads = Roads(tracks, np.arange(240) % 3)
+    fast, ref = (Surrogate(p, roads, v_hat=30.0, backend=b) for b in ("compiled", "numpy"))
+    a, b = fast.step(X, u, jac=True), ref.step(X, u, jac=True)
+    assert np.any(fast._road_over_step(X)[1] != 0)  # the boundary cars exercise the tangent
+    for name in ("X", "R", "dR_dR", "dR_du"):
+        _close(getattr(a, name), getattr(b, name))
+
+
+def test_a_drive_of_many_steps_stays_equal():
+    """Errors do not grow over 6 s of driving both turns of an s-curve at 40 m/s under a steering law."""
+    roads = Roads([s_curve(150.0)])
+    fast, ref = (Surrogate(P, roads, 40.0, backend=b) for b in ("compiled", "numpy"))
+    Xa = Xb = fast.start()
+    for _ in range(300):
+        k = roads.curvature(Xa[:, 3])
+        u = np.column_stack([2.8 * k - 0.02 * Xa[:, 4] - 0.3 * Xa[:, 5], np.full(1, 0.02)])
+        Xa, Xb = fast.step(Xa, u).X, ref.step(Xb, u).X
+    assert Xa[0, 3] > 200  # through both turns
+    np.testing.assert_allclose(Xa, Xb, rtol=1e-9, atol=1e-9)
+
+
+def test_an_unknown_backend_is_refused():
+    with pytest.raises(ValueError, match=r"backend must be one of \('compiled', 'numpy'\), got 'jax'"):
+        Surrogate(P, Roads([s_curve(150.0)]), v_hat=30.0, backend="jax")
+    with pytest.raises(ValueError, match="backend must be one of"):
+        step_world(P, np.zeros((1, 6)), np.zeros((1, 2)), backend="fortran")
