@@ -148,30 +148,44 @@ def turns_of(spec: RoadSpec) -> list[tuple[float, float]]:
 
 EVALUATION_SEED = 100_000  # evaluation roads draw seeds from here on; training draws below it
 EVALUATION_GRID = (8, 5)  # |rho_hat| x speed cells, one road each (40 roads)
+SELECTION_SEED = 90_000  # selection roads (training side) draw seeds from here; curricula draw below it
+SELECTION_GRID = (4, 5)  # 20 roads
 
 
-def evaluation_roads(envelope: Envelope = Envelope()) -> tuple[RoadSpec, ...]:
-    """The fixed evaluation set: one road per cell of an ``EVALUATION_GRID`` over the envelope,
-    its sharpest turn drawn within the cell (speed first, then |rho_hat| between the envelope's
-    floor and what the cell allows at that speed), seeds from ``EVALUATION_SEED``, disjoint from
-    every training seed."""
-    n_rho, n_v = EVALUATION_GRID
+def _grid_roads(first_seed: int, grid: tuple[int, int], prefix: str, envelope: Envelope) -> tuple[RoadSpec, ...]:
+    """One road per cell of ``grid`` over the envelope (|rho_hat| x speed), its sharpest turn
+    drawn within the cell (speed first, then |rho_hat| between the envelope's floor and what
+    the cell allows at that speed), from seeds ``first_seed, first_seed + 1, ...``."""
+    n_rho, n_v = grid
     roads = []
     for i in range(n_rho * n_v):
-        rng = np.random.default_rng(EVALUATION_SEED + 10_000 + i)
+        rng = np.random.default_rng(first_seed + 10_000 + i)
         iv, ir = divmod(i, n_rho)
         v_lo, v_hi = np.interp([iv, iv + 1], [0, n_v], envelope.speed)
         speed = float(rng.uniform(v_lo, v_hi))
         top = envelope.rho_limit(speed)
         r_lo, r_hi = np.interp([ir, ir + 1], [0, n_rho], [envelope.rho_hat[0], top])
         rho = float(rng.uniform(r_lo, r_hi))
-        spec = generate(EVALUATION_SEED + i, envelope, sharpest=(rho, speed))
-        roads.append(RoadSpec(f"eval_{i:02d}_{spec.name.rsplit('_', 1)[1]}", spec.track, spec.speed))
+        spec = generate(first_seed + i, envelope, sharpest=(rho, speed))
+        roads.append(RoadSpec(f"{prefix}_{i:02d}_{spec.name.rsplit('_', 1)[1]}", spec.track, spec.speed))
     return tuple(roads)
 
 
+def evaluation_roads(envelope: Envelope = Envelope()) -> tuple[RoadSpec, ...]:
+    """The fixed evaluation set: one road per cell of an ``EVALUATION_GRID`` over the envelope,
+    seeds from ``EVALUATION_SEED``, disjoint from every training seed."""
+    return _grid_roads(EVALUATION_SEED, EVALUATION_GRID, "eval", envelope)
+
+
+def selection_roads(envelope: Envelope = Envelope()) -> tuple[RoadSpec, ...]:
+    """Training-side roads to choose between tunings on (the surrogate drives them, never
+    MuJoCo): one per cell of a ``SELECTION_GRID``, seeds from ``SELECTION_SEED``, disjoint from
+    the evaluation set's and from the curricula's (which draw below ``SELECTION_SEED``)."""
+    return _grid_roads(SELECTION_SEED, SELECTION_GRID, "select", envelope)
+
+
 def training_roads(first_seed: int, count: int, envelope: Envelope = Envelope()) -> list[RoadSpec]:
-    """``count`` generated roads from seeds ``first_seed ...``, all below ``EVALUATION_SEED``."""
-    if not (0 <= first_seed and first_seed + count <= EVALUATION_SEED):
-        raise ValueError(f"training seeds must lie in [0, {EVALUATION_SEED}), got {first_seed}..{first_seed + count}")
+    """``count`` generated roads from seeds ``first_seed ...``, all below ``SELECTION_SEED``."""
+    if not (0 <= first_seed and first_seed + count <= SELECTION_SEED):
+        raise ValueError(f"training seeds must lie in [0, {SELECTION_SEED}), got {first_seed}..{first_seed + count}")
     return [generate(s, envelope) for s in range(first_seed, first_seed + count)]

@@ -9,9 +9,12 @@ import tasks
 from tasks.generator import (
     EVALUATION_GRID,
     EVALUATION_SEED,
+    SELECTION_GRID,
+    SELECTION_SEED,
     Envelope,
     evaluation_roads,
     generate,
+    selection_roads,
     sharpest_turn,
     training_roads,
     turns_of,
@@ -68,10 +71,24 @@ def test_the_evaluation_set_covers_the_envelope_one_road_per_cell_and_is_registe
     assert [r.track.segments for r in evaluation_roads()] == [r.track.segments for r in roads]  # fixed
 
 
-def test_training_seeds_stay_clear_of_the_evaluation_seeds():
+def test_training_seeds_stay_clear_of_the_selection_and_evaluation_seeds():
     assert len(training_roads(0, 5)) == 5
-    with pytest.raises(ValueError, match="training seeds must lie in"):
-        training_roads(EVALUATION_SEED - 2, 5)
+    for first in (SELECTION_SEED - 2, EVALUATION_SEED - 2):
+        with pytest.raises(ValueError, match=rf"training seeds must lie in \[0, {SELECTION_SEED}\)"):
+            training_roads(first, 5)
+
+
+def test_the_selection_roads_cover_the_envelope_on_their_own_seeds():
+    """The roads tune_stage chooses between tunings on: a grid over the envelope like the evaluation
+    set's, from seeds between the curricula's and the evaluation set's, so no road is shared."""
+    chosen, held = selection_roads(), evaluation_roads()
+    assert len(chosen) == SELECTION_GRID[0] * SELECTION_GRID[1] == 20
+    assert all(r.name.startswith("select_") for r in chosen)
+    rho, v = np.array([sharpest_turn(r) for r in chosen]).T
+    assert rho.max() > 0.15 and v.min() < 24 and v.max() > 36
+    segments = {tuple(map(tuple, r.track.segments)) for r in held}
+    assert not any(tuple(map(tuple, r.track.segments)) in segments for r in chosen)
+    assert SELECTION_SEED + len(chosen) <= EVALUATION_SEED
 
 
 def test_a_generated_road_drives_in_the_task():

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dhp.evaluate.sweep import make_cases, nominal_case, run_case, run_cases, summarise
+from dhp.evaluate.sweep import fixed_cases, make_cases, nominal_case, run_case, run_cases, summarise
 from tasks.car import build_model
 
 
@@ -89,3 +89,25 @@ def test_sweep_drives_each_case_frozen_and_adapting_side_by_side(tmp_path):
     again = run_case(make_cases(3, 5)[0], ctrl.to_dict())["metrics"]
     assert doc["cases"][0]["metrics"] == json.loads(json.dumps(again))
     assert any(a["metrics"]["cost"] != f["metrics"]["cost"] for a, f in zip(adapting["cases"], doc["cases"]))
+
+
+def test_a_fixed_perturbation_is_one_case_per_road_and_bad_ones_are_named():
+    cases = fixed_cases({"mass_scale": 1.2, "friction": 0.8}, tags=("evaluation",))
+    import tasks
+
+    assert [c.road for c in cases] == [r.name for r in tasks.roads("evaluation")]
+    assert [c.index for c in cases] == list(range(40))
+    assert all(c.mass_scale == 1.2 and c.friction == 0.8 and c.steer_delay == 0.0 and c.gust == 0.0 for c in cases)
+    with pytest.raises(ValueError, match=r"friction must be in \[0.3, 1.5\], got 0.1"):
+        fixed_cases({"friction": 0.1})
+    with pytest.raises(ValueError, match="unknown perturbation 'weight'; known: mass_scale"):
+        fixed_cases({"weight": 1.2})
+
+
+def test_a_heavier_car_on_less_grip_runs_wider_on_a_sharp_road(hand_tuned):
+    """The fixed perturbation reaches the car: 20 % more mass on 20 % less grip drifts further out."""
+    (heavy,) = fixed_cases({"mass_scale": 1.2, "friction": 0.8}, tags=("training",))[9:10]
+    assert heavy.road == "s_curve_10"
+    base = run_case(nominal_case("s_curve_10"), hand_tuned.to_dict())["metrics"]
+    loaded = run_case(heavy, hand_tuned.to_dict())["metrics"]
+    assert loaded["max_abs_ye"] > base["max_abs_ye"] + 0.02

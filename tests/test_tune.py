@@ -142,14 +142,14 @@ def test_a_stalled_car_restarts_and_restart_offsets_stay_clipped():
 def test_the_envelope_curriculum_drives_new_generated_roads(monkeypatch):
     """Cars go on to a new generated road (training seeds only, none twice) when they finish one."""
     import dhp.learn.tune as tune_lib
-    from tasks.generator import EVALUATION_SEED
+    from tasks.generator import SELECTION_SEED
 
     drawn = []
     real = tune_lib.generate
     monkeypatch.setattr(tune_lib, "generate", lambda seed, *a, **k: drawn.append(seed) or real(seed, *a, **k))
     envelope = tune(BicycleParams(), TuneConfig(passes=3.0, curriculum="envelope", cars=6))
     finished = sum(not e.crashed for e in envelope.episodes)
-    assert len(drawn) == 6 + finished and max(drawn) < EVALUATION_SEED and len(set(drawn)) == len(drawn)
+    assert len(drawn) == 6 + finished and max(drawn) < SELECTION_SEED and len(set(drawn)) == len(drawn)
     assert envelope.y_e.shape[1] == 6 and envelope.visitation.shape == (2, 25)
     with pytest.raises(ValueError, match="curriculum must be one of"):
         TuneConfig(curriculum="nope")
@@ -199,3 +199,31 @@ def test_a_tuning_that_leaves_the_road_is_tried_again_with_the_next_seed(tmp_pat
     assert one[0].metadata["seed"] == 0 and len(one[0].metadata["training"]["attempts"]) == 1
     with pytest.raises(ValueError, match=r"attempts must be an integer in \[1, 20\], got 0"):
         TuneConfig(attempts=0)
+
+
+def test_with_candidates_the_tuning_that_drives_the_selection_roads_best_is_kept(tmp_path, monkeypatch, hand_tuned):
+    """candidates=2: two tunings that drive every training road are scored on the selection roads
+    on the surrogate, and the better one is kept (here seed 1's: seed 0's is made to weave, which
+    costs it on every road), whatever the order."""
+    from dhp.app import stages
+
+    real = stages.tune
+
+    def seed_zero_weaves(params, config, progress=None):
+        result = real(params, config, progress)
+        result.controller.gains[:] = hand_tuned.gains
+        if config.seed == 0:
+            result.controller.gains[:, 1] *= 1.6  # a stiffer lateral gain: it still drives, with more cost
+        return result
+
+    monkeypatch.setattr(stages, "tune", seed_zero_weaves)
+    config = TuneConfig(passes=1.0, attempts=1, curriculum="envelope", cars=2)
+    assert config.n_candidates == 3 and TuneConfig().n_candidates == 1  # the defaults per curriculum
+    ctrl, _, _ = stages.tune_stage(BicycleParams(), {"source": "test"}, tmp_path, replace(config, candidates=2))
+    tried = ctrl.metadata["training"]["attempts"]
+    assert [a["seed"] for a in tried] == [0, 1] and all(a["drives_every_road"] for a in tried)
+    scores = [(a["selection"]["roads_missing_goal"], a["selection"]["cost"]) for a in tried]
+    assert scores[1] < scores[0] and ctrl.metadata["seed"] == 1
+    assert all(a["selection"]["roads"] == 20 for a in tried)
+    with pytest.raises(ValueError, match=r"candidates must be None or an integer in \[1, 20\], got 0"):
+        TuneConfig(candidates=0)

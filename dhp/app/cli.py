@@ -139,7 +139,7 @@ def tune_config(base=None, settings: list[str] | None = None, quick: bool = Fals
     config = base or TuneConfig()
     config = dataclasses.replace(config, **{k: v for k, v in options.items() if v is not None})
     config = config_lib.apply(config, settings)
-    return dataclasses.replace(config, passes=2.0, attempts=1) if quick else config
+    return dataclasses.replace(config, passes=2.0, attempts=1, candidates=1) if quick else config
 
 
 def tune_command(out: Path, surrogate: Path | None, config, label: str | None = None):
@@ -199,9 +199,14 @@ def print_tuning(cost: str, result) -> None:
     console.print(f"tuning wall time {t['wall_time_s']:.1f} s")
     tried = t.get("attempts", [])
     if len(tried) > 1:
-        console.print("[yellow]" + "; ".join(
-            f"seed {a['seed']}: {'crashed' if a['crashed'] else 'worst'} {a['worst_max_abs_ye']:.2f} m" for a in tried)
-            + f"[/] on the surrogate; kept seed {ctrl.metadata['seed']}")
+        def line(a):
+            text = f"seed {a['seed']}: {'crashed' if a['crashed'] else 'worst'} {a['worst_max_abs_ye']:.2f} m"
+            if "selection" in a:
+                sel = a["selection"]
+                text += f", {sel['roads_missing_goal']}/{sel['roads']} selection roads off the goal"
+                text += f", J {sel['cost']:.1f}"
+            return text
+        console.print("; ".join(map(line, tried)) + f" on the surrogate; kept seed {ctrl.metadata['seed']}")
 
 
 @app.command()
@@ -405,6 +410,10 @@ def sweep(
         help="perturb another MuJoCo car: paper, sedan, suv or a .json file [default: the controller's own]")] = None,
     adapt: Annotated[bool, typer.Option(help="drive every case again with online DHP (dhpcar adapt), side by side")]
     = False,
+    fixed: Annotated[list[str] | None, typer.Option(
+        "--fixed", help="KEY=VALUE (repeatable): one case per road, all with this perturbation, instead of random "
+                        "cases; keys mass_scale, cg_shift, friction, steer_delay, drive_delay, sensor_noise, gust "
+                        "(e.g. --fixed mass_scale=1.2 --fixed friction=0.8)")] = None,
 ):
     """Robustness sweep over perturbed MuJoCo cars and roads; writes sweep.json and sweep.rrd."""
     from dhp.app.stages import sweep_stage
@@ -416,14 +425,29 @@ def sweep(
         check_road_tags(roads)
         specs = road_specs(road, speed)
         car = vehicles.vehicle(vehicle) if vehicle is not None else None
+        perturbation = fixed_perturbation(fixed)
         ctrl = TSKController.load(run_dir / "controller.json")
-        with progress_bar(f"sweep ({cases} cases)") as update:
+        with progress_bar("sweep (one case per road)" if perturbation else f"sweep ({cases} cases)") as update:
             results, summary = sweep_stage(ctrl, run_dir, cases, seed, workers=workers, ray_address=ray_address,
                                            progress=update, tags=tuple(roads or DEFAULT_TAGS), specs=specs,
-                                           vehicle=car, adapt=adapt)
+                                           vehicle=car, adapt=adapt, fixed=perturbation)
     tables.print_sweep(console, results, summary)
     console.print(f"pass rate {summary['pass_rate']:.0%}; worst max |y_e| {summary['worst_max_abs_ye']:.2f} m, "
                   f"worst sustained a_y {summary['worst_sustained_lat_acc']:.1f} m/s^2; wrote {run_dir / 'sweep.json'}")
+
+
+def fixed_perturbation(pairs: list[str] | None) -> dict[str, float]:
+    """``--fixed KEY=VALUE`` options as a dict of floats (checked by ``dhp.evaluate.sweep.fixed_cases``)."""
+    out = {}
+    for pair in pairs or ():
+        key, sep, value = pair.partition("=")
+        try:
+            out[key.strip()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep:
+            raise ValueError(f"--fixed takes KEY=VALUE with a number, got {pair!r}")
+    return out
 
 
 @app.command()

@@ -11,6 +11,7 @@ dataclass is settable at once.
 from __future__ import annotations
 
 import dataclasses
+import types
 import typing
 
 from dhp.learn.train import DHPConfig
@@ -35,6 +36,11 @@ def keys(cls=TuneConfig, prefix: str = "") -> list[str]:
 
 def _parse(text: str, kind, key: str):
     origin = typing.get_origin(kind)
+    if origin is types.UnionType:  # X | None: "none" is None, anything else an X
+        if text.lower() == "none":
+            return None
+        (kind,) = [a for a in typing.get_args(kind) if a is not type(None)]
+        return _parse(text, kind, key)
     if origin is tuple:
         parts = [p for p in text.split(",") if p.strip()]
         args = typing.get_args(kind)

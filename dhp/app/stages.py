@@ -30,6 +30,7 @@ from dhp.learn.tune import CONVERGED_LATERAL_ERROR, TuneConfig, TuneResult, make
 from dhp.surrogate.bicycle import BicycleParams
 from tasks import vehicles
 from tasks.curves import TRAINING_CURVES
+from tasks.generator import selection_roads
 from tasks.interface import CONTROL_TIMESTEP
 from tasks.vehicles import PAPER, Vehicle
 
@@ -69,6 +70,16 @@ def evaluate_on_surrogate(controller: TSKController, params: BicycleParams, prev
     return {c.name: (road_metrics(tr, CONTROL_TIMESTEP), tr) for c, tr in zip(curves, traces)}
 
 
+def selection_score(controller: TSKController, params: BicycleParams, config: TuneConfig) -> dict:
+    """How a tuning drives the selection roads on the surrogate (no learning): roads missing the
+    envelope goal (``meets_envelope_goal``) and the total cost under the tuning's own cost."""
+    specs = selection_roads()
+    evaluation = evaluate_on_surrogate(controller, params, config.previews, config.cost, curves=specs)
+    metrics = [m for m, _ in evaluation.values()]
+    return {"roads": len(specs), "roads_missing_goal": int(sum(not m["meets_envelope_goal"] for m in metrics)),
+            "cost": float(sum(m["cost"] for m in metrics))}
+
+
 def kpsi_table(controller: TSKController) -> list[dict]:
     """Learned heading gain per rule, as rows ``{rho_hat, v, Kpsi}`` (the paper's Fig 5)."""
     kpsi = controller.gains[:, 2]
@@ -88,23 +99,36 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
     """Train, evaluate on the surrogate, and write ``controller.json`` (atomically).
 
     DHP's tuning can drift off after converging, depending on its seed (an SUV's surrogate,
-    seed 0: clean by the fourth pass, crashing on every curve by the last). Up to
-    ``config.attempts`` tunings run, seeds ``seed, seed + 1, ...``, until one's controller
-    drives every training road on the surrogate without a crash and within 0.5 m; else the
-    best of them is kept. Every attempt is reported in ``training.attempts``."""
+    seed 0: clean by the fourth pass, crashing on every curve by the last), and tunings that
+    converge differ from seed to seed where the roads are sharp and fast. Tunings run with
+    seeds ``seed, seed + 1, ...``; one that drives every training road on the surrogate without
+    a crash and within 0.5 m is a candidate. With ``config.n_candidates`` = 1 the first candidate
+    is kept; with more, the tunings go on until that many are found (at most ``attempts +
+    candidates - 1`` in all) and the one that drives the selection roads
+    (``tasks.generator.selection_roads``, training-side seeds) best on the surrogate is kept:
+    fewest roads missing the envelope goal, then the least cost. With no candidate the best
+    tried is kept. Every tuning is reported in ``training.attempts``."""
     curves = training_roads(config)  # the paper's curves, or the road files trained on
-    attempts, best = [], None
-    for attempt in range(config.attempts):
-        result = tune(params, dataclasses.replace(config, seed=config.seed + attempt), progress=progress)
+    attempts, best, found = [], None, 0
+    for attempt in range(config.attempts + config.n_candidates - 1):
+        seed = config.seed + attempt
+        result = tune(params, dataclasses.replace(config, seed=seed), progress=progress)
         evaluation = evaluate_on_surrogate(result.controller, params, config.previews, config.cost, curves=curves)
         worst = max(m["max_abs_ye"] for m, _ in evaluation.values())
         crashed = any(m["crashed"] for m, _ in evaluation.values())
         good = not crashed and worst <= CONVERGED_LATERAL_ERROR
-        attempts.append({"seed": config.seed + attempt, "worst_max_abs_ye": worst, "crashed": crashed,
-                         "drives_every_road": good, "wall_time_s": result.wall_time})
-        if best is None or (good, -worst) > best[0]:
-            best = ((good, -worst), result, evaluation, config.seed + attempt)
-        if good:
+        record = {"seed": seed, "worst_max_abs_ye": worst, "crashed": crashed, "drives_every_road": good,
+                  "wall_time_s": result.wall_time}
+        score = (good, -worst)
+        if good and config.n_candidates > 1:
+            selection = selection_score(result.controller, params, config)
+            record["selection"] = selection
+            score = (good, -selection["roads_missing_goal"], -selection["cost"])
+        attempts.append(record)
+        if best is None or score > best[0]:
+            best = (score, result, evaluation, seed)
+        found += good
+        if found == config.n_candidates or (not found and attempt + 1 == config.attempts):
             break
     _, result, evaluation, seed = best
     n_cars = len(curves)
@@ -275,18 +299,20 @@ def compare_stage(run_dir: Path, quick: bool = False, optimal: bool = True, prog
 def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0, workers: int = 2,
                 ray_address: str | None = None, progress=None,
                 tags: tuple[str, ...] = DEFAULT_TAGS, specs: list | None = None,
-                vehicle=None, adapt: bool = False) -> tuple[list[dict], dict]:
+                vehicle=None, adapt: bool = False, fixed: dict | None = None) -> tuple[list[dict], dict]:
     """Run ``cases`` seeded cases on the roads of ``tags`` (or on ``specs``, e.g. road files') with
     ``vehicle`` (default: the controller's own car), write ``sweep.json`` and record the
     worst three again, with their traces, in ``sweep.rrd``; returns the per-case results and the summary.
     ``adapt``: every case is driven again with the controller learning online
-    (``dhp.evaluate.adapt``), and ``sweep.json`` holds both modes side by side (``adapting``)."""
-    case_list = sweep_lib.make_cases(cases, seed, tags, specs)
+    (``dhp.evaluate.adapt``), and ``sweep.json`` holds both modes side by side (``adapting``).
+    ``fixed``: instead of random cases, one case per road with this perturbation
+    (:func:`dhp.evaluate.sweep.fixed_cases`)."""
+    case_list = (sweep_lib.fixed_cases(fixed, tags, specs) if fixed else sweep_lib.make_cases(cases, seed, tags, specs))
     results = sweep_lib.run_cases(case_list, controller, workers=workers, ray_address=ray_address,
                                   progress=progress, specs=specs, vehicle=vehicle)
     summary = sweep_lib.summarise(results)
     car = controller.vehicle if vehicle is None else vehicle
-    doc = {"summary": summary, "seed": seed, "vehicle": car.to_dict(), "cases": results}
+    doc = {"summary": summary, "seed": seed, "vehicle": car.to_dict(), "fixed": dict(fixed or {}), "cases": results}
     if adapt:
         adapted = sweep_lib.run_cases(case_list, controller, workers=workers, ray_address=ray_address,
                                       progress=progress, specs=specs, vehicle=vehicle, adapt=True)

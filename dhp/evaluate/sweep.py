@@ -81,6 +81,27 @@ def make_cases(n: int, seed: int = 0, tags: tuple[str, ...] = DEFAULT_TAGS, spec
     return cases
 
 
+# What a fixed perturbation (fixed_cases) may set, and the allowed values.
+FIXED_RANGES = {"mass_scale": (0.5, 2.0), "cg_shift": (-0.5, 0.5), "friction": (0.3, 1.5), "steer_delay": (0.0, 0.5),
+                "drive_delay": (0.0, 0.5), "sensor_noise": (0.0, 5.0), "gust": (0.0, 5000.0)}
+
+
+def fixed_cases(perturbation: dict[str, float], tags: tuple[str, ...] = DEFAULT_TAGS,
+                specs: list | None = None) -> list[Case]:
+    """One case per road of ``tags`` (or of ``specs``), every one the nominal car with
+    ``perturbation`` applied (e.g. ``{"mass_scale": 1.2, "friction": 0.8}``: a car 20 % heavier on
+    tyres with 20 % less grip); unknown fields and values out of ``FIXED_RANGES`` are refused."""
+    for key, value in perturbation.items():
+        if key not in FIXED_RANGES:
+            raise ValueError(f"unknown perturbation {key!r}; known: {', '.join(FIXED_RANGES)}")
+        lo, hi = FIXED_RANGES[key]
+        if not (isinstance(value, (int, float)) and lo <= value <= hi):
+            raise ValueError(f"{key} must be in [{lo}, {hi}], got {value!r}")
+    names = [r.name for r in (specs or validation_roads(tags=tags))]
+    return [replace(nominal_case(name), index=i, **{k: float(v) for k, v in perturbation.items()})
+            for i, name in enumerate(names)]
+
+
 def _tyre(base, friction):
     return replace(base, lateral=replace(base.lateral, D=friction), longitudinal=replace(base.longitudinal, D=friction))
 

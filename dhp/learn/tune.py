@@ -38,7 +38,7 @@ from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, steady_turn
 from tasks.cost import check_cost
 from tasks.criteria import sustained_lat_acc
 from tasks.curves import CURVE_TIME, TRAINING_CURVES
-from tasks.generator import EVALUATION_SEED, Envelope, generate
+from tasks.generator import SELECTION_SEED, Envelope, generate
 from tasks.guidance import SPEED_PREVIEW_TIME, STEER_PREVIEW_TIME, episode_end
 from tasks.interface import CONTROL_TIMESTEP, SPEED_RANGE
 from tasks.road_files import load_road
@@ -68,6 +68,9 @@ class TuneConfig:
     curriculum: str = "paper"  # "paper": the ten training curves; "envelope": generated roads, a new one per pass
     cars: int = 10  # cars driven at once with the envelope curriculum (the paper's: one per curve)
     attempts: int = 3  # tunings tried (seed, seed + 1, ...) until one drives every training road on the surrogate
+    # tunings that drive every training road kept as candidates, the best on the selection roads on the
+    # surrogate chosen (tasks.generator.selection_roads); None: 3 with the envelope curriculum, else 1
+    candidates: int | None = None
     roads: tuple[str, ...] = ()  # road files to train on, one car each, not the ten curves: PATH or PATH@SPEED
     dhp: DHPConfig = field(default_factory=DHPConfig)
 
@@ -83,6 +86,8 @@ class TuneConfig:
                              f"curriculum={self.curriculum!r}")
         if not (isinstance(self.attempts, int) and 1 <= self.attempts <= 20):
             raise ValueError(f"attempts must be an integer in [1, 20], got {self.attempts!r}")
+        if not (self.candidates is None or (isinstance(self.candidates, int) and 1 <= self.candidates <= 20)):
+            raise ValueError(f"candidates must be None or an integer in [1, 20], got {self.candidates!r}")
         if not (isinstance(self.cars, int) and 1 <= self.cars <= 1000):
             raise ValueError(f"cars must be an integer in [1, 1000], got {self.cars!r}")
         lo, hi = PASSES_RANGE
@@ -96,6 +101,13 @@ class TuneConfig:
         d["restart_noise"] = list(self.restart_noise)
         d["roads"] = list(self.roads)
         return d
+
+    @property
+    def n_candidates(self) -> int:
+        """``candidates``, or its default for the curriculum (3 with ``envelope``, else 1)."""
+        if self.candidates is not None:
+            return self.candidates
+        return 3 if self.curriculum == "envelope" else 1
 
     @property
     def previews(self) -> dict:
@@ -233,7 +245,7 @@ class EnvelopeCurriculum:
         e = self.envelope
         v = float(np.clip(v_c + self.rng.uniform(-2.5, 2.5), *e.speed))
         rho = float(np.clip(rho_c + self.rng.uniform(-0.025, 0.025), e.rho_hat[0], e.rho_limit(v)))
-        return generate(int(self.rng.integers(EVALUATION_SEED)), e, sharpest=(rho, v))
+        return generate(int(self.rng.integers(SELECTION_SEED)), e, sharpest=(rho, v))
 
 
 class Restarts:
