@@ -155,3 +155,17 @@ def test_run_writes_its_full_configuration_and_replays_it(quick_run, tmp_path):
     a = json.loads((out / "controller.json").read_text())["gains"]
     b = json.loads((tmp_path / "again" / "controller.json").read_text())["gains"]
     assert a == b  # the same configuration and seed: the same controller
+
+
+def test_sweep_fixed_drives_one_perturbed_case_per_road_and_refuses_a_bad_pair(quick_run):
+    out, _ = quick_run
+    proc = _run("sweep", "--run", str(out), "--roads", "held_out", "--fixed", "mass_scale=1.2",
+                "--fixed", "friction=0.8")
+    assert proc.returncode == 0, proc.stdout[-2000:]
+    doc = json.loads((out / "sweep.json").read_text())
+    assert doc["fixed"] == {"mass_scale": 1.2, "friction": 0.8} and len(doc["cases"]) == 5
+    assert all(c["case"]["mass_scale"] == 1.2 and c["case"]["friction"] == 0.8 for c in doc["cases"])
+    for pair, message in (("friction", "--fixed takes KEY=VALUE with a number, got 'friction'"),
+                          ("grip=0.8", "unknown perturbation 'grip'"), ("friction=2", "friction must be in [0.3, 1.5]")):
+        bad = _run("sweep", "--run", str(out), "--roads", "held_out", "--fixed", pair)
+        assert bad.returncode == 2 and message in bad.stdout, bad.stdout[-1000:]
