@@ -4,7 +4,9 @@ CommonRoad's single-track model.
     python benchmarks/surrogate.py [--seconds 1.0]
 
 Each figure is the median of five timings of repeated steps along an s-curve,
-all in this one run; the last column is the price of the Jacobians as a ratio. The
+all in this one run: the compiled surrogate (``dhp.surrogate.kernels``) with and without
+Jacobians, the numpy dual-number reference (``backend="numpy"``) beside it, and the plant
+alone (``step_world``, no road), which is what the reference row's model is. The
 reference row is CommonRoad's single-track model (``vehicle_dynamics_st`` of
 ``commonroad-vehicle-models``, its Python function, one car, with an RK4 step around it at
 the same 20 ms): installed for the benchmark only (``pip install
@@ -22,18 +24,20 @@ import time
 
 import numpy as np
 
-from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate
+from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, step_world
 from tasks.track import s_curve
 
 
-def rate(sur, X, u, jac, seconds):
+def rate(step, X, u, jac, seconds):
+    """Car-steps per second of ``step(X, u, jac=jac)``: the median of five timings."""
     n = X.shape[0]
+    step(X, u, jac=jac)  # compiled on first use: not timed
     reps = max(2, int(seconds * 2e5 / n / (8 if jac else 1)))
     times = []
     for _ in range(5):
         t = time.perf_counter()
         for _ in range(reps):
-            sur.step(X, u, jac=jac)
+            step(X, u, jac=jac)
         times.append((time.perf_counter() - t) / reps)
     return n / statistics.median(times)
 
@@ -44,14 +48,27 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     print(f"machine: {platform.machine()}, {os.cpu_count()} cpus, numpy {np.__version__}, "
           f"OMP/BLAS threads {os.environ.get('OMP_NUM_THREADS', 'default')}\n")
-    print(f"{'batch':>7} {'steps/s':>14} {'steps+jac/s':>14} {'jac cost':>9}")
     p = BicycleParams()
+    print("Along roads, DHP's view (Surrogate.step: road lookups, R and dR'/dR, dR'/du):")
+    print(f"{'batch':>7} {'steps/s':>14} {'steps+jac/s':>14} {'jac cost':>9} {'numpy ref +jac/s':>17} {'speed-up':>9}")
     for n in (1, 10, 1000, 10000):
-        sur = Surrogate(p, Roads([s_curve(150.0)], np.zeros(n, dtype=int)), v_hat=30.0)
+        sur, ref = (Surrogate(p, Roads([s_curve(150.0)], np.zeros(n, dtype=int)), v_hat=30.0, backend=backend)
+                    for backend in ("compiled", "numpy"))
         X = sur.start(s=np.linspace(0.0, 300.0, n))
         u = np.column_stack([np.full(n, 0.01), np.full(n, 0.02)])
-        plain, with_jac = rate(sur, X, u, False, args.seconds), rate(sur, X, u, True, args.seconds)
-        print(f"{n:>7} {plain:>14,.0f} {with_jac:>14,.0f} {plain / with_jac:>8.1f}x")
+        plain, with_jac = rate(sur.step, X, u, False, args.seconds), rate(sur.step, X, u, True, args.seconds)
+        reference = rate(ref.step, X, u, True, args.seconds / 3)
+        print(f"{n:>7} {plain:>14,.0f} {with_jac:>14,.0f} {plain / with_jac:>8.1f}x {reference:>17,.0f} "
+              f"{with_jac / reference:>8.1f}x")
+    print("\nThe plant alone (step_world: what CommonRoad's model is):")
+    print(f"{'batch':>7} {'steps/s':>14} {'steps+jac/s':>14}")
+    for n in (1, 10000):
+        X = np.zeros((n, 6))
+        X[:, 1] = 30.0
+        u = np.column_stack([np.full(n, 0.01), np.full(n, 0.02)])
+        step = lambda X, u, jac: step_world(p, X, u, jac=jac)  # noqa: E731
+        plain, with_jac = rate(step, X, u, False, args.seconds), rate(step, X, u, True, args.seconds)
+        print(f"{n:>7} {plain:>14,.0f} {with_jac:>14,.0f}")
         if n == 1:
             batch_one = plain
     reference = commonroad_rate(args.seconds)
@@ -59,7 +76,7 @@ def main(argv: list[str] | None = None) -> None:
         print("\nCommonRoad's single-track model: not installed (pip install commonroad-vehicle-models==3.0.2)")
     else:
         print(f"\nCommonRoad single-track (Python, RK4, 1 car): {reference:,.0f} steps/s; "
-              f"the surrogate at batch 1 runs {batch_one / reference:.2f}x its rate")
+              f"the surrogate's plant at batch 1 runs {batch_one / reference:.2f}x its rate")
 
 
 def commonroad_rate(seconds: float) -> float | None:
