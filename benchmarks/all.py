@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"{'tuning':>7} {'sim s to converge':>18} {'wall s':>8}")
     results = {}
     for cost in ("U2", "U1"):
-        res = tune(BicycleParams(), TuneConfig(cost=cost, passes=3.0 if args.quick else 12.0))
+        res = tune(BicycleParams(), TuneConfig(cost=cost, passes=3.0 if args.quick else 12.0, curriculum="paper"))
         conv = res.sim_seconds_to_converge(10)
         results[cost] = res
         print(f"{cost:>7} {'-' if conv is None else f'{conv:.0f}':>18} {res.wall_time:>8.1f}")

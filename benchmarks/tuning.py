@@ -1,8 +1,9 @@
 """Simulated seconds to converge and wall time of a full DHP tuning, per cost.
 
-    python benchmarks/tuning.py [--repeats 3] [--surrogate surrogate.json]
+    python benchmarks/tuning.py [--repeats 3] [--surrogate surrogate.json] [--curriculum paper]
 
-Runs the default tuning (``dhp.learn.tune.TuneConfig``) on a surrogate (the nominal one, or a
+Runs the default tuning (``dhp.learn.tune.TuneConfig``; the paper curriculum unless asked)
+on a surrogate (the nominal one, or a
 ``surrogate.json`` as ``dhpcar identify`` writes it) with seeds 0..repeats-1 and prints,
 per cost, the median simulated driving time until every later episode stays within
 0.5 m without a crash (all ten cars together, comparable with the paper's ~600 s of
@@ -27,6 +28,8 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--surrogate", type=Path, default=None, help="surrogate.json (default: nominal parameters)")
+    ap.add_argument("--curriculum", default="paper", help="paper (the ten curves: comparable with the paper's "
+                                                           "~600 s) or envelope")
     args = ap.parse_args(argv)
     params, provenance = load_surrogate(args.surrogate)
     print(f"surrogate: {provenance['source']}")
@@ -36,7 +39,7 @@ def main(argv: list[str] | None = None) -> None:
     for cost in ("U2", "U1"):
         conv, wall, rate = [], [], []
         for seed in range(args.repeats):
-            res = tune(params, TuneConfig(cost=cost, seed=seed))
+            res = tune(params, TuneConfig(cost=cost, seed=seed, curriculum=args.curriculum))
             wall.append(res.wall_time)
             rate.append(res.sim_seconds_per_car * 10 / res.wall_time)
             c = res.sim_seconds_to_converge(10)

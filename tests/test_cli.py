@@ -147,7 +147,7 @@ def test_run_writes_its_full_configuration_and_replays_it(quick_run, tmp_path):
     out, _ = quick_run
     written = json.loads((out / "config.json").read_text())
     assert set(written["tune"]) == {"U2", "U1"}
-    assert config_lib.from_dict(written["tune"]["U1"]) == TuneConfig(cost="U1", passes=2.0, attempts=1)
+    assert config_lib.from_dict(written["tune"]["U1"]) == TuneConfig(cost="U1", passes=2.0, attempts=1, candidates=1)
     replay = _run("run", "--config", str(out / "config.json"), "--no-video", "--out", str(tmp_path / "again"))
     assert replay.returncode == 0, replay.stdout[-2000:]
     again = json.loads((tmp_path / "again" / "config.json").read_text())
@@ -166,6 +166,7 @@ def test_sweep_fixed_drives_one_perturbed_case_per_road_and_refuses_a_bad_pair(q
     assert doc["fixed"] == {"mass_scale": 1.2, "friction": 0.8} and len(doc["cases"]) == 5
     assert all(c["case"]["mass_scale"] == 1.2 and c["case"]["friction"] == 0.8 for c in doc["cases"])
     for pair, message in (("friction", "--fixed takes KEY=VALUE with a number, got 'friction'"),
-                          ("grip=0.8", "unknown perturbation 'grip'"), ("friction=2", "friction must be in [0.3, 1.5]")):
+                          ("grip=0.8", "unknown perturbation 'grip'"),
+                          ("friction=2", "friction must be in [0.3, 1.5]")):
         bad = _run("sweep", "--run", str(out), "--roads", "held_out", "--fixed", pair)
         assert bad.returncode == 2 and message in bad.stdout, bad.stdout[-1000:]

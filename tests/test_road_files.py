@@ -102,7 +102,8 @@ def test_training_roads_are_settable_as_data():
     from dhp.app import config as config_lib
     from dhp.learn.tune import TuneConfig, training_roads
 
-    cfg = config_lib.apply(TuneConfig(), ["roads=examples/roads/hairpin.json,examples/roads/circuit.csv@25"])
+    files = "roads=examples/roads/hairpin.json,examples/roads/circuit.csv@25"
+    cfg = config_lib.apply(TuneConfig(), ["curriculum=paper", files])
     assert cfg.roads == ("examples/roads/hairpin.json", "examples/roads/circuit.csv@25")
     assert config_lib.from_dict(cfg.to_dict()) == cfg
     specs = training_roads(cfg)
@@ -110,5 +111,5 @@ def test_training_roads_are_settable_as_data():
     assert len(training_roads(TuneConfig())) == 10  # no files: the paper's curves
     with pytest.raises(ValueError, match="roads must be road files"):
         TuneConfig(roads=("s_curve_01",))
-    with pytest.raises(ValueError, match="do not go with curriculum='envelope'"):
+    with pytest.raises(ValueError, match="they go with curriculum='paper' .*, not curriculum='envelope'"):
         TuneConfig(roads=("examples/roads/hairpin.json",), curriculum="envelope")

@@ -26,7 +26,8 @@ def test_prestructure_holds_the_reference_turn_on_the_surrogate():
 
 
 def test_a_short_tuning_learns_to_stop_crashing():
-    res = tune(BicycleParams(), TuneConfig(passes=2.0, average_from=1.0))  # the learner's last iterate
+    # the learner's last iterate
+    res = tune(BicycleParams(), TuneConfig(curriculum="paper", passes=2.0, average_from=1.0))
     first = sum(e.crashed for e in res.episodes if e.start < 14.0)
     second = sum(e.crashed for e in res.episodes if e.start >= 14.0)
     assert first > 5 and second < first / 2
@@ -37,8 +38,8 @@ def test_a_short_tuning_learns_to_stop_crashing():
 def test_the_controller_is_the_mean_of_its_second_half_iterates():
     """Averaging does not feed back into training: both runs take the same steps, and the
     averaged controller's Kpsi is the mean of the second half of the shared history."""
-    last = tune(BicycleParams(), TuneConfig(passes=1.0, average_from=1.0))
-    mean = tune(BicycleParams(), TuneConfig(passes=1.0))
+    last = tune(BicycleParams(), TuneConfig(curriculum="paper", passes=1.0, average_from=1.0))
+    mean = tune(BicycleParams(), TuneConfig(curriculum="paper", passes=1.0))
     np.testing.assert_array_equal(last.kpsi_history, mean.kpsi_history)
     half = mean.kpsi_history[len(mean.kpsi_history) // 2:]
     np.testing.assert_allclose(mean.controller.gains[:, 2], half.mean(axis=0), rtol=1e-12)
@@ -57,7 +58,7 @@ def test_an_exploding_update_stops_training_and_writes_nothing(tmp_path):
 
 
 def test_tuned_controller_file_records_config_seed_and_surrogate(tmp_path):
-    config = TuneConfig(passes=0.5, seed=7, attempts=1)
+    config = TuneConfig(curriculum="paper", passes=0.5, seed=7, attempts=1)
     ctrl, _, _ = tune_stage(BicycleParams(), {"source": "nominal"}, tmp_path, config)
     back = TSKController.load(tmp_path / "controller.json")
     meta = back.metadata
@@ -82,7 +83,7 @@ def full_runs():
     (On the paper's nominal parameters, seed 0, the Kpsi ordering below comes out reversed:
     -1.14 at 40 m/s against -1.78 at 20 m/s; see the README.)"""
     p = _identified()
-    return {cost: tune(p, TuneConfig(cost=cost)) for cost in ("U2", "U1")}
+    return {cost: tune(p, TuneConfig(cost=cost, curriculum="paper")) for cost in ("U2", "U1")}
 
 
 @pytest.mark.slow
@@ -128,7 +129,7 @@ def test_a_stalled_car_restarts_and_restart_offsets_stay_clipped():
     p = BicycleParams()
     braking = initial_controller(p)
     braking.gains[:, 3] = -1.0  # locked front wheels everywhere: every car stops on its road
-    res = tune(p, TuneConfig(passes=1.0, restart_noise=(0.5, 0.0)), controller=braking)
+    res = tune(p, TuneConfig(curriculum="paper", passes=1.0, restart_noise=(0.5, 0.0)), controller=braking)
     dt = 0.02
     stalls = [e for e in res.episodes if e.crashed and e.max_abs_ye < 1.5]
     assert stalls, "braking cars should have been restarted as stalled"
@@ -190,12 +191,13 @@ def test_a_tuning_that_leaves_the_road_is_tried_again_with_the_next_seed(tmp_pat
 
     monkeypatch.setattr(stages, "tune", seed_zero_fails)
     ctrl, _, evaluation = stages.tune_stage(BicycleParams(), {"source": "test"}, tmp_path,
-                                            TuneConfig(passes=1.0, attempts=3))
+                                            TuneConfig(curriculum="paper", passes=1.0, attempts=3))
     tried = ctrl.metadata["training"]["attempts"]
     assert [a["seed"] for a in tried] == [0, 1]
     assert tried[0]["crashed"] and not tried[0]["drives_every_road"]
     assert ctrl.metadata["seed"] == 1 and np.array_equal(ctrl.gains, hand_tuned.gains)
-    one = stages.tune_stage(BicycleParams(), {"source": "test"}, tmp_path / "one", TuneConfig(passes=1.0, attempts=1))
+    one = stages.tune_stage(BicycleParams(), {"source": "test"}, tmp_path / "one",
+                            TuneConfig(curriculum="paper", passes=1.0, attempts=1))
     assert one[0].metadata["seed"] == 0 and len(one[0].metadata["training"]["attempts"]) == 1
     with pytest.raises(ValueError, match=r"attempts must be an integer in \[1, 20\], got 0"):
         TuneConfig(attempts=0)
@@ -218,7 +220,7 @@ def test_with_candidates_the_tuning_that_drives_the_selection_roads_best_is_kept
 
     monkeypatch.setattr(stages, "tune", seed_zero_weaves)
     config = TuneConfig(passes=1.0, attempts=1, curriculum="envelope", cars=2)
-    assert config.n_candidates == 3 and TuneConfig().n_candidates == 1  # the defaults per curriculum
+    assert config.n_candidates == 3 and TuneConfig(curriculum="paper").n_candidates == 1  # the defaults per curriculum
     ctrl, _, _ = stages.tune_stage(BicycleParams(), {"source": "test"}, tmp_path, replace(config, candidates=2))
     tried = ctrl.metadata["training"]["attempts"]
     assert [a["seed"] for a in tried] == [0, 1] and all(a["drives_every_road"] for a in tried)

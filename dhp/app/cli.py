@@ -137,6 +137,8 @@ def tune_config(base=None, settings: list[str] | None = None, quick: bool = Fals
     from dhp.learn.tune import TuneConfig
 
     config = base or TuneConfig()
+    if options.get("roads") and options.get("curriculum") is None:
+        options["curriculum"] = "paper"  # road files are a fixed curriculum
     config = dataclasses.replace(config, **{k: v for k, v in options.items() if v is not None})
     config = config_lib.apply(config, settings)
     return dataclasses.replace(config, passes=2.0, attempts=1, candidates=1) if quick else config

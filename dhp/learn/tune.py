@@ -65,7 +65,9 @@ class TuneConfig:
     speed_preview_time: float = SPEED_PREVIEW_TIME  # s, rho_ahead's look-ahead
     restart_noise: tuple[float, float] = (0.2, 0.02)  # std of y_e (m), psi_e (rad) at each restart
     average_from: float = 0.5  # the controller is the mean iterate after this fraction of training (1 = last)
-    curriculum: str = "paper"  # "paper": the ten training curves; "envelope": generated roads, a new one per pass
+    # "paper": the ten training curves (or the road files of ``roads``), as the paper trains; "envelope":
+    # generated roads, a new one per pass (not the default: it loses the paper's U1/U2 contrast, README)
+    curriculum: str = "paper"
     cars: int = 10  # cars driven at once with the envelope curriculum (the paper's: one per curve)
     attempts: int = 3  # tunings tried (seed, seed + 1, ...) until one drives every training road on the surrogate
     # tunings that drive every training road kept as candidates, the best on the selection roads on the
@@ -82,8 +84,8 @@ class TuneConfig:
             if not (isinstance(road, str) and _road_file(road)[0].lower().endswith((".json", ".csv"))):
                 raise ValueError(f"roads must be road files (.json or .csv, optionally @SPEED m/s), got {road!r}")
         if self.roads and self.curriculum != "paper":
-            raise ValueError(f"roads (files to train on) replace the paper's curves; they do not go with "
-                             f"curriculum={self.curriculum!r}")
+            raise ValueError(f"roads (files to train on) replace the paper's curves: they go with curriculum='paper' "
+                             f"(a fixed set of roads), not curriculum={self.curriculum!r}")
         if not (isinstance(self.attempts, int) and 1 <= self.attempts <= 20):
             raise ValueError(f"attempts must be an integer in [1, 20], got {self.attempts!r}")
         if not (self.candidates is None or (isinstance(self.candidates, int) and 1 <= self.candidates <= 20)):
