@@ -14,7 +14,10 @@ car-steps per second. These kernels are the same arithmetic per car in compiled 
 
 ``tests/test_kernels.py`` holds them equal to the reference within 1e-9 (values and
 Jacobians, both kinematics, with and without load transfer, at low speed and on a
-curvature step). Compiled on first use and cached on disk by numba (``cache=True``).
+curvature step). Compiled on first use (about 8 s on the 2-core machine) and cached on disk
+by numba (``cache=True``). The helpers are separate compiled functions that LLVM inlines:
+numba's own IR inlining (``inline="always"``) made the first compile three times longer and
+the kernels no faster.
 """
 
 from __future__ import annotations
@@ -45,82 +48,82 @@ def pack(p) -> np.ndarray:
 # -- dual numbers as 6-tuples ---------------------------------------------------------------
 
 
-@njit(inline="always")
+@njit(cache=True)
 def _lin(a, ca, b, cb, val):
     """A dual of value ``val`` whose gradient is ``ca grad(a) + cb grad(b)``."""
     return (val, ca * a[1] + cb * b[1], ca * a[2] + cb * b[2], ca * a[3] + cb * b[3], ca * a[4] + cb * b[4],
             ca * a[5] + cb * b[5])
 
 
-@njit(inline="always")
+@njit(cache=True)
 def _chain(a, val, slope):
     """``f(a)`` for a scalar ``f`` with ``f(a) = val`` and ``f'(a) = slope``."""
     return (val, slope * a[1], slope * a[2], slope * a[3], slope * a[4], slope * a[5])
 
 
-@njit(inline="always")
+@njit(cache=True)
 def _seed(val, i):
     """Seed variable ``i`` of the five (beta, v, rho, delta, kappa) at ``val``."""
     return (val, 1.0 if i == 0 else 0.0, 1.0 if i == 1 else 0.0, 1.0 if i == 2 else 0.0, 1.0 if i == 3 else 0.0,
             1.0 if i == 4 else 0.0)
 
 
-@njit(inline="always")
+@njit(cache=True)
 def _add(a, b):
     return _lin(a, 1.0, b, 1.0, a[0] + b[0])
 
 
-@njit(inline="always")
+@njit(cache=True)
 def _sub(a, b):
     return _lin(a, 1.0, b, -1.0, a[0] - b[0])
 
 
-@njit(inline="always")
+@njit(cache=True)
 def _mul(a, b):
     return _lin(a, b[0], b, a[0], a[0] * b[0])
 
 
-@njit(inline="always")
+@njit(cache=True)
 def _div(a, b):
     inv = 1.0 / b[0]
     q = a[0] * inv
     return _lin(a, inv, b, -q * inv, q)
 
 
-@njit(inline="always")
+@njit(cache=True)
 def _scale(a, c):
     return _chain(a, a[0] * c, c)
 
 
-@njit(inline="always")
+@njit(cache=True)
 def _sin(a):
     return _chain(a, math.sin(a[0]), math.cos(a[0]))
 
 
-@njit(inline="always")
+@njit(cache=True)
 def _cos(a):
     return _chain(a, math.cos(a[0]), -math.sin(a[0]))
 
 
-@njit(inline="always")
+@njit(cache=True)
 def _atan(a):
     return _chain(a, math.atan(a[0]), 1.0 / (1.0 + a[0] * a[0]))
 
 
-@njit(inline="always")
+@njit(cache=True)
 def _tanh(a):
     t = math.tanh(a[0])
     return _chain(a, t, 1.0 - t * t)
 
 
-@njit(inline="always")
+@njit(cache=True)
 def _floor_at(a, low):
     if a[0] > low:
         return a
     return (low, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
-@njit(inline="always")
+@njit(cache=True)
 def _magic(p, start, a):
     """Magic Formula ``D sin(C atan(B x - E (B x - atan(B x))))`` and its slope (tasks.tyre)."""
     B, C, D, E = p[start], p[start + 1], p[start + 2], p[start + 3]
@@ -131,7 +134,7 @@ def _magic(p, start, a):
     return _chain(a, D * math.sin(angle), D * math.cos(angle) * C * dphi / (1.0 + phi * phi))
 
 
-@njit(inline="always")
+@njit(cache=True)
 def _vehicle(p, beta, v, rho, delta, kappa):
     """(beta_dot, v_dot, rho_dot) as duals: ``dhp.surrogate.bicycle._vehicle`` term by term."""
     sb, cb = _sin(beta), _cos(beta)
@@ -161,14 +164,14 @@ def _vehicle(p, beta, v, rho, delta, kappa):
 
 # -- one car's derivatives: f(x, u, k) and its Jacobian (6, 9) ---------------------------------
 
-@njit(inline="always")
+@njit(cache=True)
 def _put(f, J, row, d):
     """Row ``row`` of ``f`` and ``J`` from a dual over (beta, v, rho, delta, kappa): columns 0, 1, 2, 6, 7."""
     f[row] = d[0]
     J[row, 0], J[row, 1], J[row, 2], J[row, 6], J[row, 7] = d[1], d[2], d[3], d[4], d[5]
 
 
-@njit(inline="always")
+@njit(cache=True)
 def _derivatives(p, frenet, x, u, k, f, J):
     """``f`` (6,) and ``J`` (6, 9) w.r.t. ``[x, u, k]`` (the last column is zero in world mode)."""
     beta, v, rho = _seed(x[0], 0), _seed(x[1], 1), _seed(x[2], 2)
