@@ -111,3 +111,19 @@ def test_a_heavier_car_on_less_grip_runs_wider_on_a_sharp_road(hand_tuned):
     base = run_case(nominal_case("s_curve_10"), hand_tuned.to_dict())["metrics"]
     loaded = run_case(heavy, hand_tuned.to_dict())["metrics"]
     assert loaded["max_abs_ye"] > base["max_abs_ye"] + 0.02
+
+
+def test_a_sweep_tab_states_the_sweeps_own_criterion_not_the_papers():
+    """A sweep case passes on no crash within 1 m; its tab must not claim the paper's a_y bound."""
+    from types import SimpleNamespace
+
+    from dhp.app.record import PAPER_CRITERIA, SWEEP_CRITERION, summary_markdown
+    from dhp.learn.fuzzy import TSKController
+
+    tuned = TSKController.load("tests/data/controller.json")
+    m = run_case(nominal_case("s_curve_10"), tuned.to_dict())["metrics"]
+    assert m["passed"] and m["max_sustained_lat_acc"] > 4.5  # passes the sweep, not the paper's a_y bound
+    text = summary_markdown(SimpleNamespace(metrics={"mujoco": m, "passed": m["passed"], "criteria": SWEEP_CRITERION}))
+    assert text.endswith(f"**passes** {SWEEP_CRITERION}") and "4.5" not in text.splitlines()[-1]
+    validation = summary_markdown(SimpleNamespace(metrics={"mujoco": m, "passed": False}))
+    assert validation.endswith(f"**fails** {PAPER_CRITERIA}")

@@ -167,6 +167,10 @@ def _controller_internals(rec, base: str, trace, controller, critic) -> None:
             _series(rec, f"{base}/critic/lambda_{name}", trace.time, lam[:, j])
 
 
+PAPER_CRITERIA = "the paper's criteria in MuJoCo (no crash, \\|y_e\\| ≤ 1 m, sustained a_y ≤ 4.5 m/s²)"
+SWEEP_CRITERION = "the sweep's criterion in MuJoCo (no crash, \\|y_e\\| ≤ 1 m)"
+
+
 def summary_markdown(r) -> str:
     """The road's figures, as the tab's text panel shows them."""
     m = r.metrics
@@ -177,8 +181,8 @@ def summary_markdown(r) -> str:
     lines = ["| | " + " | ".join(label for label, _ in plants) + " |", "|---|" + "---|" * len(plants)]
     lines += [f"| {title} | " + " | ".join(f"{pm[key]:{fmt}}" for _, pm in plants) + " |" for title, key, fmt in rows]
     lines.append(f"| status | {m['mujoco']['status']} |")
-    return "\n".join([*lines, "", f"**{'passes' if m['passed'] else 'fails'}** the paper's criteria in MuJoCo "
-                                    "(no crash, \\|y_e\\| ≤ 1 m, sustained a_y ≤ 4.5 m/s²)"])
+    criteria = m.get("criteria", PAPER_CRITERIA)
+    return "\n".join([*lines, "", f"**{'passes' if m['passed'] else 'fails'}** {criteria}"])
 
 
 def _road_tab(r) -> rrb.Container:

@@ -17,7 +17,7 @@ import numpy as np
 import tasks
 from dhp import io
 from dhp.app import figures
-from dhp.app.record import record_run
+from dhp.app.record import SWEEP_CRITERION, record_run
 from dhp.evaluate import compare as compare_lib
 from dhp.evaluate import sweep as sweep_lib
 from dhp.evaluate.adapt import AdaptConfig, adapt_drives, keep_best
@@ -328,7 +328,8 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
                                 vehicle=vehicle) for i in summary["worst_cases"]]
     record_run(out / "sweep.rrd", [RoadResult(f"case_{w['case']['index']:03d}_{w['case']['road']}",
                                               spec_of(w["case"]["road"]).track, w["trace"], None,
-                                              {"mujoco": w["metrics"], "passed": w["metrics"]["passed"]},
+                                              {"mujoco": w["metrics"], "passed": w["metrics"]["passed"],
+                                               "criteria": SWEEP_CRITERION},
                                               group="worst cases")
                                    for w in worst], controller)
     return results, summary
