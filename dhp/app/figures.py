@@ -36,7 +36,8 @@ def training_lateral_error(histories: dict[str, np.ndarray], dt: float, path: Pa
     ``histories[cost]`` is ``y_e`` of shape (steps, cars); the time axis is the total
     simulated driving of all cars, comparable with the paper's sequential driving.
     """
-    fig, axes = plt.subplots(len(histories), 1, figsize=(9, 3.2 * len(histories)), squeeze=False)
+    fig, axes = plt.subplots(len(histories), 1, figsize=(9, 3.2 * len(histories)), squeeze=False,
+                             layout="constrained")
     for ax, (name, y) in zip(axes[:, 0], histories.items()):
         steps, cars = y.shape
         t = np.arange(steps) * dt * cars
@@ -48,7 +49,7 @@ def training_lateral_error(histories: dict[str, np.ndarray], dt: float, path: Pa
         ax.axhline(-0.5, color="grey", ls=":", lw=0.8)
         ax.set_ylim(-1.7, 1.7)
         ax.set_ylabel("y_e (m)")
-        ax.set_title(f"{name}: lateral error during DHP training (10 curves in parallel)")
+        ax.set_title(f"{name}: lateral error during DHP training ({cars} cars in parallel)")
     axes[-1, 0].set_xlabel("simulated training time, all cars (s)")
     return _save(fig, path)
 
