@@ -281,6 +281,14 @@ class Batch:
         self.first = first[index]
         self.last = (first + np.array([len(t.lengths) for t in tracks]) - 1)[index]
 
+    @cached_property
+    def table(self) -> tuple:
+        """The table as the compiled queries take it (``tasks.road_kernels``)."""
+        floats = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+        ints = lambda a: np.ascontiguousarray(a, dtype=np.int64)  # noqa: E731
+        return (floats(self.table_s0), ints(self.first), ints(self.last), floats(self.offset), floats(self.length),
+                floats(self.curvatures), floats(self.s0), floats(self.h0), floats(self._turned_before))
+
     def segment_index(self, s) -> np.ndarray:
         """Index into the table of the segment holding each car's ``s`` (clamped to its road)."""
         idx = np.searchsorted(self.table_s0, np.asarray(s, dtype=float) + self.offset, side="right") - 1

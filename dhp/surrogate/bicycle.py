@@ -55,8 +55,15 @@ import numpy as np
 from dhp import io
 from dhp.surrogate import dual, kernels
 from dhp.surrogate.dual import Dual
-from tasks import vehicles
-from tasks.guidance import SPEED_PREVIEW_TIME, STEER_PREVIEW_TIME, preview_curvature, sharpness_ahead, wrap_angle
+from tasks import road_kernels, vehicles
+from tasks.guidance import (
+    SPEED_PREVIEW_TIME,
+    STEER_PREVIEW_TIME,
+    preview_curvature,
+    road_terms,
+    sharpness_ahead,
+    wrap_angle,
+)
 from tasks.interface import CONTROL_TIMESTEP
 from tasks.track import Batch, Track
 from tasks.tyre import MagicFormula
@@ -366,10 +373,18 @@ class Roads:
         s, v = np.broadcast_arrays(s, v)
         return sharpness_ahead(self._batch, s, v, speed_preview_time)
 
-    def mean_curvature_derivatives(self, s, ahead):
-        """(mean, d/ds, d/dahead), each (N,): see ``Track.mean_curvature_derivatives``."""
+    def mean_curvature_derivatives(self, s, ahead, compiled: bool = False):
+        """(mean, d/ds, d/dahead), each (N,): see ``Track.mean_curvature_derivatives``;
+        ``compiled``: the same from ``tasks.road_kernels``."""
         s, ahead = np.broadcast_arrays(s, ahead)
+        if compiled:
+            s, ahead = (np.ascontiguousarray(a, dtype=float) for a in (s, ahead))
+            return road_kernels.mean_curvature_derivatives(self._batch.table, s, ahead)
         return self._batch.mean_curvature_derivatives(s, ahead)
+
+    def road_terms(self, s, v, preview_time: float, speed_preview_time: float):
+        """``(k_ahead, k_sharp, heading, curvature)`` per car, compiled (``tasks.guidance.road_terms``)."""
+        return road_terms(self._batch, s, v, preview_time, speed_preview_time)
 
     def length(self):
         return np.array([self.tracks[i].length for i in self.index])
@@ -428,7 +443,8 @@ class Surrogate:
     def _road_over_step(self, X):
         """Curvature held over a step: the road's mean over the ``v dt`` metres ahead
         (its heading change over the step is then exact), with its tangent."""
-        k, d_s, d_ahead = self.roads.mean_curvature_derivatives(X[:, 3], np.abs(X[:, 1]) * self.dt)
+        k, d_s, d_ahead = self.roads.mean_curvature_derivatives(X[:, 3], np.abs(X[:, 1]) * self.dt,
+                                                                compiled=self.backend == "compiled")
         tangent = np.zeros((X.shape[0], 1, 8))
         tangent[:, 0, 3] = d_s
         tangent[:, 0, 1] = d_ahead * self.dt * np.sign(X[:, 1])
@@ -466,10 +482,14 @@ class Surrogate:
         key = np.stack([s, v])
         if self._road_memo is not None and np.array_equal(self._road_memo[0], key):
             return self._road_memo[1].copy()
-        k_ahead = self.roads.preview_curvature(s, v, self.preview_time)
-        k_sharp = self.roads.sharpness_ahead(s, v, self.speed_preview_time)
-        road = np.stack([v * k_ahead, self.roads.heading(s), self.v_hat, self.roads.curvature(s), np.abs(v) * k_sharp],
-                        axis=1)
+        if self.backend == "compiled":
+            k_ahead, k_sharp, heading, curvature = self.roads.road_terms(s, v, self.preview_time,
+                                                                         self.speed_preview_time)
+        else:
+            k_ahead = self.roads.preview_curvature(s, v, self.preview_time)
+            k_sharp = self.roads.sharpness_ahead(s, v, self.speed_preview_time)
+            heading, curvature = self.roads.heading(s), self.roads.curvature(s)
+        road = np.stack([v * k_ahead, heading, self.v_hat, curvature, np.abs(v) * k_sharp], axis=1)
         self._road_memo = (key, road.copy())
         return road
 

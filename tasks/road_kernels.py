@@ -1,0 +1,92 @@
+"""A batch of roads' queries compiled (numba): what the surrogate asks of its roads every step.
+
+:class:`tasks.track.Batch` answers with :class:`~tasks.track.Track`'s own numpy formulas on one
+table of every car's segments: a dozen small numpy calls per query, and a surrogate step asks
+for five queries (the held curvature and its derivatives, the two previews, the heading and
+the curvature). These kernels are the same formulas per car in one compiled loop, on the same
+table; ``tests/test_road_kernels.py`` holds them equal to the numpy path (and so to
+``tasks.guidance`` and :class:`Track`, road by road). Compiled on first use, cached on disk.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def _index(table_s0, first, last, offset, s):
+    """Table index of the segment holding the car's arc length ``s`` (clamped to its road)."""
+    i = np.searchsorted(table_s0, s + offset, side="right") - 1
+    return min(max(i, first), last)
+
+
+@njit(cache=True)
+def _integral(t, car, q, absolute):
+    """Heading (or, ``absolute``, total turning) at ``q`` (clamped to the road): ``Track.heading_at``
+    and ``Track.turned_at``."""
+    table_s0, first, last, offset, length, curvatures, s0, h0, turned_before = t
+    q = min(max(q, 0.0), length[car])
+    i = _index(table_s0, first[car], last[car], offset[car], q)
+    if absolute:
+        return turned_before[i] + abs(curvatures[i]) * (q - s0[i])
+    return h0[i] + curvatures[i] * (q - s0[i])
+
+
+@njit(cache=True)
+def _curvature(t, car, s):
+    table_s0, first, last, offset = t[0], t[1], t[2], t[3]
+    return t[5][_index(table_s0, first[car], last[car], offset[car], s)]
+
+
+@njit(cache=True)
+def _mean(t, car, s, ahead, absolute):
+    """Mean (signed, or of ``|k|``) over ``[s, min(s + ahead, L)]``: ``Track._window_mean``."""
+    length = t[4][car]
+    far = min(s + max(ahead, 0.0), length)
+    span = far - min(s, length)
+    if span > 1e-9:
+        return (_integral(t, car, far, absolute) - _integral(t, car, s, absolute)) / span
+    k = _curvature(t, car, s)
+    return abs(k) if absolute else k
+
+
+@njit(cache=True)
+def road_terms(t, s, v, preview_time, speed_preview_time, hold_time):
+    """Per car: ``k_ahead`` (``tasks.guidance.preview_curvature``), ``k_sharp``
+    (``tasks.guidance.sharpness_ahead``), the road's heading and its curvature at ``s``."""
+    n = s.shape[0]
+    k_ahead, k_sharp, heading, curvature = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    for car in range(n):
+        si, speed = s[car], abs(v[car])
+        curvature[car] = _curvature(t, car, si)
+        heading[car] = _integral(t, car, si, False)
+        k_ahead[car] = curvature[car] if preview_time <= 0 else _mean(t, car, si, preview_time * speed, False)
+        if speed_preview_time <= 0:
+            k_sharp[car] = abs(curvature[car])
+        else:
+            back = max(si - hold_time * speed, 0.0)
+            ahead = _mean(t, car, si, speed_preview_time * speed, True)
+            k_sharp[car] = max(ahead, _mean(t, car, back, si - back, True))
+    return k_ahead, k_sharp, heading, curvature
+
+
+@njit(cache=True)
+def mean_curvature_derivatives(t, s, ahead):
+    """Per car: the mean curvature over ``[s, s + ahead]`` and its derivatives w.r.t. ``s`` and
+    ``ahead``: ``Track.mean_curvature_derivatives``."""
+    n = s.shape[0]
+    mean, d_s, d_ahead = np.empty(n), np.zeros(n), np.zeros(n)
+    for car in range(n):
+        si, a, length = s[car], ahead[car], t[4][car]
+        mean[car] = _mean(t, car, si, a, False)
+        far = min(si + max(a, 0.0), length)
+        span = far - min(si, length)
+        if span > 1e-9:
+            k_far = _curvature(t, car, far)
+            if si + a < length and a > 0:
+                d_s[car] = (k_far - _curvature(t, car, si)) / span
+                d_ahead[car] = (k_far - mean[car]) / span
+            else:
+                d_s[car] = (mean[car] - _curvature(t, car, si)) / span
+    return mean, d_s, d_ahead
