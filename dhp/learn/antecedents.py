@@ -36,27 +36,11 @@ class Antecedents:
         self.sigma_rho, self.sigma_v = float(sigma_rho), float(sigma_v)
         rho, v = np.meshgrid(RHO_CENTRES, V_CENTRES, indexing="xy")  # rule r = 5 * iv + irho
         self.rho_c, self.v_c = rho.ravel(), v.ravel()
-        self._recent: list = []  # the last few (inputs, result): see __call__
 
     def __call__(self, rho_hat: np.ndarray, v: np.ndarray):
-        """``(w (N, 25), dw/dv (N, 25))``, ``rho_hat = v k`` moving with ``v``.
-
-        The results are read-only and the last few are reused for equal inputs: a DHP step
-        fires the same rules for the controller and the critic at one state, and again at
-        the next state for the critic and then the next step's controller."""
-        key = np.stack([np.asarray(rho_hat, dtype=float), np.asarray(v, dtype=float)])
-        for seen, result in self._recent:
-            if np.array_equal(seen, key):
-                return result
-        result = self._fire(key[0], key[1])
-        for a in result:
-            a.flags.writeable = False
-        self._recent = [(key, result)] + self._recent[:3]
-        return result
-
-    def _fire(self, rho_hat: np.ndarray, v: np.ndarray):
-        rho_hat = rho_hat[:, None]
-        v = v[:, None]
+        """``(w (N, 25), dw/dv (N, 25))``, ``rho_hat = v k`` moving with ``v``."""
+        rho_hat = np.asarray(rho_hat, dtype=float)[:, None]
+        v = np.asarray(v, dtype=float)[:, None]
         z_rho = (rho_hat - self.rho_c) / self.sigma_rho
         z_v = (v - self.v_c) / self.sigma_v
         log_m = -0.5 * (z_rho ** 2 + z_v ** 2)

@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from dhp import io
+from dhp.learn import kernels
 from dhp.learn.antecedents import N_RULES, Antecedents
 from tasks.guidance import RHO_HAT
 
@@ -37,13 +38,30 @@ class TSKCritic:
         w, _ = self.antecedents(road[:, RHO_HAT], R[:, 1])
         return w[:, :, None] * (R / self.r_scale)[:, None, :]
 
+    def _args(self, R, road):
+        a = self.antecedents
+        return (self.r_scale, a.rho_c, a.v_c, a.sigma_rho, a.sigma_v, np.ascontiguousarray(R, dtype=float),
+                np.ascontiguousarray(np.asarray(road, dtype=float)[:, RHO_HAT]))
+
     def __call__(self, R: np.ndarray, road: np.ndarray) -> np.ndarray:
-        """``lambda`` (N, 7)."""
-        return np.einsum("nrj,rij->ni", self.features(R, road), self.weights)
+        """``lambda`` (N, 7), compiled (``dhp.learn.kernels``; :meth:`value_reference` in numpy)."""
+        return kernels.critic_value(self.weights, *self._args(R, road))
 
     def update(self, R: np.ndarray, road: np.ndarray, target: np.ndarray, lr: float,
                eps: float = 1e-3) -> np.ndarray:
-        """One normalised step towards ``target`` (N, 7); returns the weight change."""
+        """One normalised step towards ``target`` (N, 7); returns the weight change. Compiled
+        (:meth:`update_reference` in numpy)."""
+        self.weights = np.ascontiguousarray(self.weights, dtype=float)
+        return kernels.critic_update(self.weights, *self._args(R, road), np.ascontiguousarray(target, dtype=float),
+                                     float(lr), float(eps))
+
+    def value_reference(self, R: np.ndarray, road: np.ndarray) -> np.ndarray:
+        """:meth:`__call__` in numpy."""
+        return np.einsum("nrj,rij->ni", self.features(R, road), self.weights)
+
+    def update_reference(self, R: np.ndarray, road: np.ndarray, target: np.ndarray, lr: float,
+                         eps: float = 1e-3) -> np.ndarray:
+        """:meth:`update` in numpy."""
         phi = self.features(R, road)
         error = target - np.einsum("nrj,rij->ni", phi, self.weights)
         norm = np.sum(phi * phi, axis=(1, 2)) + eps  # (N,)

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from dhp import io
+from dhp.learn import kernels
 from dhp.learn.antecedents import N_RULES, RHO_CENTRES, SIGMA_RANGES, V_CENTRES, Antecedents
 from dhp.learn.critic import TSKCritic
 from dhp.surrogate.bicycle import BicycleParams
@@ -64,7 +65,17 @@ class TSKController:
 
     def forward(self, R: np.ndarray, road: np.ndarray):
         """Batched: ``R`` (N, 7), ``road`` (N, 5) -> ``u`` (N, 2), ``du/dR`` (N, 2, 7),
-        and the regressors ``phi`` (N, 2, 25, 3) with ``du_j / dgains[:, 3j:3j+3] = phi_j``."""
+        and the regressors ``phi`` (N, 2, 25, 3) with ``du_j / dgains[:, 3j:3j+3] = phi_j``.
+        Compiled (``dhp.learn.kernels``); :meth:`forward_reference` is the numpy original."""
+        R = np.ascontiguousarray(R, dtype=float)
+        road = np.asarray(road, dtype=float)
+        a = self.antecedents
+        return kernels.controller_forward(np.ascontiguousarray(self.gains, dtype=float), a.rho_c, a.v_c,
+                                          a.sigma_rho, a.sigma_v, R, np.ascontiguousarray(road[:, RHO_HAT]),
+                                          np.ascontiguousarray(road[:, RHO_AHEAD]))
+
+    def forward_reference(self, R: np.ndarray, road: np.ndarray):
+        """:meth:`forward` in numpy (the reference the compiled one is tested against)."""
         R = np.asarray(R, dtype=float)
         road = np.asarray(road, dtype=float)
         w, dw_dv = self.firing_both(road, R[:, 1])  # (N, 2, 25): steering rules, speed rules

@@ -1,0 +1,44 @@
+"""The compiled TSK controller and critic (dhp.learn.kernels) against their numpy references."""
+
+import copy
+
+import numpy as np
+import pytest
+
+from dhp.learn.antecedents import Antecedents
+from dhp.learn.critic import TSKCritic
+from dhp.learn.fuzzy import TSKController
+
+
+def _batch(n, seed):
+    """States and roads across the rules' grid and beyond it, standstill included (v = 0)."""
+    rng = np.random.default_rng(seed)
+    R = np.column_stack([rng.normal(0, 0.05, n), rng.uniform(10, 48, n), rng.normal(0, 0.3, n),
+                         rng.normal(0, 0.8, n), rng.normal(0, 0.1, n), rng.normal(0, 4, n), rng.normal(0, 2, n)])
+    R[:3, 1] = (0.0, 1e-12, -2.0)
+    road = np.column_stack([rng.uniform(-0.3, 0.3, n), rng.uniform(-3, 3, n), rng.uniform(20, 40, n),
+                            rng.normal(0, 0.01, n), rng.uniform(0, 0.3, n)])
+    return R, road
+
+
+@pytest.mark.parametrize("sigmas", [(0.05, 2.5), (0.02, 8.0)])
+def test_the_controller_equals_its_reference(sigmas):
+    ctrl = TSKController(gains=np.random.default_rng(3).normal(0, 1, (25, 6)), antecedents=Antecedents(*sigmas))
+    R, road = _batch(300, 0)
+    for fast, ref in zip(ctrl.forward(R, road), ctrl.forward_reference(R, road)):
+        assert fast.shape == ref.shape
+        np.testing.assert_allclose(fast, ref, rtol=1e-12, atol=1e-14)
+
+
+def test_the_critic_equals_its_reference_in_value_and_update():
+    rng = np.random.default_rng(4)
+    critic = TSKCritic()
+    critic.weights = rng.normal(0, 1, critic.weights.shape)
+    twin = copy.deepcopy(critic)
+    R, road = _batch(200, 1)
+    np.testing.assert_allclose(critic(R, road), critic.value_reference(R, road), rtol=1e-12, atol=1e-12)
+    target = rng.normal(0, 1, (200, 7))
+    fast, ref = critic.update(R, road, target, 0.05), twin.update_reference(R, road, target, 0.05)
+    assert np.max(np.abs(ref)) > 1e-3  # a real step
+    np.testing.assert_allclose(fast, ref, rtol=1e-10, atol=1e-13)
+    np.testing.assert_allclose(critic.weights, twin.weights, rtol=1e-12, atol=1e-13)
