@@ -128,7 +128,7 @@ def dhp_step(controller: TSKController, critic: TSKCritic, cost, model: Model, X
                                f"exceeds max_gain_step {config.max_gain_step}")
     if worst > config.trust_gain_step:
         delta *= config.trust_gain_step / worst
-    before = np.einsum("nrj,rij->ni", critic.features(R, road), critic.weights)
+    before = critic(R, road)
     critic.update(R, road, target, config.critic_lr)
     _check_finite(step, critic_weights=critic.weights)
     controller.gains += delta
