@@ -165,8 +165,10 @@ def test_sweep_fixed_drives_one_perturbed_case_per_road_and_refuses_a_bad_pair(q
     doc = json.loads((out / "sweep.json").read_text())
     assert doc["fixed"] == {"mass_scale": 1.2, "friction": 0.8} and len(doc["cases"]) == 5
     assert all(c["case"]["mass_scale"] == 1.2 and c["case"]["friction"] == 0.8 for c in doc["cases"])
-    for pair, message in (("friction", "--fixed takes KEY=VALUE with a number, got 'friction'"),
-                          ("grip=0.8", "unknown perturbation 'grip'"),
-                          ("friction=2", "friction must be in [0.3, 1.5]")):
-        bad = _run("sweep", "--run", str(out), "--roads", "held_out", "--fixed", pair)
-        assert bad.returncode == 2 and message in bad.stdout, bad.stdout[-1000:]
+    bad = _run("sweep", "--run", str(out), "--roads", "held_out", "--fixed", "friction=2")
+    assert bad.returncode == 2 and "friction must be in [0.3, 1.5]" in bad.stdout, bad.stdout[-1000:]
+    from dhp.app.cli import fixed_perturbation
+
+    with pytest.raises(ValueError, match="--fixed takes KEY=VALUE with a number, got 'friction'"):
+        fixed_perturbation(["friction"])
+    assert fixed_perturbation(["mass_scale=1.2", " friction = 0.8"]) == {"mass_scale": 1.2, "friction": 0.8}

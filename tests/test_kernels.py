@@ -91,3 +91,17 @@ def test_an_unknown_backend_is_refused():
         Surrogate(P, Roads([s_curve(150.0)]), v_hat=30.0, backend="jax")
     with pytest.raises(ValueError, match="backend must be one of"):
         step_world(P, np.zeros((1, 6)), np.zeros((1, 2)), backend="fortran")
+
+
+def test_a_large_batch_split_over_threads_is_the_serial_step_exactly():
+    from dhp.surrogate import kernels
+
+    n = kernels.PARALLEL_BATCH + 37  # not a multiple of the chunks
+    X, u = _states(n, 5)
+    k, k_tangent = np.random.default_rng(6).normal(0, 0.01, n), np.random.default_rng(7).normal(0, 1e-3, (n, 8))
+    args = (kernels.pack(P), True, X, u, k, k_tangent, 0.02, True)
+    for serial, threaded in zip(kernels.rk4(*args), kernels.rk4_parallel(*args, 7)):
+        np.testing.assert_array_equal(serial, threaded)
+    fast = step_world(P, X, u, jac=True)  # takes the threaded path at this size
+    for a, b in zip(fast, step_world(P, X, u, jac=True, backend="numpy")):
+        _close(a, b)

@@ -322,7 +322,7 @@ def step_world(p: BicycleParams, X, u, dt: float = CONTROL_TIMESTEP, jac: bool =
     X, u = _check_batch(X, u)
     if _check_backend(backend) == "compiled":
         n = len(X)
-        X_next, dX, dU = kernels.rk4(kernels.pack(p), False, X, u, np.zeros(n), np.zeros((n, 8)), float(dt), jac)
+        X_next, dX, dU = kernels.step(kernels.pack(p), False, X, u, np.zeros(n), np.zeros((n, 8)), float(dt), jac)
         return (X_next, dX, dU) if jac else X_next
     return rk4(lambda x, a, j: world_derivatives(p, x, a, j, backend), X, u, dt, jac)
 
@@ -515,7 +515,7 @@ class Surrogate:
         X, u = _check_batch(X, u)
         k, k_tangent = self._road_over_step(X)
         if self.backend == "compiled":
-            X_next, dX, dU = kernels.rk4(kernels.pack(self.params), True, X, u, k[:, 0], k_tangent[:, 0], self.dt, jac)
+            X_next, dX, dU = kernels.step(kernels.pack(self.params), True, X, u, k[:, 0], k_tangent[:, 0], self.dt, jac)
             return (X_next, dX, dU) if jac else X_next
         return rk4(self._f, X, u, self.dt, jac=jac, extra=(k, k_tangent))
 

@@ -26,7 +26,7 @@ import math
 from functools import lru_cache
 
 import numpy as np
-from numba import njit
+from numba import get_num_threads, njit, prange
 
 # Parameter vector layout (pack): scalars, then B C D E of the front, rear and drive curves.
 MASS, L_F, L_B, INERTIA, DRAG, ROLLING, LOW_SPEED, CG_HEIGHT, FRONT, REAR, DRIVE = 0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16
@@ -222,19 +222,8 @@ def derivatives(p, frenet, X, u, k, jac):
 
 
 @njit(cache=True)
-def rk4(p, frenet, X, u, k, k_tangent, dt, jac):
-    """One RK4 step for N cars with ``u`` and the curvature ``k`` (N,) held; ``k_tangent``
-    (N, 8) is dk/d[X, u] at the start. Returns ``X_next`` (N, 6) and, with ``jac``,
-    ``dX_next/dX`` (N, 6, 6) and ``dX_next/du`` (N, 6, 2): :func:`dhp.surrogate.bicycle.rk4`.
-
-    The tangent of a stage's input ``[x_stage, u, k]`` w.r.t. ``[X, u]`` is ``T`` (6, 8) on
-    top of the rows ``[0 | I]`` of ``u`` and ``k_tangent`` of ``k``; those constant rows
-    are applied directly, not multiplied."""
-    n = X.shape[0]
-    X_next = np.empty((n, 6))
-    m = n if jac else 0
-    dX = np.empty((m, 6, 6))
-    dU = np.empty((m, 6, 2))
+def _rk4_cars(p, frenet, X, u, k, k_tangent, dt, jac, start, stop, X_next, dX, dU):
+    """Cars ``start .. stop - 1`` of :func:`rk4`, written into ``X_next``, ``dX``, ``dU``."""
     f = np.empty(6)
     J = np.empty((6, 9))
     x_stage = np.empty(6)
@@ -244,7 +233,7 @@ def rk4(p, frenet, X, u, k, k_tangent, dt, jac):
     d_total = np.empty((6, 8))
     weights = (1.0, 2.0, 2.0, 1.0)
     offsets = (0.5, 0.5, 1.0, 0.0)
-    for i in range(n):
+    for i in range(start, stop):
         x_stage[:] = X[i]
         total[:] = 0.0
         if jac:
@@ -286,7 +275,46 @@ def rk4(p, frenet, X, u, k, k_tangent, dt, jac):
                         dX[i, r, c] = value + (1.0 if r == c else 0.0)
                     else:
                         dU[i, r, c - 6] = value
+
+
+@njit(cache=True)
+def rk4(p, frenet, X, u, k, k_tangent, dt, jac):
+    """One RK4 step for N cars with ``u`` and the curvature ``k`` (N,) held; ``k_tangent``
+    (N, 8) is dk/d[X, u] at the start. Returns ``X_next`` (N, 6) and, with ``jac``,
+    ``dX_next/dX`` (N, 6, 6) and ``dX_next/du`` (N, 6, 2): :func:`dhp.surrogate.bicycle.rk4`.
+
+    The tangent of a stage's input ``[x_stage, u, k]`` w.r.t. ``[X, u]`` is ``T`` (6, 8) on
+    top of the rows ``[0 | I]`` of ``u`` and ``k_tangent`` of ``k``; those constant rows
+    are applied directly, not multiplied."""
+    n = X.shape[0]
+    m = n if jac else 0
+    X_next, dX, dU = np.empty((n, 6)), np.empty((m, 6, 6)), np.empty((m, 6, 2))
+    _rk4_cars(p, frenet, X, u, k, k_tangent, dt, jac, 0, n, X_next, dX, dU)
     return X_next, dX, dU
+
+
+PARALLEL_BATCH = 2000  # cars: from here on :func:`step` splits the batch over numba's threads
+
+
+@njit(cache=True, parallel=True)
+def rk4_parallel(p, frenet, X, u, k, k_tangent, dt, jac, chunks):
+    """:func:`rk4` with the cars split into ``chunks`` run on numba's threads (the same numbers:
+    every car's step is its own)."""
+    n = X.shape[0]
+    m = n if jac else 0
+    X_next, dX, dU = np.empty((n, 6)), np.empty((m, 6, 6)), np.empty((m, 6, 2))
+    size = (n + chunks - 1) // chunks
+    for c in prange(chunks):
+        _rk4_cars(p, frenet, X, u, k, k_tangent, dt, jac, c * size, min(n, (c + 1) * size), X_next, dX, dU)
+    return X_next, dX, dU
+
+
+def step(p, frenet, X, u, k, k_tangent, dt, jac):
+    """:func:`rk4`, or :func:`rk4_parallel` over every thread for batches of ``PARALLEL_BATCH``
+    cars or more (small batches would pay more to start the threads than they save)."""
+    if X.shape[0] >= PARALLEL_BATCH:
+        return rk4_parallel(p, frenet, X, u, k, k_tangent, dt, jac, 4 * get_num_threads())
+    return rk4(p, frenet, X, u, k, k_tangent, dt, jac)
 
 
 # R = [beta, v, rho, y_e, psi_e, v_e, v_dot] from X = [beta, v, rho, s, y_e, psi_e]: the X
