@@ -229,3 +229,28 @@ def test_with_candidates_the_tuning_that_drives_the_selection_roads_best_is_kept
     assert all(a["selection"]["roads"] == 20 for a in tried)
     with pytest.raises(ValueError, match=r"candidates must be None or an integer in \[1, 20\], got 0"):
         TuneConfig(candidates=0)
+
+
+def test_the_mixed_curriculum_keeps_the_ten_curves_and_adds_generated_roads(monkeypatch):
+    """The default curriculum: cars 0-9 drive the paper's curves throughout, the others go on to new
+    generated roads; DHP's rates are scaled by 10 / cars, the updates being summed over the cars."""
+    import dhp.learn.tune as tune_lib
+    from tasks.curves import TRAINING_CURVES
+
+    assert TuneConfig().curriculum == "mixed" and TuneConfig().n_candidates == 3
+    drawn, seen = [], {}
+    real_generate, real_loop = tune_lib.generate, tune_lib.train_loop
+    monkeypatch.setattr(tune_lib, "generate", lambda seed, *a, **k: drawn.append(seed) or real_generate(seed, *a, **k))
+
+    def loop(controller, critic, cost, model, X0, steps, config, **kw):
+        seen["config"], seen["roads"] = config, list(model.roads.tracks)
+        return real_loop(controller, critic, cost, model, X0, steps, config, **kw)
+
+    monkeypatch.setattr(tune_lib, "train_loop", loop)
+    res = tune(BicycleParams(), TuneConfig(passes=3.0, cars=3))
+    assert res.y_e.shape[1] == 13
+    assert [t.segments for t in seen["roads"][:10]] == [c.track.segments for c in TRAINING_CURVES]
+    finished_generated = sum(not e.crashed for e in res.episodes if e.car >= 10)
+    assert len(drawn) == 3 + finished_generated and finished_generated > 0
+    assert seen["config"].actor_lr == pytest.approx(DHPConfig().actor_lr * 10 / 13)
+    assert seen["config"].critic_lr == pytest.approx(DHPConfig().critic_lr * 10 / 13)

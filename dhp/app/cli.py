@@ -28,7 +28,8 @@ VehicleOption = Annotated[str, typer.Option(
 Video = Annotated[bool, typer.Option(help="frames of MuJoCo's chase camera in run.rrd (--no-video is faster)")]
 Internals = Annotated[bool, typer.Option(help="also record the rules' firing strengths and the critic's outputs")]
 Curriculum = Annotated[str | None, typer.Option(
-    help="training roads: paper (the ten curves) or envelope (generated roads) [default: TuneConfig's]")]
+    help="training roads: mixed (the ten curves and generated roads; the default), paper (the ten curves) or "
+         "envelope (generated roads)")]
 RoadTags = Annotated[list[str] | None, typer.Option(
     "--roads", help="registered roads of this tag (repeatable: training, held_out, evaluation) "
                     "[default: training, held_out]")]

@@ -131,7 +131,7 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
         if found == config.n_candidates or (not found and attempt + 1 == config.attempts):
             break
     _, result, evaluation, seed = best
-    n_cars = len(curves)
+    n_cars = result.y_e.shape[1]  # the cars trained (the mixed curriculum's: the ten curves and the generated roads')
     late = result.late_episodes()
     summary = {
         "sim_seconds_to_converge": result.sim_seconds_to_converge(n_cars),

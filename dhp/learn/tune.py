@@ -22,6 +22,7 @@ the traces, :class:`Snapshots` the heading gains and the running sum for the ave
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -48,7 +49,7 @@ CONVERGED_LATERAL_ERROR = 0.5  # m: the paper's "within +/-0.5 m in the latter s
 # controller (an unclipped 0.2 m std put a car 0.55 m off the line about once per 80 restarts,
 # which alone broke the 0.5 m criterion below).
 RESTART_NOISE_CLIP = 1.5
-CURRICULA = ("paper", "envelope")
+CURRICULA = ("paper", "envelope", "mixed")
 PASSES_RANGE = (0.0, 1000.0)  # curve durations per car: above 0 (no training writes no controller)
 SNAPSHOT_STEPS = 50  # the Kpsi history and the averaged iterates are taken every this many steps
 STALL_SPEED = SPEED_RANGE[0]  # m/s, the bottom of the task's speed range; slower counts as a crash
@@ -65,10 +66,11 @@ class TuneConfig:
     speed_preview_time: float = SPEED_PREVIEW_TIME  # s, rho_ahead's look-ahead
     restart_noise: tuple[float, float] = (0.2, 0.02)  # std of y_e (m), psi_e (rad) at each restart
     average_from: float = 0.5  # the controller is the mean iterate after this fraction of training (1 = last)
-    # "paper": the ten training curves (or the road files of ``roads``), as the paper trains; "envelope":
-    # generated roads, a new one per pass (not the default: it loses the paper's U1/U2 contrast, README)
-    curriculum: str = "paper"
-    cars: int = 10  # cars driven at once with the envelope curriculum (the paper's: one per curve)
+    # "mixed" (the default): the paper's ten curves and ``cars`` more cars on generated roads, a new one per
+    # pass; "paper": the ten curves alone (or the road files of ``roads``), as the paper trains;
+    # "envelope": generated roads alone (it loses the paper's U1/U2 contrast on s_curve_10; README)
+    curriculum: str = "mixed"
+    cars: int = 10  # cars on generated roads (envelope and mixed curricula; the paper's: one per curve)
     attempts: int = 3  # tunings tried (seed, seed + 1, ...) until one drives every training road on the surrogate
     # tunings that drive every training road kept as candidates, the best on the selection roads on the
     # surrogate chosen (tasks.generator.selection_roads); None: 3 with the envelope curriculum, else 1
@@ -109,7 +111,7 @@ class TuneConfig:
         """``candidates``, or its default for the curriculum (3 with ``envelope``, else 1)."""
         if self.candidates is not None:
             return self.candidates
-        return 3 if self.curriculum == "envelope" else 1
+        return 1 if self.curriculum == "paper" else 3
 
     @property
     def previews(self) -> dict:
@@ -256,9 +258,9 @@ class Restarts:
     curriculum, from the start of its next road when it finished this one)."""
 
     def __init__(self, sur: Surrogate, history: History, rng: np.random.Generator, noise: tuple[float, float],
-                 curriculum: EnvelopeCurriculum | None = None):
+                 curriculum: EnvelopeCurriculum | None = None, first_generated: int = 0):
         self.sur, self.history, self.rng, self.noise = sur, history, rng, np.array(noise)
-        self.curriculum = curriculum
+        self.curriculum, self.first_generated = curriculum, first_generated  # cars before it keep their road
         self.length = sur.roads.length()
         self.started = np.zeros(len(sur.v_hat), dtype=int)  # step at which each car's episode began
         self.episodes: list[Episode] = []
@@ -277,7 +279,7 @@ class Restarts:
                 crashed=bool(crashed[i]),
             ))
             self.started[i] = k + 1
-            if self.curriculum is not None and finished[i] and not crashed[i]:
+            if self.curriculum is not None and finished[i] and not crashed[i] and i >= self.first_generated:
                 road = self.curriculum.next_road()
                 self.sur.assign(int(i), road.track, road.speed)
                 self.length[i] = road.track.length
@@ -317,19 +319,26 @@ def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
          progress: Callable[[float], None] | None = None) -> TuneResult:
     """Train a controller on ``params``' surrogate; ``progress(fraction)`` is called as it goes."""
     rng = np.random.default_rng(config.seed)
-    curriculum = EnvelopeCurriculum(config.seed) if config.curriculum == "envelope" else None
-    curves = training_roads(config) if curriculum is None else [curriculum.next_road() for _ in range(config.cars)]
+    curriculum = EnvelopeCurriculum(config.seed) if config.curriculum in ("envelope", "mixed") else None
+    fixed = training_roads(config) if config.curriculum in ("paper", "mixed") else []
+    curves = fixed + ([curriculum.next_road() for _ in range(config.cars)] if curriculum is not None else [])
     sur = make_surrogate(params, **config.previews, curves=curves)
+    dhp = config.dhp
+    if config.curriculum == "mixed":
+        # DHP's updates are summed over the cars: with the generated roads' cars beside the ten curves,
+        # each rate is scaled so that a step moves the gains as far as the ten curves' alone would
+        share = len(fixed) / len(curves)
+        dhp = dataclasses.replace(dhp, actor_lr=dhp.actor_lr * share, critic_lr=dhp.critic_lr * share)
     controller = controller or initial_controller(params)
     critic = TSKCritic(controller.antecedents)
     steps = int(round(config.passes * CURVE_TIME / CONTROL_TIMESTEP))
 
     history = History(sur, steps)
-    restarts = Restarts(sur, history, rng, config.restart_noise, curriculum)
+    restarts = Restarts(sur, history, rng, config.restart_noise, curriculum, first_generated=len(fixed))
     snapshots = Snapshots(controller, config.average_from * steps, progress, steps)
     visitation = Visitation(sur.dt)
     t0 = time.perf_counter()
-    train_loop(controller, critic, PaperCost(config.cost), sur, sur.start(), steps, config.dhp,
+    train_loop(controller, critic, PaperCost(config.cost), sur, sur.start(), steps, dhp,
                restart=restarts, observers=(history, snapshots, visitation))
     mean = snapshots.mean_gains()
     if mean is not None:
