@@ -78,3 +78,12 @@ def test_optimal_reference_rejects_a_bad_resolution_naming_it(kwargs, lqr):
     name = next(iter(kwargs))
     with pytest.raises(ValueError, match=name):
         optimal_cost(P, s_curve(150.0, straight=40.0, arc=90.0), 30.0, {"lqr": lqr.policy}, **kwargs)
+
+
+def test_a_crashed_untuned_drive_never_stands_for_j_star():
+    """Its J stops accruing at the crash: on eval_30 it once read 1.95 against a whole-road J* of 7."""
+    from dhp.evaluate.compare import untuned_bounds_optimum
+
+    assert not untuned_bounds_optimum({"crashed": True, "cost": 1.95}, 7.0)
+    assert untuned_bounds_optimum({"crashed": False, "cost": 1.95}, 7.0)
+    assert not untuned_bounds_optimum({"crashed": False, "cost": 8.0}, 7.0)

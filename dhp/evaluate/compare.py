@@ -52,6 +52,13 @@ class Comparison:
                 for name, res in self.results.items() for r in res]
 
 
+def untuned_bounds_optimum(untuned: dict, optimum: float) -> bool:
+    """Whether the untuned controller's surrogate drive (its metrics) stands for J*: it costs less
+    than the optimiser's best and it drove the whole road. A crashed drive ends early and stops
+    accruing cost, so its J is not a trajectory's J over the road and never stands for J*."""
+    return not untuned["crashed"] and untuned["cost"] < optimum
+
+
 def compare(ctrl: TSKController, params: BicycleParams, quick: bool = False, optimal: bool = True, progress=None,
             road_names=None, knot_time: float | None = None, max_iter: int | None = None,
             tags: tuple[str, ...] = DEFAULT_TAGS, vehicle=None) -> Comparison:
@@ -83,7 +90,7 @@ def compare(ctrl: TSKController, params: BicycleParams, quick: bool = False, opt
             warm = {name: ctrls[name].policy for name in ("dhp", "lqr")}
             opt = optimal_cost(params, spec.track, spec.speed, warm, ctrls["dhp"].previews, knot_time=knot_time,
                                max_iter=max_iter)
-            untuned_wins = row["untuned"]["surrogate"]["cost"] < opt.cost
+            untuned_wins = untuned_bounds_optimum(row["untuned"]["surrogate"], opt.cost)
             best = {k: (row["untuned"]["surrogate"] if untuned_wins else opt.metrics)[k] for k in METRICS}
             row["optimal"] = {"surrogate": {**best, "from": "untuned" if untuned_wins else opt.best},
                               "warm_start_costs": opt.warm_start_costs, "optimised_costs": opt.optimised_costs,
