@@ -42,6 +42,10 @@ constant curvature would make the step only first-order accurate there). The Jac
 of the discrete map are exact: the tangent is propagated through the four stages
 (forward mode, :mod:`dhp.surrogate.dual`). ``tests/test_bicycle.py`` shows the step's error
 against a 0.1 ms reference.
+
+Two backends compute all of this: ``"compiled"`` (the default: :mod:`dhp.surrogate.kernels`
+and ``tasks.road_kernels``, numba) and ``"numpy"`` (the code below, the reference);
+``tests/test_kernels.py`` holds them equal within 1e-9.
 """
 
 from __future__ import annotations
