@@ -83,3 +83,16 @@ def test_the_car_is_drawn_with_the_mjcf_geoms():
         kinds = [kind for kind, *_ in geoms[wheel]]
         assert kinds == ["cylinder", "box"]  # the tyre, and the rim bar that shows it spin
         assert geoms[wheel][0][1][0] == pytest.approx(0.3)  # wheel radius
+
+
+def test_validation_on_a_process_pool_gives_the_sequential_results():
+    """workers > 1 drives the MuJoCo roads in processes of their own: the same traces and metrics."""
+    from dhp.learn.fuzzy import TSKController
+
+    ctrl = TSKController.load("tests/data/controller.json")
+    specs = [tasks.road(name) for name in ("s_curve_01", "held_right_r120_v22", "s_curve_10")]
+    one, pooled = validate(ctrl, specs), validate(ctrl, specs, workers=2)
+    assert [r.name for r in pooled] == [s.name for s in specs]
+    for a, b in zip(one, pooled):
+        assert a.metrics == b.metrics
+        np.testing.assert_array_equal(a.mujoco.state, b.mujoco.state)

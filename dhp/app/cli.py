@@ -30,6 +30,8 @@ Internals = Annotated[bool, typer.Option(help="also record the rules' firing str
 Curriculum = Annotated[str | None, typer.Option(
     help="training roads: mixed (the ten curves and generated roads; the default), paper (the ten curves) or "
          "envelope (generated roads)")]
+Workers = Annotated[int, typer.Option(min=1, max=64, help="MuJoCo drives at once, one process each (without "
+                                                               "video; the same results)")]
 RoadTags = Annotated[list[str] | None, typer.Option(
     "--roads", help="registered roads of this tag (repeatable: training, held_out, evaluation) "
                     "[default: training, held_out]")]
@@ -326,6 +328,7 @@ def validate(
     vehicle: Annotated[str | None, typer.Option(
         help="the MuJoCo car: paper, sedan, suv or a .json file [default: the one the controller's surrogate "
              "was identified on; with --policy, --surrogate's, else paper]")] = None,
+    workers: Workers = 2,
 ):
     """Drive a controller in MuJoCo and on its surrogate; writes metrics.json and run.rrd."""
     from dhp.app.stages import load_surrogate, validate_stage
@@ -353,7 +356,7 @@ def validate(
         with progress_bar("validate (MuJoCo + surrogate)") as update:
             results = validate_stage(ctrl, out, tyres=tyres, quick=quick, progress=update, video=video,
                                      internals=internals and controller is not None,
-                                     tags=tuple(roads or DEFAULT_TAGS), specs=specs, vehicle=car)
+                                     tags=tuple(roads or DEFAULT_TAGS), specs=specs, vehicle=car, workers=workers)
         tables.print_validation(console, results)
     console.print(f"wrote {out / 'metrics.json'} and {out / 'run.rrd'}")
 
@@ -375,6 +378,7 @@ def compare(
                                                   "the recording goes beside it (.rrd)")] = None,
     vehicle: Annotated[str | None, typer.Option(
         help="drive another MuJoCo car: paper, sedan, suv or a .json file [default: the controller's own]")] = None,
+    workers: Workers = 2,
 ):
     """DHP beside the untuned start, a scheduled LQR and J*; writes comparison.json and comparison.rrd.
 
@@ -392,7 +396,7 @@ def compare(
     with clear_errors(), progress_bar("compare controllers (MuJoCo + surrogate, J*)") as update:
         doc = compare_stage(run_dir, quick=quick, optimal=optimal, progress=update, road_names=road,
                             tags=tuple(roads or DEFAULT_TAGS),
-                            knot_time=knot_time, max_iter=max_iter, out=out, vehicle=car)
+                            knot_time=knot_time, max_iter=max_iter, out=out, vehicle=car, workers=workers)
     tables.print_comparison(console, doc)
     figure = comparison_figure_path(out)
     console.print(f"wrote {out}, {out.with_suffix('.rrd')}" + (f" and {figure}" if optimal else ""))

@@ -181,16 +181,18 @@ def tuning_figures(results: dict[str, tuple[TSKController, TuneResult, dict]], o
 def validate_stage(controller: TSKController, out: Path, tyres: str = "magic_formula", quick: bool = False,
                    training_curves: dict | None = None, progress=None, name: str | None = None,
                    video: bool = True, internals: bool = False,
-                   tags: tuple[str, ...] = DEFAULT_TAGS, specs: list | None = None, vehicle=None) -> list[RoadResult]:
+                   tags: tuple[str, ...] = DEFAULT_TAGS, specs: list | None = None, vehicle=None,
+                   workers: int = 1) -> list[RoadResult]:
     """Validate on the roads of ``tags`` (or on ``specs``, road specs such as a road file's),
     then write ``metrics.json`` and record ``run.rrd`` together (both or neither);
     ``name`` is the recording's id (default: the folder's name). ``video``: frames of MuJoCo's
     chase camera in the recording; ``internals``: the rules' firing and the critic's outputs too;
-    ``vehicle``: the MuJoCo car (default: the controller's own, see :func:`dhp.evaluate.validate.validate`)."""
+    ``vehicle``: the MuJoCo car (default: the controller's own, see :func:`dhp.evaluate.validate.validate`);
+    ``workers``: MuJoCo drives at once without video (the same results)."""
     critic = controller.critic() if hasattr(controller, "critic") else None  # a bad one stops the stage here
     start = time.perf_counter()
     results = validate(controller, specs or roads(quick, tags), tyres=tyres, progress=progress,
-                       camera=Camera() if video else None, vehicle=vehicle)
+                       camera=Camera() if video else None, vehicle=vehicle, workers=workers)
     wall = time.perf_counter() - start
     metrics = {
         "validation": {r.name: r.metrics for r in results},
@@ -275,7 +277,7 @@ def comparison_figure_path(out: Path) -> Path:
 
 def compare_stage(run_dir: Path, quick: bool = False, optimal: bool = True, progress=None, road_names=None,
                   knot_time: float | None = None, max_iter: int | None = None, out: Path | None = None,
-                  tags: tuple[str, ...] = DEFAULT_TAGS, vehicle=None) -> dict:
+                  tags: tuple[str, ...] = DEFAULT_TAGS, vehicle=None, workers: int = 1) -> dict:
     """Compare the run's controller with the baselines (:func:`dhp.evaluate.compare.compare`) and
     write ``out`` (default ``run_dir/comparison.json``), a recording beside it and, with J*,
     the figure of the three roads where DHP's sustained lateral acceleration is highest."""
@@ -285,7 +287,7 @@ def compare_stage(run_dir: Path, quick: bool = False, optimal: bool = True, prog
     params, _ = load_surrogate(surrogate if surrogate.exists() else None)
     result = compare_lib.compare(ctrl, params, quick=quick, optimal=optimal, progress=progress,
                                  road_names=road_names, knot_time=knot_time, max_iter=max_iter, tags=tags,
-                                 vehicle=vehicle)
+                                 vehicle=vehicle, workers=workers)
     io.write_json(out, result.doc)
     record_run(out.with_suffix(".rrd"), result.flat_results(), ctrl)
     if result.optimal_traces:

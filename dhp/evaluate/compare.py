@@ -61,7 +61,7 @@ def untuned_bounds_optimum(untuned: dict, optimum: float) -> bool:
 
 def compare(ctrl: TSKController, params: BicycleParams, quick: bool = False, optimal: bool = True, progress=None,
             road_names=None, knot_time: float | None = None, max_iter: int | None = None,
-            tags: tuple[str, ...] = DEFAULT_TAGS, vehicle=None) -> Comparison:
+            tags: tuple[str, ...] = DEFAULT_TAGS, vehicle=None, workers: int = 1) -> Comparison:
     """Run every controller on the validation roads (or those in ``road_names``) in the MuJoCo car
     ``vehicle`` (default: the one DHP's surrogate was identified on); J* on the
     surrogate ``params`` (``knot_time``, ``max_iter``: its resolution; defaults 1 s and 10, 3
@@ -76,7 +76,7 @@ def compare(ctrl: TSKController, params: BicycleParams, quick: bool = False, opt
     steps = len(ctrls) + (len(specs) if optimal else 0)
     done = 0
     for name, c in ctrls.items():
-        results[name] = validate(c, specs, params=params, vehicle=car)  # the baselines drive the same car
+        results[name] = validate(c, specs, params=params, vehicle=car, workers=workers)  # the same car for all
         done += 1
         if progress is not None:
             progress(done / steps)

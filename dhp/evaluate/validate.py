@@ -10,6 +10,7 @@ acceleration <= 4.5 m/s^2, no crash).
 
 from __future__ import annotations
 
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -51,16 +52,45 @@ def roads(quick: bool = False, tags: tuple[str, ...] = DEFAULT_TAGS) -> list:
     return [spec for tag in tags for spec in tasks.roads(tag)]
 
 
+def drive_mujoco(controller, spec, cost: str, tyres: str, car, previews: dict, camera: Camera | None = None) -> Trace:
+    """One road driven in MuJoCo by ``controller`` (a process pool's unit of work, see :func:`validate`)."""
+    env = tasks.load("drive", track=spec.track, speed=spec.speed, cost=cost, tyres=tyres, vehicle=car, **previews)
+    # A controller that wants the whole observation (dhp.evaluate.policies) gets it in MuJoCo.
+    if getattr(controller, "wants_observation", False):
+        act = controller.act
+    else:
+        policy = controller.policy
+
+        def act(obs):
+            return policy(obs["state"][None], obs["road"][None])[0]
+    return drive(env, act, camera=camera)
+
+
+def _mujoco_traces(controller, road_specs, cost, tyres, car, previews, camera, workers):
+    """The roads' MuJoCo traces in order: one road after another, or (``workers`` > 1, no camera)
+    on a process pool, each road in a worker of its own (the same traces: every drive is
+    deterministic and its own)."""
+    if workers <= 1 or camera is not None or len(road_specs) < 2:
+        for spec in road_specs:
+            yield drive_mujoco(controller, spec, cost, tyres, car, previews, camera)
+        return
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = [pool.submit(drive_mujoco, controller, spec, cost, tyres, car, previews) for spec in road_specs]
+        for f in futures:
+            yield f.result()
+
+
 def validate(controller, road_specs, tyres: str = "magic_formula", cost: str = "U2",
              previews: dict | None = None, params: BicycleParams | None = None,
-             progress=None, camera: Camera | None = None, vehicle=None) -> list[RoadResult]:
+             progress=None, camera: Camera | None = None, vehicle=None, workers: int = 1) -> list[RoadResult]:
     """Drive every road in MuJoCo and on the surrogate; metrics and traces per road.
 
     ``controller`` has ``policy(R, road)`` and ``previews`` (a :class:`~dhp.learn.fuzzy.TSKController`
     or a baseline); ``previews`` and ``params`` default to the controller's own (its look-aheads,
     the surrogate it was tuned on, the car it was identified on: ``vehicle``, a name, file or
     ``tasks.vehicles.Vehicle``, else the controller's ``vehicle``, else the paper's car). With
-    ``camera`` the MuJoCo traces keep its frames."""
+    ``camera`` the MuJoCo traces keep its frames. ``workers`` > 1 drives the MuJoCo roads on
+    that many processes at once (not with ``camera``); the results are the same."""
     previews = controller.previews if previews is None else previews
     car = vehicles.vehicle(vehicle if vehicle is not None else getattr(controller, "vehicle", vehicles.PAPER))
     params = params or controller.surrogate_params()
@@ -70,12 +100,8 @@ def validate(controller, road_specs, tyres: str = "magic_formula", cost: str = "
     sur_traces = drive_surrogate(sur, policy, PaperCost(cost),
                                  max_time=max(2.5 * r.track.length / r.speed + 10.0 for r in road_specs))
     results = []
-    for i, (spec, sur_trace) in enumerate(zip(road_specs, sur_traces)):
-        env = tasks.load("drive", track=spec.track, speed=spec.speed, cost=cost, tyres=tyres, vehicle=car, **previews)
-        # A controller that wants the whole observation (dhp.evaluate.policies) gets it in MuJoCo.
-        act = controller.act if getattr(controller, "wants_observation", False) else \
-            (lambda obs: policy(obs["state"][None], obs["road"][None])[0])
-        mj_trace = drive(env, act, camera=camera)
+    mj_traces = _mujoco_traces(controller, road_specs, cost, tyres, car, previews, camera, workers)
+    for i, (spec, sur_trace, mj_trace) in enumerate(zip(road_specs, sur_traces, mj_traces)):
         m_mj = road_metrics(mj_trace, CONTROL_TIMESTEP)
         m_sur = road_metrics(sur_trace, CONTROL_TIMESTEP)
         tags = tasks.tags_of(spec.name)
