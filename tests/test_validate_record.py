@@ -90,7 +90,10 @@ def test_validation_on_a_process_pool_gives_the_sequential_results():
     from dhp.learn.fuzzy import TSKController
 
     ctrl = TSKController.load("tests/data/controller.json")
-    specs = [tasks.road(name) for name in ("s_curve_01", "held_right_r120_v22", "s_curve_10")]
+    from dhp.evaluate.validate import POOL_ROADS
+
+    specs = tasks.roads("held_out") + [tasks.road("s_curve_10")]
+    assert len(specs) >= POOL_ROADS  # the pool is used
     one, pooled = validate(ctrl, specs), validate(ctrl, specs, workers=2)
     assert [r.name for r in pooled] == [s.name for s in specs]
     for a, b in zip(one, pooled):

@@ -66,11 +66,14 @@ def drive_mujoco(controller, spec, cost: str, tyres: str, car, previews: dict, c
     return drive(env, act, camera=camera)
 
 
+POOL_ROADS = 6  # fewer roads drive one after another: a worker's start (the tyre callback compiles anew) costs more
+
+
 def _mujoco_traces(controller, road_specs, cost, tyres, car, previews, camera, workers):
-    """The roads' MuJoCo traces in order: one road after another, or (``workers`` > 1, no camera)
-    on a process pool, each road in a worker of its own (the same traces: every drive is
+    """The roads' MuJoCo traces in order: one road after another, or (``workers`` > 1, no camera,
+    ``POOL_ROADS`` roads or more) on a process pool, each road in a worker of its own (the same traces: every drive is
     deterministic and its own)."""
-    if workers <= 1 or camera is not None or len(road_specs) < 2:
+    if workers <= 1 or camera is not None or len(road_specs) < POOL_ROADS:
         for spec in road_specs:
             yield drive_mujoco(controller, spec, cost, tyres, car, previews, camera)
         return
