@@ -254,3 +254,24 @@ def test_the_mixed_curriculum_keeps_the_ten_curves_and_adds_generated_roads(monk
     assert len(drawn) == 3 + finished_generated and finished_generated > 0
     assert seen["config"].actor_lr == pytest.approx(DHPConfig().actor_lr * 10 / 13)
     assert seen["config"].critic_lr == pytest.approx(DHPConfig().critic_lr * 10 / 13)
+
+
+def test_a_diverged_tuning_is_one_failed_attempt_and_the_next_seed_is_tried(tmp_path, monkeypatch, hand_tuned):
+    from dhp.app import stages
+
+    real = stages.tune
+
+    def seed_zero_diverges(params, config, progress=None):
+        if config.seed == 0:
+            raise TrainingDiverged("step 578: a gain update of 12.7 (Kpsi of rule 22) exceeds max_gain_step 5.0")
+        result = real(params, config, progress)
+        result.controller.gains[:] = hand_tuned.gains
+        return result
+
+    monkeypatch.setattr(stages, "tune", seed_zero_diverges)
+    ctrl, _, _ = stages.tune_stage(BicycleParams(), {"source": "test"}, tmp_path,
+                                   TuneConfig(curriculum="paper", passes=1.0, attempts=3))
+    tried = ctrl.metadata["training"]["attempts"]
+    assert tried[0] == {"seed": 0, "diverged": "step 578: a gain update of 12.7 (Kpsi of rule 22) exceeds "
+                                               "max_gain_step 5.0", "drives_every_road": False}
+    assert ctrl.metadata["seed"] == 1 and tried[1]["drives_every_road"]

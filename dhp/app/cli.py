@@ -205,6 +205,8 @@ def print_tuning(cost: str, result) -> None:
     tried = t.get("attempts", [])
     if len(tried) > 1:
         def line(a):
+            if "diverged" in a:
+                return f"seed {a['seed']}: diverged"
             text = f"seed {a['seed']}: {'crashed' if a['crashed'] else 'worst'} {a['worst_max_abs_ye']:.2f} m"
             if "selection" in a:
                 sel = a["selection"]

@@ -26,6 +26,7 @@ from dhp.evaluate.rollout import Camera, drive, drive_surrogate
 from dhp.evaluate.validate import DEFAULT_TAGS, RoadResult, roads, summarise, validate
 from dhp.learn.cost import PaperCost
 from dhp.learn.fuzzy import TSKController
+from dhp.learn.train import TrainingDiverged
 from dhp.learn.tune import CONVERGED_LATERAL_ERROR, TuneConfig, TuneResult, make_surrogate, training_roads, tune
 from dhp.surrogate.bicycle import BicycleParams
 from tasks import vehicles
@@ -107,12 +108,21 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
     candidates - 1`` in all) and the one that drives the selection roads
     (``tasks.generator.selection_roads``, training-side seeds) best on the surrogate is kept:
     fewest roads missing the envelope goal, then the least cost. With no candidate the best
-    tried is kept. Every tuning is reported in ``training.attempts``."""
+    tried is kept. A tuning that diverges (``TrainingDiverged``) counts as one that failed; if
+    every one diverges the last error is raised and nothing is written. Every tuning is reported
+    in ``training.attempts``."""
     curves = training_roads(config)  # the paper's curves, or the road files trained on
-    attempts, best, found = [], None, 0
+    attempts, best, found, diverged = [], None, 0, None
     for attempt in range(config.attempts + config.n_candidates - 1):
         seed = config.seed + attempt
-        result = tune(params, dataclasses.replace(config, seed=seed), progress=progress)
+        try:
+            result = tune(params, dataclasses.replace(config, seed=seed), progress=progress)
+        except TrainingDiverged as e:  # a failed tuning like one that leaves the road: the next seed is tried
+            attempts.append({"seed": seed, "diverged": str(e), "drives_every_road": False})
+            diverged = e
+            if not found and attempt + 1 == config.attempts:
+                break
+            continue
         evaluation = evaluate_on_surrogate(result.controller, params, config.previews, config.cost, curves=curves)
         worst = max(m["max_abs_ye"] for m, _ in evaluation.values())
         crashed = any(m["crashed"] for m, _ in evaluation.values())
@@ -130,6 +140,8 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
         found += good
         if found == config.n_candidates or (not found and attempt + 1 == config.attempts):
             break
+    if best is None:  # every tuning diverged: nothing is written
+        raise diverged
     _, result, evaluation, seed = best
     n_cars = result.y_e.shape[1]  # the cars trained (the mixed curriculum's: the ten curves and the generated roads')
     late = result.late_episodes()
