@@ -172,7 +172,7 @@ def test_the_envelope_curriculum_places_each_cycle_of_roads_near_every_rule_cent
     assert cells == {(ir, iv) for ir in range(3) for iv in range(5)}  # every |rho_hat| centre at every speed
 
 
-def test_a_tuning_that_leaves_the_road_is_tried_again_with_the_next_seed(tmp_path, monkeypatch, hand_tuned):
+def test_a_tuning_that_leaves_the_road_or_diverges_is_tried_again_with_the_next_seed(tmp_path, monkeypatch, hand_tuned):
     """tune_stage keeps the first attempt whose controller drives every training road on the
     surrogate; an attempt that fails (here: seed 0's, made to crash) is reported, not kept.
     (One pass of training is too short to converge: the attempts' controllers are set to a
@@ -201,6 +201,20 @@ def test_a_tuning_that_leaves_the_road_is_tried_again_with_the_next_seed(tmp_pat
     assert one[0].metadata["seed"] == 0 and len(one[0].metadata["training"]["attempts"]) == 1
     with pytest.raises(ValueError, match=r"attempts must be an integer in \[1, 20\], got 0"):
         TuneConfig(attempts=0)
+    # A tuning that diverges is a failed attempt too: the next seed is tried.
+    message = "step 578: a gain update of 12.7 (Kpsi of rule 22) exceeds max_gain_step 5.0"
+
+    def seed_zero_diverges(params, config, progress=None):
+        if config.seed == 0:
+            raise TrainingDiverged(message)
+        return seed_zero_fails(params, config, progress)
+
+    monkeypatch.setattr(stages, "tune", seed_zero_diverges)
+    ctrl, _, _ = stages.tune_stage(BicycleParams(), {"source": "test"}, tmp_path / "diverged",
+                                   TuneConfig(curriculum="paper", passes=1.0, attempts=3))
+    tried = ctrl.metadata["training"]["attempts"]
+    assert tried[0] == {"seed": 0, "diverged": message, "drives_every_road": False}
+    assert ctrl.metadata["seed"] == 1 and tried[1]["drives_every_road"]
 
 
 def test_with_candidates_the_tuning_that_drives_the_selection_roads_best_is_kept(tmp_path, monkeypatch, hand_tuned):
@@ -255,23 +269,3 @@ def test_the_mixed_curriculum_keeps_the_ten_curves_and_adds_generated_roads(monk
     assert seen["config"].actor_lr == pytest.approx(DHPConfig().actor_lr * 10 / 13)
     assert seen["config"].critic_lr == pytest.approx(DHPConfig().critic_lr * 10 / 13)
 
-
-def test_a_diverged_tuning_is_one_failed_attempt_and_the_next_seed_is_tried(tmp_path, monkeypatch, hand_tuned):
-    from dhp.app import stages
-
-    real = stages.tune
-
-    def seed_zero_diverges(params, config, progress=None):
-        if config.seed == 0:
-            raise TrainingDiverged("step 578: a gain update of 12.7 (Kpsi of rule 22) exceeds max_gain_step 5.0")
-        result = real(params, config, progress)
-        result.controller.gains[:] = hand_tuned.gains
-        return result
-
-    monkeypatch.setattr(stages, "tune", seed_zero_diverges)
-    ctrl, _, _ = stages.tune_stage(BicycleParams(), {"source": "test"}, tmp_path,
-                                   TuneConfig(curriculum="paper", passes=1.0, attempts=3))
-    tried = ctrl.metadata["training"]["attempts"]
-    assert tried[0] == {"seed": 0, "diverged": "step 578: a gain update of 12.7 (Kpsi of rule 22) exceeds "
-                                               "max_gain_step 5.0", "drives_every_road": False}
-    assert ctrl.metadata["seed"] == 1 and tried[1]["drives_every_road"]
