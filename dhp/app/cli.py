@@ -449,13 +449,11 @@ def fixed_perturbation(pairs: list[str] | None) -> dict[str, float]:
     """``--fixed KEY=VALUE`` options as a dict of floats (checked by ``dhp.evaluate.sweep.fixed_cases``)."""
     out = {}
     for pair in pairs or ():
-        key, sep, value = pair.partition("=")
+        key, _, value = pair.partition("=")  # without "=", value is "": not a number either
         try:
             out[key.strip()] = float(value)
         except ValueError:
-            sep = ""
-        if not sep:
-            raise ValueError(f"--fixed takes KEY=VALUE with a number, got {pair!r}")
+            raise ValueError(f"--fixed takes KEY=VALUE with a number, got {pair!r}") from None
     return out
 
 

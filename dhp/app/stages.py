@@ -71,10 +71,10 @@ def evaluate_on_surrogate(controller: TSKController, params: BicycleParams, prev
     return {c.name: (road_metrics(tr, CONTROL_TIMESTEP), tr) for c, tr in zip(curves, traces)}
 
 
-def selection_score(controller: TSKController, params: BicycleParams, config: TuneConfig) -> dict:
-    """How a tuning drives the selection roads on the surrogate (no learning): roads missing the
-    envelope goal (``meets_envelope_goal``) and the total cost under the tuning's own cost."""
-    specs = selection_roads()
+def selection_score(controller: TSKController, params: BicycleParams, config: TuneConfig, specs) -> dict:
+    """How a tuning drives the selection roads ``specs`` (``tasks.generator.selection_roads``) on the
+    surrogate (no learning): roads missing the envelope goal (``meets_envelope_goal``) and the total
+    cost under the tuning's own cost."""
     evaluation = evaluate_on_surrogate(controller, params, config.previews, config.cost, curves=specs)
     metrics = [m for m, _ in evaluation.values()]
     return {"roads": len(specs), "roads_missing_goal": int(sum(not m["meets_envelope_goal"] for m in metrics)),
@@ -112,6 +112,7 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
     every one diverges the last error is raised and nothing is written. Every tuning is reported
     in ``training.attempts``."""
     curves = training_roads(config)  # the paper's curves, or the road files trained on
+    selection_specs = selection_roads() if config.n_candidates > 1 else None  # generated once for every tuning
     attempts, best, found, diverged = [], None, 0, None
     for attempt in range(config.attempts + config.n_candidates - 1):
         seed = config.seed + attempt
@@ -120,24 +121,23 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
         except TrainingDiverged as e:  # a failed tuning like one that leaves the road: the next seed is tried
             attempts.append({"seed": seed, "diverged": str(e), "drives_every_road": False})
             diverged = e
-            if not found and attempt + 1 == config.attempts:
-                break
-            continue
-        evaluation = evaluate_on_surrogate(result.controller, params, config.previews, config.cost, curves=curves)
-        worst = max(m["max_abs_ye"] for m, _ in evaluation.values())
-        crashed = any(m["crashed"] for m, _ in evaluation.values())
-        good = not crashed and worst <= CONVERGED_LATERAL_ERROR
-        record = {"seed": seed, "worst_max_abs_ye": worst, "crashed": crashed, "drives_every_road": good,
-                  "wall_time_s": result.wall_time}
-        score = (good, -worst)
-        if good and config.n_candidates > 1:
-            selection = selection_score(result.controller, params, config)
-            record["selection"] = selection
-            score = (good, -selection["roads_missing_goal"], -selection["cost"])
-        attempts.append(record)
-        if best is None or score > best[0]:
-            best = (score, result, evaluation, seed)
-        found += good
+        else:
+            evaluation = evaluate_on_surrogate(result.controller, params, config.previews, config.cost,
+                                               curves=curves)
+            worst = max(m["max_abs_ye"] for m, _ in evaluation.values())
+            crashed = any(m["crashed"] for m, _ in evaluation.values())
+            good = not crashed and worst <= CONVERGED_LATERAL_ERROR
+            record = {"seed": seed, "worst_max_abs_ye": worst, "crashed": crashed, "drives_every_road": good,
+                      "wall_time_s": result.wall_time}
+            score = (good, -worst)
+            if good and selection_specs is not None:
+                selection = selection_score(result.controller, params, config, selection_specs)
+                record["selection"] = selection
+                score = (good, -selection["roads_missing_goal"], -selection["cost"])
+            attempts.append(record)
+            if best is None or score > best[0]:
+                best = (score, result, evaluation, seed)
+            found += good
         if found == config.n_candidates or (not found and attempt + 1 == config.attempts):
             break
     if best is None:  # every tuning diverged: nothing is written

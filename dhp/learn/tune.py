@@ -73,7 +73,7 @@ class TuneConfig:
     cars: int = 10  # cars on generated roads (envelope and mixed curricula; the paper's: one per curve)
     attempts: int = 3  # tunings tried (seed, seed + 1, ...) until one drives every training road on the surrogate
     # tunings that drive every training road kept as candidates, the best on the selection roads on the
-    # surrogate chosen (tasks.generator.selection_roads); None: 3 with the envelope curriculum, else 1
+    # surrogate chosen (tasks.generator.selection_roads); None: 1 with the paper curriculum, else 3
     candidates: int | None = None
     roads: tuple[str, ...] = ()  # road files to train on, one car each, not the ten curves: PATH or PATH@SPEED
     dhp: DHPConfig = field(default_factory=DHPConfig)
@@ -108,7 +108,7 @@ class TuneConfig:
 
     @property
     def n_candidates(self) -> int:
-        """``candidates``, or its default for the curriculum (3 with ``envelope``, else 1)."""
+        """``candidates``, or its default for the curriculum (1 with ``paper``, else 3)."""
         if self.candidates is not None:
             return self.candidates
         return 1 if self.curriculum == "paper" else 3
