@@ -42,3 +42,8 @@ def test_the_critic_equals_its_reference_in_value_and_update():
     assert np.max(np.abs(ref)) > 1e-3  # a real step
     np.testing.assert_allclose(fast, ref, rtol=1e-10, atol=1e-13)
     np.testing.assert_allclose(critic.weights, twin.weights, rtol=1e-12, atol=1e-13)
+    # The value a caller already has (dhp_step's critic output before the update) gives the same step.
+    given = copy.deepcopy(critic)
+    np.testing.assert_array_equal(given.update(R, road, target, 0.05, value=given(R, road)),
+                                  critic.update(R, road, target, 0.05))
+    np.testing.assert_array_equal(given.weights, critic.weights)

@@ -48,11 +48,14 @@ class TSKCritic:
         return kernels.critic_value(self.weights, *self._args(R, road))
 
     def update(self, R: np.ndarray, road: np.ndarray, target: np.ndarray, lr: float,
-               eps: float = 1e-3) -> np.ndarray:
-        """One normalised step towards ``target`` (N, 7); returns the weight change. Compiled
+               eps: float = 1e-3, value: np.ndarray | None = None) -> np.ndarray:
+        """One normalised step towards ``target`` (N, 7); returns the weight change. ``value``: this
+        critic's ``lambda`` at ``(R, road)`` if the caller has it already (else computed). Compiled
         (:meth:`update_reference` in numpy)."""
         self.weights = np.ascontiguousarray(self.weights, dtype=float)
-        return kernels.critic_update(self.weights, *self._args(R, road), np.ascontiguousarray(target, dtype=float),
+        args = self._args(R, road)
+        lam = kernels.critic_value(self.weights, *args) if value is None else np.ascontiguousarray(value, dtype=float)
+        return kernels.critic_update(self.weights, *args, np.ascontiguousarray(target, dtype=float), lam,
                                      float(lr), float(eps))
 
     def value_reference(self, R: np.ndarray, road: np.ndarray) -> np.ndarray:

@@ -103,11 +103,10 @@ def critic_value(weights, r_scale, rho_c, v_c, sigma_rho, sigma_v, R, rho_hat):
 
 
 @njit(cache=True)
-def critic_update(weights, r_scale, rho_c, v_c, sigma_rho, sigma_v, R, rho_hat, target, lr, eps):
-    """One normalised LMS step of ``weights`` (in place) towards ``target`` (N, 7), summed over
-    the batch; returns the change: ``TSKCritic.update``."""
+def critic_update(weights, r_scale, rho_c, v_c, sigma_rho, sigma_v, R, rho_hat, target, lam, lr, eps):
+    """One normalised LMS step of ``weights`` (in place) from their output ``lam`` (N, 7) towards
+    ``target`` (N, 7), summed over the batch; returns the change: ``TSKCritic.update``."""
     n, rules, m = R.shape[0], weights.shape[0], R.shape[1]
-    lam = critic_value(weights, r_scale, rho_c, v_c, sigma_rho, sigma_v, R, rho_hat)
     delta = np.zeros(weights.shape)
     w, dw = np.empty(rules), np.empty(rules)
     x = np.empty(m)

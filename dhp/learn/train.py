@@ -129,7 +129,7 @@ def dhp_step(controller: TSKController, critic: TSKCritic, cost, model: Model, X
     if worst > config.trust_gain_step:
         delta *= config.trust_gain_step / worst
     before = critic(R, road)
-    critic.update(R, road, target, config.critic_lr)
+    critic.update(R, road, target, config.critic_lr, value=before)
     _check_finite(step, critic_weights=critic.weights)
     controller.gains += delta
     return StepResult(tr, u, value, critic_error=target - before, firing=firing)
