@@ -396,13 +396,12 @@ class Roads:
 
 # R = [beta, v, rho, y_e, psi_e, v_e, v_dot] from X = [beta, v, rho, s, y_e, psi_e]: the linear
 # part of dR/dX (v_e moves with v; v_dot's row is the model's and is filled per step) and
-# dX/dR for the coordinates R holds (s is the road's, not R's; v_e and v_dot are outputs).
+# dX/dR for the coordinates R holds (s is the road's, not R's; v_e and v_dot are outputs). The
+# index maps are the kernels' (dhp.surrogate.kernels), so the two backends share one definition.
 _R_OF_X = np.zeros((7, 6))
-for _r, _c in ((0, 0), (1, 1), (2, 2), (3, 4), (4, 5), (5, 1)):
-    _R_OF_X[_r, _c] = 1.0
+_R_OF_X[np.arange(6), kernels.R_ROWS_OF_X] = 1.0
 _X_OF_R = np.zeros((6, 7))
-for _r, _c in ((0, 0), (1, 1), (2, 2), (4, 3), (5, 4)):
-    _X_OF_R[_r, _c] = 1.0
+_X_OF_R[kernels.R_COORDINATES_OF_X, np.arange(5)] = 1.0
 
 
 @dataclass(frozen=True)

@@ -320,8 +320,8 @@ def step(p, frenet, X, u, k, k_tangent, dt, jac):
 # R = [beta, v, rho, y_e, psi_e, v_e, v_dot] from X = [beta, v, rho, s, y_e, psi_e]: the X
 # component each of R's first six rows is, and the X coordinate each of R's coordinates is
 # (v_e and v_dot are outputs, not coordinates: their columns of dR/dR are zero).
-_X_OF_R_ROW = (0, 1, 2, 4, 5, 1)
-_X_OF_R_COLUMN = (0, 1, 2, 4, 5)
+R_ROWS_OF_X = (0, 1, 2, 4, 5, 1)  # the X component R's rows 0-5 are (v_e = v - v_hat moves with v)
+R_COORDINATES_OF_X = (0, 1, 2, 4, 5)  # the X coordinate each of R's coordinates 0-4 is
 
 
 @njit(cache=True)
@@ -340,14 +340,14 @@ def augment(p, X_next, u, k_next, dX, dU):
         _derivatives(p, True, X_next[i], u[i], k_next[i], f, J)
         v_dot[i] = f[1]
         for r in range(6):
-            x = _X_OF_R_ROW[r]
+            x = R_ROWS_OF_X[r]
             for c in range(5):
-                dR_dR[i, r, c] = dX[i, x, _X_OF_R_COLUMN[c]]
+                dR_dR[i, r, c] = dX[i, x, R_COORDINATES_OF_X[c]]
             dR_du[i, r, 0], dR_du[i, r, 1] = dU[i, x, 0], dU[i, x, 1]
         for c in range(5):
             acc = 0.0
             for q in range(6):
-                acc += J[1, q] * dX[i, q, _X_OF_R_COLUMN[c]]
+                acc += J[1, q] * dX[i, q, R_COORDINATES_OF_X[c]]
             dR_dR[i, 6, c] = acc
         for j in range(2):
             acc = J[1, 6 + j]
