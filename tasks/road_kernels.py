@@ -34,7 +34,7 @@ def _integral(t, car, q, absolute):
 
 
 @njit(cache=True)
-def _curvature(t, car, s):
+def curvature_at(t, car, s):
     table_s0, first, last, offset = t[0], t[1], t[2], t[3]
     return t[5][_index(table_s0, first[car], last[car], offset[car], s)]
 
@@ -47,7 +47,7 @@ def _mean(t, car, s, ahead, absolute):
     span = far - min(s, length)
     if span > 1e-9:
         return (_integral(t, car, far, absolute) - _integral(t, car, s, absolute)) / span
-    k = _curvature(t, car, s)
+    k = curvature_at(t, car, s)
     return abs(k) if absolute else k
 
 
@@ -59,7 +59,7 @@ def road_terms(t, s, v, preview_time, speed_preview_time, hold_time):
     k_ahead, k_sharp, heading, curvature = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     for car in range(n):
         si, speed = s[car], abs(v[car])
-        curvature[car] = _curvature(t, car, si)
+        curvature[car] = curvature_at(t, car, si)
         heading[car] = _integral(t, car, si, False)
         k_ahead[car] = curvature[car] if preview_time <= 0 else _mean(t, car, si, preview_time * speed, False)
         if speed_preview_time <= 0:
@@ -72,21 +72,28 @@ def road_terms(t, s, v, preview_time, speed_preview_time, hold_time):
 
 
 @njit(cache=True)
+def mean_curvature_derivative_at(t, car, s, ahead):
+    """For car ``car``: the mean curvature over ``[s, s + ahead]`` and its derivatives w.r.t.
+    ``s`` and ``ahead``: ``Track.mean_curvature_derivatives`` for one car."""
+    length = t[4][car]
+    mean, d_s, d_ahead = _mean(t, car, s, ahead, False), 0.0, 0.0
+    far = min(s + max(ahead, 0.0), length)
+    span = far - min(s, length)
+    if span > 1e-9:
+        k_far = curvature_at(t, car, far)
+        if s + ahead < length and ahead > 0:
+            d_s = (k_far - curvature_at(t, car, s)) / span
+            d_ahead = (k_far - mean) / span
+        else:
+            d_s = (mean - curvature_at(t, car, s)) / span
+    return mean, d_s, d_ahead
+
+
+@njit(cache=True)
 def mean_curvature_derivatives(t, s, ahead):
-    """Per car: the mean curvature over ``[s, s + ahead]`` and its derivatives w.r.t. ``s`` and
-    ``ahead``: ``Track.mean_curvature_derivatives``."""
+    """Per car: :func:`mean_curvature_derivative_at`, each (N,)."""
     n = s.shape[0]
-    mean, d_s, d_ahead = np.empty(n), np.zeros(n), np.zeros(n)
+    mean, d_s, d_ahead = np.empty(n), np.empty(n), np.empty(n)
     for car in range(n):
-        si, a, length = s[car], ahead[car], t[4][car]
-        mean[car] = _mean(t, car, si, a, False)
-        far = min(si + max(a, 0.0), length)
-        span = far - min(si, length)
-        if span > 1e-9:
-            k_far = _curvature(t, car, far)
-            if si + a < length and a > 0:
-                d_s[car] = (k_far - _curvature(t, car, si)) / span
-                d_ahead[car] = (k_far - mean[car]) / span
-            else:
-                d_s[car] = (mean[car] - _curvature(t, car, si)) / span
+        mean[car], d_s[car], d_ahead[car] = mean_curvature_derivative_at(t, car, s[car], ahead[car])
     return mean, d_s, d_ahead

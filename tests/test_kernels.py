@@ -105,3 +105,26 @@ def test_a_large_batch_split_over_threads_is_the_serial_step_exactly():
     fast = step_world(P, X, u, jac=True)  # takes the threaded path at this size
     for a, b in zip(fast, step_world(P, X, u, jac=True, backend="numpy")):
         _close(a, b)
+
+
+def test_the_fused_road_step_is_the_same_serial_threaded_and_against_the_reference():
+    """``kernels.transition`` (DHP's whole step in one pass): threaded bitwise the serial pass,
+    both equal to the numpy reference's parts, with and without Jacobians, on more cars than
+    one block and across curvature steps."""
+    from dhp.surrogate import kernels
+
+    n = kernels.PARALLEL_BATCH + 37
+    tracks = [s_curve(100.0), s_curve(300.0, -1), Track.from_segments([(500.0, 0.0)])]
+    X, u = _states(n, 8)
+    roads = Roads(tracks, np.arange(n) % 3)
+    fast, ref = (Surrogate(P, roads, v_hat=np.linspace(20.0, 40.0, n), backend=b) for b in ("compiled", "numpy"))
+    args = (kernels.pack(P), roads.table, X, u, fast.v_hat, fast.dt, True)
+    for serial, threaded in zip(kernels._transition(*args), kernels._transition_parallel(*args, 7)):
+        np.testing.assert_array_equal(serial, threaded)
+    a, b = fast.step(X, u, jac=True), ref.step(X, u, jac=True)
+    for name in ("X", "R", "dR_dR", "dR_du"):
+        _close(getattr(a, name), getattr(b, name))
+    plain = fast.step(X, u)
+    assert plain.dR_dR is None and plain.dR_du is None
+    np.testing.assert_array_equal(plain.R, a.R)
+    np.testing.assert_array_equal(plain.X, a.X)

@@ -358,6 +358,11 @@ class Roads:
         self.index = np.searchsorted(used, self.index)
         self._group()
 
+    @property
+    def table(self) -> tuple:
+        """Every car's road as the compiled queries take it (``tasks.track.Batch.table``)."""
+        return self._batch.table
+
     def curvature(self, s):
         return self._batch.curvature_at(np.broadcast_to(s, self.index.shape))
 
@@ -525,14 +530,14 @@ class Surrogate:
     def step(self, X, u, jac: bool = False) -> Transition:
         """One control period in the paper's augmented state (DHP's view of the plant)."""
         X, u = _check_batch(X, u)
+        if self.backend == "compiled":  # the steps below, fused into one pass (kernels.transition)
+            X_next, R, dR_dR, dR_du = kernels.transition(kernels.pack(self.params), self.roads.table, X, u,
+                                                         self.v_hat, self.dt, jac)
+            return Transition(X_next, R, dR_dR, dR_du) if jac else Transition(X_next, R, None, None)
         if not jac:
             X_next = self.frenet_step(X, u)
             return Transition(X_next, self.augmented(X_next, u), None, None)
         X_next, dX, dU = self.frenet_step(X, u, jac=True)
-        if self.backend == "compiled":
-            k_next = np.ascontiguousarray(self.roads.curvature(X_next[:, 3]), dtype=float)
-            v_dot, dR_dR, dR_du = kernels.augment(kernels.pack(self.params), X_next, u, k_next, dX, dU)
-            return Transition(X_next, self._R(X_next, v_dot), dR_dR, dR_du)
         xdot, J = self._f(X_next, u, self.roads.curvature(X_next[:, 3]), True)  # v_dot row of R
         H = np.broadcast_to(_R_OF_X, (X.shape[0], 7, 6)).copy()  # dR/dX_next
         H[:, 6, :] = J[:, 1, :6]

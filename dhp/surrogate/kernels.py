@@ -28,6 +28,8 @@ from functools import lru_cache
 import numpy as np
 from numba import get_num_threads, njit, prange
 
+from tasks.road_kernels import curvature_at, mean_curvature_derivative_at
+
 # Parameter vector layout (pack): scalars, then B C D E of the front, rear and drive curves.
 MASS, L_F, L_B, INERTIA, DRAG, ROLLING, LOW_SPEED, CG_HEIGHT, FRONT, REAR, DRIVE = 0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16
 N_PARAMS = 20
@@ -135,8 +137,18 @@ def _magic(p, start, a):
 
 
 @njit(cache=True)
-def _vehicle(p, beta, v, rho, delta, kappa):
-    """(beta_dot, v_dot, rho_dot) as duals: ``dhp.surrogate.bicycle._vehicle`` term by term."""
+def _held(p, u):
+    """The action's terms, the same in every RK4 stage of a step (the action is held): the
+    steering angle, its sine and cosine and the drive force, as duals."""
+    delta = _seed(u[0], 3)
+    return delta, _sin(delta), _cos(delta), _magic(p, DRIVE, _seed(u[1], 4))
+
+
+@njit(cache=True)
+def _vehicle(p, beta, v, rho, held):
+    """(beta_dot, v_dot, rho_dot) as duals: ``dhp.surrogate.bicycle._vehicle`` term by term,
+    the action's terms from :func:`_held`."""
+    delta, sin_delta, cos_delta, f_d = held
     sb, cb = _sin(beta), _cos(beta)
     ux = _floor_at(_mul(v, cb), p[LOW_SPEED])
     vs = _mul(v, sb)
@@ -144,7 +156,6 @@ def _vehicle(p, beta, v, rho, delta, kappa):
     alpha_b = _scale(_atan(_div(_sub(vs, _scale(rho, p[L_B])), ux)), -1.0)
     f_lf = _magic(p, FRONT, alpha_f)
     f_lb = _magic(p, REAR, alpha_b)
-    f_d = _magic(p, DRIVE, kappa)
     f_drag = _add(_mul(_scale(v, p[DRAG]), v), _scale(_tanh(_scale(v, 2.0)), p[ROLLING]))
     d_b = _sub(delta, beta)
     cdb, sdb = _cos(d_b), _sin(d_b)
@@ -156,8 +167,8 @@ def _vehicle(p, beta, v, rho, delta, kappa):
     lateral = _add(_add(_mul(f_lf, cdb), _mul(f_lb, cb)), _mul(f_d, sdb))
     beta_dot = _sub(_div(lateral, _scale(_floor_at(v, p[LOW_SPEED]), p[MASS])), rho)
     v_dot = _scale(_add(_mul(f_d, cdb), passive), 1.0 / p[MASS])
-    yaw = _add(_sub(_mul(_scale(_cos(delta), p[L_F]), f_lf), _scale(f_lb, p[L_B])),
-               _mul(_scale(_sin(delta), p[L_F]), f_d))
+    yaw = _add(_sub(_mul(_scale(cos_delta, p[L_F]), f_lf), _scale(f_lb, p[L_B])),
+               _mul(_scale(sin_delta, p[L_F]), f_d))
     rho_dot = _scale(yaw, 1.0 / p[INERTIA])
     return beta_dot, v_dot, rho_dot
 
@@ -172,10 +183,11 @@ def _put(f, J, row, d):
 
 
 @njit(cache=True)
-def _derivatives(p, frenet, x, u, k, f, J):
-    """``f`` (6,) and ``J`` (6, 9) w.r.t. ``[x, u, k]`` (the last column is zero in world mode)."""
+def _derivatives(p, frenet, x, held, k, f, J):
+    """``f`` (6,) and ``J`` (6, 9) w.r.t. ``[x, u, k]`` (the last column is zero in world mode),
+    the action ``u`` as :func:`_held` gives it."""
     beta, v, rho = _seed(x[0], 0), _seed(x[1], 1), _seed(x[2], 2)
-    bd, vd, rd = _vehicle(p, beta, v, rho, _seed(u[0], 3), _seed(u[1], 4))
+    bd, vd, rd = _vehicle(p, beta, v, rho, held)
     J[:, :] = 0.0
     _put(f, J, 0, bd)
     _put(f, J, 1, vd)
@@ -215,7 +227,7 @@ def derivatives(p, frenet, X, u, k, jac):
     J_all = np.zeros((n if jac else 0, 6, 9))
     J = np.empty((6, 9))
     for i in range(n):
-        _derivatives(p, frenet, X[i], u[i], k[i], xdot[i], J)
+        _derivatives(p, frenet, X[i], _held(p, u[i]), k[i], xdot[i], J)
         if jac:
             J_all[i] = J
     return xdot, J_all
@@ -234,6 +246,7 @@ def _rk4_cars(p, frenet, X, u, k, k_tangent, dt, jac, start, stop, X_next, dX, d
     weights = (1.0, 2.0, 2.0, 1.0)
     offsets = (0.5, 0.5, 1.0, 0.0)
     for i in range(start, stop):
+        held = _held(p, u[i])
         x_stage[:] = X[i]
         total[:] = 0.0
         if jac:
@@ -243,14 +256,15 @@ def _rk4_cars(p, frenet, X, u, k, k_tangent, dt, jac, start, stop, X_next, dX, d
             d_total[:, :] = 0.0
         for stage in range(4):
             w = weights[stage]
-            _derivatives(p, frenet, x_stage, u[i], k[i], f, J)
+            _derivatives(p, frenet, x_stage, held, k[i], f, J)
             for r in range(6):
                 total[r] += w * f[r]
             if jac:
                 for r in range(6):
+                    q_stop = 3 if r < 3 else 6  # the vehicle rows depend on beta, v, rho alone
                     for c in range(8):
                         acc = J[r, 8] * k_tangent[i, c]
-                        for q in range(6):
+                        for q in range(q_stop):
                             acc += J[r, q] * T[q, c]
                         if c >= 6:
                             acc += J[r, c]
@@ -325,20 +339,18 @@ R_COORDINATES_OF_X = (0, 1, 2, 4, 5)  # the X coordinate each of R's coordinates
 
 
 @njit(cache=True)
-def augment(p, X_next, u, k_next, dX, dU):
-    """DHP's view of a step (``dhp.surrogate.bicycle.Surrogate.step``): ``v_dot`` (N,) at
-    ``X_next`` under the held ``u`` on curvature ``k_next``, and ``dR'/dR`` (N, 7, 7) and
-    ``dR'/du`` (N, 7, 2) from the Frenet step's ``dX`` and ``dU``; ``v_dot``'s row is the
-    model's gradient at ``X_next`` chained through the step."""
-    n = X_next.shape[0]
-    v_dot = np.empty(n)
-    dR_dR = np.zeros((n, 7, 7))
-    dR_du = np.empty((n, 7, 2))
+def _augment_cars(p, X_next, u, k_next, dX, dU, jac, start, stop, v_dot, dR_dR, dR_du):
+    """DHP's view of a step for cars ``start .. stop - 1`` (``dhp.surrogate.bicycle.Surrogate.step``):
+    ``v_dot`` at ``X_next`` under the held ``u`` on curvature ``k_next``, and ``dR'/dR`` and
+    ``dR'/du`` from the Frenet step's ``dX`` and ``dU``; ``v_dot``'s row is the model's gradient
+    at ``X_next`` chained through the step. ``dR_dR``'s last two columns must hold zeros."""
     f = np.empty(6)
     J = np.empty((6, 9))
-    for i in range(n):
-        _derivatives(p, True, X_next[i], u[i], k_next[i], f, J)
+    for i in range(start, stop):
+        _derivatives(p, True, X_next[i], _held(p, u[i]), k_next[i], f, J)
         v_dot[i] = f[1]
+        if not jac:
+            continue
         for r in range(6):
             x = R_ROWS_OF_X[r]
             for c in range(5):
@@ -354,4 +366,67 @@ def augment(p, X_next, u, k_next, dX, dU):
             for q in range(6):
                 acc += J[1, q] * dU[i, q, j]
             dR_du[i, 6, j] = acc
-    return v_dot, dR_dR, dR_du
+
+
+# -- DHP's whole step along roads, fused --------------------------------------------------------
+
+BLOCK = 64  # cars per pass of the fused step: its per-step Jacobians stay in cache between the parts
+
+
+@njit(cache=True)
+def _transition_cars(p, road, X, u, v_hat, dt, jac, start, stop, X_next, R, dR_dR, dR_du):
+    """Cars ``start .. stop - 1`` of :func:`transition`, ``BLOCK`` cars at a time: the held
+    curvature and its tangent, the RK4 step with its Jacobians, the curvature at the new
+    state and ``augment``; the Frenet Jacobians of a block never leave it."""
+    m = BLOCK
+    mj = m if jac else 0
+    k, k_next, v_dot = np.empty(m), np.empty(m), np.empty(m)
+    k_tangent = np.zeros((m, 8))
+    dX, dU = np.empty((mj, 6, 6)), np.empty((mj, 6, 2))
+    for a in range(start, stop, m):
+        b = min(a + m, stop)
+        for j in range(b - a):
+            v = X[a + j, 1]
+            k[j], d_s, d_ahead = mean_curvature_derivative_at(road, a + j, X[a + j, 3], abs(v) * dt)
+            k_tangent[j, 3] = d_s
+            k_tangent[j, 1] = d_ahead * dt * np.sign(v)
+        _rk4_cars(p, True, X[a:b], u[a:b], k, k_tangent, dt, jac, 0, b - a, X_next[a:b], dX, dU)
+        for j in range(b - a):
+            k_next[j] = curvature_at(road, a + j, X_next[a + j, 3])
+        _augment_cars(p, X_next[a:b], u[a:b], k_next, dX, dU, jac, 0, b - a, v_dot, dR_dR[a:b], dR_du[a:b])
+        for j in range(b - a):
+            i, x = a + j, X_next[a + j]
+            R[i, 0], R[i, 1], R[i, 2], R[i, 3] = x[0], x[1], x[2], x[4]
+            R[i, 4] = math.pi - np.mod(math.pi - x[5], 2.0 * math.pi)  # tasks.guidance.wrap_angle
+            R[i, 5], R[i, 6] = x[1] - v_hat[i], v_dot[j]
+
+
+@njit(cache=True)
+def _transition(p, road, X, u, v_hat, dt, jac):
+    n = X.shape[0]
+    m = n if jac else 0
+    X_next, R, dR_dR, dR_du = np.empty((n, 6)), np.empty((n, 7)), np.zeros((m, 7, 7)), np.empty((m, 7, 2))
+    _transition_cars(p, road, X, u, v_hat, dt, jac, 0, n, X_next, R, dR_dR, dR_du)
+    return X_next, R, dR_dR, dR_du
+
+
+@njit(cache=True, parallel=True)
+def _transition_parallel(p, road, X, u, v_hat, dt, jac, chunks):
+    n = X.shape[0]
+    m = n if jac else 0
+    X_next, R, dR_dR, dR_du = np.empty((n, 6)), np.empty((n, 7)), np.zeros((m, 7, 7)), np.empty((m, 7, 2))
+    size = (n + chunks - 1) // chunks
+    for c in prange(chunks):
+        _transition_cars(p, road, X, u, v_hat, dt, jac, c * size, min(n, (c + 1) * size), X_next, R, dR_dR, dR_du)
+    return X_next, R, dR_dR, dR_du
+
+
+def transition(p, road, X, u, v_hat, dt, jac):
+    """DHP's step along roads in one compiled pass: ``(X_next (N, 6), R (N, 7), dR'/dR (N, 7, 7),
+    dR'/du (N, 7, 2))`` for cars on the road table ``road`` (``tasks.track.Batch.table``), the
+    curvature held over the step as :meth:`dhp.surrogate.bicycle.Surrogate.frenet_step` holds
+    it (without ``jac`` the Jacobians are empty). The same numbers as the step's parts called
+    one by one (tested); over every thread from ``PARALLEL_BATCH`` cars, like :func:`step`."""
+    if X.shape[0] >= PARALLEL_BATCH:
+        return _transition_parallel(p, road, X, u, v_hat, dt, jac, 4 * get_num_threads())
+    return _transition(p, road, X, u, v_hat, dt, jac)
