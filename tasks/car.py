@@ -23,6 +23,7 @@ naming it: a divergence never passes as data.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 from pathlib import Path
 from typing import NamedTuple
 
@@ -98,16 +99,23 @@ def build_model(tyres: str = "magic_formula", mass_scale: float = 1.0, cg_shift:
     return root
 
 
-def model_xml(track: Track, root: mjcf.RootElement) -> str:
-    """The car's XML with ``track``'s markings added: one flat mesh per strip (asphalt, lane
-    edges, dashed centre line), visual only (no contacts).
+@lru_cache(maxsize=16)
+def _car_xml(tyres: str, mass_scale: float, cg_shift: float, vehicle: Vehicle) -> tuple[str, tuple]:
+    """:func:`build_model` as XML text and its assets, kept for the next car of the same kind:
+    parsing and writing the MJCF is most of building a car (every road, every sweep case)."""
+    root = build_model(tyres, mass_scale, cg_shift, vehicle)
+    return root.to_xml_string(), tuple(root.get_assets().items())
+
+
+def model_xml(track: Track, xml: str) -> str:
+    """The car's XML (``build_model``'s, as text) with ``track``'s markings added: one flat
+    mesh per strip (asphalt, lane edges, dashed centre line), visual only (no contacts).
 
     Written as text, not as ``mjcf`` elements, and as four meshes rather than a box per
     piece: dm_control's ``to_xml_string`` and MuJoCo's parser both take time that grows
     with the square of the number of elements, and a road fitted from waypoints has
     thousands of segments.
     """
-    xml = root.to_xml_string()
     meshes, geoms = [], []
     for name, half_width, offset, z, material, dashed in _STRIPS:
         vertices, faces = _ribbon(track, half_width, offset, z, dashed)
@@ -193,8 +201,8 @@ class Physics(engine.Physics):
         drag_coefficient = vehicle.drag_coefficient if drag_coefficient is None else drag_coefficient
         if not (math.isfinite(drag_coefficient) and 0.0 <= drag_coefficient <= 5.0):
             raise ValueError(f"drag_coefficient must be in [0, 5] N s^2/m^2, got {drag_coefficient}")
-        root = build_model(tyres, mass_scale, cg_shift, vehicle)
-        physics = cls.from_xml_string(model_xml(track, root), assets=root.get_assets())
+        xml, assets = _car_xml(tyres, float(mass_scale), float(cg_shift), vehicle)
+        physics = cls.from_xml_string(model_xml(track, xml), assets=dict(assets))
         physics.vehicle = vehicle
         physics._configure(tyres, front_tyre, rear_tyre, drag_coefficient, actuation)
         return physics

@@ -128,3 +128,18 @@ def test_the_fused_road_step_is_the_same_serial_threaded_and_against_the_referen
     assert plain.dR_dR is None and plain.dR_du is None
     np.testing.assert_array_equal(plain.R, a.R)
     np.testing.assert_array_equal(plain.X, a.X)
+
+
+def test_the_compiled_open_loop_simulation_is_the_step_by_step_reference():
+    """What identification fits with: every window's drive in one compiled call, equal to the
+    numpy model stepped one control period at a time (the a_y from the step's first stage)."""
+    from dhp.surrogate.identify import simulate
+
+    rng = np.random.default_rng(9)
+    X0 = np.column_stack([rng.normal(0, 0.02, 30), rng.uniform(10, 40, 30), rng.normal(0, 0.1, 30)])
+    U = np.stack([rng.normal(0, 0.03, (30, 50)), rng.uniform(-0.05, 0.05, (30, 50))], axis=2)
+    fast, ref = simulate(P, X0, U), simulate(P, X0, U, backend="numpy")
+    assert fast.shape == (30, 50, 4) and np.ptp(fast[:, :, 2]) > 0.05  # the cars turn
+    np.testing.assert_allclose(fast, ref, rtol=1e-9, atol=1e-9)
+    with pytest.raises(ValueError, match="backend must be one of"):
+        simulate(P, X0, U, backend="jax")

@@ -36,6 +36,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 import tasks
+from dhp.surrogate import kernels
 from dhp.surrogate.bicycle import BicycleParams, nominal_params, step_world, world_derivatives
 from tasks import vehicles
 from tasks.car import CAR_XML
@@ -187,17 +188,22 @@ def _with(p: BicycleParams, theta: np.ndarray) -> BicycleParams:
     return replace(p, **changes)
 
 
-def simulate(p: BicycleParams, X0: np.ndarray, U: np.ndarray) -> np.ndarray:
+def simulate(p: BicycleParams, X0: np.ndarray, U: np.ndarray, backend: str = "compiled") -> np.ndarray:
     """Open-loop predictions (W, H, 4) of sideslip, speed, yaw rate, lateral acceleration
-    for W starts ``X0`` (W, 3: beta, v, rho) under actions ``U`` (W, H, 2)."""
+    for W starts ``X0`` (W, 3: beta, v, rho) under actions ``U`` (W, H, 2); ``backend``:
+    the whole drive in one compiled call (``dhp.surrogate.kernels.simulate``) or step by step
+    on the numpy reference."""
+    if backend == "compiled":  # any other name: the reference's functions check it
+        X0, U = (np.ascontiguousarray(a, dtype=float) for a in (X0, U))
+        return kernels.simulate(kernels.pack(p), X0, U, CONTROL_TIMESTEP)
     W, H, _ = U.shape
     X = np.zeros((W, 6))
     X[:, :3] = X0
     out = np.empty((W, H, 4))
     for k in range(H):
-        xdot, _ = world_derivatives(p, X, U[:, k])
+        xdot, _ = world_derivatives(p, X, U[:, k], backend=backend)
         out[:, k] = np.column_stack([X[:, 0], X[:, 1], X[:, 2], X[:, 1] * (xdot[:, 0] + X[:, 2])])
-        X = step_world(p, X, U[:, k])
+        X = step_world(p, X, U[:, k], backend=backend)
     return out
 
 

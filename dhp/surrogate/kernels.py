@@ -234,8 +234,9 @@ def derivatives(p, frenet, X, u, k, jac):
 
 
 @njit(cache=True)
-def _rk4_cars(p, frenet, X, u, k, k_tangent, dt, jac, start, stop, X_next, dX, dU):
-    """Cars ``start .. stop - 1`` of :func:`rk4`, written into ``X_next``, ``dX``, ``dU``."""
+def _rk4_cars(p, frenet, X, u, k, k_tangent, dt, jac, start, stop, X_next, dX, dU, f_start):
+    """Cars ``start .. stop - 1`` of :func:`rk4`, written into ``X_next``, ``dX``, ``dU`` and, if it
+    has rows, ``f_start`` (the derivatives at the start: the first stage's)."""
     f = np.empty(6)
     J = np.empty((6, 9))
     x_stage = np.empty(6)
@@ -257,6 +258,8 @@ def _rk4_cars(p, frenet, X, u, k, k_tangent, dt, jac, start, stop, X_next, dX, d
         for stage in range(4):
             w = weights[stage]
             _derivatives(p, frenet, x_stage, held, k[i], f, J)
+            if stage == 0 and f_start.shape[0] > 0:
+                f_start[i] = f
             for r in range(6):
                 total[r] += w * f[r]
             if jac:
@@ -303,8 +306,28 @@ def rk4(p, frenet, X, u, k, k_tangent, dt, jac):
     n = X.shape[0]
     m = n if jac else 0
     X_next, dX, dU = np.empty((n, 6)), np.empty((m, 6, 6)), np.empty((m, 6, 2))
-    _rk4_cars(p, frenet, X, u, k, k_tangent, dt, jac, 0, n, X_next, dX, dU)
+    _rk4_cars(p, frenet, X, u, k, k_tangent, dt, jac, 0, n, X_next, dX, dU, np.empty((0, 6)))
     return X_next, dX, dU
+
+
+@njit(cache=True)
+def simulate(p, X0, U, dt):
+    """Open-loop world-frame drives (``dhp.surrogate.identify.simulate``): for W starts ``X0``
+    (W, 3: beta, v, rho) under actions ``U`` (W, H, 2), ``(beta, v, rho, a_y)`` (W, H, 4) at
+    each step's start, ``a_y = v (beta_dot + rho)`` from the step's first RK4 stage."""
+    W, H = U.shape[0], U.shape[1]
+    out = np.empty((W, H, 4))
+    X, X_next, f_start = np.zeros((W, 6)), np.empty((W, 6)), np.empty((W, 6))
+    X[:, :3] = X0
+    k, k_tangent, dX, dU = np.zeros(W), np.zeros((W, 8)), np.empty((0, 6, 6)), np.empty((0, 6, 2))
+    for h in range(H):
+        u = np.ascontiguousarray(U[:, h])
+        _rk4_cars(p, False, X, u, k, k_tangent, dt, False, 0, W, X_next, dX, dU, f_start)
+        for w in range(W):
+            out[w, h, 0], out[w, h, 1], out[w, h, 2] = X[w, 0], X[w, 1], X[w, 2]
+            out[w, h, 3] = X[w, 1] * (f_start[w, 0] + X[w, 2])
+        X, X_next = X_next, X
+    return out
 
 
 PARALLEL_BATCH = 2000  # cars: from here on :func:`step` splits the batch over numba's threads
@@ -319,7 +342,8 @@ def rk4_parallel(p, frenet, X, u, k, k_tangent, dt, jac, chunks):
     X_next, dX, dU = np.empty((n, 6)), np.empty((m, 6, 6)), np.empty((m, 6, 2))
     size = (n + chunks - 1) // chunks
     for c in prange(chunks):
-        _rk4_cars(p, frenet, X, u, k, k_tangent, dt, jac, c * size, min(n, (c + 1) * size), X_next, dX, dU)
+        _rk4_cars(p, frenet, X, u, k, k_tangent, dt, jac, c * size, min(n, (c + 1) * size), X_next, dX, dU,
+                  np.empty((0, 6)))
     return X_next, dX, dU
 
 
@@ -382,7 +406,7 @@ def _transition_cars(p, road, X, u, v_hat, dt, jac, start, stop, X_next, R, dR_d
     mj = m if jac else 0
     k, k_next, v_dot = np.empty(m), np.empty(m), np.empty(m)
     k_tangent = np.zeros((m, 8))
-    dX, dU = np.empty((mj, 6, 6)), np.empty((mj, 6, 2))
+    dX, dU, no_rows = np.empty((mj, 6, 6)), np.empty((mj, 6, 2)), np.empty((0, 6))
     for a in range(start, stop, m):
         b = min(a + m, stop)
         for j in range(b - a):
@@ -390,7 +414,7 @@ def _transition_cars(p, road, X, u, v_hat, dt, jac, start, stop, X_next, R, dR_d
             k[j], d_s, d_ahead = mean_curvature_derivative_at(road, a + j, X[a + j, 3], abs(v) * dt)
             k_tangent[j, 3] = d_s
             k_tangent[j, 1] = d_ahead * dt * np.sign(v)
-        _rk4_cars(p, True, X[a:b], u[a:b], k, k_tangent, dt, jac, 0, b - a, X_next[a:b], dX, dU)
+        _rk4_cars(p, True, X[a:b], u[a:b], k, k_tangent, dt, jac, 0, b - a, X_next[a:b], dX, dU, no_rows)
         for j in range(b - a):
             k_next[j] = curvature_at(road, a + j, X_next[a + j, 3])
         _augment_cars(p, X_next[a:b], u[a:b], k_next, dX, dU, jac, 0, b - a, v_dot, dR_dR[a:b], dR_du[a:b])
