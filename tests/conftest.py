@@ -89,3 +89,24 @@ def interrupt_stage(monkeypatch):
     yield arm
     monkeypatch.setattr(cli, "progress_bar", real_bar)
     signal.signal(signal.SIGINT, previous)
+
+
+class Completed:
+    """What a ``dhpcar`` command left: its exit status and what it printed (as ``subprocess.run``'s)."""
+
+    def __init__(self, returncode: int, stdout: str):
+        self.returncode, self.stdout, self.stderr = returncode, stdout, ""
+
+
+def dhpcar_in_process(*args: str) -> Completed:
+    """``dhpcar ARGS`` run in this process (typer's ``CliRunner``): the same commands as the
+    console script, without a new interpreter's start (imports, the MuJoCo callback's compile:
+    about 4 s a command). The console script itself is tested as a subprocess in test_cli."""
+    from typer.testing import CliRunner
+
+    import dhp.app.cli as cli
+
+    result = CliRunner().invoke(cli.app, [str(a) for a in args])
+    if result.exception is not None and not isinstance(result.exception, SystemExit):
+        raise result.exception
+    return Completed(result.exit_code, result.output)

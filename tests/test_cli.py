@@ -1,4 +1,8 @@
-"""The console script end to end: `run --quick` in a temporary directory, and clear failures."""
+"""The console script end to end: `run --quick` in a temporary directory, and clear failures.
+
+The run itself is the installed console script in a new process; the commands on its
+results run in this process (``conftest.dhpcar_in_process``: the same commands, without a
+new interpreter's start each)."""
 
 import json
 import shutil
@@ -8,6 +12,7 @@ import sys
 import numpy as np
 import pytest
 import rerun.chunk as rc
+from conftest import dhpcar_in_process as _cli
 from conftest import recorded_series
 
 from dhp.learn.fuzzy import TSKController
@@ -59,7 +64,8 @@ def test_run_quick_files_hold_consistent_contents(quick_run):
 
 def test_validate_runs_alone_from_an_earlier_controller_file(quick_run, tmp_path):
     out, _ = quick_run
-    proc = _run("validate", "--controller", str(out / "controller.json"), "--out", str(tmp_path), "--quick")
+    proc = _cli("validate", "--controller", str(out / "controller.json"), "--out", str(tmp_path), "--quick",
+                "--no-video")  # the video frames: the run's own validation (quick_run) takes them
     assert proc.returncode == 0, proc.stdout[-2000:]
     assert (tmp_path / "metrics.json").is_file() and (tmp_path / "run.rrd").is_file()
 
@@ -74,7 +80,7 @@ def test_stages_fail_clearly_on_missing_or_corrupt_inputs(tmp_path, content, mes
     path = tmp_path / "surrogate.json"
     if content is not None:
         path.write_text(content)
-    proc = _run("tune", "--surrogate", str(path), "--out", str(tmp_path / "out"), "--quick")
+    proc = _cli("tune", "--surrogate", str(path), "--out", str(tmp_path / "out"), "--quick")
     assert proc.returncode == 2
     assert message in proc.stdout and "Traceback" not in proc.stdout + proc.stderr
     assert not (tmp_path / "out" / "controller.json").exists()
@@ -82,14 +88,14 @@ def test_stages_fail_clearly_on_missing_or_corrupt_inputs(tmp_path, content, mes
 
 def test_validate_fails_clearly_on_a_truncated_controller(tmp_path):
     (tmp_path / "controller.json").write_text('{"kind": "TSKController", "gains": [[0')
-    proc = _run("validate", "--controller", str(tmp_path / "controller.json"))
+    proc = _cli("validate", "--controller", str(tmp_path / "controller.json"))
     assert proc.returncode == 2 and "not valid JSON" in proc.stdout
     assert not (tmp_path / "metrics.json").exists()
 
 
 def test_compare_writes_the_side_by_side_table(quick_run):
     out, _ = quick_run
-    proc = _run("compare", "--run", str(out), "--quick", "--no-optimal")
+    proc = _cli("compare", "--run", str(out), "--quick", "--no-optimal")
     assert proc.returncode == 0, proc.stdout[-2000:]
     doc = json.loads((out / "comparison.json").read_text())
     assert doc["controllers"] == ["dhp", "untuned", "lqr"]
@@ -103,7 +109,7 @@ def test_compare_writes_the_side_by_side_table(quick_run):
 def test_compare_on_one_road_with_j_star_reports_its_trajectory(quick_run):
     out, _ = quick_run
     dest = out / "one_road.json"
-    proc = _run("compare", "--run", str(out), "--road", "s_curve_04", "--knot-time", "2", "--max-iter", "2",
+    proc = _cli("compare", "--run", str(out), "--road", "s_curve_04", "--knot-time", "2", "--max-iter", "2",
                 "--out", str(dest))
     assert proc.returncode == 0, proc.stdout[-2000:]
     doc = json.loads(dest.read_text())
@@ -124,18 +130,18 @@ def test_compare_on_one_road_with_j_star_reports_its_trajectory(quick_run):
 
 def test_compare_names_the_roads_it_knows_when_given_an_unknown_one(quick_run):
     out, _ = quick_run
-    proc = _run("compare", "--run", str(out), "--road", "nowhere", "--no-optimal", "--out", str(out / "x.json"))
+    proc = _cli("compare", "--run", str(out), "--road", "nowhere", "--no-optimal", "--out", str(out / "x.json"))
     assert proc.returncode == 2 and "nowhere" in proc.stdout and "s_curve_10" in proc.stdout
     assert not (out / "x.json").exists()
 
 
 def test_tune_settings_come_from_the_dataclasses_themselves(tmp_path):
-    proc = _run("tune", "--quick", "--set", "dhp.gamma=0.97", "--set", "restart_noise=0.1,0.01",
+    proc = _cli("tune", "--quick", "--set", "dhp.gamma=0.97", "--set", "restart_noise=0.1,0.01",
                 "--out", str(tmp_path / "t"))
     assert proc.returncode == 0, proc.stdout[-2000:]
     cfg = json.loads((tmp_path / "t" / "controller.json").read_text())["metadata"]["config"]
     assert cfg["dhp"]["gamma"] == 0.97 and cfg["restart_noise"] == [0.1, 0.01] and cfg["passes"] == 2.0
-    bad = _run("tune", "--set", "dhp.gama=0.9", "--out", str(tmp_path / "u"))
+    bad = _cli("tune", "--set", "dhp.gama=0.9", "--out", str(tmp_path / "u"))
     assert bad.returncode == 2 and "unknown setting 'dhp.gama'; known: cost, passes" in bad.stdout
     assert not (tmp_path / "u").exists()
 
@@ -148,7 +154,7 @@ def test_run_writes_its_full_configuration_and_replays_it(quick_run, tmp_path):
     written = json.loads((out / "config.json").read_text())
     assert set(written["tune"]) == {"U2", "U1"}
     assert config_lib.from_dict(written["tune"]["U1"]) == TuneConfig(cost="U1", passes=2.0, attempts=1, candidates=1)
-    replay = _run("run", "--config", str(out / "config.json"), "--no-video", "--out", str(tmp_path / "again"))
+    replay = _cli("run", "--config", str(out / "config.json"), "--no-video", "--out", str(tmp_path / "again"))
     assert replay.returncode == 0, replay.stdout[-2000:]
     again = json.loads((tmp_path / "again" / "config.json").read_text())
     assert again["tune"] == written["tune"] and again["quick"] is True
@@ -159,13 +165,13 @@ def test_run_writes_its_full_configuration_and_replays_it(quick_run, tmp_path):
 
 def test_sweep_fixed_drives_one_perturbed_case_per_road_and_refuses_a_bad_pair(quick_run):
     out, _ = quick_run
-    proc = _run("sweep", "--run", str(out), "--roads", "held_out", "--fixed", "mass_scale=1.2",
+    proc = _cli("sweep", "--run", str(out), "--roads", "held_out", "--fixed", "mass_scale=1.2",
                 "--fixed", "friction=0.8")
     assert proc.returncode == 0, proc.stdout[-2000:]
     doc = json.loads((out / "sweep.json").read_text())
     assert doc["fixed"] == {"mass_scale": 1.2, "friction": 0.8} and len(doc["cases"]) == 5
     assert all(c["case"]["mass_scale"] == 1.2 and c["case"]["friction"] == 0.8 for c in doc["cases"])
-    bad = _run("sweep", "--run", str(out), "--roads", "held_out", "--fixed", "friction=2")
+    bad = _cli("sweep", "--run", str(out), "--roads", "held_out", "--fixed", "friction=2")
     assert bad.returncode == 2 and "friction must be in [0.3, 1.5]" in bad.stdout, bad.stdout[-1000:]
     from dhp.app.cli import fixed_perturbation
 

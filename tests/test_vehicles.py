@@ -7,6 +7,7 @@ import math
 import mujoco
 import numpy as np
 import pytest
+from conftest import dhpcar_in_process
 from dm_control import mjcf
 
 import tasks
@@ -161,13 +162,8 @@ def test_build_model_refuses_an_unknown_vehicle():
 
 
 def _dhpcar(*args):
-    import shutil
-    import subprocess
-    import sys
-
-    cmd = (shutil.which("dhpcar") or f"{sys.executable} -m dhp").split()
-    proc = subprocess.run([*cmd, *args], capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    proc = dhpcar_in_process(*args)
+    assert proc.returncode == 0, proc.stdout[-3000:]
     return proc.stdout
 
 
