@@ -25,6 +25,27 @@ def test_prestructure_holds_the_reference_turn_on_the_surrogate():
     assert pre["delta_f"] == pytest.approx(delta) and pre["kappa"] == pytest.approx(kappa)
 
 
+def test_the_steady_prestructure_holds_each_rules_speed_where_the_papers_droops():
+    """``prestructure="steady"``: every rule's slip bias holds its centre speed on a straight on
+    the surrogate; the paper's linear scaling asks too little above 30 m/s (drag ~ v^2)."""
+    from dhp.surrogate.bicycle import world_derivatives
+
+    p = BicycleParams()
+    steady, paper = initial_controller(p, "steady"), initial_controller(p)
+    np.testing.assert_array_equal(steady.gains[:, 0], paper.gains[:, 0])  # the same steering biases
+    v_c = steady.antecedents.v_c
+    X = np.zeros((len(v_c), 6))
+    X[:, 1] = v_c
+    for ctrl, holds in ((steady, True), (paper, False)):
+        v_dot = world_derivatives(p, X, np.column_stack([np.zeros(len(v_c)), ctrl.gains[:, 3]]))[0][:, 1]
+        fast = v_c == v_c.max()
+        assert np.all(np.abs(v_dot) < 1e-6) == holds
+        assert holds or np.all(v_dot[fast] < -0.05)  # the paper's slows at 40 m/s
+    assert steady.metadata["prestructure"]["how"] == "steady"
+    with pytest.raises(ValueError, match=r"prestructure must be one of \('paper', 'steady'\), got 'lqr'"):
+        TuneConfig(prestructure="lqr")
+
+
 def test_a_short_tuning_learns_to_stop_crashing():
     # the learner's last iterate
     res = tune(BicycleParams(), TuneConfig(curriculum="paper", passes=2.0, average_from=1.0))

@@ -222,17 +222,23 @@ class TSKController:
 
 
 def prestructure(delta_star: float, kappa_star: float, rho_star: float = 0.1, v_star: float = 30.0,
-                 antecedents: Antecedents | None = None) -> TSKController:
+                 antecedents: Antecedents | None = None, slip=None) -> TSKController:
     """The paper's initialisation: biases scaled linearly by the rule centres, gains zero.
 
     ``delta_star, kappa_star`` hold a ``rho_star`` turn at ``v_star``. Our reading of
     "scale linearly by each rule's centre": the steering bias is proportional to the
     rule's ``rho_hat_i`` (``delta_i = delta* rho_i / rho*``) and the slip bias to its
-    ``v_i`` (``kappa_i = kappa* v_i / v*``).
+    ``v_i`` (``kappa_i = kappa* v_i / v*``). ``slip``, if given, is a function of speed that
+    sets each rule's slip bias at its ``v_i`` instead (``dhp.learn.tune``'s ``"steady"``).
     """
     if not all(math.isfinite(x) for x in (delta_star, kappa_star)):
         raise ValueError(f"pre-structure values must be finite, got {delta_star}, {kappa_star}")
     ctrl = TSKController(antecedents=antecedents)
     ctrl.gains[:, 0] = delta_star * ctrl.antecedents.rho_c / rho_star
-    ctrl.gains[:, 3] = kappa_star * ctrl.antecedents.v_c / v_star
+    if slip is None:
+        ctrl.gains[:, 3] = kappa_star * ctrl.antecedents.v_c / v_star
+    else:
+        speeds = np.unique(ctrl.antecedents.v_c)
+        by_speed = dict(zip(speeds.tolist(), (float(slip(v)) for v in speeds)))
+        ctrl.gains[:, 3] = [by_speed[v] for v in ctrl.antecedents.v_c.tolist()]
     return ctrl

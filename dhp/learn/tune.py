@@ -76,10 +76,13 @@ class TuneConfig:
     # surrogate chosen (tasks.generator.selection_roads); None: 1 with the paper curriculum, else 3
     candidates: int | None = None
     roads: tuple[str, ...] = ()  # road files to train on, one car each, not the ten curves: PATH or PATH@SPEED
+    prestructure: str = "paper"  # initial_controller's: "paper" (linear in the rule centres) or "steady"
     dhp: DHPConfig = field(default_factory=DHPConfig)
 
     def __post_init__(self):
         check_cost(self.cost)
+        if self.prestructure not in PRESTRUCTURES:
+            raise ValueError(f"prestructure must be one of {PRESTRUCTURES}, got {self.prestructure!r}")
         if self.curriculum not in CURRICULA:
             raise ValueError(f"curriculum must be one of {CURRICULA}, got {self.curriculum!r}")
         for road in self.roads:
@@ -194,11 +197,20 @@ def training_roads(config: TuneConfig) -> list:
     return specs or list(TRAINING_CURVES)
 
 
-def initial_controller(params: BicycleParams) -> TSKController:
-    """Pre-structuring on the surrogate: hold 0.1 rad/s at 30 m/s, scale by rule centres."""
+PRESTRUCTURES = ("paper", "steady")
+
+
+def initial_controller(params: BicycleParams, how: str = "paper") -> TSKController:
+    """Pre-structuring on the surrogate: hold 0.1 rad/s at 30 m/s, scale by rule centres
+    (``"paper"``); ``"steady"``: the same steering biases, and each rule's slip bias the slip
+    that holds its speed on a straight (drag grows with v^2: the paper's linear scaling asks
+    too little above 30 m/s, and the learned speed law droops there)."""
+    if how not in PRESTRUCTURES:
+        raise ValueError(f"prestructure must be one of {PRESTRUCTURES}, got {how!r}")
     delta, kappa, _ = steady_turn(params, 0.1, 30.0)
-    ctrl = prestructure(delta, kappa)
-    ctrl.metadata["prestructure"] = {"rho": 0.1, "v": 30.0, "delta_f": delta, "kappa": kappa}
+    slip = (lambda v: steady_turn(params, 0.0, v)[1]) if how == "steady" else None
+    ctrl = prestructure(delta, kappa, slip=slip)
+    ctrl.metadata["prestructure"] = {"rho": 0.1, "v": 30.0, "delta_f": delta, "kappa": kappa, "how": how}
     return ctrl
 
 
@@ -329,7 +341,7 @@ def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
         # each rate is scaled so that a step moves the gains as far as the ten curves' alone would
         share = len(fixed) / len(curves)
         dhp = dataclasses.replace(dhp, actor_lr=dhp.actor_lr * share, critic_lr=dhp.critic_lr * share)
-    controller = controller or initial_controller(params)
+    controller = controller or initial_controller(params, config.prestructure)
     critic = TSKCritic(controller.antecedents)
     steps = int(round(config.passes * CURVE_TIME / CONTROL_TIMESTEP))
 
