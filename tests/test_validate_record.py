@@ -99,3 +99,24 @@ def test_validation_on_a_process_pool_gives_the_sequential_results():
     for a, b in zip(one, pooled):
         assert a.metrics == b.metrics
         np.testing.assert_array_equal(a.mujoco.state, b.mujoco.state)
+
+
+def test_validation_with_video_on_a_process_pool_gives_the_same_frames():
+    """With a camera the workers are spawned (a forked child's offscreen context can hang): the
+    same traces and the same frames, bit for bit, as one road after another (after this process
+    has rendered itself, the case that hung forked workers)."""
+    from dhp.evaluate.rollout import Camera
+    from dhp.evaluate.validate import POOL_ROADS
+    from dhp.learn.fuzzy import TSKController
+    from tasks.curves import RoadSpec
+
+    ctrl = TSKController.load("tests/data/controller.json")
+    specs = [RoadSpec(f"short_{i}", tasks.Track.from_segments([(40.0, 0.0), (30.0, (-1) ** i / 150.0)]), 20.0)
+             for i in range(POOL_ROADS)]
+    camera = Camera(width=48, height=32, fps=5.0)
+    one, pooled = validate(ctrl, specs, camera=camera), validate(ctrl, specs, camera=camera, workers=2)
+    for a, b in zip(one, pooled):
+        assert a.metrics == b.metrics and len(a.mujoco.frames) >= 15
+        np.testing.assert_array_equal(a.mujoco.state, b.mujoco.state)
+        np.testing.assert_array_equal(a.mujoco.frames, b.mujoco.frames)
+        assert a.mujoco.frames.std() > 1.0  # a picture, not a blank

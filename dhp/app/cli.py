@@ -30,8 +30,8 @@ Internals = Annotated[bool, typer.Option(help="also record the rules' firing str
 Curriculum = Annotated[str | None, typer.Option(
     help="training roads: mixed (the ten curves and generated roads; the default), paper (the ten curves) or "
          "envelope (generated roads)")]
-Workers = Annotated[int, typer.Option(min=1, max=64, help="MuJoCo drives at once, one process each (without "
-                                                               "video; the same results)")]
+Workers = Annotated[int, typer.Option(min=1, max=64, help="MuJoCo drives at once, one process each (the same "
+                                                               "results)")]
 RoadTags = Annotated[list[str] | None, typer.Option(
     "--roads", help="registered roads of this tag (repeatable: training, held_out, evaluation) "
                     "[default: training, held_out]")]
@@ -256,6 +256,7 @@ def run(
     internals: Internals = False,
     curriculum: Curriculum = None,
     setting: Settings = None,
+    workers: Workers = 2,
     config: Annotated[Path | None, typer.Option(
         help="replay a run: its config.json (tyres, vehicle, quick and both tunings' configurations)")] = None,
     vehicle: Annotated[str | None, typer.Option(
@@ -306,7 +307,8 @@ def run(
             curves = {c: (r[1].y_e, r[1].kpsi_history, names, CONTROL_TIMESTEP) for c, r in results.items()}
             with progress_bar("validate (MuJoCo + surrogate)") as update:
                 validated = validate_stage(results["U2"][0], work, tyres=tyres, quick=quick, training_curves=curves,
-                                           progress=update, name=final.name, video=video, internals=internals)
+                                           progress=update, name=final.name, video=video, internals=internals,
+                                           workers=workers)
             tables.print_validation(console, validated)
     console.print(f"run finished in {time.perf_counter() - start:.0f} s; wrote {final}")
 

@@ -200,7 +200,7 @@ def validate_stage(controller: TSKController, out: Path, tyres: str = "magic_for
     ``name`` is the recording's id (default: the folder's name). ``video``: frames of MuJoCo's
     chase camera in the recording; ``internals``: the rules' firing and the critic's outputs too;
     ``vehicle``: the MuJoCo car (default: the controller's own, see :func:`dhp.evaluate.validate.validate`);
-    ``workers``: MuJoCo drives at once without video (the same results)."""
+    ``workers``: MuJoCo drives at once (the same results)."""
     critic = controller.critic() if hasattr(controller, "critic") else None  # a bad one stops the stage here
     start = time.perf_counter()
     results = validate(controller, specs or roads(quick, tags), tyres=tyres, progress=progress,

@@ -10,6 +10,7 @@ acceleration <= 4.5 m/s^2, no crash).
 
 from __future__ import annotations
 
+import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 
@@ -70,15 +71,19 @@ POOL_ROADS = 6  # fewer roads drive one after another: a worker's start (the tyr
 
 
 def _mujoco_traces(controller, road_specs, cost, tyres, car, previews, camera, workers):
-    """The roads' MuJoCo traces in order: one road after another, or (``workers`` > 1, no camera,
-    ``POOL_ROADS`` roads or more) on a process pool, each road in a worker of its own (the same traces: every drive is
-    deterministic and its own)."""
-    if workers <= 1 or camera is not None or len(road_specs) < POOL_ROADS:
+    """The roads' MuJoCo traces in order: one road after another, or (``workers`` > 1,
+    ``POOL_ROADS`` roads or more) on a process pool, each road in a worker of its own (the same
+    traces and frames: every drive is deterministic and its own). With a camera the workers are
+    spawned, not forked: a forked child's first offscreen (EGL) context can hang on the one
+    its parent holds."""
+    if workers <= 1 or len(road_specs) < POOL_ROADS:
         for spec in road_specs:
             yield drive_mujoco(controller, spec, cost, tyres, car, previews, camera)
         return
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(drive_mujoco, controller, spec, cost, tyres, car, previews) for spec in road_specs]
+    context = multiprocessing.get_context("spawn") if camera is not None else None
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        futures = [pool.submit(drive_mujoco, controller, spec, cost, tyres, car, previews, camera)
+                   for spec in road_specs]
         for f in futures:
             yield f.result()
 
@@ -93,7 +98,7 @@ def validate(controller, road_specs, tyres: str = "magic_formula", cost: str = "
     the surrogate it was tuned on, the car it was identified on: ``vehicle``, a name, file or
     ``tasks.vehicles.Vehicle``, else the controller's ``vehicle``, else the paper's car). With
     ``camera`` the MuJoCo traces keep its frames. ``workers`` > 1 drives the MuJoCo roads on
-    that many processes at once (not with ``camera``); the results are the same."""
+    that many processes at once; the results are the same."""
     previews = controller.previews if previews is None else previews
     car = vehicles.vehicle(vehicle if vehicle is not None else getattr(controller, "vehicle", vehicles.PAPER))
     params = params or controller.surrogate_params()
