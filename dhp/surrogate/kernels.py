@@ -10,7 +10,10 @@ car-steps per second. These kernels are the same arithmetic per car in compiled 
   so the chain rule costs no allocation;
 * the kinematics (Frenet or world) with their partial derivatives written out;
 * classical RK4 over the control period with the tangent propagated through the four
-  stages exactly as :func:`dhp.surrogate.bicycle.rk4` does.
+  stages exactly as :func:`dhp.surrogate.bicycle.rk4` does;
+* DHP's whole step along roads in one pass (:func:`transition`: the road's queries from
+  :mod:`tasks.road_kernels`, the step, the augmented state and its Jacobians) and
+  identification's open-loop drives (:func:`simulate`).
 
 ``tests/test_kernels.py`` holds them equal to the reference within 1e-9 (values and
 Jacobians, both kinematics, with and without load transfer, at low speed and on a
@@ -367,7 +370,8 @@ def _augment_cars(p, X_next, u, k_next, dX, dU, jac, start, stop, v_dot, dR_dR, 
     """DHP's view of a step for cars ``start .. stop - 1`` (``dhp.surrogate.bicycle.Surrogate.step``):
     ``v_dot`` at ``X_next`` under the held ``u`` on curvature ``k_next``, and ``dR'/dR`` and
     ``dR'/du`` from the Frenet step's ``dX`` and ``dU``; ``v_dot``'s row is the model's gradient
-    at ``X_next`` chained through the step. ``dR_dR``'s last two columns must hold zeros."""
+    at ``X_next`` chained through the step. ``dR_dR``'s last two columns
+    (``v_e`` and ``v_dot`` are outputs, not coordinates) are zero."""
     f = np.empty(6)
     J = np.empty((6, 9))
     for i in range(start, stop):
@@ -375,6 +379,8 @@ def _augment_cars(p, X_next, u, k_next, dX, dU, jac, start, stop, v_dot, dR_dR, 
         v_dot[i] = f[1]
         if not jac:
             continue
+        for r in range(7):
+            dR_dR[i, r, 5], dR_dR[i, r, 6] = 0.0, 0.0
         for r in range(6):
             x = R_ROWS_OF_X[r]
             for c in range(5):
@@ -401,7 +407,7 @@ BLOCK = 64  # cars per pass of the fused step: its per-step Jacobians stay in ca
 def _transition_cars(p, road, X, u, v_hat, dt, jac, start, stop, X_next, R, dR_dR, dR_du):
     """Cars ``start .. stop - 1`` of :func:`transition`, ``BLOCK`` cars at a time: the held
     curvature and its tangent, the RK4 step with its Jacobians, the curvature at the new
-    state and ``augment``; the Frenet Jacobians of a block never leave it."""
+    state and :func:`_augment_cars`; the Frenet Jacobians of a block never leave it."""
     m = BLOCK
     mj = m if jac else 0
     k, k_next, v_dot = np.empty(m), np.empty(m), np.empty(m)
@@ -429,7 +435,7 @@ def _transition_cars(p, road, X, u, v_hat, dt, jac, start, stop, X_next, R, dR_d
 def _transition(p, road, X, u, v_hat, dt, jac):
     n = X.shape[0]
     m = n if jac else 0
-    X_next, R, dR_dR, dR_du = np.empty((n, 6)), np.empty((n, 7)), np.zeros((m, 7, 7)), np.empty((m, 7, 2))
+    X_next, R, dR_dR, dR_du = np.empty((n, 6)), np.empty((n, 7)), np.empty((m, 7, 7)), np.empty((m, 7, 2))
     _transition_cars(p, road, X, u, v_hat, dt, jac, 0, n, X_next, R, dR_dR, dR_du)
     return X_next, R, dR_dR, dR_du
 
@@ -438,7 +444,7 @@ def _transition(p, road, X, u, v_hat, dt, jac):
 def _transition_parallel(p, road, X, u, v_hat, dt, jac, chunks):
     n = X.shape[0]
     m = n if jac else 0
-    X_next, R, dR_dR, dR_du = np.empty((n, 6)), np.empty((n, 7)), np.zeros((m, 7, 7)), np.empty((m, 7, 2))
+    X_next, R, dR_dR, dR_du = np.empty((n, 6)), np.empty((n, 7)), np.empty((m, 7, 7)), np.empty((m, 7, 2))
     size = (n + chunks - 1) // chunks
     for c in prange(chunks):
         _transition_cars(p, road, X, u, v_hat, dt, jac, c * size, min(n, (c + 1) * size), X_next, R, dR_dR, dR_du)
