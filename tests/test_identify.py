@@ -12,10 +12,13 @@ from dhp.surrogate.identify import (
     _get,
     excitation_set,
     fit,
+    fit_steering,
     identify,
     paper_nominal,
     run_manoeuvre,
+    steering_response,
     validation_set,
+    with_measured_steering,
 )
 from tasks.interface import CONTROL_TIMESTEP
 from tasks.tyre import MagicFormula
@@ -89,6 +92,8 @@ def _good(n=200):
     (Record("short", np.zeros((20, 7)), np.zeros((20, 2)), np.zeros(20)), "0.40 s long"),
     (Record("nan", np.full((200, 7), np.nan), np.zeros((200, 2)), np.zeros(200)), "NaN"),
     (Record("shape", np.zeros((200, 7)), np.zeros((199, 2)), np.zeros(200)), "inconsistent shapes"),
+    (Record("steer", np.zeros((200, 7)), np.zeros((200, 2)), np.zeros(200), np.zeros(150)), "steer has shape"),
+    (Record("steer_nan", np.zeros((200, 7)), np.zeros((200, 2)), np.zeros(200), np.full(200, np.nan)), "steer has NaN"),
 ])
 def test_bad_records_are_refused_before_fitting(record, match):
     with pytest.raises(ValueError, match=match):
@@ -110,3 +115,22 @@ def test_mujoco_transition_jacobian_in_r_coordinates_is_consistent():
     assert dR[1, 1] == pytest.approx(1.0, abs=0.01)
     assert du[2, 0] > 0  # steering left raises the yaw rate
     assert du[1, 1] > 0  # more slip, more speed
+
+
+def test_the_steering_servo_lag_is_recovered_from_commands_and_measured_angles():
+    """fit_steering on angles the slew-and-lag model made at 40 ms: 40 ms back, a tight interval,
+    and the slew limit visible (a step of 0.2 rad takes 0.2 s to reach the target)."""
+    rng = np.random.default_rng(3)
+    commands = np.repeat(rng.uniform(-0.2, 0.2, (4, 10)), 25, axis=1)  # held 0.5 s each
+    angles = steering_response(commands, 0.04)
+    step = steering_response(np.full((1, 20), 0.2), 0.001)[0]
+    assert step[4] == pytest.approx(0.1, abs=2e-3) and step[-1] == pytest.approx(0.2, abs=1e-6)
+    records = [Record(f"r{i}", np.zeros((250, 7)), np.column_stack([c, np.zeros(250)]), np.zeros(250), a)
+               for i, (c, a) in enumerate(zip(commands, angles))]
+    got = fit_steering(records)
+    assert got["time_constant_s"] == pytest.approx(0.04, rel=1e-5) and got["nrmse"] < 1e-6
+    lo, hi = got["ci95"]
+    assert lo <= got["time_constant_s"] <= hi and hi - lo < 1e-3
+    assert with_measured_steering(records[0]).u[1, 0] == pytest.approx(0.5 * (angles[0, 0] + angles[0, 1]))
+    with pytest.raises(ValueError, match="no record holds the measured steering angle"):
+        fit_steering([_good()])

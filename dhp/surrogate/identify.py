@@ -41,7 +41,7 @@ from dhp.surrogate.bicycle import BicycleParams, nominal_params, step_world, wor
 from tasks import vehicles
 from tasks.car import CAR_XML
 from tasks.driver import SpeedHold
-from tasks.interface import CONTROL_TIMESTEP
+from tasks.interface import CONTROL_TIMESTEP, STEER_RATE
 from tasks.track import Track
 from tasks.tyre import FRONT, REAR
 
@@ -70,6 +70,7 @@ class Record:
     R: np.ndarray  # (T, 7)
     u: np.ndarray  # (T, 2)
     lat_acc: np.ndarray  # (T,)
+    steer: np.ndarray | None = None  # (T,) rad, MuJoCo's road wheels' mean steering angle after each period
 
     def check(self) -> Record:
         T = len(self.R)
@@ -80,7 +81,9 @@ class Record:
                              f"lat_acc {self.lat_acc.shape}")
         if T * CONTROL_TIMESTEP < MIN_RECORD:
             raise ValueError(f"record {self.name!r} is {T * CONTROL_TIMESTEP:.2f} s long; need >= {MIN_RECORD} s")
-        for field in ("R", "u", "lat_acc"):
+        if self.steer is not None and self.steer.shape != (T,):
+            raise ValueError(f"record {self.name!r}: steer has shape {self.steer.shape}, expected ({T},)")
+        for field in ("R", "u", "lat_acc") + (("steer",) if self.steer is not None else ()):
             if not np.all(np.isfinite(getattr(self, field))):
                 raise ValueError(f"record {self.name!r}: {field} has NaN or Inf")
         return self
@@ -160,7 +163,7 @@ def run_manoeuvre(m: Manoeuvre, tyres: str = "magic_formula", vehicle="paper") -
     env = tasks.load("drive", track=track, speed=float(np.clip(m.speed, 5.0, 45.0)), tyres=tyres, vehicle=vehicle,
                      crash_lateral_error=None, environment_kwargs={"time_limit": m.duration + 1.0})
     ts = env.reset()
-    R, U, A = [], [], []
+    R, U, A, S = [], [], [], []
     steps = int(round(m.duration / CONTROL_TIMESTEP))
     for k in range(steps):
         u = np.asarray(m.inputs(k * CONTROL_TIMESTEP, ts.observation), dtype=float)
@@ -168,9 +171,10 @@ def run_manoeuvre(m: Manoeuvre, tyres: str = "magic_formula", vehicle="paper") -
         A.append(ts.observation["lateral_acceleration"][0])
         U.append(u)
         ts = env.step(u)
+        S.append(float(np.mean(env.physics.steering_angles())))
         if ts.last():
             break
-    return Record(m.name, np.array(R), np.array(U), np.array(A)).check()
+    return Record(m.name, np.array(R), np.array(U), np.array(A), np.array(S)).check()
 
 
 # -- the fit ---------------------------------------------------------------------------
@@ -369,6 +373,15 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
             progress((i + 1) / total)
     result = fit(records, held_records, initial=nominal_params(car), nominal=paper_nominal(car),
                  max_nfev=QUICK_FIT_EVALUATIONS if quick else FIT_EVALUATIONS)
+    steering = fit_steering(records)
+    # The same fit with the wheels' measured angle as the input: how much of the fitted yaw
+    # inertia stands in for the servo's lag (issue 18).
+    measured = fit([with_measured_steering(r) for r in records], [with_measured_steering(r) for r in held_records],
+                   initial=nominal_params(car), nominal=paper_nominal(car),
+                   max_nfev=QUICK_FIT_EVALUATIONS if quick else FIT_EVALUATIONS)
+    steering["fit_with_measured_steering"] = {
+        "yaw_inertia": measured.params.yaw_inertia, "car_yaw_inertia": nominal_params(car).yaw_inertia,
+        "yaw_inertia_with_commanded_steering": result.params.yaw_inertia, "held_out_nrmse": measured.held_out_nrmse}
     jacobians = compare_jacobians(result.params, tyres, car)
     if progress is not None:
         progress(1.0)
@@ -384,6 +397,7 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
             "residual": "multiple shooting, 1 s windows, open-loop from measured states",
             "nrmse": "RMSE / (max - min) of the MuJoCo signal, whole held-out records open-loop",
             "jacobian_comparison": jacobians,
+            "steering": steering,
         },
         "provenance": {
             "mujoco": mujoco.__version__, "car_model_hash": car_model_hash(car), "tyres": tyres, "seed": seed,
@@ -393,6 +407,63 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
         },
     }
     return result, doc
+
+
+# -- the steering path ----------------------------------------------------------------------
+
+PHYSICS_STEPS = 10  # 2 ms physics steps per control period (tasks.interface)
+
+
+def steering_response(commands: np.ndarray, time_constant: float) -> np.ndarray:
+    """The road wheels' angle (R, T) after each control period for commands (R, T): the target
+    slews towards the command at ``STEER_RATE`` at every 2 ms physics step (the car's actuation,
+    ``tasks.actuation``) and the wheels follow the target through a first-order lag of
+    ``time_constant`` seconds (the steering servo), all from rest."""
+    commands = np.atleast_2d(commands)
+    h = CONTROL_TIMESTEP / PHYSICS_STEPS
+    slew, follow = STEER_RATE * h, 1.0 - np.exp(-h / time_constant)
+    target, angle = np.zeros(len(commands)), np.zeros(len(commands))
+    out = np.empty(commands.shape)
+    for k in range(commands.shape[1]):
+        for _ in range(PHYSICS_STEPS):
+            target += np.clip(commands[:, k] - target, -slew, slew)
+            angle += follow * (target - angle)
+        out[:, k] = angle
+    return out
+
+
+def fit_steering(records: list[Record]) -> dict:
+    """The steering servo's time constant, identified from the records' commanded and measured
+    steering (:func:`steering_response`; the slew limit is the car's known one): the value, its
+    95 % interval and the NRMSE of the measured angle. The surrogate's steering is the command
+    itself; this is the lag it leaves out (issue 18)."""
+    with_angle = [r for r in records if r.steer is not None]
+    if not with_angle:
+        raise ValueError("no record holds the measured steering angle")
+    T = min(len(r.steer) for r in with_angle)
+    commands = np.array([r.u[:T, 0] for r in with_angle])
+    measured = np.array([r.steer[:T] for r in with_angle])
+
+    def residual(z):
+        return (steering_response(commands, z[0]) - measured).ravel()
+
+    sol = least_squares(residual, x0=[0.02], bounds=([1e-3], [0.5]), x_scale=[0.01])
+    tau = float(sol.x[0])
+    dof = max(len(sol.fun) - 1, 1)
+    half = 1.96 * float(np.sqrt(float(sol.fun @ sol.fun) / dof / max(float(sol.jac[:, 0] @ sol.jac[:, 0]), 1e-300)))
+    return {"time_constant_s": tau, "ci95": [tau - half, tau + half], "slew_rate_rad_s": STEER_RATE,
+            "nrmse": float(nrmse(steering_response(commands, tau)[..., None], measured[..., None])[0]),
+            "model": "target slews at slew_rate every 2 ms; the wheels follow it with a first-order lag"}
+
+
+def with_measured_steering(record: Record) -> Record:
+    """``record`` with the wheels' measured angle as its steering input (the mean over each
+    period of its ends): what a surrogate would be fitted on if its steering were the wheels'
+    angle rather than the command, the servo outside the model."""
+    before = np.concatenate([[0.0], record.steer[:-1]])
+    u = record.u.copy()
+    u[:, 0] = 0.5 * (before + record.steer)
+    return replace(record, u=u)
 
 
 # -- the surrogate's Jacobians against MuJoCo's ------------------------------------------
