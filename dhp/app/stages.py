@@ -313,14 +313,18 @@ def compare_stage(run_dir: Path, quick: bool = False, optimal: bool = True, prog
 def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0, workers: int = 2,
                 ray_address: str | None = None, progress=None,
                 tags: tuple[str, ...] = DEFAULT_TAGS, specs: list | None = None,
-                vehicle=None, adapt: bool = False, fixed: dict | None = None) -> tuple[list[dict], dict]:
+                vehicle=None, adapt: bool = False, fixed: dict | None = None,
+                reidentify: int = 0) -> tuple[list[dict], dict]:
     """Run ``cases`` seeded cases on the roads of ``tags`` (or on ``specs``, e.g. road files') with
     ``vehicle`` (default: the controller's own car), write ``sweep.json`` and record the
     worst three again, with their traces, in ``sweep.rrd``; returns the per-case results and the summary.
     ``adapt``: every case is driven again with the controller learning online
     (``dhp.evaluate.adapt``), and ``sweep.json`` holds both modes side by side (``adapting``).
     ``fixed``: instead of random cases, one case per road with this perturbation
-    (:func:`dhp.evaluate.sweep.fixed_cases`)."""
+    (:func:`dhp.evaluate.sweep.fixed_cases`). ``reidentify``: the first that many cases also
+    re-identified (their car identified, a controller tuned on it, driven:
+    :func:`dhp.evaluate.sweep.reidentify_case`), side by side in ``sweep.json``
+    (``reidentified``)."""
     case_list = (sweep_lib.fixed_cases(fixed, tags, specs) if fixed else sweep_lib.make_cases(cases, seed, tags, specs))
     results = sweep_lib.run_cases(case_list, controller, workers=workers, ray_address=ray_address,
                                   progress=progress, specs=specs, vehicle=vehicle)
@@ -335,6 +339,19 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
                                        "cases_worse_by_over_0.1_m": int(sum(c > 0.1 for c in change))},
                            "cases": adapted}
         summary["adapting"] = doc["adapting"]["summary"]
+    if reidentify:
+        subset = case_list[:reidentify]
+        again = sweep_lib.reidentify_cases(subset, controller, workers=workers, progress=progress, specs=specs,
+                                           vehicle=vehicle)
+        done = [r for r in again if "failed" not in r]
+        frozen = {r["case"]["index"]: r["metrics"] for r in results}
+        change = [r["metrics"]["max_abs_ye"] - frozen[r["case"]["index"]]["max_abs_ye"] for r in done]
+        frozen_passed = int(sum(frozen[c.index]["passed"] for c in subset))
+        doc["reidentified"] = {"summary": {**(sweep_lib.summarise(done) if done else {"cases": 0}),
+                                           "failed": len(again) - len(done), "frozen_passed_on_these": frozen_passed,
+                                           "worst_max_abs_ye_change": float(max(change)) if change else None},
+                               "cases": again}
+        summary["reidentified"] = doc["reidentified"]["summary"]
     io.write_json(out / "sweep.json", doc)
     by_name = {s.name: s for s in specs or ()}
     spec_of = lambda name: by_name.get(name) or tasks.road(name)  # noqa: E731

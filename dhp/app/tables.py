@@ -102,3 +102,8 @@ def print_sweep(console, results: list[dict], summary: dict) -> None:
         bins.add_row(f"{key[0]:.0f}-{key[1]:.0f}", str(b["cases"]), str(b["passed"]),
                      *((str(adapting[key]["passed"]),) if adapting else ()))
     console.print(bins)
+    again = summary.get("reidentified")
+    if again:
+        console.print(f"re-identified (the first {again['cases'] + again['failed']} cases, each car identified and a "
+                      f"controller tuned on it): {again.get('passed', 0)} passed, against "
+                      f"{again['frozen_passed_on_these']} frozen on the same cases; {again['failed']} failed to tune")

@@ -115,12 +115,29 @@ def run_case(case: Case, controller: dict, record: bool = False, spec=None, vehi
     ctrl = TSKController.from_dict(controller)
     spec = spec or tasks.road(case.road)
     car = ctrl.vehicle if vehicle is None else vehicles.vehicle(vehicle)
-    front, rear = car.tyres()
-    physics = Physics.build(spec.track, front_tyre=_tyre(front, case.friction), rear_tyre=_tyre(rear, case.friction),
-                            mass_scale=case.mass_scale, cg_shift=case.cg_shift, vehicle=car)
+    physics, applied, sensed = perturbed_car(case, car, spec.track)
     env = tasks.make_environment(spec.track, spec.speed, physics=physics, **ctrl.previews)
-    rng = np.random.default_rng(case.seed)
     policy = ctrl.policy
+    if adapt:
+        trace = adapt_drive(env, ctrl, applied=applied, sensed=sensed).trace
+    else:
+        trace = drive(env, lambda obs: applied(policy(sensed(obs["state"])[None], obs["road"][None])[0]))
+    m = road_metrics(trace, CONTROL_TIMESTEP)
+    m["passed"] = bool(not m["crashed"] and m["status"] == "finished" and m["max_abs_ye"] <= LATERAL_ERROR_LIMIT)
+    out = {"case": asdict(case), "metrics": m}
+    if record:
+        out["trace"] = trace
+    return out
+
+
+def perturbed_car(case: Case, car, track, seed: int | None = None):
+    """Case ``case``'s car on ``track``: ``(physics, applied, sensed)``, its physics (mass, CG,
+    tyre friction), ``applied(u)`` (the command through the delays' FIFOs; sets the gust of the
+    moment) and ``sensed(R)`` (R with the sensor noise, drawn from ``seed``, default the case's)."""
+    front, rear = car.tyres()
+    physics = Physics.build(track, front_tyre=_tyre(front, case.friction), rear_tyre=_tyre(rear, case.friction),
+                            mass_scale=case.mass_scale, cg_shift=case.cg_shift, vehicle=car)
+    rng = np.random.default_rng(case.seed if seed is None else seed)
     delays = [int(round(d / CONTROL_TIMESTEP)) for d in (case.steer_delay, case.drive_delay)]
     queues = [collections.deque([0.0] * d) for d in delays]
     step = [0]
@@ -142,15 +159,48 @@ def run_case(case: Case, controller: dict, record: bool = False, spec=None, vehi
         physics.disturbance = force * np.array([-np.sin(psi), np.cos(psi)])  # across the car
         return out
 
-    if adapt:
-        trace = adapt_drive(env, ctrl, applied=applied, sensed=sensed).trace
+    return physics, applied, sensed
+
+
+def reidentify_case(case: Case, controller: dict, spec=None, vehicle=None, quick: bool = True) -> dict:
+    """The third mode: identify the case's car (the identification manoeuvres driven on it, with its
+    delays, noise and gusts; ``quick``: the reduced set), tune a controller on that surrogate with
+    the given controller's configuration (one tuning; the next seed if it diverges, up to three),
+    and drive the case with it. Returns :func:`run_case`'s result with the identified yaw inertia
+    and the tuning's seed, or ``{"case", "failed"}`` when every tuning diverged."""
+    from dhp.learn.train import TrainingDiverged
+    from dhp.learn.tune import TuneConfig, tune
+    from dhp.surrogate import identify as ident
+    from dhp.surrogate.bicycle import nominal_params
+
+    ctrl = TSKController.from_dict(controller)
+    car = ctrl.vehicle if vehicle is None else vehicles.vehicle(vehicle)
+    records, held = [], []
+    manoeuvres = [*ident.excitation_set(case.seed % 1000, quick), *ident.validation_set(case.seed % 1000 + 1000,
+                                                                                          3 if quick else 6)]
+    fitting = len(manoeuvres) - (3 if quick else 6)
+    for i, m in enumerate(manoeuvres):
+        rec = ident.run_manoeuvre(m, vehicle=car, perturbed=lambda track, i=i: perturbed_car(case, car, track,
+                                                                                              seed=case.seed + 1 + i))
+        (records if i < fitting else held).append(rec)
+    fitted = ident.fit(records, held, initial=nominal_params(car), nominal=ident.paper_nominal(car),
+                       max_nfev=ident.QUICK_FIT_EVALUATIONS if quick else ident.FIT_EVALUATIONS)
+    keys = ("cost", "curriculum", "passes", "preview_time", "speed_preview_time")
+    base = {k: v for k, v in ctrl.metadata.get("config", {}).items() if k in keys}
+    for seed in range(3):
+        config = TuneConfig(**base, seed=seed)
+        try:
+            tuned = tune(fitted.params, config).controller
+            break
+        except TrainingDiverged:
+            continue
     else:
-        trace = drive(env, lambda obs: applied(policy(sensed(obs["state"])[None], obs["road"][None])[0]))
-    m = road_metrics(trace, CONTROL_TIMESTEP)
-    m["passed"] = bool(not m["crashed"] and m["status"] == "finished" and m["max_abs_ye"] <= LATERAL_ERROR_LIMIT)
-    out = {"case": asdict(case), "metrics": m}
-    if record:
-        out["trace"] = trace
+        return {"case": asdict(case), "failed": "every tuning on the re-identified surrogate diverged"}
+    tuned.metadata["config"] = config.to_dict()
+    tuned.metadata["trained_on"] = {"params": fitted.params.to_dict(), "vehicle": car.to_dict()}
+    out = run_case(case, tuned.to_dict(), spec=spec, vehicle=car)
+    out["identified"] = {"yaw_inertia": fitted.params.yaw_inertia, "held_out_nrmse": fitted.held_out_nrmse,
+                         "tuning_seed": seed}
     return out
 
 
@@ -186,6 +236,22 @@ def run_cases(cases: list[Case], controller: TSKController, workers: int = 2, ra
             results.append(r)
             if progress is not None:
                 progress((i + 1) / len(cases))
+    return results
+
+
+def reidentify_cases(cases: list[Case], controller: TSKController, workers: int = 2, progress=None,
+                     specs: list | None = None, vehicle=None) -> list[dict]:
+    """:func:`reidentify_case` for every case, on a process pool, in case order."""
+    payload = controller.to_dict()
+    by_name = {s.name: s for s in specs or ()}
+    results = []
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        n = len(cases)
+        for i, r in enumerate(pool.map(reidentify_case, cases, [payload] * n, [by_name.get(c.road) for c in cases],
+                                       [vehicle] * n)):
+            results.append(r)
+            if progress is not None:
+                progress((i + 1) / n)
     return results
 
 

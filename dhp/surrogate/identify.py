@@ -157,20 +157,26 @@ def validation_set(seed: int = 1000, count: int = 6) -> list[Manoeuvre]:
     return out
 
 
-def run_manoeuvre(m: Manoeuvre, tyres: str = "magic_formula", vehicle="paper") -> Record:
-    """Drive ``m`` in the MuJoCo task on a straight road (no crash termination)."""
+def run_manoeuvre(m: Manoeuvre, tyres: str = "magic_formula", vehicle="paper", perturbed=None) -> Record:
+    """Drive ``m`` in the MuJoCo task on a straight road (no crash termination). A perturbed car
+    (``dhp.evaluate.sweep``'s re-identification): ``perturbed(track)`` gives ``(physics, applied,
+    sensed)``, its physics, what reaches the car for a command ``u`` (``applied(u)``: delays) and
+    what its sensors report for a state (``sensed(R)``: noise); the record keeps the command and
+    the sensed state."""
     track = Track.from_segments([(max(60.0 * m.duration, 100.0), 0.0)])
+    physics, applied, sensed = perturbed(track) if perturbed is not None else (None, None, None)
     env = tasks.load("drive", track=track, speed=float(np.clip(m.speed, 5.0, 45.0)), tyres=tyres, vehicle=vehicle,
-                     crash_lateral_error=None, environment_kwargs={"time_limit": m.duration + 1.0})
+                     crash_lateral_error=None, environment_kwargs={"time_limit": m.duration + 1.0}, physics=physics)
     ts = env.reset()
     R, U, A, S = [], [], [], []
     steps = int(round(m.duration / CONTROL_TIMESTEP))
     for k in range(steps):
-        u = np.asarray(m.inputs(k * CONTROL_TIMESTEP, ts.observation), dtype=float)
-        R.append(ts.observation["state"])
+        state = ts.observation["state"] if sensed is None else sensed(ts.observation["state"])
+        u = np.asarray(m.inputs(k * CONTROL_TIMESTEP, {**ts.observation, "state": state}), dtype=float)
+        R.append(state)
         A.append(ts.observation["lateral_acceleration"][0])
         U.append(u)
-        ts = env.step(u)
+        ts = env.step(u if applied is None else applied(u))
         S.append(float(np.mean(env.physics.steering_angles())))
         if ts.last():
             break
