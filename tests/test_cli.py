@@ -186,3 +186,17 @@ def test_sweep_fixed_drives_one_perturbed_case_per_road_and_refuses_a_bad_pair(q
     with pytest.raises(ValueError, match="--fixed takes KEY=VALUE with a number, got 'friction'"):
         fixed_perturbation(["friction"])
     assert fixed_perturbation(["mass_scale=1.2", " friction = 0.8"]) == {"mass_scale": 1.2, "friction": 0.8}
+
+
+def test_sweep_reidentify_drives_the_first_cases_a_third_way(quick_run):
+    out, _ = quick_run
+    proc = _cli("sweep", "--run", str(out), "--cases", "2", "--reidentify", "1", "--workers", "1")
+    assert proc.returncode == 0, proc.stdout[-2000:]
+    doc = json.loads((out / "sweep.json").read_text())
+    again = doc["reidentified"]
+    assert [c["case"] for c in again["cases"]] == [doc["cases"][0]["case"]]  # the first case, the same one
+    assert again["summary"]["cases"] == 1 and again["summary"]["frozen_passed_on_these"] in (0, 1)
+    assert again["cases"][0]["identified"]["params"] != json.loads((out / "surrogate.json").read_text())["params"]
+    assert "re-identified (the first 1 cases" in proc.stdout
+    bad = _cli("sweep", "--run", str(out), "--cases", "2", "--reidentify", "-1")
+    assert bad.returncode == 2

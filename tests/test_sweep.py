@@ -7,7 +7,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dhp.evaluate.sweep import fixed_cases, make_cases, nominal_case, run_case, run_cases, summarise
+from dhp.evaluate.sweep import (
+    fixed_cases,
+    make_cases,
+    nominal_case,
+    reidentify_case,
+    run_case,
+    run_cases,
+    summarise,
+)
 from tasks.car import build_model
 
 
@@ -127,3 +135,21 @@ def test_a_sweep_tab_states_the_sweeps_own_criterion_not_the_papers():
     assert text.endswith(f"**passes** {SWEEP_CRITERION}") and "4.5" not in text.splitlines()[-1]
     validation = summary_markdown(SimpleNamespace(metrics={"mujoco": m, "passed": False}))
     assert validation.endswith(f"**fails** {PAPER_CRITERIA}")
+
+
+def test_re_identification_sees_the_perturbed_cars_grip_and_drives_with_its_own_controller():
+    """The third mode: the identification manoeuvres driven on the case's car. On tyres with 20 %
+    less grip the identified axle peaks come out lower than on the nominal car's (by about the
+    grip lost), and the case is driven by a controller tuned on that surrogate."""
+    from dhp.learn.fuzzy import TSKController
+
+    ctrl = TSKController.load("tests/data/controller.json")
+    nominal = reidentify_case(nominal_case("s_curve_04"), ctrl.to_dict())
+    slippery = reidentify_case(replace(nominal_case("s_curve_04"), index=1, friction=0.8), ctrl.to_dict())
+    for side in ("front", "rear"):
+        ratio = slippery["identified"]["params"][side]["D"] / nominal["identified"]["params"][side]["D"]
+        assert 0.7 < ratio < 0.9, (side, ratio)
+    for r in (nominal, slippery):
+        assert r["metrics"]["status"] == "finished" and r["metrics"]["max_abs_ye"] < 0.5
+        assert r["identified"]["held_out_nrmse"]["rho"] < 0.05
+    assert nominal["metrics"]["cost"] != run_case(nominal_case("s_curve_04"), ctrl.to_dict())["metrics"]["cost"]

@@ -199,7 +199,7 @@ def reidentify_case(case: Case, controller: dict, spec=None, vehicle=None, quick
     tuned.metadata["config"] = config.to_dict()
     tuned.metadata["trained_on"] = {"params": fitted.params.to_dict(), "vehicle": car.to_dict()}
     out = run_case(case, tuned.to_dict(), spec=spec, vehicle=car)
-    out["identified"] = {"yaw_inertia": fitted.params.yaw_inertia, "held_out_nrmse": fitted.held_out_nrmse,
+    out["identified"] = {"params": fitted.params.to_dict(), "held_out_nrmse": fitted.held_out_nrmse,
                          "tuning_seed": seed}
     return out
 
