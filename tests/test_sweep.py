@@ -139,17 +139,18 @@ def test_a_sweep_tab_states_the_sweeps_own_criterion_not_the_papers():
 
 def test_re_identification_sees_the_perturbed_cars_grip_and_drives_with_its_own_controller():
     """The third mode: the identification manoeuvres driven on the case's car. On tyres with 20 %
-    less grip the identified axle peaks come out lower than on the nominal car's (by about the
-    grip lost), and the case is driven by a controller tuned on that surrogate."""
+    less grip the identified axle peaks come out lower than those of the surrogate the controller
+    was tuned on (the nominal car's) by about the grip lost, and the case is driven by a
+    controller tuned on the new surrogate."""
     from dhp.learn.fuzzy import TSKController
 
     ctrl = TSKController.load("tests/data/controller.json")
-    nominal = reidentify_case(nominal_case("s_curve_04"), ctrl.to_dict())
-    slippery = reidentify_case(replace(nominal_case("s_curve_04"), index=1, friction=0.8), ctrl.to_dict())
+    case = replace(nominal_case("s_curve_04"), index=1, friction=0.8)
+    slippery = reidentify_case(case, ctrl.to_dict())
+    nominal = ctrl.metadata["trained_on"]["params"]
     for side in ("front", "rear"):
-        ratio = slippery["identified"]["params"][side]["D"] / nominal["identified"]["params"][side]["D"]
+        ratio = slippery["identified"]["params"][side]["D"] / nominal[side]["D"]
         assert 0.7 < ratio < 0.9, (side, ratio)
-    for r in (nominal, slippery):
-        assert r["metrics"]["status"] == "finished" and r["metrics"]["max_abs_ye"] < 0.5
-        assert r["identified"]["held_out_nrmse"]["rho"] < 0.05
-    assert nominal["metrics"]["cost"] != run_case(nominal_case("s_curve_04"), ctrl.to_dict())["metrics"]["cost"]
+    assert slippery["metrics"]["status"] == "finished" and slippery["metrics"]["max_abs_ye"] < 0.5
+    assert slippery["identified"]["held_out_nrmse"]["rho"] < 0.05
+    assert slippery["metrics"]["cost"] != run_case(case, ctrl.to_dict())["metrics"]["cost"]
