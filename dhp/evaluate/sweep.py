@@ -11,6 +11,10 @@ controller's surrogate was identified on; any ``tasks.vehicles`` car can be give
 * Gaussian sensor noise on R (std per component up to 1x ``SENSOR_NOISE``);
 * gusts: a lateral force pulse of up to 1.5 kN for 0.5 s every 4 s, alternating side.
 
+Each case can be driven three ways: frozen (the tuned controller as it is), adapting (online
+DHP while it drives, ``dhp.evaluate.adapt``) and re-identified (the case's car identified, a
+controller tuned on that surrogate: :func:`reidentify_case`).
+
 Cases run in parallel: on Ray when it is installed (a cluster when given an
 address, else a local Ray), otherwise in a process pool. The same
 :func:`run_case` runs either way. A case passes when the car does not crash and
@@ -166,8 +170,9 @@ def reidentify_case(case: Case, controller: dict, spec=None, vehicle=None, quick
     """The third mode: identify the case's car (the identification manoeuvres driven on it, with its
     delays, noise and gusts; ``quick``: the reduced set), tune a controller on that surrogate with
     the given controller's configuration (one tuning; the next seed if it diverges, up to three),
-    and drive the case with it. Returns :func:`run_case`'s result with the identified yaw inertia
-    and the tuning's seed, or ``{"case", "failed"}`` when every tuning diverged."""
+    and drive the case with it. Returns :func:`run_case`'s result with the identified parameters,
+    their held-out NRMSE and the tuning's seed (``identified``), or ``{"case", "failed"}`` when
+    every tuning diverged."""
     from dhp.learn.train import TrainingDiverged
     from dhp.learn.tune import TuneConfig, tune
     from dhp.surrogate import identify as ident
