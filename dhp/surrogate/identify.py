@@ -381,10 +381,9 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
                  max_nfev=QUICK_FIT_EVALUATIONS if quick else FIT_EVALUATIONS)
     steering = fit_steering(records)
     # The same fit with the wheels' measured angle as the input: how much of the fitted yaw
-    # inertia stands in for the servo's lag (issue 18).
+    # inertia stands in for the servo's lag (issue 18). A diagnosis, on --quick's budget.
     measured = fit([with_measured_steering(r) for r in records], [with_measured_steering(r) for r in held_records],
-                   initial=nominal_params(car), nominal=paper_nominal(car),
-                   max_nfev=QUICK_FIT_EVALUATIONS if quick else FIT_EVALUATIONS)
+                   initial=nominal_params(car), nominal=paper_nominal(car), max_nfev=QUICK_FIT_EVALUATIONS)
     steering["fit_with_measured_steering"] = {
         "yaw_inertia": measured.params.yaw_inertia, "car_yaw_inertia": nominal_params(car).yaw_inertia,
         "yaw_inertia_with_commanded_steering": result.params.yaw_inertia, "held_out_nrmse": measured.held_out_nrmse}
