@@ -98,7 +98,9 @@ def validate(controller, road_specs, tyres: str = "magic_formula", cost: str = "
     the surrogate it was tuned on, the car it was identified on: ``vehicle``, a name, file or
     ``tasks.vehicles.Vehicle``, else the controller's ``vehicle``, else the paper's car). With
     ``camera`` the MuJoCo traces keep its frames. ``workers`` > 1 drives the MuJoCo roads on
-    that many processes at once; the results are the same."""
+    that many processes at once; the results are the same (with a camera the workers are
+    spawned, so a script that calls this must guard its entry point with
+    ``if __name__ == "__main__":``)."""
     previews = controller.previews if previews is None else previews
     car = vehicles.vehicle(vehicle if vehicle is not None else getattr(controller, "vehicle", vehicles.PAPER))
     params = params or controller.surrogate_params()
