@@ -125,8 +125,9 @@ def test_the_steering_servo_lag_is_recovered_from_commands_and_measured_angles()
     angles = steering_response(commands, 0.04)
     step = steering_response(np.full((1, 20), 0.2), 0.001)[0]
     assert step[4] == pytest.approx(0.1, abs=2e-3) and step[-1] == pytest.approx(0.2, abs=1e-6)
-    records = [Record(f"r{i}", np.zeros((250, 7)), np.column_stack([c, np.zeros(250)]), np.zeros(250), a)
-               for i, (c, a) in enumerate(zip(commands, angles))]
+    lengths = (250, 200, 250, 120)  # unequal records: the shorter ones are not padded into the score
+    records = [Record(f"r{i}", np.zeros((n, 7)), np.column_stack([c[:n], np.zeros(n)]), np.zeros(n), a[:n])
+               for i, (c, a, n) in enumerate(zip(commands, angles, lengths))]
     got = fit_steering(records)
     assert got["time_constant_s"] == pytest.approx(0.04, rel=1e-5) and got["nrmse"] < 1e-6
     lo, hi = got["ci95"]
@@ -134,3 +135,5 @@ def test_the_steering_servo_lag_is_recovered_from_commands_and_measured_angles()
     assert with_measured_steering(records[0]).u[1, 0] == pytest.approx(0.5 * (angles[0, 0] + angles[0, 1]))
     with pytest.raises(ValueError, match="no record holds the measured steering angle"):
         fit_steering([_good()])
+    with pytest.raises(ValueError, match="record 'ok' holds no measured steering angle"):
+        with_measured_steering(_good())

@@ -416,7 +416,7 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
 
 # -- the steering path ----------------------------------------------------------------------
 
-PHYSICS_STEPS = 10  # 2 ms physics steps per control period (tasks.interface)
+PHYSICS_STEPS = 10  # physics steps per control period: the car's 2 ms timestep (mjcf/car.xml) in 20 ms
 
 
 def steering_response(commands: np.ndarray, time_constant: float) -> np.ndarray:
@@ -445,19 +445,20 @@ def fit_steering(records: list[Record]) -> dict:
     with_angle = [r for r in records if r.steer is not None]
     if not with_angle:
         raise ValueError("no record holds the measured steering angle")
-    T = min(len(r.steer) for r in with_angle)
-    commands = np.array([r.u[:T, 0] for r in with_angle])
-    measured = np.array([r.steer[:T] for r in with_angle])
+    T = max(len(r.steer) for r in with_angle)  # shorter records padded with their last command, not scored
+    commands = np.array([np.pad(r.u[:, 0], (0, T - len(r.u)), mode="edge") for r in with_angle])
+    measured = np.array([np.pad(r.steer, (0, T - len(r.steer)), mode="edge") for r in with_angle])
+    scored = np.arange(T)[None, :] < np.array([len(r.steer) for r in with_angle])[:, None]
 
     def residual(z):
-        return (steering_response(commands, z[0]) - measured).ravel()
+        return (steering_response(commands, z[0]) - measured)[scored]
 
     sol = least_squares(residual, x0=[0.02], bounds=([1e-3], [0.5]), x_scale=[0.01])
     tau = float(sol.x[0])
     dof = max(len(sol.fun) - 1, 1)
     half = 1.96 * float(np.sqrt(float(sol.fun @ sol.fun) / dof / max(float(sol.jac[:, 0] @ sol.jac[:, 0]), 1e-300)))
     return {"time_constant_s": tau, "ci95": [tau - half, tau + half], "slew_rate_rad_s": STEER_RATE,
-            "nrmse": float(nrmse(steering_response(commands, tau)[..., None], measured[..., None])[0]),
+            "nrmse": float(nrmse(steering_response(commands, tau)[scored][:, None], measured[scored][:, None])[0]),
             "model": "target slews at slew_rate every 2 ms; the wheels follow it with a first-order lag"}
 
 
@@ -465,6 +466,8 @@ def with_measured_steering(record: Record) -> Record:
     """``record`` with the wheels' measured angle as its steering input (the mean over each
     period of its ends): what a surrogate would be fitted on if its steering were the wheels'
     angle rather than the command, the servo outside the model."""
+    if record.steer is None:
+        raise ValueError(f"record {record.name!r} holds no measured steering angle")
     before = np.concatenate([[0.0], record.steer[:-1]])
     u = record.u.copy()
     u[:, 0] = 0.5 * (before + record.steer)
