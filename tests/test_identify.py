@@ -130,6 +130,11 @@ def test_the_steering_servo_lag_is_recovered_from_commands_and_measured_angles()
                for i, (c, a, n) in enumerate(zip(commands, angles, lengths))]
     got = fit_steering(records)
     assert got["time_constant_s"] == pytest.approx(0.04, rel=1e-5) and got["nrmse"] < 1e-6
+    assert got["dead_time_s"] == 0.0
+    # The same commands reaching the servo three periods late (the sweep's steering delay): found.
+    late = steering_response(np.concatenate([np.zeros((4, 3)), commands[:, :-3]], axis=1), 0.04)
+    delayed = fit_steering([replace(r, steer=a[:len(r.steer)]) for r, a in zip(records, late)])
+    assert delayed["dead_time_s"] == pytest.approx(0.06) and delayed["time_constant_s"] == pytest.approx(0.04, rel=1e-5)
     lo, hi = got["ci95"]
     assert lo <= got["time_constant_s"] <= hi and hi - lo < 1e-3
     assert with_measured_steering(records[0]).u[1, 0] == pytest.approx(0.5 * (angles[0, 0] + angles[0, 1]))

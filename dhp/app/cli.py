@@ -109,7 +109,8 @@ def identify_command(out: Path, seed: int, quick: bool, tyres: str, vehicle) -> 
     lo, hi = steer["ci95"]
     diag = steer["fit_with_measured_steering"]
     console.print(f"steering servo (not in the surrogate): time constant {1e3 * steer['time_constant_s']:.1f} ms "
-                  f"[{1e3 * lo:.1f}, {1e3 * hi:.1f}], NRMSE {steer['nrmse']:.1%}; fitted on the wheels' measured angle "
+                  f"[{1e3 * lo:.1f}, {1e3 * hi:.1f}], dead time {1e3 * steer['dead_time_s']:.0f} ms, NRMSE "
+                  f"{steer['nrmse']:.1%}; fitted on the wheels' measured angle "
                   f"the yaw inertia is {diag['yaw_inertia']:.0f} kg m^2 (on the command: "
                   f"{diag['yaw_inertia_with_commanded_steering']:.0f}; the car's: {diag['car_yaw_inertia']:.0f})")
     console.print(f"identification time {result.wall_time:.1f} s for the fit, "

@@ -171,7 +171,8 @@ def reidentify_case(case: Case, controller: dict, spec=None, vehicle=None, quick
     delays, noise and gusts; ``quick``: the reduced set), tune a controller on that surrogate with
     the given controller's configuration (one tuning; the next seed if it diverges, up to three),
     and drive the case with it. Returns :func:`run_case`'s result with the identified parameters,
-    their held-out NRMSE and the tuning's seed (``identified``), or ``{"case", "failed"}`` when
+    their held-out NRMSE, the identified steering path (servo lag and dead time: the surrogate
+    has neither) and the tuning's seed (``identified``), or ``{"case", "failed"}`` when
     every tuning diverged."""
     from dhp.learn.train import TrainingDiverged
     from dhp.learn.tune import TuneConfig, tune
@@ -205,7 +206,7 @@ def reidentify_case(case: Case, controller: dict, spec=None, vehicle=None, quick
     tuned.metadata["trained_on"] = {"params": fitted.params.to_dict(), "vehicle": car.to_dict()}
     out = run_case(case, tuned.to_dict(), spec=spec, vehicle=car)
     out["identified"] = {"params": fitted.params.to_dict(), "held_out_nrmse": fitted.held_out_nrmse,
-                         "tuning_seed": seed}
+                         "steering": ident.fit_steering(records), "tuning_seed": seed}
     return out
 
 

@@ -437,11 +437,16 @@ def steering_response(commands: np.ndarray, time_constant: float) -> np.ndarray:
     return out
 
 
+MAX_DEAD_TIME_PERIODS = 5  # dead times tried by fit_steering: 0-100 ms in control periods (the sweep's range)
+
+
 def fit_steering(records: list[Record]) -> dict:
-    """The steering servo's time constant, identified from the records' commanded and measured
-    steering (:func:`steering_response`; the slew limit is the car's known one): the value, its
-    95 % interval and the NRMSE of the measured angle. The surrogate's steering is the command
-    itself; this is the lag it leaves out (issue 18)."""
+    """The steering path identified from the records' commanded and measured steering
+    (:func:`steering_response`; the slew limit is the car's known one): the servo's time constant
+    with its 95 % interval, and a dead time in whole control periods (the command waiting before
+    it reaches the servo; 0-``MAX_DEAD_TIME_PERIODS``, the one that fits best), with the NRMSE of
+    the measured angle. The surrogate's steering is the command itself; this is what it leaves
+    out (issue 18)."""
     with_angle = [r for r in records if r.steer is not None]
     if not with_angle:
         raise ValueError("no record holds the measured steering angle")
@@ -449,17 +454,25 @@ def fit_steering(records: list[Record]) -> dict:
     commands = np.array([np.pad(r.u[:, 0], (0, T - len(r.u)), mode="edge") for r in with_angle])
     measured = np.array([np.pad(r.steer, (0, T - len(r.steer)), mode="edge") for r in with_angle])
     scored = np.arange(T)[None, :] < np.array([len(r.steer) for r in with_angle])[:, None]
+    best = None
+    for dead in range(MAX_DEAD_TIME_PERIODS + 1):
+        waited = np.concatenate([np.zeros((len(commands), dead)), commands[:, :T - dead]], axis=1)
 
-    def residual(z):
-        return (steering_response(commands, z[0]) - measured)[scored]
+        def residual(z, waited=waited):
+            return (steering_response(waited, z[0]) - measured)[scored]
 
-    sol = least_squares(residual, x0=[0.02], bounds=([1e-3], [0.5]), x_scale=[0.01])
+        sol = least_squares(residual, x0=[0.02], bounds=([1e-3], [0.5]), x_scale=[0.01])
+        if best is None or sol.cost < best[1].cost:
+            best = (dead, sol, waited)
+    dead, sol, waited = best
     tau = float(sol.x[0])
     dof = max(len(sol.fun) - 1, 1)
     half = 1.96 * float(np.sqrt(float(sol.fun @ sol.fun) / dof / max(float(sol.jac[:, 0] @ sol.jac[:, 0]), 1e-300)))
-    return {"time_constant_s": tau, "ci95": [tau - half, tau + half], "slew_rate_rad_s": STEER_RATE,
-            "nrmse": float(nrmse(steering_response(commands, tau)[scored][:, None], measured[scored][:, None])[0]),
-            "model": "target slews at slew_rate every 2 ms; the wheels follow it with a first-order lag"}
+    return {"time_constant_s": tau, "ci95": [tau - half, tau + half], "dead_time_s": dead * CONTROL_TIMESTEP,
+            "slew_rate_rad_s": STEER_RATE,
+            "nrmse": float(nrmse(steering_response(waited, tau)[scored][:, None], measured[scored][:, None])[0]),
+            "model": "the command waits dead_time_s, its target slews at slew_rate every 2 ms, the wheels follow "
+                     "it with a first-order lag"}
 
 
 def with_measured_steering(record: Record) -> Record:
