@@ -41,16 +41,6 @@ def _fire(rho_c, v_c, sigma_rho, sigma_v, rho_hat, v, w, dw):
 
 
 @njit(cache=True)
-def firing(rho_c, v_c, sigma_rho, sigma_v, rho_hat, v):
-    """``(w (N, 25), dw/dv (N, 25))``: ``Antecedents.__call__``."""
-    n = rho_hat.shape[0]
-    w, dw = np.empty((n, rho_c.shape[0])), np.empty((n, rho_c.shape[0]))
-    for i in range(n):
-        _fire(rho_c, v_c, sigma_rho, sigma_v, rho_hat[i], v[i], w[i], dw[i])
-    return w, dw
-
-
-@njit(cache=True)
 def controller_forward(gains, rho_c, v_c, sigma_rho, sigma_v, R, rho_hat, rho_ahead):
     """``u`` (N, 2), ``du/dR`` (N, 2, 7), the regressors ``phi`` (N, 2, 25, 3):
     ``TSKController.forward`` (steering rules on ``rho_hat``, speed rules on ``rho_ahead``)."""

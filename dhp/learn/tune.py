@@ -81,8 +81,7 @@ class TuneConfig:
 
     def __post_init__(self):
         check_cost(self.cost)
-        if self.prestructure not in PRESTRUCTURES:
-            raise ValueError(f"prestructure must be one of {PRESTRUCTURES}, got {self.prestructure!r}")
+        check_prestructure(self.prestructure)
         if self.curriculum not in CURRICULA:
             raise ValueError(f"curriculum must be one of {CURRICULA}, got {self.curriculum!r}")
         for road in self.roads:
@@ -200,13 +199,17 @@ def training_roads(config: TuneConfig) -> list:
 PRESTRUCTURES = ("paper", "steady")
 
 
+def check_prestructure(how: str) -> None:
+    if how not in PRESTRUCTURES:
+        raise ValueError(f"prestructure must be one of {PRESTRUCTURES}, got {how!r}")
+
+
 def initial_controller(params: BicycleParams, how: str = "paper") -> TSKController:
     """Pre-structuring on the surrogate: hold 0.1 rad/s at 30 m/s, scale by rule centres
     (``"paper"``); ``"steady"``: the same steering biases, and each rule's slip bias the slip
     that holds its speed on a straight (drag grows with v^2: the paper's linear scaling asks
     too little above 30 m/s, and the learned speed law droops there)."""
-    if how not in PRESTRUCTURES:
-        raise ValueError(f"prestructure must be one of {PRESTRUCTURES}, got {how!r}")
+    check_prestructure(how)
     delta, kappa, _ = steady_turn(params, 0.1, 30.0)
     slip = (lambda v: steady_turn(params, 0.0, v)[1]) if how == "steady" else None
     ctrl = prestructure(delta, kappa, slip=slip)
