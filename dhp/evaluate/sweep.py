@@ -215,8 +215,7 @@ def run_cases(cases: list[Case], controller: TSKController, workers: int = 2, ra
     """All cases in parallel (Ray if installed, else a process pool), in case order; ``specs``: the
     roads the cases name when they are not registered ones; ``vehicle``: see :func:`run_case`."""
     payload = controller.to_dict()
-    by_name = {s.name: s for s in specs or ()}
-    spec_of = [by_name.get(c.road) for c in cases]
+    spec_of = _specs_of(cases, specs)
     try:
         import ray
     except ImportError:
@@ -234,30 +233,33 @@ def run_cases(cases: list[Case], controller: TSKController, workers: int = 2, ra
     if ray_address is not None:
         raise ValueError(f"a Ray address was given ({ray_address}) but ray is not installed; "
                          "pip install 'dhp-car[ray]'")
-    results = []
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        n = len(cases)
-        for i, r in enumerate(pool.map(run_case, cases, [payload] * n, [False] * n, spec_of, [vehicle] * n,
-                                       [adapt] * n)):
-            results.append(r)
-            if progress is not None:
-                progress((i + 1) / len(cases))
-    return results
+    n = len(cases)
+    return _on_pool(run_case, cases, ([payload] * n, [False] * n, spec_of, [vehicle] * n, [adapt] * n), workers,
+                    progress)
 
 
 def reidentify_cases(cases: list[Case], controller: TSKController, workers: int = 2, progress=None,
                      specs: list | None = None, vehicle=None) -> list[dict]:
     """:func:`reidentify_case` for every case, on a process pool, in case order."""
-    payload = controller.to_dict()
+    n = len(cases)
+    return _on_pool(reidentify_case, cases, ([controller.to_dict()] * n, _specs_of(cases, specs), [vehicle] * n),
+                    workers, progress)
+
+
+def _specs_of(cases: list[Case], specs: list | None) -> list:
+    """Each case's road spec among ``specs`` (None for a registered road, which the case loads)."""
     by_name = {s.name: s for s in specs or ()}
+    return [by_name.get(c.road) for c in cases]
+
+
+def _on_pool(work, cases: list[Case], columns: tuple, workers: int, progress) -> list[dict]:
+    """``work(case, *column values)`` for every case on a process pool, in case order, with progress."""
     results = []
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        n = len(cases)
-        for i, r in enumerate(pool.map(reidentify_case, cases, [payload] * n, [by_name.get(c.road) for c in cases],
-                                       [vehicle] * n)):
+        for i, r in enumerate(pool.map(work, cases, *columns)):
             results.append(r)
             if progress is not None:
-                progress((i + 1) / n)
+                progress((i + 1) / len(cases))
     return results
 
 
