@@ -181,14 +181,9 @@ def reidentify_case(case: Case, controller: dict, spec=None, vehicle=None, quick
 
     ctrl = TSKController.from_dict(controller)
     car = ctrl.vehicle if vehicle is None else vehicles.vehicle(vehicle)
-    records, held = [], []
-    manoeuvres = [*ident.excitation_set(case.seed % 1000, quick), *ident.validation_set(case.seed % 1000 + 1000,
-                                                                                          3 if quick else 6)]
-    fitting = len(manoeuvres) - (3 if quick else 6)
-    for i, m in enumerate(manoeuvres):
-        rec = ident.run_manoeuvre(m, vehicle=car, perturbed=lambda track, i=i: perturbed_car(case, car, track,
-                                                                                              seed=case.seed + 1 + i))
-        (records if i < fitting else held).append(rec)
+    records, held = ident.drive_manoeuvres(
+        case.seed % 1000, quick, vehicle=car, perturbed=lambda i, track: perturbed_car(case, car, track,
+                                                                                        seed=case.seed + 1 + i))
     fitted = ident.fit(records, held, initial=nominal_params(car), nominal=ident.paper_nominal(car),
                        max_nfev=ident.QUICK_FIT_EVALUATIONS if quick else ident.FIT_EVALUATIONS)
     keys = ("cost", "curriculum", "passes", "preview_time", "speed_preview_time")

@@ -358,6 +358,26 @@ def paper_nominal(vehicle="paper") -> BicycleParams:
                    yaw_inertia=car.mass * car.l_f * car.l_b, rolling=0.0)
 
 
+def drive_manoeuvres(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", vehicle="paper",
+                     perturbed=None, progress=None, share: float = 1.0) -> tuple[list[Record], list[Record]]:
+    """The fitting and held-out records: :func:`excitation_set` and :func:`validation_set` (3 with
+    ``quick``, else 6) driven in MuJoCo on ``vehicle``; ``perturbed(i, track)``: manoeuvre ``i``'s
+    perturbed car (:func:`run_manoeuvre`). ``progress`` runs to ``share`` over the drives."""
+    fitting = excitation_set(seed, quick)
+    held = validation_set(seed + 1000, 3 if quick else 6)
+    manoeuvres = [*fitting, *held]
+    records = []
+    for i, m in enumerate(manoeuvres):
+        car = (lambda track, i=i: perturbed(i, track)) if perturbed is not None else None
+        try:
+            records.append(run_manoeuvre(m, tyres, vehicle, perturbed=car))
+        except tasks.car.PhysicsError as e:
+            raise ValueError(f"manoeuvre {m.name!r} crashed the simulation: {e}") from None
+        if progress is not None:
+            progress(share * (i + 1) / len(manoeuvres))
+    return records[:len(fitting)], records[len(fitting):]
+
+
 def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", progress=None,
              vehicle="paper") -> tuple[FitResult, dict]:
     """Run the manoeuvres in MuJoCo on the car ``vehicle``, fit, validate; returns the fit and
@@ -365,18 +385,7 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
     import mujoco
 
     car = vehicles.vehicle(vehicle)
-    fitting = excitation_set(seed, quick)
-    held = validation_set(seed + 1000, 3 if quick else 6)
-    total = len(fitting) + len(held) + 1
-    records, held_records = [], []
-    for i, m in enumerate([*fitting, *held]):
-        try:
-            rec = run_manoeuvre(m, tyres, car)
-        except tasks.car.PhysicsError as e:
-            raise ValueError(f"manoeuvre {m.name!r} crashed the simulation: {e}") from None
-        (records if i < len(fitting) else held_records).append(rec)
-        if progress is not None:
-            progress((i + 1) / total)
+    records, held_records = drive_manoeuvres(seed, quick, tyres, car, progress=progress, share=0.95)  # then the fits
     result = fit(records, held_records, initial=nominal_params(car), nominal=paper_nominal(car),
                  max_nfev=QUICK_FIT_EVALUATIONS if quick else FIT_EVALUATIONS)
     steering = fit_steering(records)
@@ -407,7 +416,7 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
         "provenance": {
             "mujoco": mujoco.__version__, "car_model_hash": car_model_hash(car), "tyres": tyres, "seed": seed,
             "vehicle": car.to_dict(),
-            "manoeuvres": [m.name for m in fitting], "held_out": [m.name for m in held],
+            "manoeuvres": [r.name for r in records], "held_out": [r.name for r in held_records],
             "simulated_seconds": float(sum(len(r.R) for r in (*records, *held_records)) * CONTROL_TIMESTEP),
         },
     }
