@@ -477,6 +477,10 @@ class Physics(engine.Physics):
     def command(self) -> tuple[float, float]:
         return self._command
 
+    def steer_target(self) -> float:
+        """The slewed single-track steering target the servo is following, rad."""
+        return float(self._steer_target)
+
     # -- snapshots and perturbations (finite differences of the whole plant) --------------
 
     def snapshot(self) -> Snapshot:

@@ -52,14 +52,15 @@ def test_run_quick_files_hold_consistent_contents(quick_run):
         assert row["mujoco"]["max_abs_ye"] >= 0 and row["mujoco"]["status"] in ("finished", "crashed", "timeout")
     surrogate = json.loads((out / "surrogate.json").read_text())
     assert {"params", "estimates", "report", "provenance"} <= set(surrogate)
-    # Issue 18's diagnosis in every identification: the servo's lag (slew then first order), and the
-    # yaw inertia the fit gives when the wheels' measured angle is its input (within 10 % of the
-    # car's) against the one it gives on the command (inflated to stand in for the lag).
+    # Issue 18: the steering servo (slew, first-order lag, dead time) identified and carried by the
+    # surrogate; the paper's model fitted beside it inflates the yaw inertia to stand in for the lag.
     steering = surrogate["report"]["steering"]
     assert 0.005 < steering["time_constant_s"] < 0.1 and steering["nrmse"] < 0.05
-    diag = steering["fit_with_measured_steering"]
-    assert abs(diag["yaw_inertia"] / diag["car_yaw_inertia"] - 1) < 0.1
-    assert diag["yaw_inertia_with_commanded_steering"] > 1.3 * diag["car_yaw_inertia"]
+    assert steering["in_surrogate"] and surrogate["params"]["servo"]["time_constant"] == steering["time_constant_s"]
+    assert surrogate["provenance"]["steering"] == "servo"
+    other = steering["other_model"]
+    assert other["steering"] == "command" and steering["yaw_inertia"] < 0.9 * other["yaw_inertia"]
+    assert other["yaw_inertia"] > 1.3 * steering["car_yaw_inertia"]
     ctrl = TSKController.load(out / "controller.json")
     assert ctrl.metadata["trained_on"]["surrogate"]["source"] == str(out / "surrogate.json")
     assert ctrl.metadata["trained_on"]["params"] == surrogate["params"]

@@ -16,10 +16,10 @@ from dhp.surrogate.identify import (
     identify,
     paper_nominal,
     run_manoeuvre,
-    steering_response,
     validation_set,
-    with_measured_steering,
+    with_servo,
 )
+from dhp.surrogate.servo import Servo
 from tasks.interface import CONTROL_TIMESTEP
 from tasks.tyre import MagicFormula
 
@@ -122,8 +122,8 @@ def test_the_steering_servo_lag_is_recovered_from_commands_and_measured_angles()
     and the slew limit visible (a step of 0.2 rad takes 0.2 s to reach the target)."""
     rng = np.random.default_rng(3)
     commands = np.repeat(rng.uniform(-0.2, 0.2, (4, 10)), 25, axis=1)  # held 0.5 s each
-    angles = steering_response(commands, 0.04)
-    step = steering_response(np.full((1, 20), 0.2), 0.001)[0]
+    angles = Servo(0.04).response(commands)[0]
+    step = Servo(0.001).response(np.full((1, 20), 0.2))[0][0]
     assert step[4] == pytest.approx(0.1, abs=2e-3) and step[-1] == pytest.approx(0.2, abs=1e-6)
     lengths = (250, 200, 250, 120)  # unequal records: the shorter ones are not padded into the score
     records = [Record(f"r{i}", np.zeros((n, 7)), np.column_stack([c[:n], np.zeros(n)]), np.zeros(n), a[:n])
@@ -132,13 +132,15 @@ def test_the_steering_servo_lag_is_recovered_from_commands_and_measured_angles()
     assert got["time_constant_s"] == pytest.approx(0.04, rel=1e-5) and got["nrmse"] < 1e-6
     assert got["dead_time_s"] == 0.0
     # The same commands reaching the servo three periods late (the sweep's steering delay): found.
-    late = steering_response(np.concatenate([np.zeros((4, 3)), commands[:, :-3]], axis=1), 0.04)
+    late = Servo(0.04, dead_time=3).response(commands)[0]
     delayed = fit_steering([replace(r, steer=a[:len(r.steer)]) for r, a in zip(records, late)])
     assert delayed["dead_time_s"] == pytest.approx(0.06) and delayed["time_constant_s"] == pytest.approx(0.04, rel=1e-5)
     lo, hi = got["ci95"]
     assert lo <= got["time_constant_s"] <= hi and hi - lo < 1e-3
-    assert with_measured_steering(records[0]).u[1, 0] == pytest.approx(0.5 * (angles[0, 0] + angles[0, 1]))
+    # The body behind the servo sees each period's mean wheel angle: between the angles at its ends.
+    applied = with_servo(records[0], Servo(0.04)).u[:, 0]
+    ends = np.concatenate([[0.0], angles[0, :len(applied) - 1]]), angles[0, :len(applied)]
+    assert np.all((applied >= np.minimum(*ends) - 1e-12) & (applied <= np.maximum(*ends) + 1e-12))
+    assert not np.allclose(applied, records[0].u[:, 0])
     with pytest.raises(ValueError, match="no record holds the measured steering angle"):
         fit_steering([_good()])
-    with pytest.raises(ValueError, match="record 'ok' holds no measured steering angle"):
-        with_measured_steering(_good())

@@ -154,3 +154,18 @@ def test_re_identification_sees_the_perturbed_cars_grip_and_drives_with_its_own_
     assert slippery["metrics"]["status"] == "finished" and slippery["metrics"]["max_abs_ye"] < 0.5
     assert slippery["identified"]["held_out_nrmse"]["rho"] < 0.05
     assert slippery["metrics"]["cost"] != run_case(case, ctrl.to_dict())["metrics"]["cost"]
+
+
+def test_re_identification_puts_the_cars_steering_dead_time_into_the_surrogate():
+    """A car whose steering command waits 60 ms: with a controller whose surrogate carries a servo,
+    re-identification finds the three periods and the new surrogate carries them (whether DHP
+    then tunes a controller through them is the README's measurement, not asserted here)."""
+    from dhp.learn.fuzzy import TSKController
+    from dhp.surrogate.servo import Servo
+
+    ctrl = TSKController.load("tests/data/controller.json").to_dict()
+    ctrl["metadata"]["trained_on"]["params"]["servo"] = Servo(0.0243).to_dict()
+    case = replace(nominal_case("s_curve_04"), index=1, steer_delay=0.06)
+    late = reidentify_case(case, ctrl)
+    assert late["identified"]["steering"]["dead_time_s"] == pytest.approx(0.06)
+    assert late["identified"]["params"]["servo"]["dead_time"] == 3

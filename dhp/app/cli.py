@@ -23,6 +23,9 @@ console = Console(width=None if sys.stdout.isatty() else 140)
 Out = Annotated[Path, typer.Option("--out", help="Run directory (created if missing).")]
 Quick = Annotated[bool, typer.Option(help="Smoke run: a short version of the stage.")]
 Tyres = Annotated[str, typer.Option(help="MuJoCo tyre mode: magic_formula or contact.")]
+Steering = Annotated[str, typer.Option(
+    help="the surrogate's steering: servo (the identified dead time, slew and lag in the model) or command "
+         "(the paper's model: the command is the wheel angle)")]
 VehicleOption = Annotated[str, typer.Option(
     "--vehicle", help="the MuJoCo car: paper (650 kg), sedan (1500 kg), suv (2100 kg) or a .json file of its fields")]
 Video = Annotated[bool, typer.Option(help="frames of MuJoCo's chase camera in run.rrd (--no-video is faster)")]
@@ -77,12 +80,13 @@ def clear_errors():
         raise typer.Exit(code=130) from None
 
 
-def identify_command(out: Path, seed: int, quick: bool, tyres: str, vehicle) -> Path:
+def identify_command(out: Path, seed: int, quick: bool, tyres: str, vehicle, steering: str = "servo") -> Path:
     """``vehicle``: a ``tasks.vehicles.Vehicle``."""
     from dhp.surrogate.identify import identify
 
     with progress_bar(f"identify (the {vehicle.name} car: MuJoCo manoeuvres, then the fit)") as update:
-        result, doc = identify(seed=seed, quick=quick, tyres=tyres, progress=update, vehicle=vehicle)
+        result, doc = identify(seed=seed, quick=quick, tyres=tyres, progress=update, vehicle=vehicle,
+                               steering=steering)
     path = io.write_json(out / "surrogate.json", doc)
     table = tables.table("Identified surrogate (95 % intervals)",
                          ("parameter", "value", "ci95", "nominal", "identified"))
@@ -107,12 +111,12 @@ def identify_command(out: Path, seed: int, quick: bool, tyres: str, vehicle) -> 
     console.print(jac)
     steer = rep["steering"]
     lo, hi = steer["ci95"]
-    diag = steer["fit_with_measured_steering"]
-    console.print(f"steering servo (not in the surrogate): time constant {1e3 * steer['time_constant_s']:.1f} ms "
+    other = steer["other_model"]
+    where = "in the surrogate" if steer["in_surrogate"] else "not in the surrogate (--steering command)"
+    console.print(f"steering servo ({where}): time constant {1e3 * steer['time_constant_s']:.1f} ms "
                   f"[{1e3 * lo:.1f}, {1e3 * hi:.1f}], dead time {1e3 * steer['dead_time_s']:.0f} ms, NRMSE "
-                  f"{steer['nrmse']:.1%}; fitted on the wheels' measured angle "
-                  f"the yaw inertia is {diag['yaw_inertia']:.0f} kg m^2 (on the command: "
-                  f"{diag['yaw_inertia_with_commanded_steering']:.0f}; the car's: {diag['car_yaw_inertia']:.0f})")
+                  f"{steer['nrmse']:.1%}; yaw inertia {steer['yaw_inertia']:.0f} kg m^2 (with the "
+                  f"{other['steering']} model: {other['yaw_inertia']:.0f}; the car's: {steer['car_yaw_inertia']:.0f})")
     console.print(f"identification time {result.wall_time:.1f} s for the fit, "
                   f"{doc['provenance']['simulated_seconds']:.0f} s of MuJoCo driving")
     return path
@@ -125,16 +129,19 @@ def identify(
     tyres: Tyres = "magic_formula",
     quick: Quick = False,
     vehicle: VehicleOption = "paper",
+    steering: Steering = "servo",
 ):
     """Identify the surrogate from MuJoCo manoeuvres; writes surrogate.json."""
+    from dhp.surrogate.identify import check_steering_model
     from tasks import vehicles
 
     out = out or default_run_dir()
     with clear_errors():
         check_tyres(tyres)
+        check_steering_model(steering)
         car = vehicles.vehicle(vehicle)
         io.writable_dir(out)
-        path = identify_command(out, seed, quick, tyres, car)
+        path = identify_command(out, seed, quick, tyres, car, steering)
     console.print(f"wrote {path}")
 
 
@@ -270,6 +277,9 @@ def run(
     vehicle: Annotated[str | None, typer.Option(
         help="the MuJoCo car: paper (650 kg), sedan (1500 kg), suv (2100 kg) or a .json file of its fields "
              "[default: paper, or the replayed run's]")] = None,
+    steering: Annotated[str | None, typer.Option(
+        help="the surrogate's steering: servo (identified into the model) or command (the paper's model) "
+             "[default: servo, or the replayed run's]")] = None,
 ):
     """The whole pipeline on embedded defaults: identify, tune (U2, and U1 for comparison),
     validate in MuJoCo, record for Rerun.
@@ -280,6 +290,7 @@ def run(
     from dhp.app import config as config_lib
     from dhp.app.stages import tuning_figures, validate_stage
     from dhp.learn.tune import training_roads
+    from dhp.surrogate.identify import check_steering_model
     from tasks import vehicles
     from tasks.interface import CONTROL_TIMESTEP
 
@@ -292,8 +303,10 @@ def run(
         except ValueError as e:
             raise ValueError(f"{config}: {e}") from None
         tyres = tyres or replayed.get("tyres", "magic_formula")
+        steering = steering or replayed.get("steering", "servo")
         quick = quick or bool(replayed.get("quick", False))
         check_tyres(tyres)
+        check_steering_model(steering)
         car = vehicles.vehicle(vehicle) if vehicle is not None else (
             vehicles.Vehicle.from_dict(replayed["vehicle"], f"{config}: vehicle") if "vehicle" in replayed
             else vehicles.PAPER)
@@ -301,10 +314,10 @@ def run(
                    for cost in ("U2", "U1")}
         with io.staged_directory(final, overwrite=overwrite) as work:
             io.write_json(work / "config.json", {
-                "tyres": tyres, "quick": quick, "video": video, "vehicle": car.to_dict(),
+                "tyres": tyres, "steering": steering, "quick": quick, "video": video, "vehicle": car.to_dict(),
                 "tune": {cost: c.to_dict() for cost, c in configs.items()},
                 "versions": versions(), "argv": sys.argv})
-            surrogate = identify_command(work, 0, quick, tyres, car)
+            surrogate = identify_command(work, 0, quick, tyres, car, steering)
             results = {}
             for cost, cfg in configs.items():
                 sub = work if cost == "U2" else work / "U1"

@@ -77,26 +77,44 @@ class MuJoCoPlant:
         self.applied = applied or (lambda u: u)
         self.sensed = sensed or (lambda R: R)
         self.steps = 0
+        dead = 0 if surrogate.servo is None else surrogate.servo.dead_time
+        self.waiting = np.zeros(dead)  # the controller's last commands, newest first (the servo's dead time)
         self._reached(env.reset())
 
     def _reached(self, ts) -> None:
         self.ts = ts
         self.measured = np.asarray(self.sensed(ts.observation["state"]), dtype=float).copy()
 
+    def _servo_state(self) -> np.ndarray:
+        """A servo's states as MuJoCo has them: the steering target, the wheels' mean angle and
+        the commands still waiting (empty when the surrogate has no servo)."""
+        if self.sur.servo is None:
+            return np.zeros(0)
+        physics = self.env.physics
+        return np.concatenate([[physics.steer_target(), float(np.mean(physics.steering_angles()))], self.waiting])
+
     def frenet(self) -> np.ndarray:
-        """The measured state as the surrogate's ``X = [beta, v, rho, s, y_e, psi_e]`` (1, 6)."""
+        """The measured state as the surrogate's ``X`` (1, ``width``): ``[beta, v, rho, s, y_e, psi_e]``,
+        then with a servo the applied angle (the wheels' now) and the servo's states."""
         R = self.measured
-        return np.array([[R[0], R[1], R[2], self.ts.observation["progress"][0], R[3], R[4]]])
+        body = [R[0], R[1], R[2], self.ts.observation["progress"][0], R[3], R[4]]
+        servo = self._servo_state()
+        return np.array([body + ([servo[1], *servo] if len(servo) else [])])
+
+    def _R(self) -> np.ndarray:
+        return np.concatenate([self.measured, self._servo_state()])[None]
 
     def observe(self, X, u_prev):
-        return self.measured[None].copy(), self.ts.observation["road"][None].copy()
+        return self._R(), self.ts.observation["road"][None].copy()
 
     def step(self, X, u, jac: bool = False) -> Transition:
         model = self.sur.step(self.frenet(), u, jac=True)  # the derivatives only
         self.last_applied = np.asarray(self.applied(u[0]), dtype=float)  # once per step: it may hold state
         self._reached(self.env.step(self.last_applied))
+        if len(self.waiting):
+            self.waiting = np.concatenate([[u[0, 0]], self.waiting[:-1]])
         self.steps += 1
-        return Transition(self.frenet(), self.measured[None].copy(), model.dR_dR, model.dR_du)
+        return Transition(self.frenet(), self._R(), model.dR_dR, model.dR_du)
 
     def road(self, X) -> np.ndarray:
         return self.ts.observation["road"][None].copy()

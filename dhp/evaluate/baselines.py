@@ -41,7 +41,7 @@ def linearise(params: BicycleParams, speed: float):
     on a straight, from the surrogate's exact Jacobians (20 ms step)."""
     sur = Surrogate(params, Roads([Track.from_segments([(5000.0, 0.0)])]), v_hat=speed, preview_time=0.0)
     _, kappa0, _ = steady_turn(params, 0.0, speed)
-    X = sur.start(s=100.0)
+    X = sur.start(s=100.0)[:, :6]  # the body alone: a servo (if the model has one) is not in the design
     u = np.array([[0.0, kappa0]])
     _, dX, dU = sur.frenet_step(X, u, jac=True)
     A = dX[0][np.ix_(_LATERAL, _LATERAL)]

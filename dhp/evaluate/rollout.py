@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tasks.interface import STATE_NAMES
+
 Policy = Callable[[dict], np.ndarray]
 
 
@@ -133,7 +135,7 @@ def drive_surrogate(surrogate, policy_forward, cost, max_time: float = 60.0) -> 
     for k in range(int(round(max_time / dt)) + 1):
         R, road = surrogate.observe(X, u)
         u_next = np.asarray(policy_forward(R, road), dtype=float)
-        rows["state"].append(R)
+        rows["state"].append(R[:, :len(STATE_NAMES)])  # the task's R (a servo's states are the model's)
         rows["road"].append(road)
         rows["pose"].append(surrogate.pose(X))
         rows["lateral_acceleration"].append(surrogate.lateral_acceleration(X, u))

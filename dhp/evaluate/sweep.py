@@ -171,9 +171,9 @@ def reidentify_case(case: Case, controller: dict, spec=None, vehicle=None, quick
     delays, noise and gusts; ``quick``: the reduced set), tune a controller on that surrogate with
     the given controller's configuration (one tuning; the next seed if it diverges, up to three),
     and drive the case with it. Returns :func:`run_case`'s result with the identified parameters,
-    their held-out NRMSE, the identified steering path (servo lag and dead time: the surrogate
-    has neither) and the tuning's seed (``identified``), or ``{"case", "failed"}`` when
-    every tuning diverged."""
+    their held-out NRMSE, the identified steering path (servo lag and dead time, in the surrogate
+    when the given controller's surrogate had a servo) and the tuning's seed (``identified``), or
+    ``{"case", "identified", "failed"}`` when every tuning diverged."""
     from dhp.learn.train import TrainingDiverged
     from dhp.learn.tune import TuneConfig, tune
     from dhp.surrogate import identify as ident
@@ -184,8 +184,11 @@ def reidentify_case(case: Case, controller: dict, spec=None, vehicle=None, quick
     records, held = ident.drive_manoeuvres(
         case.seed % 1000, quick, vehicle=car, perturbed=lambda i, track: perturbed_car(case, car, track,
                                                                                         seed=case.seed + 1 + i))
+    steering = ident.fit_steering(records)
+    servo = ident.servo_of(steering) if ctrl.surrogate_params().servo is not None else None
     fitted = ident.fit(records, held, initial=nominal_params(car), nominal=ident.paper_nominal(car),
-                       max_nfev=ident.QUICK_FIT_EVALUATIONS if quick else ident.FIT_EVALUATIONS)
+                       max_nfev=ident.QUICK_FIT_EVALUATIONS if quick else ident.FIT_EVALUATIONS, servo=servo)
+    identified = {"params": fitted.params.to_dict(), "held_out_nrmse": fitted.held_out_nrmse, "steering": steering}
     keys = ("cost", "curriculum", "passes", "preview_time", "speed_preview_time")
     base = {k: v for k, v in ctrl.metadata.get("config", {}).items() if k in keys}
     for seed in range(3):
@@ -196,12 +199,12 @@ def reidentify_case(case: Case, controller: dict, spec=None, vehicle=None, quick
         except TrainingDiverged:
             continue
     else:
-        return {"case": asdict(case), "failed": "every tuning on the re-identified surrogate diverged"}
+        return {"case": asdict(case), "identified": identified,
+                "failed": "every tuning on the re-identified surrogate diverged"}
     tuned.metadata["config"] = config.to_dict()
     tuned.metadata["trained_on"] = {"params": fitted.params.to_dict(), "vehicle": car.to_dict()}
     out = run_case(case, tuned.to_dict(), spec=spec, vehicle=car)
-    out["identified"] = {"params": fitted.params.to_dict(), "held_out_nrmse": fitted.held_out_nrmse,
-                         "steering": ident.fit_steering(records), "tuning_seed": seed}
+    out["identified"] = {**identified, "tuning_seed": seed}
     return out
 
 

@@ -19,6 +19,7 @@ import numpy as np
 
 from tasks.cost import LAT_ACC_WEIGHT, U1_WEIGHTS, check_cost, lateral_excess, primary_cost
 from tasks.guidance import RHO_AHEAD
+from tasks.interface import STATE_NAMES
 
 
 @dataclass(frozen=True)
@@ -31,9 +32,13 @@ class PaperCost:
         check_cost(self.name)
 
     def evaluate(self, R: np.ndarray, u: np.ndarray, road: np.ndarray):
+        """``R`` (N, M >= 7): the task's seven components, then any the model adds (a servo's
+        states), which the cost does not look at (their gradient is zero)."""
         rho = road[:, RHO_AHEAD]
-        value = primary_cost(self.name, R, rho)
-        grad = 2.0 * U1_WEIGHTS * R
+        task = R[:, :len(STATE_NAMES)]
+        value = primary_cost(self.name, task, rho)
+        grad = np.zeros_like(R)
+        grad[:, :len(STATE_NAMES)] = 2.0 * U1_WEIGHTS * task
         if self.name == "U2":
             grad[:, 1] += 4.0 * LAT_ACC_WEIGHT * lateral_excess(rho, R[:, 1]) * np.abs(rho)
         return value, grad, np.zeros_like(u)

@@ -4,7 +4,8 @@ Its rules fire on ``(rho_hat, v)``, as the controller's steering rules (why not 
 ``rho_ahead``: ``docs/NOTES.md``).
 
 Each of the 25 rules has a linear consequent without bias, ``lambda_r = W_r (R / R_scale)``
-(``W_r`` is 7 x 7, zero at start); the output is ``lambda = sum_r w_r lambda_r``.
+(``W_r`` is M x M for ``R``'s M components, zero at start: 7, or more where the model has
+state beyond the task's, a steering servo's); the output is ``lambda = sum_r w_r lambda_r``.
 ``R_scale`` divides each component of ``R`` by a typical magnitude, so that speed
 (tens of m/s) and angles (hundredths of a radian) weigh alike in the normalised update.
 
@@ -22,19 +23,27 @@ import numpy as np
 from dhp import io
 from dhp.learn import kernels
 from dhp.learn.antecedents import N_RULES, Antecedents
+from dhp.surrogate.servo import MAX_DEAD_TIME
 from tasks.guidance import RHO_HAT
 
 R_SCALE = np.array([0.05, 30.0, 0.2, 1.0, 0.1, 5.0, 2.0])  # beta, v, rho, y_e, psi_e, v_e, v_dot
+SERVO_SCALE = 0.05  # rad: each steering servo state (a wheel angle or a waiting command)
+
+
+def scales(extra_states: int = 0) -> np.ndarray:
+    """``R_SCALE`` for an ``R`` with ``extra_states`` servo states after the task's seven."""
+    return np.concatenate([R_SCALE, np.full(extra_states, SERVO_SCALE)])
 
 
 class TSKCritic:
     def __init__(self, antecedents: Antecedents | None = None, r_scale: np.ndarray = R_SCALE):
         self.antecedents = antecedents or Antecedents()
         self.r_scale = np.array(r_scale, dtype=float)  # a copy: never the module's R_SCALE itself
-        self.weights = np.zeros((N_RULES, 7, 7))
+        m = len(self.r_scale)
+        self.weights = np.zeros((N_RULES, m, m))
 
     def features(self, R: np.ndarray, road: np.ndarray) -> np.ndarray:
-        """``phi`` (N, 25, 7): firing strength times scaled state."""
+        """``phi`` (N, 25, M): firing strength times scaled state."""
         w, _ = self.antecedents(road[:, RHO_HAT], R[:, 1])
         return w[:, :, None] * (R / self.r_scale)[:, None, :]
 
@@ -44,12 +53,12 @@ class TSKCritic:
                 np.ascontiguousarray(np.asarray(road, dtype=float)[:, RHO_HAT]))
 
     def __call__(self, R: np.ndarray, road: np.ndarray) -> np.ndarray:
-        """``lambda`` (N, 7), compiled (``dhp.learn.kernels``; :meth:`value_reference` in numpy)."""
+        """``lambda`` (N, M), compiled (``dhp.learn.kernels``; :meth:`value_reference` in numpy)."""
         return kernels.critic_value(self.weights, *self._args(R, road))
 
     def update(self, R: np.ndarray, road: np.ndarray, target: np.ndarray, lr: float,
                eps: float = 1e-3, value: np.ndarray | None = None) -> np.ndarray:
-        """One normalised step towards ``target`` (N, 7); returns the weight change. ``value``: this
+        """One normalised step towards ``target`` (N, M); returns the weight change. ``value``: this
         critic's ``lambda`` at ``(R, road)`` if the caller has it already (else computed). Compiled
         (:meth:`update_reference` in numpy)."""
         self.weights = np.ascontiguousarray(self.weights, dtype=float)
@@ -83,7 +92,11 @@ class TSKCritic:
         for key in ("r_scale", "weights"):
             if key not in d:
                 raise ValueError(f"{name} has no {key!r}")
-        r_scale = io.array(d["r_scale"], f"{name}.r_scale", (7,))
+        widest = len(R_SCALE) + 2 + MAX_DEAD_TIME  # R with the widest servo
+        if not (isinstance(d["r_scale"], list) and len(R_SCALE) <= len(d["r_scale"]) <= widest):
+            raise ValueError(f"{name}.r_scale must be a list of {len(R_SCALE)} to {widest} numbers (one per "
+                             f"component of R), got {io.shown(d['r_scale'])}")
+        r_scale = io.array(d["r_scale"], f"{name}.r_scale", (len(d["r_scale"]),))
         if not np.all(r_scale > 0):
             raise ValueError(f"{name}.r_scale must be > 0 in every component, got {r_scale.tolist()}")
         critic = cls(antecedents, r_scale=r_scale)

@@ -64,9 +64,11 @@ class TSKController:
     # -- evaluation ------------------------------------------------------------------
 
     def forward(self, R: np.ndarray, road: np.ndarray):
-        """Batched: ``R`` (N, 7), ``road`` (N, 5) -> ``u`` (N, 2), ``du/dR`` (N, 2, 7),
+        """Batched: ``R`` (N, M), ``road`` (N, 5) -> ``u`` (N, 2), ``du/dR`` (N, 2, M),
         and the regressors ``phi`` (N, 2, 25, 3) with ``du_j / dgains[:, 3j:3j+3] = phi_j``.
-        Compiled (``dhp.learn.kernels``); :meth:`forward_reference` is the numpy original."""
+        ``R``'s first seven components are the task's; the rules read nothing after them (a
+        model's servo states), so their columns of ``du/dR`` are zero. Compiled
+        (``dhp.learn.kernels``); :meth:`forward_reference` is the numpy original."""
         R = np.ascontiguousarray(R, dtype=float)
         road = np.asarray(road, dtype=float)
         a = self.antecedents
@@ -85,7 +87,7 @@ class TSKController:
         g = self.gains.reshape(N_RULES, 2, 3)
         rule_u = np.einsum("njc,rjc->nrj", reg, g)  # (N, 25, 2)
         u = np.einsum("njr,nrj->nj", w, rule_u)
-        du_dR = np.zeros((len(R), 2, 7))
+        du_dR = np.zeros((len(R), 2, R.shape[1]))
         eff = np.einsum("njr,rjc->njc", w, g)  # effective gains (N, 2, 3)
         du_dR[:, 0, 3], du_dR[:, 0, 4] = eff[:, 0, 1], eff[:, 0, 2]
         du_dR[:, 1, 5], du_dR[:, 1, 6] = eff[:, 1, 1], eff[:, 1, 2]

@@ -42,11 +42,11 @@ def _fire(rho_c, v_c, sigma_rho, sigma_v, rho_hat, v, w, dw):
 
 @njit(cache=True)
 def controller_forward(gains, rho_c, v_c, sigma_rho, sigma_v, R, rho_hat, rho_ahead):
-    """``u`` (N, 2), ``du/dR`` (N, 2, 7), the regressors ``phi`` (N, 2, 25, 3):
+    """``u`` (N, 2), ``du/dR`` (N, 2, M) for ``R`` (N, M), the regressors ``phi`` (N, 2, 25, 3):
     ``TSKController.forward`` (steering rules on ``rho_hat``, speed rules on ``rho_ahead``)."""
     n, rules = R.shape[0], gains.shape[0]
     u = np.zeros((n, 2))
-    du_dR = np.zeros((n, 2, 7))
+    du_dR = np.zeros((n, 2, R.shape[1]))
     phi = np.empty((n, 2, rules, 3))
     w, dw = np.empty(rules), np.empty(rules)
     reg = np.empty(3)
@@ -74,7 +74,7 @@ def controller_forward(gains, rho_c, v_c, sigma_rho, sigma_v, R, rho_hat, rho_ah
 
 @njit(cache=True)
 def critic_value(weights, r_scale, rho_c, v_c, sigma_rho, sigma_v, R, rho_hat):
-    """``lambda`` (N, 7) = sum_r w_r W_r (R / R_scale): ``TSKCritic.__call__``."""
+    """``lambda`` (N, M) = sum_r w_r W_r (R / R_scale): ``TSKCritic.__call__``."""
     n, rules, m = R.shape[0], weights.shape[0], R.shape[1]
     out = np.zeros((n, m))
     w, dw = np.empty(rules), np.empty(rules)
@@ -94,8 +94,8 @@ def critic_value(weights, r_scale, rho_c, v_c, sigma_rho, sigma_v, R, rho_hat):
 
 @njit(cache=True)
 def critic_update(weights, r_scale, rho_c, v_c, sigma_rho, sigma_v, R, rho_hat, target, lam, lr, eps):
-    """One normalised LMS step of ``weights`` (in place) from their output ``lam`` (N, 7) towards
-    ``target`` (N, 7), summed over the batch; returns the change: ``TSKCritic.update``."""
+    """One normalised LMS step of ``weights`` (in place) from their output ``lam`` (N, M) towards
+    ``target`` (N, M), summed over the batch; returns the change: ``TSKCritic.update``."""
     n, rules, m = R.shape[0], weights.shape[0], R.shape[1]
     delta = np.zeros(weights.shape)
     w, dw = np.empty(rules), np.empty(rules)

@@ -33,6 +33,7 @@ import numpy as np
 from dhp.learn.antecedents import RHO_CENTRES, V_CENTRES
 from dhp.learn.cost import PaperCost
 from dhp.learn.critic import TSKCritic
+from dhp.learn.critic import scales as critic_scales
 from dhp.learn.fuzzy import TSKController, prestructure
 from dhp.learn.train import DHPConfig, train_loop
 from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, steady_turn
@@ -41,7 +42,7 @@ from tasks.criteria import sustained_lat_acc
 from tasks.curves import CURVE_TIME, TRAINING_CURVES
 from tasks.generator import SELECTION_SEED, Envelope, generate
 from tasks.guidance import SPEED_PREVIEW_TIME, STEER_PREVIEW_TIME, episode_end
-from tasks.interface import CONTROL_TIMESTEP, SPEED_RANGE
+from tasks.interface import CONTROL_TIMESTEP, SPEED_RANGE, STATE_NAMES
 from tasks.road_files import load_road
 
 CONVERGED_LATERAL_ERROR = 0.5  # m: the paper's "within +/-0.5 m in the latter stages"
@@ -345,7 +346,7 @@ def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
         share = len(fixed) / len(curves)
         dhp = dataclasses.replace(dhp, actor_lr=dhp.actor_lr * share, critic_lr=dhp.critic_lr * share)
     controller = controller or initial_controller(params, config.prestructure)
-    critic = TSKCritic(controller.antecedents)
+    critic = TSKCritic(controller.antecedents, r_scale=critic_scales(sur.r_width - len(STATE_NAMES)))
     steps = int(round(config.passes * CURVE_TIME / CONTROL_TIMESTEP))
 
     history = History(sur, steps)

@@ -59,6 +59,7 @@ import numpy as np
 from dhp import io
 from dhp.surrogate import dual, kernels
 from dhp.surrogate.dual import Dual
+from dhp.surrogate.servo import Servo
 from tasks import road_kernels, vehicles
 from tasks.guidance import (
     SPEED_PREVIEW_TIME,
@@ -103,6 +104,7 @@ class BicycleParams:
     rolling: float = 0.012 * 650.0 * _G  # F_roll, N
     low_speed: float = 3.0  # m/s, v_low
     cg_height: float = 0.0  # m; > 0 adds longitudinal load transfer (0 is the paper's model)
+    servo: Servo | None = None  # the steering path (dhp.surrogate.servo); None: the command is the angle (the paper's)
 
     RANGES = {  # allowed values of the scalar parameters (SI units)
         "mass": (50.0, 10000.0), "l_f": (0.1, 5.0), "l_b": (0.1, 5.0), "yaw_inertia": (1.0, 1e5),
@@ -123,6 +125,8 @@ class BicycleParams:
         for name in ("front", "rear", "drive"):
             if not isinstance(getattr(self, name), MagicFormula):
                 raise ValueError(f"{name} must be a MagicFormula, got {getattr(self, name)!r}")
+        if self.servo is not None and not isinstance(self.servo, Servo):
+            raise ValueError(f"servo must be a Servo or None, got {self.servo!r}")
 
     @property
     def wheelbase(self) -> float:
@@ -140,18 +144,21 @@ class BicycleParams:
     def from_dict(cls, d: dict) -> BicycleParams:
         """Parameters from ``to_dict``'s output: every field present (a file that lacks one is
         refused, not filled with a nominal value), each a number in its range, the tyre
-        curves objects of ``B, C, D, E``."""
+        curves objects of ``B, C, D, E``. ``servo`` alone may be absent or null: the paper's
+        model, whose steering is the command (files from before the servo was identified)."""
         d = io.mapping(d, "parameters")
         known = [f.name for f in fields(cls)]
         unknown = set(d) - set(known)
         if unknown:
             raise ValueError(f"unknown bicycle parameters {sorted(unknown)}; known: {sorted(known)}")
-        missing = [name for name in known if name not in d]
+        missing = [name for name in known if name not in d and name != "servo"]
         if missing:
             raise ValueError(f"missing bicycle parameters {missing}")
         values = {}
         for name in known:
-            if name in cls.RANGES:
+            if name == "servo":
+                values[name] = None if d.get(name) is None else Servo.from_dict(d[name], "servo")
+            elif name in cls.RANGES:
                 values[name] = io.number(d[name], name, *cls.RANGES[name])
             else:
                 curve = io.mapping(d[name], name)
@@ -309,11 +316,11 @@ def rk4(f, X, u, dt, jac=False, extra=None):
     return X_next, d_next[:, :, :6], d_next[:, :, 6:]
 
 
-def _check_batch(X, u):
+def _check_batch(X, u, width: int = 6):
     X = np.ascontiguousarray(X, dtype=float)
     u = np.ascontiguousarray(u, dtype=float)
-    if X.ndim != 2 or X.shape[1] != 6:
-        raise ValueError(f"state must have shape (N, 6), got {X.shape}")
+    if X.ndim != 2 or X.shape[1] != width:
+        raise ValueError(f"state must have shape (N, {width}), got {X.shape}")
     if u.shape != (X.shape[0], 2):
         raise ValueError(f"action must have shape ({X.shape[0]}, 2) [delta_f, kappa], got {u.shape}")
     if not (np.all(np.isfinite(X)) and np.all(np.isfinite(u))):
@@ -411,12 +418,16 @@ _X_OF_R[kernels.R_COORDINATES_OF_X, np.arange(5)] = 1.0
 
 @dataclass(frozen=True)
 class Transition:
-    """One control period along roads for N cars (DHP's view of the plant)."""
+    """One control period along roads for N cars (DHP's view of the plant); ``W`` is
+    :attr:`Surrogate.width` and ``M`` :attr:`Surrogate.r_width` (6 and 7 without a servo)."""
 
-    X: np.ndarray  # (N, 6) Frenet state after the step
-    R: np.ndarray  # (N, 7) augmented state after the step
-    dR_dR: np.ndarray | None  # (N, 7, 7) dR[t+1]/dR[t]
-    dR_du: np.ndarray | None  # (N, 7, 2) dR[t+1]/du[t]
+    X: np.ndarray  # (N, W) Frenet state after the step
+    R: np.ndarray  # (N, M) augmented state after the step
+    dR_dR: np.ndarray | None  # (N, M, M) dR[t+1]/dR[t]
+    dR_du: np.ndarray | None  # (N, M, 2) dR[t+1]/du[t]
+
+
+APPLIED = 6  # the column of X holding the steering angle the last period applied (with a servo)
 
 
 class Surrogate:
@@ -428,6 +439,12 @@ class Surrogate:
     (its columns for ``v_e`` and ``v_dot`` are zero). ``v_dot`` after a step is the
     model's ``v_dot`` at the new state under the held action, as MuJoCo's
     accelerometer reports it.
+
+    With a steering servo (``params.servo``, :mod:`dhp.surrogate.servo`) the command goes
+    through it: ``X`` gains the angle the last period applied (column ``APPLIED``, what
+    ``v_dot`` is evaluated under) and the servo's states, and ``R`` gains the servo's states
+    as coordinates after its seven (the task's ``R`` is ``R[:, :7]``): the wheel angle and
+    the commands still waiting are state, and DHP's critic needs their ``lambda``.
     """
 
     def __init__(self, params: BicycleParams, roads: Roads, v_hat, preview_time: float = STEER_PREVIEW_TIME,
@@ -440,7 +457,26 @@ class Surrogate:
         self.preview_time = float(preview_time)
         self.speed_preview_time = float(speed_preview_time)
         self.dt = float(dt)
+        self.servo = params.servo
+        if self.servo is not None and abs(self.servo.dt - self.dt) > 1e-12:
+            raise ValueError(f"the servo's control period ({self.servo.dt} s) must be the surrogate's ({self.dt} s)")
         self._road_memo = None  # (s and v it was computed for, road): see road()
+
+    @property
+    def width(self) -> int:
+        """Columns of ``X``: 6, or with a servo 7 plus its states."""
+        return 6 if self.servo is None else APPLIED + 1 + self.servo.n_states
+
+    @property
+    def r_width(self) -> int:
+        """Columns of ``R``: 7, or with a servo 7 plus its states."""
+        return 7 if self.servo is None else 7 + self.servo.n_states
+
+    def _body_action(self, X, u):
+        """The action the single-track body sees: ``u``, with a servo the applied angle instead of the command."""
+        if self.servo is None:
+            return u
+        return np.column_stack([X[:, APPLIED], u[:, 1]])
 
     def assign(self, car: int, track: Track, v_hat: float) -> None:
         """Car ``car`` drives ``track`` at target speed ``v_hat`` from now on (a curriculum's next road)."""
@@ -462,17 +498,19 @@ class Surrogate:
         return frenet_derivatives(self.params, X, u, k, jac, self.backend)
 
     def start(self, s=0.0, y_e=0.0, psi_e=0.0, speed=None) -> np.ndarray:
-        """Frenet states (N, 6) on the roads' centrelines at ``v_hat`` (or ``speed``)."""
+        """States (N, :attr:`width`) on the roads' centrelines at ``v_hat`` (or ``speed``), a
+        servo at rest straight ahead."""
         n = len(self.v_hat)
-        X = np.zeros((n, 6))
+        X = np.zeros((n, self.width))
         X[:, 1] = self.v_hat if speed is None else speed
         X[:, 3], X[:, 4], X[:, 5] = s, y_e, psi_e
         return X
 
     def augmented(self, X, u_prev) -> np.ndarray:
-        """``R`` (N, 7) for Frenet states ``X`` with ``u_prev`` the action being held."""
-        xdot, _ = self._f(X, u_prev, self.roads.curvature(X[:, 3]), False)
-        return self._R(X, xdot[:, 1])
+        """``R`` (N, :attr:`r_width`) for states ``X`` with ``u_prev`` the action being held."""
+        xdot, _ = self._f(X[:, :6], self._body_action(X, u_prev), self.roads.curvature(X[:, 3]), False)
+        R = self._R(X, xdot[:, 1])
+        return R if self.servo is None else np.column_stack([R, X[:, APPLIED + 1:]])
 
     def _R(self, X, v_dot) -> np.ndarray:
         return np.stack([X[:, 0], X[:, 1], X[:, 2], X[:, 4], wrap_angle(X[:, 5]), X[:, 1] - self.v_hat, v_dot],
@@ -513,12 +551,13 @@ class Surrogate:
         return self.augmented(X, u_prev), self.road(X)
 
     def lateral_acceleration(self, X, u) -> np.ndarray:
-        """``v (beta_dot + rho)`` (N,), m/s^2, positive to the left."""
-        xdot, _ = self._f(X, u, self.roads.curvature(X[:, 3]), False)
+        """``v (beta_dot + rho)`` (N,), m/s^2, positive to the left (``u`` the action being held)."""
+        xdot, _ = self._f(X[:, :6], self._body_action(X, u), self.roads.curvature(X[:, 3]), False)
         return X[:, 1] * (xdot[:, 0] + X[:, 2])
 
     def frenet_step(self, X, u, jac: bool = False):
-        """One control period in Frenet coordinates: ``X_next`` (N, 6), or with ``jac``
+        """One control period of the single-track body in Frenet coordinates (``u[:, 0]`` its
+        wheel angle; a servo is not stepped): ``X_next`` (N, 6), or with ``jac``
         ``(X_next, dX_next/dX (N, 6, 6), dX_next/du (N, 6, 2))`` (exact, see :func:`rk4`)."""
         X, u = _check_batch(X, u)
         k, k_tangent = self._road_over_step(X)
@@ -529,14 +568,45 @@ class Surrogate:
 
     def step(self, X, u, jac: bool = False) -> Transition:
         """One control period in the paper's augmented state (DHP's view of the plant)."""
-        X, u = _check_batch(X, u)
+        X, u = _check_batch(X, u, self.width)
+        if self.servo is not None:
+            return self._step_with_servo(X, u, jac)
+        return self._body_step(X, u, jac)
+
+    def _step_with_servo(self, X, u, jac: bool) -> Transition:
+        """The servo's period, then the body's under the angle it applied; the Jacobians by the
+        chain rule through both (exact)."""
+        n_s = self.servo.n_states
+        stepped = self.servo.step(X[:, APPLIED + 1:], u[:, 0], jac)
+        applied, after = stepped[0], stepped[1]
+        body = self._body_step(np.ascontiguousarray(X[:, :6]), np.column_stack([applied, u[:, 1]]), jac)
+        X_next = np.column_stack([body.X, applied, after])
+        R = np.column_stack([body.R, after])
+        if not jac:
+            return Transition(X_next, R, None, None)
+        d_applied, d_after = stepped[2], stepped[3]  # w.r.t. [servo state, command]
+        n, m = len(X), 7 + n_s
+        g = body.dR_du[:, :, 0]  # d(body R')/d(applied angle)
+        dR_dR = np.zeros((n, m, m))
+        dR_dR[:, :7, :7] = body.dR_dR
+        dR_dR[:, :7, 7:] = g[:, :, None] * d_applied[:, None, :n_s]
+        dR_dR[:, 7:, 7:] = d_after[:, :, :n_s]
+        dR_du = np.zeros((n, m, 2))
+        dR_du[:, :7, 0] = g * d_applied[:, n_s, None]
+        dR_du[:, :7, 1] = body.dR_du[:, :, 1]
+        dR_du[:, 7:, 0] = d_after[:, :, n_s]
+        return Transition(X_next, R, dR_dR, dR_du)
+
+    def _body_step(self, X, u, jac: bool) -> Transition:
+        """:meth:`step` of the single-track body: ``X`` (N, 6), ``u[:, 0]`` the wheel angle."""
         if self.backend == "compiled":  # the steps below, fused into one pass (kernels.transition)
             X_next, R, dR_dR, dR_du = kernels.transition(kernels.pack(self.params), self.roads.table, X, u,
                                                          self.v_hat, self.dt, jac)
             return Transition(X_next, R, dR_dR, dR_du) if jac else Transition(X_next, R, None, None)
         if not jac:
             X_next = self.frenet_step(X, u)
-            return Transition(X_next, self.augmented(X_next, u), None, None)
+            xdot, _ = self._f(X_next, u, self.roads.curvature(X_next[:, 3]), False)
+            return Transition(X_next, self._R(X_next, xdot[:, 1]), None, None)
         X_next, dX, dU = self.frenet_step(X, u, jac=True)
         xdot, J = self._f(X_next, u, self.roads.curvature(X_next[:, 3]), True)  # v_dot row of R
         H = np.broadcast_to(_R_OF_X, (X.shape[0], 7, 6)).copy()  # dR/dX_next
@@ -549,17 +619,18 @@ class Surrogate:
     def finite_difference_jacobians(self, X, u, eps: float = 1e-6):
         """The paper's "perturbation through the plant model": central differences of
         ``R[t+1]`` with respect to the coordinates of ``R[t]`` and to ``u[t]``."""
-        X, u = _check_batch(X, u)
-        n = X.shape[0]
+        X, u = _check_batch(X, u, self.width)
+        n, m = X.shape[0], self.r_width
         coords = {0: 0, 1: 1, 2: 2, 3: 4, 4: 5}  # R index -> X index
-        dR_dR = np.zeros((n, 7, 7))
+        coords.update({7 + j: APPLIED + 1 + j for j in range(m - 7)})  # the servo's states
+        dR_dR = np.zeros((n, m, m))
         for r, c in coords.items():
             h = eps * max(1.0, float(np.max(np.abs(X[:, c]))))
             plus, minus = X.copy(), X.copy()
             plus[:, c] += h
             minus[:, c] -= h
             dR_dR[:, :, r] = (self.step(plus, u).R - self.step(minus, u).R) / (2 * h)
-        dR_du = np.zeros((n, 7, 2))
+        dR_du = np.zeros((n, m, 2))
         for j in range(2):
             plus, minus = u.copy(), u.copy()
             plus[:, j] += eps

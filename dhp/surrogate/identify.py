@@ -38,10 +38,11 @@ from scipy.optimize import least_squares
 import tasks
 from dhp.surrogate import kernels
 from dhp.surrogate.bicycle import BicycleParams, nominal_params, step_world, world_derivatives
+from dhp.surrogate.servo import MAX_DEAD_TIME, Servo
 from tasks import vehicles
 from tasks.car import CAR_XML
 from tasks.driver import SpeedHold
-from tasks.interface import CONTROL_TIMESTEP, STEER_RATE
+from tasks.interface import CONTROL_TIMESTEP
 from tasks.track import Track
 from tasks.tyre import FRONT, REAR
 
@@ -204,7 +205,9 @@ def _with(p: BicycleParams, theta: np.ndarray) -> BicycleParams:
 
 def simulate(p: BicycleParams, X0: np.ndarray, U: np.ndarray, backend: str = "compiled") -> np.ndarray:
     """Open-loop predictions (W, H, 4) of sideslip, speed, yaw rate, lateral acceleration
-    for W starts ``X0`` (W, 3: beta, v, rho) under actions ``U`` (W, H, 2); ``backend``:
+    for W starts ``X0`` (W, 3: beta, v, rho) under actions ``U`` (W, H, 2) whose steering is
+    the wheel angle (the single-track body alone; :func:`with_servo` turns commands into
+    angles); ``backend``:
     the whole drive in one compiled call (``dhp.surrogate.kernels.simulate``) or step by step
     on the numpy reference."""
     if backend == "compiled":  # any other name: the reference's functions check it
@@ -243,8 +246,9 @@ def nrmse(predicted: np.ndarray, measured: np.ndarray) -> np.ndarray:
 
 
 def held_out_nrmse(p: BicycleParams, records: list[Record]) -> dict:
-    """Open-loop prediction of each whole record from its first state."""
-    pred = [simulate(p, r.R[:1, :3], r.u[None])[0] for r in records]
+    """Open-loop prediction of each whole record from its first state (through ``p``'s servo,
+    if it has one)."""
+    pred = [simulate(p, r.R[:1, :3], r.u[None])[0] for r in body_inputs(records, p.servo)]
     meas = np.concatenate([r.measured for r in records])
     scores = nrmse(np.concatenate(pred), meas)
     return {name: float(s) for name, s in zip(SIGNALS, scores)}
@@ -276,9 +280,11 @@ def bounds(initial: BicycleParams) -> tuple[np.ndarray, np.ndarray]:
 
 
 def fit(records: list[Record], held_out: list[Record], initial: BicycleParams | None = None,
-        nominal: BicycleParams | None = None, max_nfev: int = FIT_EVALUATIONS) -> FitResult:
+        nominal: BicycleParams | None = None, max_nfev: int = FIT_EVALUATIONS, servo: Servo | None = None) -> FitResult:
     """Fit ``FITTED`` parameters by multiple shooting from ``initial`` (default: the paper's
-    car); score on ``held_out``, beside ``nominal`` (default: :func:`paper_nominal`)."""
+    car); score on ``held_out``, beside ``nominal`` (default: :func:`paper_nominal`). With a
+    ``servo`` (:func:`fit_steering`'s) the body is fitted on the angles it puts on the wheels
+    and the parameters carry it; without, the command is the angle (the paper's model)."""
     if not records:
         raise ValueError("no fitting records")
     if not held_out:
@@ -286,9 +292,9 @@ def fit(records: list[Record], held_out: list[Record], initial: BicycleParams | 
     for r in (*records, *held_out):
         r.check()
     start = time.perf_counter()
-    initial = initial or BicycleParams()
+    initial = replace(initial or BicycleParams(), servo=None)
     steps = int(round(WINDOW / CONTROL_TIMESTEP))
-    X0, U, Y = _windows(records, steps)
+    X0, U, Y = _windows(body_inputs(records, servo), steps)
     lo, hi = bounds(initial)
     theta0 = np.clip([_get(initial, n) for n, _, _ in FITTED], lo, hi)
     theta0 = np.where(theta0 > lo, theta0, lo + 0.1 * (hi - lo))  # off the bound (cg_height starts at 0)
@@ -302,7 +308,7 @@ def fit(records: list[Record], held_out: list[Record], initial: BicycleParams | 
     sol = least_squares(residual, theta0 / scale, bounds=(lo / scale, hi / scale), x_scale="jac", method="trf",
                         max_nfev=max_nfev)
     theta = sol.x * scale
-    params = _with(initial, theta)
+    params = replace(_with(initial, theta), servo=servo)
     # Intervals from the residual Jacobian (in relative units, then back).
     J = sol.jac
     dof = max(len(sol.fun) - len(theta), 1)
@@ -378,24 +384,41 @@ def drive_manoeuvres(seed: int = 0, quick: bool = False, tyres: str = "magic_for
     return records[:len(fitting)], records[len(fitting):]
 
 
+STEERING_MODELS = ("servo", "command")  # the identified servo in the surrogate; the command as the angle (the paper's)
+
+
+def check_steering_model(steering: str) -> str:
+    if steering not in STEERING_MODELS:
+        raise ValueError(f"steering must be one of {STEERING_MODELS}, got {steering!r}")
+    return steering
+
+
 def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", progress=None,
-             vehicle="paper") -> tuple[FitResult, dict]:
+             vehicle="paper", steering: str = "servo") -> tuple[FitResult, dict]:
     """Run the manoeuvres in MuJoCo on the car ``vehicle``, fit, validate; returns the fit and
-    ``surrogate.json``'s content."""
+    ``surrogate.json``'s content. ``steering``: ``"servo"`` identifies the steering path first
+    and fits the body behind it (the surrogate carries the servo); ``"command"`` is the paper's
+    model (the command is the wheel angle)."""
     import mujoco
 
+    check_steering_model(steering)
     car = vehicles.vehicle(vehicle)
     records, held_records = drive_manoeuvres(seed, quick, tyres, car, progress=progress, share=0.95)  # then the fits
+    path = fit_steering(records)
+    servo = servo_of(path)
     result = fit(records, held_records, initial=nominal_params(car), nominal=paper_nominal(car),
-                 max_nfev=QUICK_FIT_EVALUATIONS if quick else FIT_EVALUATIONS)
-    steering = fit_steering(records)
-    # The same fit with the wheels' measured angle as the input: how much of the fitted yaw
-    # inertia stands in for the servo's lag (issue 18). A diagnosis, on --quick's budget.
-    measured = fit([with_measured_steering(r) for r in records], [with_measured_steering(r) for r in held_records],
-                   initial=nominal_params(car), nominal=paper_nominal(car), max_nfev=QUICK_FIT_EVALUATIONS)
-    steering["fit_with_measured_steering"] = {
-        "yaw_inertia": measured.params.yaw_inertia, "car_yaw_inertia": nominal_params(car).yaw_inertia,
-        "yaw_inertia_with_commanded_steering": result.params.yaw_inertia, "held_out_nrmse": measured.held_out_nrmse}
+                 max_nfev=QUICK_FIT_EVALUATIONS if quick else FIT_EVALUATIONS,
+                 servo=servo if steering == "servo" else None)
+    # The other steering model fitted on the same data (on --quick's budget): how much of the yaw
+    # inertia the paper's model makes up for the servo's lag (issue 18), or what the servo would give.
+    other = "command" if steering == "servo" else "servo"
+    alternative = fit(records, held_records, initial=nominal_params(car), nominal=paper_nominal(car),
+                      max_nfev=QUICK_FIT_EVALUATIONS, servo=servo if other == "servo" else None)
+    path.update(in_surrogate=steering == "servo", yaw_inertia=result.params.yaw_inertia,
+                car_yaw_inertia=nominal_params(car).yaw_inertia,
+                other_model={"steering": other, "yaw_inertia": alternative.params.yaw_inertia,
+                             "held_out_nrmse": alternative.held_out_nrmse})
+    steering_report = path
     jacobians = compare_jacobians(result.params, tyres, car)
     if progress is not None:
         progress(1.0)
@@ -411,10 +434,11 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
             "residual": "multiple shooting, 1 s windows, open-loop from measured states",
             "nrmse": "RMSE / (max - min) of the MuJoCo signal, whole held-out records open-loop",
             "jacobian_comparison": jacobians,
-            "steering": steering,
+            "steering": steering_report,
         },
         "provenance": {
             "mujoco": mujoco.__version__, "car_model_hash": car_model_hash(car), "tyres": tyres, "seed": seed,
+            "steering": steering,
             "vehicle": car.to_dict(),
             "manoeuvres": [r.name for r in records], "held_out": [r.name for r in held_records],
             "simulated_seconds": float(sum(len(r.R) for r in (*records, *held_records)) * CONTROL_TIMESTEP),
@@ -425,37 +449,13 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
 
 # -- the steering path ----------------------------------------------------------------------
 
-PHYSICS_STEPS = 10  # physics steps per control period: the car's 2 ms timestep (mjcf/car.xml) in 20 ms
-
-
-def steering_response(commands: np.ndarray, time_constant: float) -> np.ndarray:
-    """The road wheels' angle (R, T) after each control period for commands (R, T): the target
-    slews towards the command at ``STEER_RATE`` at every 2 ms physics step (the car's actuation,
-    ``tasks.actuation``) and the wheels follow the target through a first-order lag of
-    ``time_constant`` seconds (the steering servo), all from rest."""
-    commands = np.atleast_2d(commands)
-    h = CONTROL_TIMESTEP / PHYSICS_STEPS
-    slew, follow = STEER_RATE * h, 1.0 - np.exp(-h / time_constant)
-    target, angle = np.zeros(len(commands)), np.zeros(len(commands))
-    out = np.empty(commands.shape)
-    for k in range(commands.shape[1]):
-        for _ in range(PHYSICS_STEPS):
-            target += np.clip(commands[:, k] - target, -slew, slew)
-            angle += follow * (target - angle)
-        out[:, k] = angle
-    return out
-
-
-MAX_DEAD_TIME_PERIODS = 5  # dead times tried by fit_steering: 0-100 ms in control periods (the sweep's range)
-
 
 def fit_steering(records: list[Record]) -> dict:
     """The steering path identified from the records' commanded and measured steering
-    (:func:`steering_response`; the slew limit is the car's known one): the servo's time constant
-    with its 95 % interval, and a dead time in whole control periods (the command waiting before
-    it reaches the servo; 0-``MAX_DEAD_TIME_PERIODS``, the one that fits best), with the NRMSE of
-    the measured angle. The surrogate's steering is the command itself; this is what it leaves
-    out (issue 18)."""
+    (:class:`~dhp.surrogate.servo.Servo`; the slew limit is the car's known one): the servo's
+    time constant with its 95 % interval, and a dead time in whole control periods (the command
+    waiting before it reaches the servo; 0-``MAX_DEAD_TIME``, the one that fits best), with the
+    NRMSE of the measured angle."""
     with_angle = [r for r in records if r.steer is not None]
     if not with_angle:
         raise ValueError("no record holds the measured steering angle")
@@ -464,36 +464,43 @@ def fit_steering(records: list[Record]) -> dict:
     measured = np.array([np.pad(r.steer, (0, T - len(r.steer)), mode="edge") for r in with_angle])
     scored = np.arange(T)[None, :] < np.array([len(r.steer) for r in with_angle])[:, None]
     best = None
-    for dead in range(MAX_DEAD_TIME_PERIODS + 1):
-        waited = np.concatenate([np.zeros((len(commands), dead)), commands[:, :T - dead]], axis=1)
-
-        def residual(z, waited=waited):
-            return (steering_response(waited, z[0]) - measured)[scored]
+    for dead in range(MAX_DEAD_TIME + 1):
+        def residual(z, dead=dead):
+            return (Servo(float(z[0]), dead).response(commands)[0] - measured)[scored]
 
         sol = least_squares(residual, x0=[0.02], bounds=([1e-3], [0.5]), x_scale=[0.01])
         if best is None or sol.cost < best[1].cost:
-            best = (dead, sol, waited)
-    dead, sol, waited = best
+            best = (dead, sol)
+    dead, sol = best
     tau = float(sol.x[0])
     dof = max(len(sol.fun) - 1, 1)
     half = 1.96 * float(np.sqrt(float(sol.fun @ sol.fun) / dof / max(float(sol.jac[:, 0] @ sol.jac[:, 0]), 1e-300)))
+    angles = Servo(tau, dead).response(commands)[0]
     return {"time_constant_s": tau, "ci95": [tau - half, tau + half], "dead_time_s": dead * CONTROL_TIMESTEP,
-            "slew_rate_rad_s": STEER_RATE,
-            "nrmse": float(nrmse(steering_response(waited, tau)[scored][:, None], measured[scored][:, None])[0]),
+            "slew_rate_rad_s": Servo(tau).slew_rate,
+            "nrmse": float(nrmse(angles[scored][:, None], measured[scored][:, None])[0]),
             "model": "the command waits dead_time_s, its target slews at slew_rate every 2 ms, the wheels follow "
                      "it with a first-order lag"}
 
 
-def with_measured_steering(record: Record) -> Record:
-    """``record`` with the wheels' measured angle as its steering input (the mean over each
-    period of its ends): what a surrogate would be fitted on if its steering were the wheels'
-    angle rather than the command, the servo outside the model."""
-    if record.steer is None:
-        raise ValueError(f"record {record.name!r} holds no measured steering angle")
-    before = np.concatenate([[0.0], record.steer[:-1]])
+def servo_of(steering: dict) -> Servo:
+    """The :class:`~dhp.surrogate.servo.Servo` of :func:`fit_steering`'s result."""
+    return Servo(time_constant=float(steering["time_constant_s"]),
+                 dead_time=int(round(steering["dead_time_s"] / CONTROL_TIMESTEP)),
+                 slew_rate=float(steering["slew_rate_rad_s"]))
+
+
+def with_servo(record: Record, servo: Servo) -> Record:
+    """``record`` with the angle ``servo`` puts on the wheels in each period (from rest at the
+    record's start) as its steering input: what the single-track body behind the servo sees."""
     u = record.u.copy()
-    u[:, 0] = 0.5 * (before + record.steer)
+    u[:, 0] = servo.response(record.u[None, :, 0])[1][0]
     return replace(record, u=u)
+
+
+def body_inputs(records: list[Record], servo: Servo | None) -> list[Record]:
+    """The records as the single-track body sees them: through ``servo``, or as they are."""
+    return list(records) if servo is None else [with_servo(r, servo) for r in records]
 
 
 # -- the surrogate's Jacobians against MuJoCo's ------------------------------------------
@@ -567,7 +574,9 @@ def compare_jacobians(params: BicycleParams, tyres: str = "magic_formula", vehic
     for kind, speed, lat in OPERATING_POINTS:
         mj_R, mj_u, R0, u0 = mujoco_transition_jacobians(speed, lat, tyres, vehicle=vehicle)
         sur = Surrogate(params, Roads([Track.from_segments([(3000.0, 0.0)])]), v_hat=speed)
-        X = np.array([[R0[0], R0[1], R0[2], 100.0, R0[3], R0[4]]])
+        X = sur.start()
+        X[0, :6] = R0[0], R0[1], R0[2], 100.0, R0[3], R0[4]
+        X[0, 6:] = u0[0]  # a servo (if any) holding the operating point's angle, as MuJoCo's has settled
         tr = sur.step(X, u0[None], jac=True)
         idx = list(_R_COORDS)
         a, b = tr.dR_dR[0][np.ix_(idx, idx)], mj_R[np.ix_(idx, idx)]
