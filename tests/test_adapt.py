@@ -130,3 +130,35 @@ def test_the_kept_controller_is_the_best_clean_drive_that_beat_the_frozen_one(co
     runs[best].events.append({"time": 1.0, "kind": "rollback", "detail": "test"})
     other = 1 - best
     assert keep_best(runs, costs, frozen_cost=1e9)[0] == other  # a rolled-back drive is never kept
+
+
+def test_adapting_with_a_servo_surrogate_measures_the_servos_states_in_mujoco(controller):
+    """With a servo in the surrogate (and a dead time of two periods) the plant's R carries the
+    servo's states as MuJoCo has them (the slewed target, the wheels' angle, the waiting commands)
+    and the wider critic learns on them; the drive finishes and learns."""
+    from dataclasses import replace
+
+    from dhp.evaluate.adapt import MuJoCoPlant
+    from dhp.learn.critic import TSKCritic, scales
+    from dhp.surrogate.bicycle import Roads, Surrogate
+    from dhp.surrogate.servo import Servo
+
+    params = replace(controller.surrogate_params(), servo=Servo(0.0243, 2))
+    env = _env(controller)
+    sur = Surrogate(params, Roads([env.task.track]), v_hat=env.task.speed, **controller.previews)
+    plant = MuJoCoPlant(env, sur)
+    commands = []
+    for _ in range(30):
+        R, road = plant.observe(None, None)
+        u = controller.policy(R, road)
+        commands.append(u[0, 0])
+        plant.step(plant.frenet(), u)
+    R, _ = plant.observe(None, None)
+    assert R.shape == (1, 11) and plant.frenet().shape == (1, 11)
+    assert R[0, 7] == pytest.approx(env.physics.steer_target())
+    assert R[0, 8] == pytest.approx(float(np.mean(env.physics.steering_angles())))
+    np.testing.assert_allclose(R[0, 9:], commands[::-1][:2])  # the newest first
+    critic = TSKCritic(controller.antecedents, r_scale=scales(4))
+    res = adapt_drive(_env(controller), controller, params=params, critic=critic)
+    assert res.trace.status == "finished" and res.updates > 500
+    assert np.max(np.abs(res.critic.weights[:, :, 7:])) > 0  # it learned on the servo's states

@@ -51,6 +51,9 @@ def test_the_servo_is_the_cars_slew_and_lag_and_step_agrees_with_response():
             a, state = servo.step(state, np.array([c]))
             got.append(a[0])
         np.testing.assert_allclose(got, servo.response(commands[None])[1][0], atol=1e-15)
+    states = LAG.states(commands)  # before each command acts: the angle the last period ended at
+    np.testing.assert_allclose(states[1:, 1], ends[:-1], atol=1e-15)
+    assert np.all(states[0] == 0.0)
     late = Servo(0.0243, 3).response(commands[None])[1][0]
     np.testing.assert_allclose(late[3:], applied[0, :-3], atol=1e-15)
     assert np.all(late[:3] == 0.0)

@@ -120,3 +120,31 @@ def test_validation_with_video_on_a_process_pool_gives_the_same_frames():
         np.testing.assert_array_equal(a.mujoco.state, b.mujoco.state)
         np.testing.assert_array_equal(a.mujoco.frames, b.mujoco.frames)
         assert a.mujoco.frames.std() > 1.0  # a picture, not a blank
+
+
+def test_a_servo_controllers_critic_is_recorded_on_the_servos_states_too(tmp_path, results, hand_tuned):
+    """A controller tuned on a servo surrogate has a critic over R and the servo's states: the
+    recording evaluates it on the MuJoCo drive with the states the servo model holds along the
+    drive's commands (a critic given R of the wrong width is refused, not read in part)."""
+    from dataclasses import replace
+
+    from dhp.learn.critic import scales
+    from dhp.learn.fuzzy import TSKController
+    from dhp.surrogate.bicycle import BicycleParams
+    from dhp.surrogate.servo import Servo
+
+    servo = Servo(0.0243)
+    ctrl = TSKController(hand_tuned.gains, hand_tuned.antecedents,
+                         {"trained_on": {"params": replace(BicycleParams(), servo=servo).to_dict()}})
+    critic = TSKCritic(r_scale=scales(servo.n_states))
+    critic.weights[:] = np.random.default_rng(2).normal(size=critic.weights.shape)
+    path = record_run(tmp_path / "run.rrd", results, ctrl, critic, internals=True)
+    chunks = rc.RrdReader(str(path)).stream().to_chunks()
+    drive = results[0].mujoco
+    _, lam = recorded_series(chunks, f"/validation/{results[0].name}/mujoco/critic/lambda_y_e")
+    R = np.column_stack([drive.state, servo.states(drive.action[:, 0])])
+    np.testing.assert_allclose(lam, critic(R, drive.road)[:, 3])
+    assert np.any(R[:, 8] != 0) and not np.allclose(lam, critic(np.column_stack([drive.state, 0 * R[:, 7:]]),
+                                                              drive.road)[:, 3])
+    with pytest.raises(ValueError, match="this critic takes R of 9 components"):
+        critic(drive.state, drive.road)

@@ -162,7 +162,11 @@ def _controller_internals(rec, base: str, trace, controller, critic) -> None:
     for r in range(firing.shape[1]):
         _series(rec, f"{base}/firing/rule_{r:02d}", trace.time, firing[:, r])
     if critic is not None:
-        lam = critic(trace.state, trace.road)
+        R = trace.state
+        servo = controller.surrogate_params().servo
+        if servo is not None:  # the critic's R holds the servo's states too: as its model has them along the drive
+            R = np.column_stack([R, servo.states(trace.action[:, 0])])
+        lam = critic(R, trace.road)
         for j, name in enumerate(STATE_NAMES):
             _series(rec, f"{base}/critic/lambda_{name}", trace.time, lam[:, j])
 

@@ -52,8 +52,14 @@ class TSKCritic:
         return (self.r_scale, a.rho_c, a.v_c, a.sigma_rho, a.sigma_v, np.ascontiguousarray(R, dtype=float),
                 np.ascontiguousarray(np.asarray(road, dtype=float)[:, RHO_HAT]))
 
+    def _check_width(self, R: np.ndarray) -> None:
+        if np.shape(R)[-1] != len(self.r_scale):
+            raise ValueError(f"this critic takes R of {len(self.r_scale)} components (the task's 7 and the "
+                             f"surrogate's servo states), got {np.shape(R)[-1]}")
+
     def __call__(self, R: np.ndarray, road: np.ndarray) -> np.ndarray:
         """``lambda`` (N, M), compiled (``dhp.learn.kernels``; :meth:`value_reference` in numpy)."""
+        self._check_width(R)
         return kernels.critic_value(self.weights, *self._args(R, road))
 
     def update(self, R: np.ndarray, road: np.ndarray, target: np.ndarray, lr: float,
@@ -61,6 +67,7 @@ class TSKCritic:
         """One normalised step towards ``target`` (N, M); returns the weight change. ``value``: this
         critic's ``lambda`` at ``(R, road)`` if the caller has it already (else computed). Compiled
         (:meth:`update_reference` in numpy)."""
+        self._check_width(R)
         self.weights = np.ascontiguousarray(self.weights, dtype=float)
         args = self._args(R, road)
         lam = kernels.critic_value(self.weights, *args) if value is None else np.ascontiguousarray(value, dtype=float)

@@ -164,6 +164,17 @@ class Servo:
                                                    np.ascontiguousarray(command, dtype=float), jac)
         return (applied, after, d_applied, d_after) if jac else (applied, after)
 
+    def states(self, commands: np.ndarray) -> np.ndarray:
+        """The servo's states (T, ``n_states``) before each of the commands (T,) acts, from rest:
+        what a surrogate carrying this servo would hold along a drive of those commands."""
+        commands = np.asarray(commands, dtype=float)
+        out = np.empty((len(commands), self.n_states))
+        state = self.rest(1)
+        for t, c in enumerate(commands):
+            out[t] = state[0]
+            state = self.step(state, np.array([c]))[1]
+        return out
+
     def response(self, commands: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The wheels' angle at the end of each period and the period's applied (mean) angle,
         each (R, T), for command sequences (R, T) driven from rest."""
