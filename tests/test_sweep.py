@@ -165,6 +165,7 @@ def test_re_identification_puts_the_cars_steering_dead_time_into_the_surrogate()
 
     ctrl = TSKController.load("tests/data/controller.json").to_dict()
     ctrl["metadata"]["trained_on"]["params"]["servo"] = Servo(0.0243).to_dict()
+    del ctrl["metadata"]["critic"]  # its 7 components no longer match that surrogate's R (refused if kept)
     case = replace(nominal_case("s_curve_04"), index=1, steer_delay=0.06)
     late = reidentify_case(case, ctrl)
     assert late["identified"]["steering"]["dead_time_s"] == pytest.approx(0.06)
