@@ -64,7 +64,8 @@ BAD_CONTROLLERS = [  # (edit, words the message must hold)
     ((("metadata", "critic", "r_scale"), [1.0] * 6), "metadata.critic.r_scale must be a list of 7 to 14 numbers"),
     ((("metadata", "trained_on", "params", "servo"), {"time_constant": 0.02, "dead_time": 0, "slew_rate": 1.0,
                                                       "dt": 0.02}),
-     "metadata.critic takes R of 7 components, but the surrogate it was tuned on (metadata.trained_on.params) has R of 9"),
+     "metadata.critic takes R of 7 components, but the surrogate it was tuned on (metadata.trained_on.params) "
+     "has R of 9"),
     ((("metadata", "trained_on", "params", "servo"), {"time_constant": 0.02, "dead_time": 9, "slew_rate": 1.0,
                                                       "dt": 0.02}),
      "servo dead_time must be an integer number of control periods in [0, 5], got 9"),
