@@ -36,7 +36,7 @@ def test_run_quick_writes_every_file_of_the_run_directory(quick_run):
     out, stdout = quick_run
     for name in ("config.json", "surrogate.json", "controller.json", "metrics.json", "run.rrd",
                  "figures/training_lateral_error.png", "figures/kpsi_by_velocity.png",
-                 "figures/lateral_acceleration.png", "U1/controller.json"):
+                 "figures/lateral_acceleration.png", "figures/steering_servo.png", "U1/controller.json"):
         assert (out / name).is_file() and (out / name).stat().st_size > 100, name
     assert not list(out.rglob("*.tmp"))
     assert "Validation" in stdout and "run finished" in stdout
@@ -60,6 +60,12 @@ def test_run_quick_files_hold_consistent_contents(quick_run):
     assert surrogate["provenance"]["steering"] == "servo"
     other = steering["other_model"]
     assert other["steering"] == "command" and steering["yaw_inertia"] < 0.9 * other["yaw_inertia"]
+    # The figure's example: the servo's angle follows MuJoCo's wheels far closer than the command does.
+    ex = {k: np.asarray(v) for k, v in steering["example"].items() if isinstance(v, list)}
+    assert len(ex["time"]) == len(ex["command"]) == len(ex["measured"]) == len(ex["servo"]) > 100
+    rms = {k: np.sqrt(np.mean((ex[k] - ex["measured"]) ** 2)) for k in ("servo", "command")}
+    assert rms["servo"] < 0.5 * rms["command"]
+    assert set(steering["example"]["yaw_rate"]) == {"servo", "command"}
     assert other["yaw_inertia"] > 1.3 * steering["car_yaw_inertia"]
     ctrl = TSKController.load(out / "controller.json")
     assert ctrl.metadata["trained_on"]["surrogate"]["source"] == str(out / "surrogate.json")

@@ -82,12 +82,14 @@ def clear_errors():
 
 def identify_command(out: Path, seed: int, quick: bool, tyres: str, vehicle, steering: str = "servo") -> Path:
     """``vehicle``: a ``tasks.vehicles.Vehicle``."""
+    from dhp.app import figures
     from dhp.surrogate.identify import identify
 
     with progress_bar(f"identify (the {vehicle.name} car: MuJoCo manoeuvres, then the fit)") as update:
         result, doc = identify(seed=seed, quick=quick, tyres=tyres, progress=update, vehicle=vehicle,
                                steering=steering)
     path = io.write_json(out / "surrogate.json", doc)
+    figures.steering_servo(doc["report"]["steering"]["example"], out / "figures" / "steering_servo.png")
     table = tables.table("Identified surrogate (95 % intervals)",
                          ("parameter", "value", "ci95", "nominal", "identified"))
     for name, e in result.estimates.items():

@@ -165,3 +165,29 @@ def cornering_sweep(points, front, rear, path: Path) -> Path:
     axes[0].set_ylabel("lateral acceleration (m/s^2)")
     axes[1].legend(fontsize=8)
     return _save(fig, path)
+
+
+def steering_servo(example: dict, path: Path) -> Path:
+    """The steering path against the car (``surrogate.json``'s ``report.steering.example``): the
+    command, MuJoCo's wheel angle and the identified servo's on a fitting record; MuJoCo's yaw rate
+    and each steering model's open-loop prediction on a held-out record."""
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 3.6), layout="constrained")
+    t = np.asarray(example["time"])
+    a.step(t, example["command"], where="pre", color="0.6", label="command (held over each period)")
+    a.plot(t, example["measured"], "k-", lw=2, label="MuJoCo wheel angle (end of period)")
+    a.plot(t, example["servo"], "C1--", label="identified servo (slew + lag)")
+    a.set_xlabel("time (s)")
+    a.set_ylabel("steering angle (rad)")
+    a.set_title(f"steering path, {example['record']}")
+    a.legend(fontsize=8)
+    th = np.asarray(example["held_out_time"])
+    b.plot(th, example["yaw_rate_mujoco"], "k-", lw=2, label="MuJoCo")
+    for i, (name, rho) in enumerate(example["yaw_rate"].items()):
+        b.plot(th, rho, f"C{i}--", label=f"surrogate, steering: {name}")
+    b.set_xlabel("time (s)")
+    b.set_ylabel("yaw rate (rad/s)")
+    b.set_title(f"open-loop prediction, held-out {example['held_out']}")
+    b.legend(fontsize=8)
+    for ax in (a, b):
+        ax.grid(alpha=0.3)
+    return _save(fig, path)

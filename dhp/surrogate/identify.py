@@ -417,7 +417,9 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
     path.update(in_surrogate=steering == "servo", yaw_inertia=result.params.yaw_inertia,
                 car_yaw_inertia=nominal_params(car).yaw_inertia,
                 other_model={"steering": other, "yaw_inertia": alternative.params.yaw_inertia,
-                             "held_out_nrmse": alternative.held_out_nrmse})
+                             "held_out_nrmse": alternative.held_out_nrmse},
+                example=steering_example(records[0], held_records[0], servo,
+                                         {steering: result.params, other: alternative.params}))
     steering_report = path
     jacobians = compare_jacobians(result.params, tyres, car)
     if progress is not None:
@@ -481,6 +483,24 @@ def fit_steering(records: list[Record]) -> dict:
             "nrmse": float(nrmse(angles[scored][:, None], measured[scored][:, None])[0]),
             "model": "the command waits dead_time_s, its target slews at slew_rate every 2 ms, the wheels follow "
                      "it with a first-order lag"}
+
+
+EXAMPLE_SECONDS = 3.0  # of each record in the report's example (what figures.steering_servo draws)
+
+
+def steering_example(record: Record, held: Record, servo: Servo, models: dict[str, BicycleParams]) -> dict:
+    """The first ``EXAMPLE_SECONDS`` of a fitting record's steering (the command, MuJoCo's wheel
+    angle, the servo's) and of a held-out record's yaw rate (MuJoCo's, and each model's open-loop
+    prediction from its first state): what the two steering models look like against the car."""
+    n = min(int(round(EXAMPLE_SECONDS / CONTROL_TIMESTEP)), len(record.u))
+    m = min(int(round(EXAMPLE_SECONDS / CONTROL_TIMESTEP)), len(held.u))
+    yaw = {name: simulate(p, held.R[:1, :3], body_inputs([held], p.servo)[0].u[None])[0, :m, 2].tolist()
+           for name, p in models.items()}
+    return {"record": record.name, "time": (CONTROL_TIMESTEP * np.arange(1, n + 1)).tolist(),
+            "command": record.u[:n, 0].tolist(), "measured": record.steer[:n].tolist(),
+            "servo": servo.response(record.u[None, :n, 0])[0][0].tolist(),
+            "held_out": held.name, "held_out_time": (CONTROL_TIMESTEP * np.arange(m)).tolist(),
+            "yaw_rate_mujoco": held.R[:m, 2].tolist(), "yaw_rate": yaw}
 
 
 def servo_of(steering: dict) -> Servo:
