@@ -162,3 +162,30 @@ def test_adapting_with_a_servo_surrogate_measures_the_servos_states_in_mujoco(co
     res = adapt_drive(_env(controller), controller, params=params, critic=critic)
     assert res.trace.status == "finished" and res.updates > 500
     assert np.max(np.abs(res.critic.weights[:, :, 7:])) > 0  # it learned on the servo's states
+
+
+def test_adapting_on_a_local_model_learned_online(controller):
+    """derivatives="rls": the Jacobians come from the recursive least squares model of the measured
+    increments (dhp.evaluate.rls), started from the surrogate's; the drive learns and the estimate
+    moves away from the prior (MuJoCo is not the surrogate)."""
+    from dhp.evaluate.adapt import MuJoCoPlant
+    from dhp.evaluate.rls import RLSConfig
+    from dhp.surrogate.bicycle import Roads, Surrogate
+
+    res = adapt_drive(_env(controller), controller, config=AdaptConfig(derivatives="rls"))
+    assert res.trace.status == "finished" and res.updates > 500 and res.events == []
+    env = _env(controller)
+    sur = Surrogate(controller.surrogate_params(), Roads([env.task.track]), v_hat=env.task.speed,
+                    **controller.previews)
+    plant = MuJoCoPlant(env, sur, rls=RLSConfig())
+    for _ in range(200):
+        R, road = plant.observe(None, None)
+        plant.step(plant.frenet(), controller.policy(R, road))
+    earlier = plant.rls.theta.copy()
+    for _ in range(200):
+        R, road = plant.observe(None, None)
+        plant.step(plant.frenet(), controller.policy(R, road))
+    assert plant.rls.updates > 300 and plant.rls.failed is None
+    assert np.max(np.abs(plant.rls.theta - earlier)) > 1e-6  # it keeps learning
+    with pytest.raises(ValueError, match="derivatives must be one of"):
+        AdaptConfig(derivatives="exact")

@@ -444,6 +444,9 @@ def sweep(
         help="perturb another MuJoCo car: paper, sedan, suv or a .json file [default: the controller's own]")] = None,
     adapt: Annotated[bool, typer.Option(help="drive every case again with online DHP (dhpcar adapt), side by side")]
     = False,
+    adapt_set: Annotated[list[str] | None, typer.Option(
+        "--adapt-set", help="KEY=VALUE (repeatable) for --adapt's online learning, as `dhpcar adapt --set` "
+                            "(e.g. derivatives=rls)")] = None,
     reidentify: Annotated[int, typer.Option(
         min=0, max=1000, help="the first N cases also re-identified: their car identified (quick manoeuvres), a "
                               "controller tuned on it and driven, side by side")] = 0,
@@ -453,7 +456,9 @@ def sweep(
                         "(e.g. --fixed mass_scale=1.2 --fixed friction=0.8)")] = None,
 ):
     """Robustness sweep over perturbed MuJoCo cars and roads; writes sweep.json and sweep.rrd."""
+    from dhp.app import config as config_lib
     from dhp.app.stages import sweep_stage
+    from dhp.evaluate.adapt import AdaptConfig
     from dhp.evaluate.validate import DEFAULT_TAGS
     from dhp.learn.fuzzy import TSKController
     from tasks import vehicles
@@ -463,11 +468,14 @@ def sweep(
         specs = road_specs(road, speed)
         car = vehicles.vehicle(vehicle) if vehicle is not None else None
         perturbation = fixed_perturbation(fixed)
+        if adapt_set and not adapt:
+            raise ValueError("--adapt-set configures --adapt's online learning: give --adapt too")
+        adapting = config_lib.apply(AdaptConfig(), adapt_set) if adapt else False
         ctrl = TSKController.load(run_dir / "controller.json")
         with progress_bar("sweep (one case per road)" if perturbation else f"sweep ({cases} cases)") as update:
             results, summary = sweep_stage(ctrl, run_dir, cases, seed, workers=workers, ray_address=ray_address,
                                            progress=update, tags=tuple(roads or DEFAULT_TAGS), specs=specs,
-                                           vehicle=car, adapt=adapt, fixed=perturbation, reidentify=reidentify)
+                                           vehicle=car, adapt=adapting, fixed=perturbation, reidentify=reidentify)
     tables.print_sweep(console, results, summary)
     console.print(f"pass rate {summary['pass_rate']:.0%}; worst max |y_e| {summary['worst_max_abs_ye']:.2f} m, "
                   f"worst sustained a_y {summary['worst_sustained_lat_acc']:.1f} m/s^2; wrote {run_dir / 'sweep.json'}")

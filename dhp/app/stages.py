@@ -313,13 +313,14 @@ def compare_stage(run_dir: Path, quick: bool = False, optimal: bool = True, prog
 def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0, workers: int = 2,
                 ray_address: str | None = None, progress=None,
                 tags: tuple[str, ...] = DEFAULT_TAGS, specs: list | None = None,
-                vehicle=None, adapt: bool = False, fixed: dict | None = None,
+                vehicle=None, adapt: bool | AdaptConfig = False, fixed: dict | None = None,
                 reidentify: int = 0) -> tuple[list[dict], dict]:
     """Run ``cases`` seeded cases on the roads of ``tags`` (or on ``specs``, e.g. road files') with
     ``vehicle`` (default: the controller's own car), write ``sweep.json`` and record the
     worst three again, with their traces, in ``sweep.rrd``; returns the per-case results and the summary.
     ``adapt``: every case is driven again with the controller learning online
-    (``dhp.evaluate.adapt``), and ``sweep.json`` holds both modes side by side (``adapting``).
+    (``dhp.evaluate.adapt``; ``True`` or an ``AdaptConfig``), and ``sweep.json`` holds both modes
+    side by side (``adapting``, with its configuration).
     ``fixed``: instead of random cases, one case per road with this perturbation
     (:func:`dhp.evaluate.sweep.fixed_cases`). ``reidentify``: the first that many cases also
     re-identified (their car identified, a controller tuned on it, driven:
@@ -333,11 +334,12 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
     doc = {"summary": summary, "seed": seed, "vehicle": car.to_dict(), "fixed": dict(fixed or {}), "cases": results}
     if adapt:
         adapted = sweep_lib.run_cases(case_list, controller, workers=workers, ray_address=ray_address,
-                                      progress=progress, specs=specs, vehicle=vehicle, adapt=True)
+                                      progress=progress, specs=specs, vehicle=vehicle, adapt=adapt)
         change = [a["metrics"]["max_abs_ye"] - f["metrics"]["max_abs_ye"] for a, f in zip(adapted, results)]
+        config = adapt if isinstance(adapt, AdaptConfig) else AdaptConfig()
         doc["adapting"] = {"summary": {**sweep_lib.summarise(adapted), "worst_max_abs_ye_change": float(max(change)),
                                        "cases_worse_by_over_0.1_m": int(sum(c > 0.1 for c in change))},
-                           "cases": adapted}
+                           "config": config.to_dict(), "cases": adapted}
         summary["adapting"] = doc["adapting"]["summary"]
     if reidentify:
         subset = case_list[:reidentify]

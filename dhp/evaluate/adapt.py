@@ -31,12 +31,15 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
+from dhp.evaluate.rls import RecursiveLeastSquares, RLSConfig
 from dhp.evaluate.rollout import Recorder, Trace, drive_surrogate
 from dhp.learn.cost import PaperCost
 from dhp.learn.critic import TSKCritic
 from dhp.learn.fuzzy import TSKController
 from dhp.learn.train import DHPConfig, TrainingDiverged, dhp_step
 from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, Transition
+
+DERIVATIVES = ("surrogate", "rls")
 
 
 @dataclass(frozen=True)
@@ -49,8 +52,12 @@ class AdaptConfig:
     rollback_floor: float = 0.05  # added to the expected running cost (where the road asks nothing)
     rollback_lateral_error: float = 1.0  # m, |y_e| above this: the same
     window: float = 1.0  # s, the running cost's window
+    derivatives: str = "surrogate"  # dR'/dR, dR'/du: the surrogate's at the measured state, or "rls" (dhp.evaluate.rls)
+    rls: RLSConfig = field(default_factory=RLSConfig)
 
     def __post_init__(self):
+        if self.derivatives not in DERIVATIVES:
+            raise ValueError(f"derivatives must be one of {DERIVATIVES}, got {self.derivatives!r}")
         if not self.rollback_factor >= 1.0:
             raise ValueError(f"rollback_factor must be >= 1, got {self.rollback_factor}")
         if not self.rollback_floor >= 0:
@@ -72,8 +79,10 @@ class MuJoCoPlant:
     the true state to the measured one, once per step (sensor noise; default: exact)."""
 
     def __init__(self, env, surrogate: Surrogate, applied: Callable[[np.ndarray], np.ndarray] | None = None,
-                 sensed: Callable[[np.ndarray], np.ndarray] | None = None):
+                 sensed: Callable[[np.ndarray], np.ndarray] | None = None, rls: RLSConfig | None = None):
         self.env, self.sur = env, surrogate
+        self.rls_config, self.rls = rls, None  # with a config: the derivatives from a local model (dhp.evaluate.rls)
+        self._previous = None  # (R, u) of the step before, for the local model's increments
         self.applied = applied or (lambda u: u)
         self.sensed = sensed or (lambda R: R)
         self.steps = 0
@@ -109,12 +118,22 @@ class MuJoCoPlant:
 
     def step(self, X, u, jac: bool = False) -> Transition:
         model = self.sur.step(self.frenet(), u, jac=True)  # the derivatives only
+        R_before = self._R()[0]
         self.last_applied = np.asarray(self.applied(u[0]), dtype=float)  # once per step: it may hold state
         self._reached(self.env.step(self.last_applied))
         if len(self.waiting):
             self.waiting = np.concatenate([[u[0, 0]], self.waiting[:-1]])
         self.steps += 1
-        return Transition(self.frenet(), self._R(), model.dR_dR, model.dR_du)
+        R_after = self._R()
+        dR_dR, dR_du = model.dR_dR, model.dR_du
+        if self.rls_config is not None:
+            if self.rls is None:  # the surrogate's Jacobians at the first step are the prior
+                self.rls = RecursiveLeastSquares(dR_dR[0], dR_du[0], self.rls_config)
+            if self._previous is not None:
+                self.rls.update(self._previous[0], R_before, R_after[0], self._previous[1], u[0])
+            self._previous = (R_before, u[0].copy())
+            dR_dR, dR_du = self.rls.jacobians(dR_dR, dR_du)
+        return Transition(self.frenet(), R_after, dR_dR, dR_du)
 
     def road(self, X) -> np.ndarray:
         return self.ts.observation["road"][None].copy()
@@ -152,7 +171,7 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
     # drive on the surrogate, as a running mean (the rollback's reference).
     expected = drive_surrogate(sur, reference.policy, pc, max_time=2.5 * spec_track.length / speed + 10.0)[0].cost
     expected = np.convolve(expected, np.ones(window) / window)[:len(expected)]
-    plant = MuJoCoPlant(env, sur, applied, sensed)
+    plant = MuJoCoPlant(env, sur, applied, sensed, rls=config.rls if config.derivatives == "rls" else None)
     recorder = Recorder(env)
     gains, events, recent = [], [], []
     adapting, updates, step = True, 0, 0
@@ -175,6 +194,9 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
         if plant.steps == stepped_before:  # frozen (or diverged before the plant stepped): act without learning
             R, road = plant.observe(X, None)
             plant.step(X, ctrl.policy(R, road))
+        if plant.rls is not None and plant.rls.failed and not any(e["kind"] == "local model" for e in events):
+            events.append({"time": step * dt, "kind": "local model",
+                           "detail": f"{plant.rls.failed}: the surrogate's derivatives from here on"})
         recorder.applied(plant.last_applied)
         recorder.observed(plant.ts.observation, env.task.cost)
         gains.append(ctrl.gains.copy())

@@ -30,7 +30,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 import tasks
-from dhp.evaluate.adapt import adapt_drive
+from dhp.evaluate.adapt import AdaptConfig, adapt_drive
 from dhp.evaluate.metrics import road_metrics
 from dhp.evaluate.rollout import drive
 from dhp.evaluate.validate import DEFAULT_TAGS
@@ -111,11 +111,12 @@ def _tyre(base, friction):
 
 
 def run_case(case: Case, controller: dict, record: bool = False, spec=None, vehicle=None,
-             adapt: bool = False) -> dict:
+             adapt: bool | AdaptConfig = False) -> dict:
     """Drive one case in MuJoCo on ``spec`` (default: the registered road ``case.road``) with the car
     ``vehicle`` perturbed (default: the one the controller's surrogate was identified on); returns
     its metrics (and the trace when ``record``). ``adapt``: the controller learns while it drives
-    (``dhp.evaluate.adapt``), through the same delays, noise and gusts."""
+    (``dhp.evaluate.adapt``; an ``AdaptConfig``, or ``True`` for the default one), through the same
+    delays, noise and gusts."""
     ctrl = TSKController.from_dict(controller)
     spec = spec or tasks.road(case.road)
     car = ctrl.vehicle if vehicle is None else vehicles.vehicle(vehicle)
@@ -123,7 +124,8 @@ def run_case(case: Case, controller: dict, record: bool = False, spec=None, vehi
     env = tasks.make_environment(spec.track, spec.speed, physics=physics, **ctrl.previews)
     policy = ctrl.policy
     if adapt:
-        trace = adapt_drive(env, ctrl, applied=applied, sensed=sensed).trace
+        config = adapt if isinstance(adapt, AdaptConfig) else AdaptConfig()
+        trace = adapt_drive(env, ctrl, applied=applied, sensed=sensed, config=config).trace
     else:
         trace = drive(env, lambda obs: applied(policy(sensed(obs["state"])[None], obs["road"][None])[0]))
     m = road_metrics(trace, CONTROL_TIMESTEP)
@@ -209,7 +211,7 @@ def reidentify_case(case: Case, controller: dict, spec=None, vehicle=None, quick
 
 
 def run_cases(cases: list[Case], controller: TSKController, workers: int = 2, ray_address: str | None = None,
-              progress=None, specs: list | None = None, vehicle=None, adapt: bool = False) -> list[dict]:
+              progress=None, specs: list | None = None, vehicle=None, adapt: bool | AdaptConfig = False) -> list[dict]:
     """All cases in parallel (Ray if installed, else a process pool), in case order; ``specs``: the
     roads the cases name when they are not registered ones; ``vehicle``: see :func:`run_case`."""
     payload = controller.to_dict()
