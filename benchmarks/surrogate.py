@@ -21,10 +21,12 @@ import platform
 import statistics
 import sys
 import time
+from dataclasses import replace
 
 import numpy as np
 
 from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, step_world
+from dhp.surrogate.servo import Servo
 from tasks.track import s_curve
 
 
@@ -60,6 +62,18 @@ def main(argv: list[str] | None = None) -> None:
         reference = rate(ref.step, X, u, True, args.seconds / 3)
         print(f"{n:>7} {plain:>14,.0f} {with_jac:>14,.0f} {plain / with_jac:>8.1f}x {reference:>17,.0f} "
               f"{with_jac / reference:>8.1f}x")
+    print("\nAlong roads with the steering servo (the default surrogate since issue 18: the servo's period, then the"
+          "\nbody's, Jacobians by the chain rule), beside the same batch without it, this run:")
+    print(f"{'batch':>7} {'steps+jac/s':>14} {'without servo':>14} {'servo cost':>11}")
+    with_servo = replace(p, servo=Servo(0.0243))
+    for n in (1, 10, 1000, 10000):
+        roads = Roads([s_curve(150.0)], np.zeros(n, dtype=int))
+        sur, plain_sur = Surrogate(with_servo, roads, v_hat=30.0), Surrogate(p, roads, v_hat=30.0)
+        X = sur.start(s=np.linspace(0.0, 300.0, n))
+        u = np.column_stack([np.full(n, 0.01), np.full(n, 0.02)])
+        servo_rate = rate(sur.step, X, u, True, args.seconds)
+        body_rate = rate(plain_sur.step, np.ascontiguousarray(X[:, :6]), u, True, args.seconds)
+        print(f"{n:>7} {servo_rate:>14,.0f} {body_rate:>14,.0f} {body_rate / servo_rate:>10.2f}x")
     print("\nThe plant alone (step_world: what CommonRoad's model is):")
     print(f"{'batch':>7} {'steps/s':>14} {'steps+jac/s':>14}")
     for n in (1, 10000):

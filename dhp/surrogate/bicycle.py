@@ -60,6 +60,7 @@ from dhp import io
 from dhp.surrogate import dual, kernels
 from dhp.surrogate.dual import Dual
 from dhp.surrogate.servo import Servo
+from dhp.surrogate.servo import compose as servo_compose
 from tasks import road_kernels, vehicles
 from tasks.guidance import (
     SPEED_PREVIEW_TIME,
@@ -428,6 +429,7 @@ class Transition:
 
 
 APPLIED = 6  # the column of X holding the steering angle the last period applied (with a servo)
+_NO_JAC, _NO_U = np.zeros((0, 0, 0)), np.zeros((0, 0))  # what servo_compose is given in place of Jacobians
 
 
 class Surrogate:
@@ -575,26 +577,15 @@ class Surrogate:
 
     def _step_with_servo(self, X, u, jac: bool) -> Transition:
         """The servo's period, then the body's under the angle it applied; the Jacobians by the
-        chain rule through both (exact)."""
-        n_s = self.servo.n_states
+        chain rule through both (exact; joined per car in :func:`dhp.surrogate.servo.compose`)."""
         stepped = self.servo.step(X[:, APPLIED + 1:], u[:, 0], jac)
         applied, after = stepped[0], stepped[1]
         body = self._body_step(np.ascontiguousarray(X[:, :6]), np.column_stack([applied, u[:, 1]]), jac)
-        X_next = np.column_stack([body.X, applied, after])
-        R = np.column_stack([body.R, after])
         if not jac:
+            X_next, R, _, _ = servo_compose(body.X, body.R, _NO_JAC, _NO_JAC, applied, after, _NO_U, _NO_JAC, False)
             return Transition(X_next, R, None, None)
-        d_applied, d_after = stepped[2], stepped[3]  # w.r.t. [servo state, command]
-        n, m = len(X), 7 + n_s
-        g = body.dR_du[:, :, 0]  # d(body R')/d(applied angle)
-        dR_dR = np.zeros((n, m, m))
-        dR_dR[:, :7, :7] = body.dR_dR
-        dR_dR[:, :7, 7:] = g[:, :, None] * d_applied[:, None, :n_s]
-        dR_dR[:, 7:, 7:] = d_after[:, :, :n_s]
-        dR_du = np.zeros((n, m, 2))
-        dR_du[:, :7, 0] = g * d_applied[:, n_s, None]
-        dR_du[:, :7, 1] = body.dR_du[:, :, 1]
-        dR_du[:, 7:, 0] = d_after[:, :, n_s]
+        X_next, R, dR_dR, dR_du = servo_compose(body.X, body.R, body.dR_dR, body.dR_du, applied, after,
+                                                stepped[2], stepped[3], True)
         return Transition(X_next, R, dR_dR, dR_du)
 
     def _body_step(self, X, u, jac: bool) -> Transition:

@@ -97,6 +97,43 @@ def _step(follow, slew, dead, state, command, jac):
 
 
 @njit(cache=True)
+def compose(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac):
+    """The servo's period and the body's joined (``Surrogate.step`` with a servo), per car:
+    ``X = [body X, applied, servo state]``, ``R = [body R, servo state]`` and, by the chain rule
+    through the applied angle, ``dR'/dR`` (N, M, M) and ``dR'/du`` (N, M, 2), ``M = 7 + n``."""
+    n, n_s = body_X.shape[0], after.shape[1]
+    m = 7 + n_s
+    X = np.empty((n, 7 + n_s))
+    R = np.empty((n, m))
+    dR = np.zeros((n if jac else 0, m, m))
+    du = np.zeros((n if jac else 0, m, 2))
+    for i in range(n):
+        for j in range(6):
+            X[i, j] = body_X[i, j]
+        X[i, 6] = applied[i]
+        for j in range(7):
+            R[i, j] = body_R[i, j]
+        for k in range(n_s):
+            X[i, 7 + k] = after[i, k]
+            R[i, 7 + k] = after[i, k]
+        if not jac:
+            continue
+        for r in range(7):
+            g = body_du[i, r, 0]  # d(body R')/d(applied angle)
+            for c in range(7):
+                dR[i, r, c] = body_dR[i, r, c]
+            for k in range(n_s):
+                dR[i, r, 7 + k] = g * d_applied[i, k]
+            du[i, r, 0] = g * d_applied[i, n_s]
+            du[i, r, 1] = body_du[i, r, 1]
+        for k in range(n_s):
+            for c in range(n_s):
+                dR[i, 7 + k, 7 + c] = d_after[i, k, c]
+            du[i, 7 + k, 0] = d_after[i, k, n_s]
+    return X, R, dR, du
+
+
+@njit(cache=True)
 def _response(follow, slew, dead, commands):
     """:meth:`Servo.response`: (angles, applied), each (R, T), every record from rest."""
     R, T = commands.shape
