@@ -43,6 +43,11 @@ of the discrete map are exact: the tangent is propagated through the four stages
 (forward mode, :mod:`dhp.surrogate.dual`). ``tests/test_bicycle.py`` shows the step's error
 against a 0.1 ms reference.
 
+The steering: the paper's model takes the command as the front wheel angle. With
+``params.servo`` (:mod:`dhp.surrogate.servo`, identified from MuJoCo) the command goes
+through the car's steering path (dead time, slew, lag) first and the body holds the angle it
+applies; the servo's states join ``X`` and ``R`` (:class:`Surrogate`).
+
 Two backends compute all of this: ``"compiled"`` (the default: :mod:`dhp.surrogate.kernels`
 and ``tasks.road_kernels``, numba) and ``"numpy"`` (the code below, the reference);
 ``tests/test_kernels.py`` holds them equal within 1e-9.
