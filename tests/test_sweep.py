@@ -158,8 +158,8 @@ def test_re_identification_sees_the_perturbed_cars_grip_and_drives_with_its_own_
 
 def test_re_identification_puts_the_cars_steering_dead_time_into_the_surrogate():
     """A car whose steering command waits 60 ms: with a controller whose surrogate carries a servo,
-    re-identification finds the three periods and the new surrogate carries them (whether DHP
-    then tunes a controller through them is the README's measurement, not asserted here)."""
+    re-identification finds the three periods, the new surrogate carries them, and DHP tunes a
+    controller through them (at the shorter discount tune gives a dead time) that drives the case."""
     from dhp.learn.fuzzy import TSKController
     from dhp.surrogate.servo import Servo
 
@@ -170,3 +170,4 @@ def test_re_identification_puts_the_cars_steering_dead_time_into_the_surrogate()
     late = reidentify_case(case, ctrl)
     assert late["identified"]["steering"]["dead_time_s"] == pytest.approx(0.06)
     assert late["identified"]["params"]["servo"]["dead_time"] == 3
+    assert "failed" not in late and late["metrics"]["status"] == "finished"

@@ -290,3 +290,19 @@ def test_the_mixed_curriculum_keeps_the_ten_curves_and_adds_generated_roads(monk
     assert seen["config"].actor_lr == pytest.approx(DHPConfig().actor_lr * 10 / 13)
     assert seen["config"].critic_lr == pytest.approx(DHPConfig().critic_lr * 10 / 13)
 
+
+
+def test_a_dead_time_in_the_surrogate_shortens_the_discount_dhp_trains_with():
+    """Through waiting commands DHP learns only over a shorter horizon (tune.DEAD_TIME_DISCOUNT,
+    measured): a servo with a 3-period dead time trains at 0.8, one without at the configured 0.98."""
+    from dataclasses import replace
+
+    from dhp.learn.tune import DEAD_TIME_DISCOUNT
+    from dhp.surrogate.servo import MAX_DEAD_TIME, Servo
+
+    assert set(DEAD_TIME_DISCOUNT) == set(range(1, MAX_DEAD_TIME + 1))
+    short = TuneConfig(curriculum="paper", passes=0.2)
+    late = tune(replace(BicycleParams(), servo=Servo(0.0243, 3)), short).controller
+    prompt = tune(replace(BicycleParams(), servo=Servo(0.0243)), short).controller
+    assert late.metadata["discount"] == DEAD_TIME_DISCOUNT[3] == 0.8
+    assert prompt.metadata["discount"] == short.dhp.gamma == 0.98

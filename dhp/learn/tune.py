@@ -197,6 +197,14 @@ def training_roads(config: TuneConfig) -> list:
     return specs or list(TRAINING_CURVES)
 
 
+# The discount per step DHP trains with when the surrogate's steering waits ``d`` control periods
+# (a servo's dead time): the longest horizon it still learned through on the nominal car's
+# surrogate with that dead time added (mixed curriculum, seed 0; docs/NOTES.md). At the configured
+# 0.98 a 1-period dead time crashed 51 of 110 late episodes and 3 periods stopped training; at
+# 0.9 / 0.85 / 0.8 for 1 / 2 / 3 periods none crashed late; 4 and 5 periods still crash some
+# (27 of 99 at 0.8, 47 of 100 at 0.7).
+DEAD_TIME_DISCOUNT = {1: 0.9, 2: 0.85, 3: 0.8, 4: 0.8, 5: 0.7}
+
 PRESTRUCTURES = ("paper", "steady")
 
 
@@ -340,6 +348,9 @@ def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
     curves = fixed + ([curriculum.next_road() for _ in range(config.cars)] if curriculum is not None else [])
     sur = make_surrogate(params, **config.previews, curves=curves)
     dhp = config.dhp
+    dead = params.servo.dead_time if params.servo is not None else 0
+    if dead:  # DHP learns through the waiting commands only over a shorter horizon (DEAD_TIME_DISCOUNT)
+        dhp = dataclasses.replace(dhp, gamma=min(dhp.gamma, DEAD_TIME_DISCOUNT[dead]))
     if config.curriculum == "mixed":
         # DHP's updates are summed over the cars: with the generated roads' cars beside the ten curves,
         # each rate is scaled so that a step moves the gains as far as the ten curves' alone would
@@ -356,6 +367,7 @@ def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
     t0 = time.perf_counter()
     train_loop(controller, critic, PaperCost(config.cost), sur, sur.start(), steps, dhp,
                restart=restarts, observers=(history, snapshots, visitation))
+    controller.metadata["discount"] = dhp.gamma  # the one trained with (DEAD_TIME_DISCOUNT may shorten it)
     mean = snapshots.mean_gains()
     if mean is not None:
         controller.gains[:] = mean
