@@ -306,3 +306,24 @@ def test_a_dead_time_in_the_surrogate_shortens_the_discount_dhp_trains_with():
     prompt = tune(replace(BicycleParams(), servo=Servo(0.0243)), short).controller
     assert late.metadata["discount"] == DEAD_TIME_DISCOUNT[3] == 0.8
     assert prompt.metadata["discount"] == short.dhp.gamma == 0.98
+
+
+def test_a_design_dead_time_tunes_on_the_surrogate_with_that_much_more_delay():
+    """TuneConfig.design_dead_time: the tuning assumes at least that many waiting periods (a
+    margin against delays); the parameters tuned on carry them; a surrogate without a servo is
+    refused, naming the option."""
+    from dataclasses import replace
+
+    from dhp.learn.tune import design_params
+    from dhp.surrogate.servo import Servo
+
+    identified = replace(BicycleParams(), servo=Servo(0.0243, 1))
+    config = TuneConfig(curriculum="paper", passes=0.2, design_dead_time=2)
+    assert design_params(identified, config).servo.dead_time == 2
+    assert design_params(replace(identified, servo=Servo(0.0243, 4)), config).servo.dead_time == 4
+    assert design_params(identified, TuneConfig()) is identified
+    assert tune(identified, config).controller.metadata["discount"] == 0.85
+    with pytest.raises(ValueError, match="design_dead_time=2 needs a surrogate with a steering servo"):
+        design_params(BicycleParams(), config)
+    with pytest.raises(ValueError, match=r"design_dead_time must be an integer number of control periods in \[0, 5\]"):
+        TuneConfig(design_dead_time=6)

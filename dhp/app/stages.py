@@ -27,7 +27,15 @@ from dhp.evaluate.validate import DEFAULT_TAGS, RoadResult, roads, summarise, va
 from dhp.learn.cost import PaperCost
 from dhp.learn.fuzzy import TSKController
 from dhp.learn.train import TrainingDiverged
-from dhp.learn.tune import CONVERGED_LATERAL_ERROR, TuneConfig, TuneResult, make_surrogate, training_roads, tune
+from dhp.learn.tune import (
+    CONVERGED_LATERAL_ERROR,
+    TuneConfig,
+    TuneResult,
+    design_params,
+    make_surrogate,
+    training_roads,
+    tune,
+)
 from dhp.surrogate.bicycle import BicycleParams
 from tasks import vehicles
 from tasks.curves import TRAINING_CURVES
@@ -111,6 +119,7 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
     tried is kept. A tuning that diverges (``TrainingDiverged``) counts as one that failed; if
     every one diverges the last error is raised and nothing is written. Every tuning is reported
     in ``training.attempts``."""
+    params = design_params(params, config)  # with a design dead time, the surrogate tuned on (and recorded)
     curves = training_roads(config)  # the paper's curves, or the road files trained on
     selection_specs = selection_roads() if config.n_candidates > 1 else None  # generated once for every tuning
     attempts, best, found, diverged = [], None, 0, None

@@ -37,6 +37,7 @@ from dhp.learn.critic import scales as critic_scales
 from dhp.learn.fuzzy import TSKController, prestructure
 from dhp.learn.train import DHPConfig, train_loop
 from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, steady_turn
+from dhp.surrogate.servo import MAX_DEAD_TIME
 from tasks.cost import check_cost
 from tasks.criteria import sustained_lat_acc
 from tasks.curves import CURVE_TIME, TRAINING_CURVES
@@ -78,11 +79,17 @@ class TuneConfig:
     candidates: int | None = None
     roads: tuple[str, ...] = ()  # road files to train on, one car each, not the ten curves: PATH or PATH@SPEED
     prestructure: str = "paper"  # initial_controller's: "paper" (linear in the rule centres) or "steady"
+    # control periods of steering dead time the tuning assumes at least (a design margin against delays the
+    # car may have; 0: the surrogate as identified). Needs a surrogate with a servo (design_params)
+    design_dead_time: int = 0
     dhp: DHPConfig = field(default_factory=DHPConfig)
 
     def __post_init__(self):
         check_cost(self.cost)
         check_prestructure(self.prestructure)
+        if not (isinstance(self.design_dead_time, int) and 0 <= self.design_dead_time <= MAX_DEAD_TIME):
+            raise ValueError(f"design_dead_time must be an integer number of control periods in [0, {MAX_DEAD_TIME}], "
+                             f"got {self.design_dead_time!r}")
         if self.curriculum not in CURRICULA:
             raise ValueError(f"curriculum must be one of {CURRICULA}, got {self.curriculum!r}")
         for road in self.roads:
@@ -161,6 +168,19 @@ class TuneResult:
         if len({e.car for e in after}) < n_cars:  # some curve was never driven clean after that
             return None
         return last * n_cars
+
+
+def design_params(params: BicycleParams, config: TuneConfig) -> BicycleParams:
+    """The surrogate a tuning trains on: ``params``, with its servo's dead time raised to
+    ``config.design_dead_time`` control periods if that is longer (a design margin; the controller
+    records these parameters as the ones it was tuned on)."""
+    if config.design_dead_time == 0:
+        return params
+    if params.servo is None:
+        raise ValueError(f"design_dead_time={config.design_dead_time} needs a surrogate with a steering servo "
+                         "(identify with --steering servo); this one takes the command as the wheel angle")
+    dead = max(params.servo.dead_time, config.design_dead_time)
+    return dataclasses.replace(params, servo=dataclasses.replace(params.servo, dead_time=dead))
 
 
 def make_surrogate(params: BicycleParams, preview_time: float = STEER_PREVIEW_TIME,
@@ -341,7 +361,9 @@ class Snapshots:
 def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
          controller: TSKController | None = None,
          progress: Callable[[float], None] | None = None) -> TuneResult:
-    """Train a controller on ``params``' surrogate; ``progress(fraction)`` is called as it goes."""
+    """Train a controller on ``params``' surrogate (:func:`design_params`'); ``progress(fraction)``
+    is called as it goes."""
+    params = design_params(params, config)
     rng = np.random.default_rng(config.seed)
     curriculum = EnvelopeCurriculum(config.seed) if config.curriculum in ("envelope", "mixed") else None
     fixed = training_roads(config) if config.curriculum in ("paper", "mixed") else []
