@@ -91,10 +91,12 @@ class MuJoCoPlant:
         self._reached(env.reset())
 
     def _reached(self, ts) -> None:
+        """A new time step: its measured state and the servo's states, read once."""
         self.ts = ts
         self.measured = np.asarray(self.sensed(ts.observation["state"]), dtype=float).copy()
+        self.servo_state = self._measure_servo()
 
-    def _servo_state(self) -> np.ndarray:
+    def _measure_servo(self) -> np.ndarray:
         """A servo's states as MuJoCo has them: the steering target, the wheels' mean angle and
         the commands still waiting (empty when the surrogate has no servo)."""
         if self.sur.servo is None:
@@ -107,11 +109,11 @@ class MuJoCoPlant:
         then with a servo the applied angle (the wheels' now) and the servo's states."""
         R = self.measured
         body = [R[0], R[1], R[2], self.ts.observation["progress"][0], R[3], R[4]]
-        servo = self._servo_state()
+        servo = self.servo_state
         return np.array([body + ([servo[1], *servo] if len(servo) else [])])
 
     def _R(self) -> np.ndarray:
-        return np.concatenate([self.measured, self._servo_state()])[None]
+        return np.concatenate([self.measured, self.servo_state])[None]
 
     def observe(self, X, u_prev):
         return self._R(), self.ts.observation["road"][None].copy()
@@ -120,9 +122,9 @@ class MuJoCoPlant:
         model = self.sur.step(self.frenet(), u, jac=True)  # the derivatives only
         R_before = self._R()[0]
         self.last_applied = np.asarray(self.applied(u[0]), dtype=float)  # once per step: it may hold state
-        self._reached(self.env.step(self.last_applied))
         if len(self.waiting):
             self.waiting = np.concatenate([[u[0, 0]], self.waiting[:-1]])
+        self._reached(self.env.step(self.last_applied))
         self.steps += 1
         R_after = self._R()
         dR_dR, dR_du = model.dR_dR, model.dR_du

@@ -404,8 +404,8 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
     check_steering_model(steering)
     car = vehicles.vehicle(vehicle)
     records, held_records = drive_manoeuvres(seed, quick, tyres, car, progress=progress, share=0.95)  # then the fits
-    path = fit_steering(records)
-    servo = servo_of(path)
+    steering_report = fit_steering(records)
+    servo = servo_of(steering_report)
     result = fit(records, held_records, initial=nominal_params(car), nominal=paper_nominal(car),
                  max_nfev=QUICK_FIT_EVALUATIONS if quick else FIT_EVALUATIONS,
                  servo=servo if steering == "servo" else None)
@@ -414,13 +414,13 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
     other = "command" if steering == "servo" else "servo"
     alternative = fit(records, held_records, initial=nominal_params(car), nominal=paper_nominal(car),
                       max_nfev=QUICK_FIT_EVALUATIONS, servo=servo if other == "servo" else None)
-    path.update(in_surrogate=steering == "servo", yaw_inertia=result.params.yaw_inertia,
-                car_yaw_inertia=nominal_params(car).yaw_inertia,
-                other_model={"steering": other, "yaw_inertia": alternative.params.yaw_inertia,
-                             "held_out_nrmse": alternative.held_out_nrmse},
-                example=steering_example(records[0], held_records[0], servo,
-                                         {steering: result.params, other: alternative.params}))
-    steering_report = path
+    steering_report.update(
+        in_surrogate=steering == "servo", yaw_inertia=result.params.yaw_inertia,
+        car_yaw_inertia=nominal_params(car).yaw_inertia,
+        other_model={"steering": other, "yaw_inertia": alternative.params.yaw_inertia,
+                     "held_out_nrmse": alternative.held_out_nrmse},
+        example=steering_example(records[0], held_records[0], servo,
+                                 {steering: result.params, other: alternative.params}))
     jacobians = compare_jacobians(result.params, tyres, car)
     if progress is not None:
         progress(1.0)
