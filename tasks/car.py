@@ -470,6 +470,10 @@ class Physics(engine.Physics):
         """Road-wheel angles fl, fr, rad."""
         return np.array([self.named.data.sensordata[f"steer_angle_{w}"][0] for w in ("fl", "fr")])
 
+    def steering_rates(self) -> np.ndarray:
+        """Road-wheel steering rates fl, fr, rad/s."""
+        return np.array([self.named.data.qvel[f"steer_{w}"][0] for w in ("fl", "fr")])
+
     def wheel_loads(self) -> np.ndarray:
         """Normal loads fl, fr, rl, rr from the contact solution, N."""
         return self._loads.copy()

@@ -164,6 +164,39 @@ def test_adapting_with_a_servo_surrogate_measures_the_servos_states_in_mujoco(co
     assert np.max(np.abs(res.critic.weights[:, :, 7:])) > 0  # it learned on the servo's states
 
 
+def test_adapting_with_a_compliance_tracks_its_lag_from_measured_states(controller):
+    """With a second-order servo and a compliance in the surrogate the plant's R holds the
+    wheels' steering rate as MuJoCo has it, and ends with the compliance's lag: the filter of the
+    measured sideslip, yaw rate over speed and the angle the servo's period applies from its
+    measured states."""
+    from dataclasses import replace
+
+    from dhp.evaluate.adapt import MuJoCoPlant
+    from dhp.surrogate.bicycle import Roads, Surrogate
+    from dhp.surrogate.servo import Compliance, Servo
+
+    servo = Servo(0.0243, compliance=Compliance((0.0,) * 3, (-0.1, 0.4, -0.12), 0.85), natural_frequency=80.0)
+    params = replace(controller.surrogate_params(), servo=servo)
+    env = _env(controller)
+    sur = Surrogate(params, Roads([env.task.track]), v_hat=env.task.speed, **controller.previews)
+    plant = MuJoCoPlant(env, sur)
+    rows, lags = [], []
+    for _ in range(40):
+        R, road = plant.observe(None, None)
+        u = controller.policy(R[:, :7], road)
+        # the servo's period from its measured states (MuJoCo's target and angle) under this command
+        applied = Servo(0.0243, natural_frequency=80.0).step(R[:, 7:10], u[:, 0])[0][0]
+        assert R[0, 9] == pytest.approx(float(np.mean(env.physics.steering_rates())))
+        rows.append([R[0, 0], R[0, 2] / R[0, 1], applied])
+        lags.append(R[0, -3:])
+        plant.step(plant.frenet(), u)
+    assert R.shape == (1, 13) and plant.frenet().shape == (1, 13)
+    rows, lags = np.array(rows), np.array(lags)
+    np.testing.assert_allclose(lags[0], [rows[0, 0], rows[0, 1], 0.0], atol=1e-15)  # at rest, wheels straight
+    np.testing.assert_allclose(lags[1:], 0.85 * lags[:-1] + 0.15 * rows[:-1], atol=1e-12)
+    assert np.abs(lags[:, 2]).max() > 1e-4  # the car steered: the lag moved
+
+
 def test_adapting_on_a_local_model_learned_online(controller):
     """derivatives="rls": the Jacobians come from the recursive least squares model of the measured
     increments (dhp.evaluate.rls), started from the surrogate's; the drive learns and the estimate

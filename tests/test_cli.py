@@ -52,21 +52,29 @@ def test_run_quick_files_hold_consistent_contents(quick_run):
         assert row["mujoco"]["max_abs_ye"] >= 0 and row["mujoco"]["status"] in ("finished", "crashed", "timeout")
     surrogate = json.loads((out / "surrogate.json").read_text())
     assert {"params", "estimates", "report", "provenance"} <= set(surrogate)
-    # Issue 18: the steering servo (slew, first-order lag, dead time) identified and carried by the
-    # surrogate; the paper's model fitted beside it inflates the yaw inertia to stand in for the lag.
+    # Issue 18: the steering path (slew, servo lag, dead time and the body's deflection of the wheels)
+    # identified and carried by the surrogate; the paper's model fitted beside it inflates the yaw
+    # inertia to stand in for them, and the servo alone still by more than the compliant model.
     steering = surrogate["report"]["steering"]
     assert 0.005 < steering["time_constant_s"] < 0.1 and steering["nrmse"] < 0.05
     assert steering["in_surrogate"] and surrogate["params"]["servo"]["time_constant"] == steering["time_constant_s"]
-    assert surrogate["provenance"]["steering"] == "servo"
-    other = steering["other_model"]
-    assert other["steering"] == "command" and steering["yaw_inertia"] < 0.9 * other["yaw_inertia"]
-    # The figure's example: the servo's angle follows MuJoCo's wheels far closer than the command does.
+    assert surrogate["provenance"]["steering"] == steering["model"] == "compliant"
+    comp = steering["compliance"]
+    assert surrogate["params"]["servo"]["compliance"] == {k: comp[k] for k in ("now", "lagged", "decay")}
+    assert comp["nrmse"] < comp["nrmse_servo_alone"] and 0.3 < comp["explained"] < 1.0
+    others = steering["other_models"]
+    assert set(others) == {"servo", "command"}
+    car_inertia = steering["car_yaw_inertia"]
+    assert abs(steering["yaw_inertia"] - car_inertia) < abs(others["servo"]["yaw_inertia"] - car_inertia)
+    assert steering["yaw_inertia"] < 0.9 * others["command"]["yaw_inertia"]
+    # The figure's example: the servo's angle follows MuJoCo's wheels far closer than the command does,
+    # and with the compliance closer still.
     ex = {k: np.asarray(v) for k, v in steering["example"].items() if isinstance(v, list)}
     assert len(ex["time"]) == len(ex["command"]) == len(ex["measured"]) == len(ex["servo"]) > 100
-    rms = {k: np.sqrt(np.mean((ex[k] - ex["measured"]) ** 2)) for k in ("servo", "command")}
-    assert rms["servo"] < 0.5 * rms["command"]
-    assert set(steering["example"]["yaw_rate"]) == {"servo", "command"}
-    assert other["yaw_inertia"] > 1.3 * steering["car_yaw_inertia"]
+    rms = {k: np.sqrt(np.mean((ex[k] - ex["measured"]) ** 2)) for k in ("compliant", "servo", "command")}
+    assert rms["compliant"] < rms["servo"] < 0.5 * rms["command"]
+    assert set(steering["example"]["yaw_rate"]) == {"compliant", "servo", "command"}
+    assert others["command"]["yaw_inertia"] > 1.3 * car_inertia
     ctrl = TSKController.load(out / "controller.json")
     assert ctrl.metadata["trained_on"]["surrogate"]["source"] == str(out / "surrogate.json")
     assert ctrl.metadata["trained_on"]["params"] == surrogate["params"]
@@ -148,6 +156,17 @@ def test_compare_names_the_roads_it_knows_when_given_an_unknown_one(quick_run):
     proc = _cli("compare", "--run", str(out), "--road", "nowhere", "--no-optimal", "--out", str(out / "x.json"))
     assert proc.returncode == 2 and "nowhere" in proc.stdout and "s_curve_10" in proc.stdout
     assert not (out / "x.json").exists()
+
+
+def test_the_clis_default_steering_is_the_identifications_and_a_bad_one_is_refused(tmp_path):
+    from dhp.app import cli
+    from dhp.surrogate import identify
+
+    assert cli.DEFAULT_STEERING == identify.DEFAULT_STEERING and cli.DEFAULT_STEERING in identify.STEERING_MODELS
+    bad = _cli("identify", "--steering", "servos", "--out", str(tmp_path / "i"))
+    refusal = "steering must be one of ('compliant', 'servo', 'command'), got 'servos'"
+    assert bad.returncode == 2 and refusal in bad.stdout
+    assert not (tmp_path / "i").exists()
 
 
 def test_tune_settings_come_from_the_dataclasses_themselves(tmp_path):

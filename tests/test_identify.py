@@ -12,14 +12,16 @@ from dhp.surrogate.identify import (
     _get,
     excitation_set,
     fit,
+    fit_compliance,
     fit_steering,
     identify,
     paper_nominal,
+    predict,
     run_manoeuvre,
     validation_set,
     with_servo,
 )
-from dhp.surrogate.servo import Servo
+from dhp.surrogate.servo import Compliance, Servo
 from tasks.interface import CONTROL_TIMESTEP
 from tasks.tyre import MagicFormula
 
@@ -130,7 +132,19 @@ def test_the_steering_servo_lag_is_recovered_from_commands_and_measured_angles()
                for i, (c, a, n) in enumerate(zip(commands, angles, lengths))]
     got = fit_steering(records)
     assert got["time_constant_s"] == pytest.approx(0.04, rel=1e-5) and got["nrmse"] < 1e-6
-    assert got["dead_time_s"] == 0.0
+    assert got["dead_time_s"] == 0.0 and got["order"] == 1 and got["natural_frequency_rad_s"] is None
+    # A second-order servo (80 rad/s, the same 40 ms lag behind a ramp) is told apart where the
+    # commands step within a period (small steps every period, as the PRBS manoeuvre drives).
+    dither = commands + np.repeat(rng.choice([-0.0015, 0.0015], (4, 250)), 1, axis=1)
+    knuckle = Servo(0.04, natural_frequency=80.0).response(dither)[0]
+    stepped = [replace(r, u=np.column_stack([c[:len(r.u)], np.zeros(len(r.u))]), steer=a[:len(r.u)])
+               for r, c, a in zip(records, dither, knuckle)]
+    second = fit_steering(stepped)
+    assert second["order"] == 2 and second["natural_frequency_rad_s"] == pytest.approx(80.0, rel=1e-4)
+    assert second["time_constant_s"] == pytest.approx(0.04, rel=1e-4) and second["damping_ratio"] == pytest.approx(1.6)
+    lo, hi = second["ci95_natural_frequency"]
+    assert lo - 1e-6 <= 80.0 <= hi + 1e-6 and hi - lo < 1.0
+    assert second["nrmse"] < 1e-6 < second["nrmse_first_order"]
     # The same commands reaching the servo three periods late (the sweep's steering delay): found.
     late = Servo(0.04, dead_time=3).response(commands)[0]
     delayed = fit_steering([replace(r, steer=a[:len(r.steer)]) for r, a in zip(records, late)])
@@ -144,3 +158,40 @@ def test_the_steering_servo_lag_is_recovered_from_commands_and_measured_angles()
     assert not np.allclose(applied, records[0].u[:, 0])
     with pytest.raises(ValueError, match="no record holds the measured steering angle"):
         fit_steering([_good()])
+
+
+def test_the_compliance_is_recovered_and_the_model_is_scored_on_its_own_states():
+    """fit_compliance on angles a known compliance made along a drive (MuJoCo's states measured,
+    the deflection added to the servo's angle): its lagged coefficients and decay come back,
+    the angle's residual vanishes. predict() runs the compliant model on its own states: on the
+    record it drove, the record comes back; held_out_nrmse is that prediction's."""
+    lag = Compliance(now=(0.0, 0.0, 0.0), lagged=(-0.1, 0.4, -0.12), decay=0.6)
+    truth = replace(BicycleParams(), servo=Servo(0.0243, compliance=lag))
+    rng = np.random.default_rng(4)
+    records = []
+    for i in range(3):
+        commands = np.repeat(rng.uniform(-0.04, 0.04, 12), 25)  # held 0.5 s each
+        X, state, R, U, A, steer = np.zeros((1, 6)), truth.servo.rest(1), [], [], [], []
+        X[0, 1] = 25.0 + 5 * i
+        for c in commands:
+            wheel, after = truth.servo.step(state, np.array([c]), body=X[:, :3])
+            u = np.array([[wheel[0], 0.02]])
+            xdot, _ = world_derivatives(truth, X, u)
+            R.append([X[0, 0], X[0, 1], X[0, 2], 0.0, 0.0, 0.0, 0.0])
+            U.append([c, 0.02])
+            A.append(X[0, 1] * (xdot[0, 0] + X[0, 2]))
+            # MuJoCo's wheel angle at the period's end: the servo's, deflected as in the period
+            steer.append(after[0, 1] + wheel[0] - Servo(0.0243).step(state[:, :2], np.array([c]))[0][0])
+            X, state = step_world(truth, X, u), after
+        records.append(Record(f"r{i}", np.array(R), np.array(U), np.array(A), np.array(steer)))
+    got = fit_compliance(records, Servo(0.0243))
+    assert got["decay"] == 0.6 and got["now"] == [0.0, 0.0, 0.0]
+    np.testing.assert_allclose(got["lagged"], lag.lagged, atol=1e-8)
+    assert got["nrmse"] < 1e-8 < got["nrmse_servo_alone"] and got["explained"] > 1 - 1e-9
+    for (lo, hi), c in zip(got["ci95_lagged"], got["lagged"]):
+        assert lo <= c <= hi
+    both = fit_compliance(records, Servo(0.0243), now=("angle",))  # a coefficient on the period's own angle too
+    assert abs(both["now"][2]) < 1e-8 and both["now"][:2] == [0.0, 0.0]
+    np.testing.assert_allclose(predict(truth, records[1]), records[1].measured, atol=1e-9)
+    plain = replace(truth, servo=Servo(0.0243))
+    assert np.abs(predict(plain, records[1]) - records[1].measured).max() > 1e-4  # the deflection matters

@@ -1,5 +1,6 @@
 """The steering servo (dhp.surrogate.servo) and the surrogate that carries it: the car's
-slew and lag reproduced, exact Jacobians through both, files, and the paper's model kept."""
+slew and lag reproduced, the body's deflection of the wheels (compliance), exact Jacobians
+through all of it, files, and the paper's model kept."""
 
 import json
 from dataclasses import replace
@@ -12,11 +13,12 @@ from dhp.learn.critic import TSKCritic, scales
 from dhp.learn.train import DHPConfig, dhp_step
 from dhp.learn.tune import initial_controller
 from dhp.surrogate.bicycle import APPLIED, BicycleParams, Roads, Surrogate
-from dhp.surrogate.servo import MAX_DEAD_TIME, SUBSTEPS, Servo
+from dhp.surrogate.servo import MAX_DEAD_TIME, SUBSTEPS, Compliance, Servo
 from tasks import s_curve
 from tasks.interface import CONTROL_TIMESTEP, STEER_RATE
 
 LAG = Servo(0.0243)
+BENT = Compliance(now=(0.3, 0.4, 0.05), lagged=(-0.1, 0.4, -0.12), decay=0.6)  # all six, as an identification may give
 
 
 def _by_hand(tau, commands):
@@ -59,35 +61,107 @@ def test_the_servo_is_the_cars_slew_and_lag_and_step_agrees_with_response():
     assert np.all(late[:3] == 0.0)
 
 
-@pytest.mark.parametrize("dead", [0, 2])
-def test_the_servo_jacobians_are_exact_slewing_or_not(dead):
-    servo = Servo(0.03, dead)
+@pytest.mark.parametrize("dead, compliance, w", [(0, None, None), (2, None, None), (0, BENT, None), (2, BENT, None),
+                                                 (0, None, 80.0), (2, BENT, 80.0)])
+def test_the_servo_jacobians_are_exact_slewing_or_not(dead, compliance, w):
+    servo = Servo(0.03, dead, compliance=compliance, natural_frequency=w)
     rng = np.random.default_rng(dead)
     state = rng.normal(0.0, 0.05, (6, servo.n_states))
     command = state[:, 0] + np.array([0.001, -0.001, 0.05, -0.05, 0.0015, 0.3])  # within and past the slew
-    applied, after, d_applied, d_after = servo.step(state, command, jac=True)
+    body = np.column_stack([rng.normal(0.0, 0.02, 6), [25.0, 30.0, 0.5, 40.0, 22.0, 35.0], rng.normal(0.0, 0.1, 6)])
+    applied, after, d_applied, d_after = servo.step(state, command, jac=True, body=body)
+    n = servo.n_states
+    assert d_applied.shape == (6, n + 4) and d_after.shape == (6, n, n + 4)
     eps = 1e-7
-    for col in range(servo.n_states + 1):
-        plus, minus = state.copy(), state.copy()
-        cp, cm = command.copy(), command.copy()
-        if col < servo.n_states:
-            plus[:, col] += eps
-            minus[:, col] -= eps
+
+    def nudged(col, h):  # the columns: the states, the command, then the body's beta, v, rho
+        st, c, b = state.copy(), command.copy(), body.copy()
+        if col < n:
+            st[:, col] += h
+        elif col == n:
+            c += h
         else:
-            cp += eps
-            cm -= eps
-        ap, sp = servo.step(plus, cp)
-        am, sm = servo.step(minus, cm)
+            b[:, col - n - 1] += h
+        return servo.step(st, c, body=b)
+
+    for col in range(n + 4):
+        (ap, sp), (am, sm) = nudged(col, eps), nudged(col, -eps)
         np.testing.assert_allclose(d_applied[:, col], (ap - am) / (2 * eps), atol=1e-7)
         np.testing.assert_allclose(d_after[:, :, col], (sp - sm) / (2 * eps), atol=1e-7)
+    if compliance is None:  # the body does not reach a servo without a compliance
+        assert not d_applied[:, n + 1:].any() and not d_after[:, :, n + 1:].any()
+    else:  # the car at 0.5 m/s: rho / v taken at MIN_FEATURE_SPEED, so nothing of v
+        assert d_applied[2, n + 2] == 0.0 and d_after[2, -2, n + 2] == 0.0
 
 
-@pytest.mark.parametrize("dead", [0, 2])
-def test_the_surrogate_with_a_servo_has_exact_jacobians_on_both_backends(dead):
-    p = replace(BicycleParams(), servo=Servo(0.0243, dead))
+def test_the_second_order_servo_is_the_knuckle_against_its_actuator():
+    """Second order: angle'' = w^2 (target - angle) - 2 zeta w angle', zeta = time_constant w / 2,
+    written out with a fine Euler integration; behind a ramp it lags as the first-order servo of
+    the same time constant does, but a small step reaches the wheels more slowly at first (what
+    MuJoCo's one-period response shows, README)."""
+    w, tau = 80.0, 0.02
+    servo = Servo(tau, natural_frequency=w)
+    assert servo.damping_ratio == pytest.approx(0.8) and servo.n_states == 3 and servo.state_names[2] == "steer_rate"
+    commands = np.concatenate([np.full(5, 0.001), np.full(30, 0.1), np.full(10, -0.05)])
+    h, fine = CONTROL_TIMESTEP / SUBSTEPS, 200
+    target = angle = rate = 0.0
+    ends = []
+    for c in commands:
+        for _ in range(SUBSTEPS):
+            target += min(max(c - target, -STEER_RATE * h), STEER_RATE * h)
+            for _ in range(fine):
+                acc = w * w * (target - angle) - 2 * 0.8 * w * rate
+                rate += acc * h / fine
+                angle += rate * h / fine
+        ends.append(angle)
+    angles, applied = servo.response(commands[None])
+    np.testing.assert_allclose(angles[0], ends, atol=1e-5)  # Euler at 10 us: first-order accurate
+    state = servo.rest(1)
+    for c, a in zip(commands, applied[0]):
+        got, state = servo.step(state, np.array([c]))
+        assert got[0] == pytest.approx(a, abs=1e-15)
+    first = Servo(tau)
+    ramp = np.linspace(0.0, 0.2, 40)  # slower than the slew limit: the target is the command
+    lag1, lag2 = (ramp[-5] - s.response(ramp[None])[0][0, -5] for s in (first, servo))
+    assert lag2 == pytest.approx(lag1, rel=0.1)  # held per period, sampled at its end: within 10 %
+    one1, one2 = (s.response(np.full((1, 1), 0.001))[1][0, 0] for s in (first, servo))
+    assert one2 < 0.8 * one1
+    with pytest.raises(ValueError, match=r"natural_frequency must be None \(first order\) or in \[5.0, 1000.0\]"):
+        Servo(tau, natural_frequency=1.0)
+
+
+def test_the_compliance_deflects_the_servos_angle_by_its_features_and_their_lag():
+    """One period written out: wheel = a + now . f + lagged . L and L <- decay L + (1 - decay) f,
+    f = [beta, rho / v, a]; with every coefficient zero it is the servo alone."""
+    servo = Servo(0.0243, 1, compliance=BENT)
+    state = np.array([[0.01, 0.008, 0.02, 0.001, 0.004, 0.009]])  # target, angle, one waiting, L
+    body = np.array([[0.012, 28.0, 0.15]])
+    wheel, after = servo.step(state, np.array([0.05]), body=body)
+    a, core = Servo(0.0243, 1).step(state[:, :3], np.array([0.05]))
+    f = np.array([0.012, 0.15 / 28.0, a[0]])
+    np.testing.assert_allclose(wheel[0], a[0] + np.dot(BENT.now, f) + np.dot(BENT.lagged, state[0, 3:]), atol=1e-15)
+    np.testing.assert_allclose(after[0, :3], core[0], atol=1e-15)
+    np.testing.assert_allclose(after[0, 3:], 0.6 * state[0, 3:] + 0.4 * f, atol=1e-15)
+    flat = Servo(0.0243, 1, compliance=Compliance((0.0,) * 3, (0.0,) * 3, 0.6))
+    np.testing.assert_allclose(flat.step(state, np.array([0.05]), body=body)[0], a, atol=1e-15)
+    with pytest.raises(ValueError, match=r"needs the body's state \[beta, v, rho\]"):
+        servo.step(state, np.array([0.05]))
+    with pytest.raises(ValueError, match=r"body must have shape \(1, 3\)"):
+        servo.step(state, np.array([0.05]), body=np.zeros((1, 2)))
+    # at rest its lag holds the features of the car as it is, so that a steady car stays steady
+    rest = servo.rest(1, 0.02, body=body)
+    np.testing.assert_allclose(rest[0, 3:], [0.012, 0.15 / 28.0, 0.02])
+    held = np.array([0.02, 0.02, 0.02])  # the servo's own states already hold 0.02
+    assert np.allclose(rest[0, :3], held)
+
+
+@pytest.mark.parametrize("dead, compliance, w", [(0, None, None), (2, None, None), (1, BENT, None), (1, BENT, 80.0)])
+def test_the_surrogate_with_a_servo_has_exact_jacobians_on_both_backends(dead, compliance, w):
+    p = replace(BicycleParams(), servo=Servo(0.0243, dead, compliance=compliance, natural_frequency=w))
     roads = Roads([s_curve(150.0)] * 3, np.arange(3))
     fast, ref = (Surrogate(p, roads, v_hat=30.0, backend=b) for b in ("compiled", "numpy"))
-    assert fast.width == 6 + 1 + 2 + dead and fast.r_width == 7 + 2 + dead
+    extra = (0 if compliance is None else 3) + (0 if w is None else 1)
+    assert fast.width == 6 + 1 + 2 + dead + extra and fast.r_width == 7 + 2 + dead + extra
     X = fast.start(s=np.array([40.0, 80.0, 120.0]), y_e=0.1)
     X[:, APPLIED:] = np.random.default_rng(1).normal(0.0, 0.02, (3, fast.width - APPLIED))
     u = np.array([[0.03, 0.05], [0.021, 0.02], [-0.01, 0.1]])
@@ -119,18 +193,32 @@ def test_dhp_trains_through_the_servos_states():
 
 
 def test_servo_files_round_trip_and_old_files_load_as_the_papers_model():
-    p = replace(BicycleParams(), servo=Servo(0.025, 2))
-    text = json.dumps(p.to_dict())
-    assert BicycleParams.from_dict(json.loads(text)) == p
+    for servo in (Servo(0.025, 2), Servo(0.025, 2, compliance=BENT),
+                  Servo(0.025, 2, compliance=BENT, natural_frequency=80.0)):
+        p = replace(BicycleParams(), servo=servo)
+        text = json.dumps(p.to_dict())
+        assert BicycleParams.from_dict(json.loads(text)) == p
     old = BicycleParams().to_dict()
     del old["servo"]
     assert BicycleParams.from_dict(old).servo is None
+    older = replace(BicycleParams(), servo=Servo(0.025, 2)).to_dict()
+    del older["servo"]["compliance"]  # a servo from before the compliance: none
+    assert BicycleParams.from_dict(older).servo == Servo(0.025, 2)
+    bent = replace(BicycleParams(), servo=Servo(0.025, compliance=BENT)).to_dict()
+    bent["servo"]["compliance"]["decay"] = 1.0
+    with pytest.raises(ValueError, match=r"servo.compliance.decay must be a number in \[0.0, 0.99\], got 1.0"):
+        BicycleParams.from_dict(bent)
+    bent["servo"]["compliance"] = {"now": [0, 0], "lagged": [0, 0, 0], "decay": 0.5}
+    with pytest.raises(ValueError, match=r"servo.compliance.now"):
+        BicycleParams.from_dict(bent)
+    with pytest.raises(ValueError, match=r"compliance lagged must be 3 numbers in \[-10.0, 10.0\]"):
+        Compliance((0.0,) * 3, (0.0, 11.0, 0.0), 0.5)
     bad = p.to_dict()
     bad["servo"]["dead_time"] = MAX_DEAD_TIME + 1
     with pytest.raises(ValueError, match=r"servo dead_time must be an integer number of control periods in \[0, 5\]"):
         BicycleParams.from_dict(bad)
     bad["servo"] = {"time_constant": 0.02}
-    with pytest.raises(ValueError, match="servo must have exactly the keys"):
+    with pytest.raises(ValueError, match="servo must have the keys"):
         BicycleParams.from_dict(bad)
     with pytest.raises(ValueError, match=r"servo time_constant must be in \[0.001, 0.5\], got 0.0"):
         Servo(0.0)

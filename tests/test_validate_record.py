@@ -142,7 +142,7 @@ def test_a_servo_controllers_critic_is_recorded_on_the_servos_states_too(tmp_pat
     chunks = rc.RrdReader(str(path)).stream().to_chunks()
     drive = results[0].mujoco
     _, lam = recorded_series(chunks, f"/validation/{results[0].name}/mujoco/critic/lambda_y_e")
-    R = np.column_stack([drive.state, servo.states(drive.action[:, 0])])
+    R = np.column_stack([drive.state, servo.states(drive.action[:, 0], body=drive.state[:, :3])])
     np.testing.assert_allclose(lam, critic(R, drive.road)[:, 3])
     assert np.any(R[:, 8] != 0) and not np.allclose(lam, critic(np.column_stack([drive.state, 0 * R[:, 7:]]),
                                                               drive.road)[:, 3])

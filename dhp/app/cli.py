@@ -17,6 +17,10 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from dhp import io
 from dhp.app import tables
 
+# dhp.surrogate.identify.DEFAULT_STEERING, written out: the CLI starts without importing the models
+# (tests/test_cli.py holds the two equal)
+DEFAULT_STEERING = "compliant"
+
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
 console = Console(width=None if sys.stdout.isatty() else 140)
 
@@ -24,8 +28,9 @@ Out = Annotated[Path, typer.Option("--out", help="Run directory (created if miss
 Quick = Annotated[bool, typer.Option(help="Smoke run: a short version of the stage.")]
 Tyres = Annotated[str, typer.Option(help="MuJoCo tyre mode: magic_formula or contact.")]
 Steering = Annotated[str, typer.Option(
-    help="the surrogate's steering: servo (the identified dead time, slew and lag in the model) or command "
-         "(the paper's model: the command is the wheel angle)")]
+    help="the surrogate's steering: compliant (the identified servo, dead time, slew and lag, and the body's "
+         "deflection of the wheels in the model), servo (the servo alone) or command (the paper's model: the "
+         "command is the wheel angle)")]
 VehicleOption = Annotated[str, typer.Option(
     "--vehicle", help="the MuJoCo car: paper (650 kg), sedan (1500 kg), suv (2100 kg) or a .json file of its fields")]
 Video = Annotated[bool, typer.Option(help="frames of MuJoCo's chase camera in run.rrd (--no-video is faster)")]
@@ -80,7 +85,7 @@ def clear_errors():
         raise typer.Exit(code=130) from None
 
 
-def identify_command(out: Path, seed: int, quick: bool, tyres: str, vehicle, steering: str = "servo") -> Path:
+def identify_command(out: Path, seed: int, quick: bool, tyres: str, vehicle, steering: str = DEFAULT_STEERING) -> Path:
     """``vehicle``: a ``tasks.vehicles.Vehicle``."""
     from dhp.app import figures
     from dhp.surrogate.identify import identify
@@ -113,12 +118,18 @@ def identify_command(out: Path, seed: int, quick: bool, tyres: str, vehicle, ste
     console.print(jac)
     steer = rep["steering"]
     lo, hi = steer["ci95"]
-    other = steer["other_model"]
     where = "in the surrogate" if steer["in_surrogate"] else "not in the surrogate (--steering command)"
-    console.print(f"steering servo ({where}): time constant {1e3 * steer['time_constant_s']:.1f} ms "
+    comp = steer["compliance"]
+    others = ", ".join(f"{m}: {o['yaw_inertia']:.0f}" for m, o in steer["other_models"].items())
+    order = "first order" if steer.get("order", 1) == 1 else (
+        f"second order, {steer['natural_frequency_rad_s']:.0f} rad/s [{steer['ci95_natural_frequency'][0]:.0f}, "
+        f"{steer['ci95_natural_frequency'][1]:.0f}], damping {steer['damping_ratio']:.2f}")
+    console.print(f"steering servo ({where}): {order}, lag {1e3 * steer['time_constant_s']:.1f} ms "
                   f"[{1e3 * lo:.1f}, {1e3 * hi:.1f}], dead time {1e3 * steer['dead_time_s']:.0f} ms, NRMSE "
-                  f"{steer['nrmse']:.1%}; yaw inertia {steer['yaw_inertia']:.0f} kg m^2 (with the "
-                  f"{other['steering']} model: {other['yaw_inertia']:.0f}; the car's: {steer['car_yaw_inertia']:.0f})")
+                  f"{steer['nrmse']:.1%}; compliance (in the surrogate with --steering compliant) explains "
+                  f"{comp['explained']:.0%} of the rest (NRMSE {comp['nrmse']:.1%}); yaw inertia "
+                  f"{steer['yaw_inertia']:.0f} kg m^2 with the {steer['model']} model ({others}; the car's: "
+                  f"{steer['car_yaw_inertia']:.0f})")
     console.print(f"identification time {result.wall_time:.1f} s for the fit, "
                   f"{doc['provenance']['simulated_seconds']:.0f} s of MuJoCo driving")
     return path
@@ -131,7 +142,7 @@ def identify(
     tyres: Tyres = "magic_formula",
     quick: Quick = False,
     vehicle: VehicleOption = "paper",
-    steering: Steering = "servo",
+    steering: Steering = DEFAULT_STEERING,
 ):
     """Identify the surrogate from MuJoCo manoeuvres; writes surrogate.json."""
     from dhp.surrogate.identify import check_steering_model
@@ -280,8 +291,9 @@ def run(
         help="the MuJoCo car: paper (650 kg), sedan (1500 kg), suv (2100 kg) or a .json file of its fields "
              "[default: paper, or the replayed run's]")] = None,
     steering: Annotated[str | None, typer.Option(
-        help="the surrogate's steering: servo (identified into the model) or command (the paper's model) "
-             "[default: servo, or the replayed run's]")] = None,
+        help="the surrogate's steering: compliant (the servo and the body's deflection of the wheels identified "
+             "into the model), servo (the servo alone) or command (the paper's model) "
+             f"[default: {DEFAULT_STEERING}, or the replayed run's]")] = None,
 ):
     """The whole pipeline on embedded defaults: identify, tune (U2, and U1 for comparison),
     validate in MuJoCo, record for Rerun.
@@ -305,7 +317,7 @@ def run(
         except ValueError as e:
             raise ValueError(f"{config}: {e}") from None
         tyres = tyres or replayed.get("tyres", "magic_formula")
-        steering = steering or replayed.get("steering", "servo")
+        steering = steering or replayed.get("steering", DEFAULT_STEERING)
         quick = quick or bool(replayed.get("quick", False))
         check_tyres(tyres)
         check_steering_model(steering)

@@ -176,6 +176,8 @@ def steering_servo(example: dict, path: Path) -> Path:
     a.step(t, example["command"], where="pre", color="0.6", label="command (held over each period)")
     a.plot(t, example["measured"], "k-", lw=2, label="MuJoCo wheel angle (end of period)")
     a.plot(t, example["servo"], "C1--", label="identified servo (slew + lag)")
+    if "compliant" in example:  # runs from before the compliance was identified lack it
+        a.plot(t, example["compliant"], "C2:", lw=2, label="servo + compliance (MuJoCo's states)")
     a.set_xlabel("time (s)")
     a.set_ylabel("steering angle (rad)")
     a.set_title(f"steering path, {example['record']}")

@@ -165,7 +165,7 @@ def _controller_internals(rec, base: str, trace, controller, critic) -> None:
         R = trace.state
         servo = controller.surrogate_params().servo
         if servo is not None:  # the critic's R holds the servo's states too: as its model has them along the drive
-            R = np.column_stack([R, servo.states(trace.action[:, 0])])
+            R = np.column_stack([R, servo.states(trace.action[:, 0], body=R[:, :3])])
         lam = critic(R, trace.road)
         for j, name in enumerate(STATE_NAMES):
             _series(rec, f"{base}/critic/lambda_{name}", trace.time, lam[:, j])

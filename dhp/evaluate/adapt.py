@@ -38,6 +38,7 @@ from dhp.learn.critic import TSKCritic
 from dhp.learn.fuzzy import TSKController
 from dhp.learn.train import DHPConfig, TrainingDiverged, dhp_step
 from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, Transition
+from dhp.surrogate.servo import COMPLIANCE_STATES
 
 DERIVATIVES = ("surrogate", "rls")
 
@@ -88,6 +89,7 @@ class MuJoCoPlant:
         self.steps = 0
         dead = 0 if surrogate.servo is None else surrogate.servo.dead_time
         self.waiting = np.zeros(dead)  # the controller's last commands, newest first (the servo's dead time)
+        self.lag = None  # a compliance's lag (dhp.surrogate.servo): at rest at the first state, then the model's
         self._reached(env.reset())
 
     def _reached(self, ts) -> None:
@@ -97,12 +99,21 @@ class MuJoCoPlant:
         self.servo_state = self._measure_servo()
 
     def _measure_servo(self) -> np.ndarray:
-        """A servo's states as MuJoCo has them: the steering target, the wheels' mean angle and
-        the commands still waiting (empty when the surrogate has no servo)."""
-        if self.sur.servo is None:
+        """A servo's states as MuJoCo has them: the steering target, the wheels' mean angle (and
+        rate, second order) and the commands still waiting (empty when the surrogate has no servo); then a compliance's
+        lag, which is a filter of measured features (the surrogate's own update of it, fed the
+        measured state, is exact)."""
+        servo = self.sur.servo
+        if servo is None:
             return np.zeros(0)
         physics = self.env.physics
-        return np.concatenate([[physics.steer_target(), float(np.mean(physics.steering_angles()))], self.waiting])
+        rate = [float(np.mean(physics.steering_rates()))] if servo.order == 2 else []
+        state = [[physics.steer_target(), float(np.mean(physics.steering_angles())), *rate], self.waiting]
+        if servo.compliance is not None:
+            if self.lag is None:
+                self.lag = servo.rest(1, state[0][1], body=self.measured[None, :3])[0, -COMPLIANCE_STATES:]
+            state.append(self.lag)
+        return np.concatenate(state)
 
     def frenet(self) -> np.ndarray:
         """The measured state as the surrogate's ``X`` (1, ``width``): ``[beta, v, rho, s, y_e, psi_e]``,
@@ -124,6 +135,8 @@ class MuJoCoPlant:
         self.last_applied = np.asarray(self.applied(u[0]), dtype=float)  # once per step: it may hold state
         if len(self.waiting):
             self.waiting = np.concatenate([[u[0, 0]], self.waiting[:-1]])
+        if self.lag is not None:
+            self.lag = model.X[0, -COMPLIANCE_STATES:].copy()
         self._reached(self.env.step(self.last_applied))
         self.steps += 1
         R_after = self._R()

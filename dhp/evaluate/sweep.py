@@ -173,9 +173,10 @@ def reidentify_case(case: Case, controller: dict, spec=None, vehicle=None, quick
     delays, noise and gusts; ``quick``: the reduced set), tune a controller on that surrogate with
     the given controller's configuration (one tuning; the next seed if it diverges, up to three),
     and drive the case with it. Returns :func:`run_case`'s result with the identified parameters,
-    their held-out NRMSE, the identified steering path (servo lag and dead time, in the surrogate
-    when the given controller's surrogate had a servo) and the tuning's seed (``identified``), or
-    ``{"case", "identified", "failed"}`` when every tuning diverged."""
+    their held-out NRMSE, the identified steering path (servo lag and dead time, and the
+    compliance, in the surrogate when the given controller's surrogate had them) and the
+    tuning's seed (``identified``), or ``{"case", "identified", "failed"}`` when every tuning
+    diverged."""
     from dhp.learn.train import TrainingDiverged
     from dhp.learn.tune import TuneConfig, tune
     from dhp.surrogate import identify as ident
@@ -187,7 +188,10 @@ def reidentify_case(case: Case, controller: dict, spec=None, vehicle=None, quick
         case.seed % 1000, quick, vehicle=car, perturbed=lambda i, track: perturbed_car(case, car, track,
                                                                                         seed=case.seed + 1 + i))
     steering = ident.fit_steering(records)
-    servo = ident.servo_of(steering) if ctrl.surrogate_params().servo is not None else None
+    given = ctrl.surrogate_params().servo  # the re-identified surrogate takes the given one's steering model
+    if given is not None and given.compliance is not None:
+        steering["compliance"] = ident.fit_compliance(records, ident.servo_of(steering))
+    servo = ident.servo_of(steering) if given is not None else None
     fitted = ident.fit(records, held, initial=nominal_params(car), nominal=ident.paper_nominal(car),
                        max_nfev=ident.QUICK_FIT_EVALUATIONS if quick else ident.FIT_EVALUATIONS, servo=servo)
     identified = {"params": fitted.params.to_dict(), "held_out_nrmse": fitted.held_out_nrmse, "steering": steering}

@@ -23,11 +23,11 @@ import numpy as np
 from dhp import io
 from dhp.learn import kernels
 from dhp.learn.antecedents import N_RULES, Antecedents
-from dhp.surrogate.servo import MAX_DEAD_TIME
+from dhp.surrogate.servo import MAX_STATES
 from tasks.guidance import RHO_HAT
 
 R_SCALE = np.array([0.05, 30.0, 0.2, 1.0, 0.1, 5.0, 2.0])  # beta, v, rho, y_e, psi_e, v_e, v_dot
-SERVO_SCALE = 0.05  # rad: each steering servo state (a wheel angle or a waiting command)
+SERVO_SCALE = 0.05  # rad: each steering servo state (a wheel angle, a waiting command, a compliance's lag)
 
 
 def scales(extra_states: int = 0) -> np.ndarray:
@@ -99,7 +99,7 @@ class TSKCritic:
         for key in ("r_scale", "weights"):
             if key not in d:
                 raise ValueError(f"{name} has no {key!r}")
-        widest = len(R_SCALE) + 2 + MAX_DEAD_TIME  # R with the widest servo
+        widest = len(R_SCALE) + MAX_STATES  # R with the widest steering path
         if not (isinstance(d["r_scale"], list) and len(R_SCALE) <= len(d["r_scale"]) <= widest):
             raise ValueError(f"{name}.r_scale must be a list of {len(R_SCALE)} to {widest} numbers (one per "
                              f"component of R), got {io.shown(d['r_scale'])}")

@@ -144,7 +144,9 @@ class BicycleParams:
         return self.mass / self.wheelbase * (self.l_b / self.front.stiffness - self.l_f / self.rear.stiffness)
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        d["servo"] = None if self.servo is None else self.servo.to_dict()
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> BicycleParams:
@@ -583,7 +585,7 @@ class Surrogate:
     def _step_with_servo(self, X, u, jac: bool) -> Transition:
         """The servo's period, then the body's under the angle it applied; the Jacobians by the
         chain rule through both (exact; joined per car in :func:`dhp.surrogate.servo.compose`)."""
-        stepped = self.servo.step(X[:, APPLIED + 1:], u[:, 0], jac)
+        stepped = self.servo.step(X[:, APPLIED + 1:], u[:, 0], jac, body=X[:, :3])
         applied, after = stepped[0], stepped[1]
         body = self._body_step(np.ascontiguousarray(X[:, :6]), np.column_stack([applied, u[:, 1]]), jac)
         if not jac:

@@ -38,7 +38,7 @@ from scipy.optimize import least_squares
 import tasks
 from dhp.surrogate import kernels
 from dhp.surrogate.bicycle import BicycleParams, nominal_params, step_world, world_derivatives
-from dhp.surrogate.servo import MAX_DEAD_TIME, Servo
+from dhp.surrogate.servo import COMPLIANCE_FEATURES, MAX_DEAD_TIME, MIN_FEATURE_SPEED, Compliance, Servo
 from tasks import vehicles
 from tasks.car import CAR_XML
 from tasks.driver import SpeedHold
@@ -137,7 +137,17 @@ def excitation_set(seed: int = 0, quick: bool = False) -> list[Manoeuvre]:
             out.append(Manoeuvre(f"slip_{v:.0f}_{kappa:+.2f}", v, 3.0,
                                  lambda t, o, k=k: np.array([0.0, k if t > 0.3 else 0.008])))
     out.append(Manoeuvre("coast_45", 45.0, 6.0 if quick else 12.0, lambda t, o: np.array([0.0, 0.0])))
+    # Small steering steps every period (a pseudo-random binary sequence about a gentle turn): the
+    # servo's response within a period, which the slew-limited steps and ramps above cannot show
+    # (a first- and a second-order servo of the same lag fit them alike).
+    bits = rng.choice([-1.0, 1.0], PRBS_PERIODS)
+    hold = _hold(30.0)
+    out.append(Manoeuvre("steer_prbs_30", 30.0, PRBS_PERIODS * CONTROL_TIMESTEP, lambda t, o, b=bits, h=hold: np.array(
+        [PRBS_OFFSET + PRBS_AMPLITUDE * b[min(int(t / CONTROL_TIMESTEP + 1e-9), len(b) - 1)], h(o)])))
     return out
+
+
+PRBS_PERIODS, PRBS_OFFSET, PRBS_AMPLITUDE = 200, 0.004, 0.0015  # 4 s; rad: below a period's slew when one bit flips
 
 
 def validation_set(seed: int = 1000, count: int = 6) -> list[Manoeuvre]:
@@ -245,10 +255,31 @@ def nrmse(predicted: np.ndarray, measured: np.ndarray) -> np.ndarray:
     return err / np.maximum(span, 1e-9)
 
 
+def predict(p: BicycleParams, record: Record) -> np.ndarray:
+    """Open-loop prediction (T, 4) of ``record`` from its first state under its commands,
+    through ``p``'s steering path. A compliance deflects the wheels by the model's own body
+    state, so that model runs period by period (its servo and body stepped in turn); the others
+    turn the commands into angles first and run in one compiled call."""
+    servo = p.servo
+    if servo is None or servo.compliance is None:
+        return simulate(p, record.R[:1, :3], body_inputs([record], servo)[0].u[None])[0]
+    X = np.zeros((1, 6))
+    X[0, :3] = record.R[0, :3]
+    state = servo.rest(1, body=X[:, :3])
+    out = np.empty((len(record.u), 4))
+    for k in range(len(record.u)):
+        wheel, state = servo.step(state, record.u[k:k + 1, 0], body=X[:, :3])
+        u = np.array([[wheel[0], record.u[k, 1]]])
+        xdot, _ = world_derivatives(p, X, u)
+        out[k] = X[0, 0], X[0, 1], X[0, 2], X[0, 1] * (xdot[0, 0] + X[0, 2])
+        X = step_world(p, X, u)
+    return out
+
+
 def held_out_nrmse(p: BicycleParams, records: list[Record]) -> dict:
-    """Open-loop prediction of each whole record from its first state (through ``p``'s servo,
-    if it has one)."""
-    pred = [simulate(p, r.R[:1, :3], r.u[None])[0] for r in body_inputs(records, p.servo)]
+    """Open-loop prediction of each whole record from its first state (through ``p``'s
+    steering path, if it has one: :func:`predict`)."""
+    pred = [predict(p, r) for r in records]
     meas = np.concatenate([r.measured for r in records])
     scores = nrmse(np.concatenate(pred), meas)
     return {name: float(s) for name, s in zip(SIGNALS, scores)}
@@ -284,7 +315,10 @@ def fit(records: list[Record], held_out: list[Record], initial: BicycleParams | 
     """Fit ``FITTED`` parameters by multiple shooting from ``initial`` (default: the paper's
     car); score on ``held_out``, beside ``nominal`` (default: :func:`paper_nominal`). With a
     ``servo`` (:func:`fit_steering`'s) the body is fitted on the angles it puts on the wheels
-    and the parameters carry it; without, the command is the angle (the paper's model)."""
+    and the parameters carry it; without, the command is the angle (the paper's model). A
+    servo's compliance deflects those angles by the records' measured states while fitting
+    (the deflection's own fit, :func:`fit_compliance`, is on measured states too); the held-out
+    score runs the model on its own states (:func:`predict`)."""
     if not records:
         raise ValueError("no fitting records")
     if not held_out:
@@ -384,7 +418,10 @@ def drive_manoeuvres(seed: int = 0, quick: bool = False, tyres: str = "magic_for
     return records[:len(fitting)], records[len(fitting):]
 
 
-STEERING_MODELS = ("servo", "command")  # the identified servo in the surrogate; the command as the angle (the paper's)
+# The surrogate's steering: the identified servo and the body's deflection of the wheels (its
+# compliance) in the model; the servo alone; the command as the wheel angle (the paper's model).
+STEERING_MODELS = ("compliant", "servo", "command")
+DEFAULT_STEERING = "compliant"
 
 
 def check_steering_model(steering: str) -> str:
@@ -394,33 +431,37 @@ def check_steering_model(steering: str) -> str:
 
 
 def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", progress=None,
-             vehicle="paper", steering: str = "servo") -> tuple[FitResult, dict]:
+             vehicle="paper", steering: str = DEFAULT_STEERING) -> tuple[FitResult, dict]:
     """Run the manoeuvres in MuJoCo on the car ``vehicle``, fit, validate; returns the fit and
-    ``surrogate.json``'s content. ``steering``: ``"servo"`` identifies the steering path first
-    and fits the body behind it (the surrogate carries the servo); ``"command"`` is the paper's
-    model (the command is the wheel angle)."""
+    ``surrogate.json``'s content. ``steering`` (``STEERING_MODELS``): ``"compliant"`` identifies
+    the steering path (the servo, then the body's deflection of the wheels) and fits the body
+    behind it; ``"servo"`` the servo alone; ``"command"`` is the paper's model (the command is
+    the wheel angle)."""
     import mujoco
 
     check_steering_model(steering)
     car = vehicles.vehicle(vehicle)
     records, held_records = drive_manoeuvres(seed, quick, tyres, car, progress=progress, share=0.95)  # then the fits
     steering_report = fit_steering(records)
-    servo = servo_of(steering_report)
-    result = fit(records, held_records, initial=nominal_params(car), nominal=paper_nominal(car),
-                 max_nfev=QUICK_FIT_EVALUATIONS if quick else FIT_EVALUATIONS,
-                 servo=servo if steering == "servo" else None)
-    # The other steering model fitted on the same data (on --quick's budget): how much of the yaw
-    # inertia the paper's model makes up for the servo's lag (issue 18), or what the servo would give.
-    other = "command" if steering == "servo" else "servo"
-    alternative = fit(records, held_records, initial=nominal_params(car), nominal=paper_nominal(car),
-                      max_nfev=QUICK_FIT_EVALUATIONS, servo=servo if other == "servo" else None)
+    steering_report["compliance"] = fit_compliance(records, servo_of(steering_report))
+    servos = {"compliant": servo_of(steering_report), "servo": servo_of(steering_report).without_compliance(),
+              "command": None}
+
+    def fitted(model, max_nfev):
+        return fit(records, held_records, initial=nominal_params(car), nominal=paper_nominal(car),
+                   max_nfev=max_nfev, servo=servos[model])
+
+    result = fitted(steering, QUICK_FIT_EVALUATIONS if quick else FIT_EVALUATIONS)
+    # The other steering models fitted on the same data (on --quick's budget): how much of the yaw
+    # inertia the paper's model makes up for the servo's lag and the deflection (issue 18).
+    others = {model: fitted(model, QUICK_FIT_EVALUATIONS) for model in STEERING_MODELS if model != steering}
     steering_report.update(
-        in_surrogate=steering == "servo", yaw_inertia=result.params.yaw_inertia,
+        model=steering, in_surrogate=steering != "command", yaw_inertia=result.params.yaw_inertia,
         car_yaw_inertia=nominal_params(car).yaw_inertia,
-        other_model={"steering": other, "yaw_inertia": alternative.params.yaw_inertia,
-                     "held_out_nrmse": alternative.held_out_nrmse},
-        example=steering_example(records[0], held_records[0], servo,
-                                 {steering: result.params, other: alternative.params}))
+        other_models={model: {"yaw_inertia": r.params.yaw_inertia, "held_out_nrmse": r.held_out_nrmse}
+                      for model, r in others.items()},
+        example=steering_example(records[0], held_records[0], servos["compliant"],
+                                 {steering: result.params, **{m: r.params for m, r in others.items()}}))
     jacobians = compare_jacobians(result.params, tyres, car)
     if progress is not None:
         progress(1.0)
@@ -452,12 +493,20 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
 # -- the steering path ----------------------------------------------------------------------
 
 
+SECOND_ORDER_GAIN = 0.8  # a second-order servo is kept where it leaves at most this share of the first order's residual
+
+
 def fit_steering(records: list[Record]) -> dict:
     """The steering path identified from the records' commanded and measured steering
-    (:class:`~dhp.surrogate.servo.Servo`; the slew limit is the car's known one): the servo's
-    time constant with its 95 % interval, and a dead time in whole control periods (the command
-    waiting before it reaches the servo; 0-``MAX_DEAD_TIME``, the one that fits best), with the
-    NRMSE of the measured angle."""
+    (:class:`~dhp.surrogate.servo.Servo`; the slew limit is the car's known one): a dead time in
+    whole control periods (the command waiting before it reaches the servo; 0-``MAX_DEAD_TIME``,
+    the one a first-order servo fits best), then the servo fitted with the body's deflection of
+    the wheels projected out (:func:`fit_compliance`'s features, at the decay they take behind
+    the first-order servo: separable least squares), first and second order; the second order
+    is kept where the data tell it (a residual at most ``SECOND_ORDER_GAIN`` of the first
+    order's, its natural frequency's interval within a quarter of the value). Returns the lag
+    behind a ramp (``time_constant_s``), the natural frequency (None: first order), 95 %
+    intervals and the NRMSE of the measured angle (the servo alone; the first order's beside)."""
     with_angle = [r for r in records if r.steer is not None]
     if not with_angle:
         raise ValueError("no record holds the measured steering angle")
@@ -465,24 +514,55 @@ def fit_steering(records: list[Record]) -> dict:
     commands = np.array([np.pad(r.u[:, 0], (0, T - len(r.u)), mode="edge") for r in with_angle])
     measured = np.array([np.pad(r.steer, (0, T - len(r.steer)), mode="edge") for r in with_angle])
     scored = np.arange(T)[None, :] < np.array([len(r.steer) for r in with_angle])[:, None]
-    best = None
-    for dead in range(MAX_DEAD_TIME + 1):
-        def residual(z, dead=dead):
-            return (Servo(float(z[0]), dead).response(commands)[0] - measured)[scored]
 
-        sol = least_squares(residual, x0=[0.02], bounds=([1e-3], [0.5]), x_scale=[0.01])
-        if best is None or sol.cost < best[1].cost:
-            best = (dead, sol)
-    dead, sol = best
-    tau = float(sol.x[0])
-    dof = max(len(sol.fun) - 1, 1)
-    half = 1.96 * float(np.sqrt(float(sol.fun @ sol.fun) / dof / max(float(sol.jac[:, 0] @ sol.jac[:, 0]), 1e-300)))
-    angles = Servo(tau, dead).response(commands)[0]
-    return {"time_constant_s": tau, "ci95": [tau - half, tau + half], "dead_time_s": dead * CONTROL_TIMESTEP,
-            "slew_rate_rad_s": Servo(tau).slew_rate,
-            "nrmse": float(nrmse(angles[scored][:, None], measured[scored][:, None])[0]),
+    def servo_from(z, dead, order):
+        return Servo(float(z[0]), dead, natural_frequency=None if order == 1 else float(z[1]))
+
+    def plain(z, dead, order=1):
+        return (servo_from(z, dead, order).response(commands)[0] - measured)[scored]
+
+    def fit(residual, order):
+        x0, lo, hi, scale = ([0.02], [1e-3], [0.5], [0.01]) if order == 1 else \
+            ([0.02, 100.0], [1e-3, Servo.FREQUENCY_RANGE[0]], [0.5, Servo.FREQUENCY_RANGE[1]], [0.01, 10.0])
+        return least_squares(residual, x0=x0, bounds=(lo, hi), x_scale=scale)
+
+    dead, first = min(((d, fit(lambda z, d=d: plain(z, d), 1)) for d in range(MAX_DEAD_TIME + 1)),
+                      key=lambda ds: ds[1].cost)
+    decay = fit_compliance(with_angle, servo_from(first.x, dead, 1))["decay"]
+
+    def projected(z, order):  # the residual left once the deflection's best coefficients are taken out
+        servo = servo_from(z, dead, order)
+        parts = [_compliance_features(r, servo) for r in with_angle]
+        A = np.concatenate([_compliance_design(F, decay) for F, _ in parts])
+        e = np.concatenate([e for _, e in parts])
+        return e - A @ np.linalg.lstsq(A, e, rcond=None)[0]
+
+    one, two = fit(lambda z: projected(z, 1), 1), fit(lambda z: projected(z, 2), 2)
+    w, half_w = float(two.x[1]), _intervals(two)[1][1]
+    second = bool(two.cost <= SECOND_ORDER_GAIN * one.cost and half_w <= 0.25 * w
+                  and w < 0.99 * Servo.FREQUENCY_RANGE[1])
+    sol, order = (two, 2) if second else (one, 1)
+    tau, half = float(sol.x[0]), float(_intervals(sol)[1][0])
+    servo = servo_from(sol.x, dead, order)
+    score = lambda s: float(nrmse(s.response(commands)[0][scored][:, None], measured[scored][:, None])[0])  # noqa: E731
+    return {"order": order, "time_constant_s": tau, "ci95": [tau - half, tau + half],
+            "natural_frequency_rad_s": w if second else None,
+            "ci95_natural_frequency": [w - half_w, w + half_w] if second else None,
+            "damping_ratio": servo.damping_ratio, "dead_time_s": dead * CONTROL_TIMESTEP,
+            "slew_rate_rad_s": servo.slew_rate, "nrmse": score(servo),
+            "nrmse_first_order": score(servo_from(first.x, dead, 1)),
+            "second_order_tried": {"natural_frequency_rad_s": w, "ci95_half_width": float(half_w),
+                                   "residual_share": float(two.cost / max(one.cost, 1e-300))},
             "model": "the command waits dead_time_s, its target slews at slew_rate every 2 ms, the wheels follow "
-                     "it with a first-order lag"}
+                     "it with a first-order lag (order 1) or as a damped second-order system (order 2)"}
+
+
+def _intervals(sol) -> tuple[np.ndarray, np.ndarray]:
+    """A least-squares solution's parameters and their 95 % half-widths (from its Jacobian)."""
+    dof = max(len(sol.fun) - len(sol.x), 1)
+    s2 = float(sol.fun @ sol.fun) / dof
+    cov = np.linalg.pinv(sol.jac.T @ sol.jac) * s2
+    return sol.x, 1.96 * np.sqrt(np.maximum(np.diag(cov), 0.0))
 
 
 EXAMPLE_SECONDS = 3.0  # of each record in the report's example (what figures.steering_servo draws)
@@ -494,33 +574,123 @@ def steering_example(record: Record, held: Record, servo: Servo, models: dict[st
     prediction from its first state): what the two steering models look like against the car."""
     n = min(int(round(EXAMPLE_SECONDS / CONTROL_TIMESTEP)), len(record.u))
     m = min(int(round(EXAMPLE_SECONDS / CONTROL_TIMESTEP)), len(held.u))
-    yaw = {name: simulate(p, held.R[:1, :3], body_inputs([held], p.servo)[0].u[None])[0, :m, 2].tolist()
-           for name, p in models.items()}
+    yaw = {name: predict(p, held)[:m, 2].tolist() for name, p in models.items()}
     return {"record": record.name, "time": (CONTROL_TIMESTEP * np.arange(1, n + 1)).tolist(),
             "command": record.u[:n, 0].tolist(), "measured": record.steer[:n].tolist(),
             "servo": servo.response(record.u[None, :n, 0])[0][0].tolist(),
+            "compliant": (servo.response(record.u[None, :n, 0])[0][0]
+                          + compliance_deflection(record, servo)[:n]).tolist(),
             "held_out": held.name, "held_out_time": (CONTROL_TIMESTEP * np.arange(m)).tolist(),
             "yaw_rate_mujoco": held.R[:m, 2].tolist(), "yaw_rate": yaw}
 
 
 def servo_of(steering: dict) -> Servo:
-    """The :class:`~dhp.surrogate.servo.Servo` of :func:`fit_steering`'s result."""
+    """The :class:`~dhp.surrogate.servo.Servo` of :func:`fit_steering`'s result, with the
+    compliance of :func:`fit_compliance`'s where the result holds one (``steering["compliance"]``)."""
+    comp = steering.get("compliance")
+    w = steering.get("natural_frequency_rad_s")  # absent in reports from before the second order
     return Servo(time_constant=float(steering["time_constant_s"]),
                  dead_time=int(round(steering["dead_time_s"] / CONTROL_TIMESTEP)),
-                 slew_rate=float(steering["slew_rate_rad_s"]))
+                 slew_rate=float(steering["slew_rate_rad_s"]), natural_frequency=None if w is None else float(w),
+                 compliance=None if comp is None else Compliance(tuple(comp["now"]), tuple(comp["lagged"]),
+                                                                 float(comp["decay"])))
 
 
 def with_servo(record: Record, servo: Servo) -> Record:
     """``record`` with the angle ``servo`` puts on the wheels in each period (from rest at the
-    record's start) as its steering input: what the single-track body behind the servo sees."""
+    record's start; a compliance's deflection by the record's measured states) as its steering
+    input: what the single-track body behind the servo sees."""
     u = record.u.copy()
-    u[:, 0] = servo.response(record.u[None, :, 0])[1][0]
+    if servo.compliance is None:
+        u[:, 0] = servo.response(record.u[None, :, 0])[1][0]
+    else:
+        u[:, 0] = servo.drive(record.u[:, 0], record.R[:, :3])[0]
     return replace(record, u=u)
 
 
 def body_inputs(records: list[Record], servo: Servo | None) -> list[Record]:
     """The records as the single-track body sees them: through ``servo``, or as they are."""
     return list(records) if servo is None else [with_servo(r, servo) for r in records]
+
+
+# -- the wheels pushed off the servo's angle by the body: compliance ------------------------
+
+COMPLIANCE_NOW: tuple[str, ...] = ()  # features with a coefficient on the period's own value (README: none)
+COMPLIANCE_DECAYS = tuple(np.round(np.arange(0.0, 0.951, 0.05), 2))  # the lag's decay per period, searched
+
+
+def _compliance_features(record: Record, servo: Servo) -> tuple[np.ndarray, np.ndarray]:
+    """``f = [beta, rho / v, a]`` per period (T, 3), ``a`` the servo's applied angle, and the
+    deflection to explain: MuJoCo's wheel angle minus the servo's at each period's end (T,)."""
+    angles, applied = servo.without_compliance().response(record.u[None, :, 0])
+    v = np.maximum(record.R[:, 1], MIN_FEATURE_SPEED)
+    return np.column_stack([record.R[:, 0], record.R[:, 2] / v, applied[0]]), record.steer - angles[0]
+
+
+def _lagged(F: np.ndarray, decay: float) -> np.ndarray:
+    """``L`` before each period (as :meth:`Servo.drive` holds it): the features at rest (the
+    first period's body, a straight wheel), then ``L <- decay L + (1 - decay) f``."""
+    L = np.empty_like(F)
+    L[0] = F[0, 0], F[0, 1], 0.0
+    for k in range(1, len(F)):
+        L[k] = decay * L[k - 1] + (1.0 - decay) * F[k - 1]
+    return L
+
+
+def _kept(now: tuple[str, ...]) -> np.ndarray:
+    """Which of ``[f, L]``'s six columns a compliance fits: the features named in ``now``, every lag."""
+    return np.array([f in now for f in COMPLIANCE_FEATURES] + [True] * len(COMPLIANCE_FEATURES))
+
+
+def _compliance_design(F: np.ndarray, decay: float, now: tuple[str, ...] = COMPLIANCE_NOW) -> np.ndarray:
+    """The fitted columns of ``[f, L]`` for features ``F`` (T, 3)."""
+    return np.column_stack([F, _lagged(F, decay)])[:, _kept(now)]
+
+
+def fit_compliance(records: list[Record], servo: Servo, now: tuple[str, ...] = COMPLIANCE_NOW) -> dict:
+    """The body's deflection of the wheels off ``servo``'s angle (:class:`~dhp.surrogate.servo.
+    Compliance`): linear least squares of MuJoCo's wheel angle minus the servo's on the features
+    and their lag, the lag's decay the best of ``COMPLIANCE_DECAYS``; the coefficients with 95 %
+    intervals (from the residual's variance: the residuals are correlated in time, so the
+    intervals are narrower than they should be), the angle's NRMSE with and without it and the
+    share of the servo's residual it explains."""
+    with_angle = [r for r in records if r.steer is not None]
+    if not with_angle:
+        raise ValueError("no record holds the measured steering angle")
+    parts = [_compliance_features(r, servo) for r in with_angle]
+    target = np.concatenate([e for _, e in parts])
+    best = None
+    keep = _kept(now)
+    for decay in COMPLIANCE_DECAYS:
+        A = np.concatenate([np.column_stack([F, _lagged(F, decay)]) for F, _ in parts])
+        coef = np.zeros(A.shape[1])
+        coef[keep], *_ = np.linalg.lstsq(A[:, keep], target, rcond=None)
+        sse = float(np.sum((target - A @ coef) ** 2))
+        if best is None or sse < best[0]:
+            best = (sse, float(decay), coef, A)
+    sse, decay, coef, A = best
+    dof = max(len(target) - len(coef), 1)
+    half = np.zeros(len(coef))
+    half[keep] = 1.96 * np.sqrt(np.maximum(np.diag(np.linalg.pinv(A[:, keep].T @ A[:, keep]) * sse / dof), 0.0))
+    measured = np.concatenate([r.steer for r in with_angle])
+    servo_angle = measured - target
+    ci = [[float(c - h), float(c + h)] for c, h in zip(coef, half)]
+    return {"features": list(COMPLIANCE_FEATURES), "now": coef[:3].tolist(), "lagged": coef[3:].tolist(),
+            "decay": decay, "ci95_now": ci[:3], "ci95_lagged": ci[3:],
+            "explained": float(1.0 - sse / max(float(np.sum((target - target.mean()) ** 2)), 1e-300)),
+            "nrmse": float(nrmse((servo_angle + A @ coef)[:, None], measured[:, None])[0]),
+            "nrmse_servo_alone": float(nrmse(servo_angle[:, None], measured[:, None])[0]),
+            "model": "wheel = servo's angle + now . f + lagged . L, f = [beta, rho / v, servo's angle], "
+                     "L <- decay L + (1 - decay) f"}
+
+
+def compliance_deflection(record: Record, servo: Servo) -> np.ndarray:
+    """The deflection ``servo``'s compliance gives along ``record``'s measured states (T,), zero without one."""
+    if servo.compliance is None:
+        return np.zeros(len(record.u))
+    F, _ = _compliance_features(record, servo)
+    c = servo.compliance
+    return F @ np.array(c.now) + _lagged(F, c.decay) @ np.array(c.lagged)
 
 
 # -- the surrogate's Jacobians against MuJoCo's ------------------------------------------
@@ -596,7 +766,9 @@ def compare_jacobians(params: BicycleParams, tyres: str = "magic_formula", vehic
         sur = Surrogate(params, Roads([Track.from_segments([(3000.0, 0.0)])]), v_hat=speed)
         X = sur.start()
         X[0, :6] = R0[0], R0[1], R0[2], 100.0, R0[3], R0[4]
-        X[0, 6:] = u0[0]  # a servo (if any) holding the operating point's angle, as MuJoCo's has settled
+        if params.servo is not None:  # a servo holding the operating point's angle, as MuJoCo's has settled
+            X[0, 7:] = params.servo.rest(1, u0[0], body=R0[None, :3])
+            X[0, 6] = params.servo.step(X[:, 7:], u0[:1], body=R0[None, :3])[0][0]
         tr = sur.step(X, u0[None], jac=True)
         idx = list(_R_COORDS)
         a, b = tr.dR_dR[0][np.ix_(idx, idx)], mj_R[np.ix_(idx, idx)]
