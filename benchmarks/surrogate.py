@@ -26,7 +26,7 @@ from dataclasses import replace
 import numpy as np
 
 from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, step_world
-from dhp.surrogate.servo import Servo
+from dhp.surrogate.servo import Compliance, Servo
 from tasks.track import s_curve
 
 
@@ -62,18 +62,23 @@ def main(argv: list[str] | None = None) -> None:
         reference = rate(ref.step, X, u, True, args.seconds / 3)
         print(f"{n:>7} {plain:>14,.0f} {with_jac:>14,.0f} {plain / with_jac:>8.1f}x {reference:>17,.0f} "
               f"{with_jac / reference:>8.1f}x")
-    print("\nAlong roads with the steering servo (the default surrogate since issue 18: the servo's period, then the"
-          "\nbody's, Jacobians by the chain rule), beside the same batch without it, this run:")
-    print(f"{'batch':>7} {'steps+jac/s':>14} {'without servo':>14} {'servo cost':>11}")
-    with_servo = replace(p, servo=Servo(0.0243))
+    print("\nAlong roads with the steering path (the servo's period, then the body's, Jacobians by the chain"
+          "\nrule): the default's (a second-order servo and the compliance, 6 more states), a first-order servo"
+          "\n(2 more), beside the same batch without either, this run:")
+    print(f"{'batch':>7} {'default path':>14} {'first order':>14} {'without':>14} {'path cost':>10}")
+    paths = (replace(p, servo=Servo(0.0223, natural_frequency=81.3,
+                                    compliance=Compliance((0.0,) * 3, (-0.106, 0.449, -0.137), 0.8))),
+             replace(p, servo=Servo(0.0243)))
     for n in (1, 10, 1000, 10000):
         roads = Roads([s_curve(150.0)], np.zeros(n, dtype=int))
-        sur, plain_sur = Surrogate(with_servo, roads, v_hat=30.0), Surrogate(p, roads, v_hat=30.0)
-        X = sur.start(s=np.linspace(0.0, 300.0, n))
-        u = np.column_stack([np.full(n, 0.01), np.full(n, 0.02)])
-        servo_rate = rate(sur.step, X, u, True, args.seconds)
-        body_rate = rate(plain_sur.step, np.ascontiguousarray(X[:, :6]), u, True, args.seconds)
-        print(f"{n:>7} {servo_rate:>14,.0f} {body_rate:>14,.0f} {body_rate / servo_rate:>10.2f}x")
+        rates = []
+        for params in paths:
+            sur = Surrogate(params, roads, v_hat=30.0)
+            X = sur.start(s=np.linspace(0.0, 300.0, n))
+            u = np.column_stack([np.full(n, 0.01), np.full(n, 0.02)])
+            rates.append(rate(sur.step, X, u, True, args.seconds))
+        body_rate = rate(Surrogate(p, roads, v_hat=30.0).step, np.ascontiguousarray(X[:, :6]), u, True, args.seconds)
+        print(f"{n:>7} {rates[0]:>14,.0f} {rates[1]:>14,.0f} {body_rate:>14,.0f} {body_rate / rates[0]:>9.2f}x")
     print("\nThe plant alone (step_world: what CommonRoad's model is):")
     print(f"{'batch':>7} {'steps/s':>14} {'steps+jac/s':>14}")
     for n in (1, 10000):

@@ -167,6 +167,9 @@ def cornering_sweep(points, front, rear, path: Path) -> Path:
     return _save(fig, path)
 
 
+MODEL_COLOURS = {"compliant": "C2", "servo": "C1", "command": "C0"}  # one colour per steering model, both panels
+
+
 def steering_servo(example: dict, path: Path) -> Path:
     """The steering path against the car (``surrogate.json``'s ``report.steering.example``): the
     command, MuJoCo's wheel angle and the identified servo's on a fitting record; MuJoCo's yaw rate
@@ -175,17 +178,18 @@ def steering_servo(example: dict, path: Path) -> Path:
     t = np.asarray(example["time"])
     a.step(t, example["command"], where="pre", color="0.6", label="command (held over each period)")
     a.plot(t, example["measured"], "k-", lw=2, label="MuJoCo wheel angle (end of period)")
-    a.plot(t, example["servo"], "C1--", label="identified servo (slew + lag)")
+    a.plot(t, example["servo"], f"{MODEL_COLOURS['servo']}--", label="identified servo (slew, lag)")
     if "compliant" in example:  # runs from before the compliance was identified lack it
-        a.plot(t, example["compliant"], "C2:", lw=2, label="servo + compliance (MuJoCo's states)")
+        a.plot(t, example["compliant"], f"{MODEL_COLOURS['compliant']}:", lw=2,
+               label="servo + compliance (on MuJoCo's states)")
     a.set_xlabel("time (s)")
     a.set_ylabel("steering angle (rad)")
     a.set_title(f"steering path, {example['record']}")
     a.legend(fontsize=8)
     th = np.asarray(example["held_out_time"])
     b.plot(th, example["yaw_rate_mujoco"], "k-", lw=2, label="MuJoCo")
-    for i, (name, rho) in enumerate(example["yaw_rate"].items()):
-        b.plot(th, rho, f"C{i}--", label=f"surrogate, steering: {name}")
+    for name, rho in example["yaw_rate"].items():
+        b.plot(th, rho, f"{MODEL_COLOURS.get(name, 'C3')}--", label=f"surrogate, steering: {name}")
     b.set_xlabel("time (s)")
     b.set_ylabel("yaw rate (rad/s)")
     b.set_title(f"open-loop prediction, held-out {example['held_out']}")
