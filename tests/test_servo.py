@@ -227,3 +227,27 @@ def test_servo_files_round_trip_and_old_files_load_as_the_papers_model():
     with pytest.raises(ValueError, match=r"state must have shape \(N, 9\)"):
         Surrogate(replace(BicycleParams(), servo=LAG), Roads([s_curve(150.0)]), v_hat=30.0).step(
             np.zeros((1, 6)), np.zeros((1, 2)))
+
+
+def test_the_critic_scales_each_steering_state_to_its_size_in_a_drive():
+    """critic.scales by the steering states' names: on a drive of s_curve_10 through a second-order
+    servo with a compliance, every steering state's peak over its scale is of order one (the
+    task's seven are scaled so too), where one scale for all left the rate ten times too big and
+    the lag of rho / v ten times too small."""
+    from dhp.learn.fuzzy import TSKController
+    from tasks import load
+
+    ctrl = TSKController.load("tests/data/controller.json")
+    servo = Servo(0.0223, compliance=Compliance((0.0,) * 3, (-0.106, 0.449, -0.137), 0.8), natural_frequency=81.3)
+    env = load("s_curve_10")
+    sur = Surrogate(replace(ctrl.surrogate_params(), servo=servo), Roads([env.task.track]), v_hat=env.task.speed,
+                    **ctrl.previews)
+    X, u, peaks = sur.start(), np.zeros((1, 2)), np.zeros(sur.r_width)
+    for _ in range(600):
+        R, road = sur.observe(X, u)
+        u = ctrl.policy(R[:, :7], road)
+        peaks = np.maximum(peaks, np.abs(R[0]))
+        X = sur.step(X, u).X
+    named, uniform = peaks[7:] / scales(servo.state_names)[7:], peaks[7:] / scales(servo.n_states)[7:]
+    assert np.all((named > 0.2) & (named < 5.0)), dict(zip(servo.state_names, named))
+    assert uniform.max() > 5.0 and uniform.min() < 0.2

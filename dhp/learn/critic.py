@@ -28,11 +28,16 @@ from tasks.guidance import RHO_HAT
 
 R_SCALE = np.array([0.05, 30.0, 0.2, 1.0, 0.1, 5.0, 2.0])  # beta, v, rho, y_e, psi_e, v_e, v_dot
 SERVO_SCALE = 0.05  # rad: each steering servo state (a wheel angle, a waiting command, a compliance's lag)
+# Steering states of other units, by name (dhp.surrogate.servo.Servo.state_names), at their typical size in
+# a drive (the tuned controller on s_curve_03/05/10: the rate's peaks 0.14-0.32 rad/s, the lag of rho / v 0.003-0.006)
+SERVO_SCALES = {"steer_rate": 0.5, "steer_lag_rho_over_v": 0.005}
 
 
-def scales(extra_states: int = 0) -> np.ndarray:
-    """``R_SCALE`` for an ``R`` with ``extra_states`` servo states after the task's seven."""
-    return np.concatenate([R_SCALE, np.full(extra_states, SERVO_SCALE)])
+def scales(extra_states: int | tuple[str, ...] = 0) -> np.ndarray:
+    """``R_SCALE`` for an ``R`` with servo states after the task's seven: their number (each
+    ``SERVO_SCALE``) or their names (``SERVO_SCALES`` where named, else ``SERVO_SCALE``)."""
+    names = ("",) * extra_states if isinstance(extra_states, int) else tuple(extra_states)
+    return np.concatenate([R_SCALE, [SERVO_SCALES.get(name, SERVO_SCALE) for name in names]])
 
 
 class TSKCritic:

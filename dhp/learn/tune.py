@@ -43,7 +43,7 @@ from tasks.criteria import sustained_lat_acc
 from tasks.curves import CURVE_TIME, TRAINING_CURVES
 from tasks.generator import SELECTION_SEED, Envelope, generate
 from tasks.guidance import SPEED_PREVIEW_TIME, STEER_PREVIEW_TIME, episode_end
-from tasks.interface import CONTROL_TIMESTEP, SPEED_RANGE, STATE_NAMES
+from tasks.interface import CONTROL_TIMESTEP, SPEED_RANGE
 from tasks.road_files import load_road
 
 CONVERGED_LATERAL_ERROR = 0.5  # m: the paper's "within +/-0.5 m in the latter stages"
@@ -379,7 +379,8 @@ def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
         share = len(fixed) / len(curves)
         dhp = dataclasses.replace(dhp, actor_lr=dhp.actor_lr * share, critic_lr=dhp.critic_lr * share)
     controller = controller or initial_controller(params, config.prestructure)
-    critic = TSKCritic(controller.antecedents, r_scale=critic_scales(sur.r_width - len(STATE_NAMES)))
+    steering_states = () if sur.servo is None else sur.servo.state_names
+    critic = TSKCritic(controller.antecedents, r_scale=critic_scales(steering_states))
     steps = int(round(config.passes * CURVE_TIME / CONTROL_TIMESTEP))
 
     history = History(sur, steps)

@@ -2,15 +2,20 @@
 
 1. Excitation manoeuvres in the MuJoCo task (a long straight road, crash
    termination off): steering steps and ramps to tyre saturation, sine sweeps,
-   throttle and brake steps, coast-down, 15-45 m/s, both directions; amplitudes and
+   throttle and brake steps, coast-down, 15-45 m/s, both directions, and small steering
+   steps every period (a PRBS: the servo's response within a period); amplitudes and
    frequencies drawn from a seeded generator. Recorded: R, the commanded actions,
-   the lateral acceleration.
+   the lateral acceleration, the road wheels' angle.
+1b. The steering path (``fit_steering``, ``fit_compliance``): the servo (dead time, lag,
+   order) and the body's deflection of the wheels, from the commanded and measured angles.
 2. Fit (``scipy.optimize.least_squares``, bounded, trust-region reflective) of the
    axle Magic Formula coefficients (B, C, D front and rear; B, D drive), drag,
    rolling resistance and yaw inertia. Residual: *multiple shooting*: every record
    is cut into 1 s windows; each window is simulated open-loop from its measured
    initial state with the recorded actions and compared with MuJoCo in sideslip,
-   speed, yaw rate and lateral acceleration (each divided by a typical magnitude).
+   speed, yaw rate and lateral acceleration (each divided by a typical magnitude), the
+   steering angle through the identified path (a compliance's deflection from the measured
+   states).
    Mass and axle positions are the car's, known from its model (``tasks.vehicles``; the
    fit starts from :func:`~dhp.surrogate.bicycle.nominal_params` of that car, and the
    bounds of the forces and the inertia scale with its weight); the E shape
@@ -20,7 +25,8 @@
    half-width exceeds half its value or it lies in a direction whose singular value
    is below 1e-6 of the largest.
 4. Held-out manoeuvres (another seed, random multi-step inputs, never fitted):
-   open-loop predictions over each whole 8 s record, NRMSE per signal
+   open-loop predictions over each whole 8 s record (the model on its own states,
+   steering path included: ``predict``), NRMSE per signal
    (``RMSE / (max - min)`` of the MuJoCo signal), for the fit and for the nominal
    parameters.
 """

@@ -2,8 +2,10 @@
 
 The MuJoCo car does not put the commanded angle on its wheels. Every 2 ms physics step
 its steering target slews towards the command at ``STEER_RATE`` (``tasks.actuation``), and
-the wheels follow the target through the position servo, which behaves as a first-order
-lag of about 24 ms (identified: ``dhp.surrogate.identify.fit_steering``). A perturbed car
+the wheels follow the target through the position servo: a damped second-order system (the
+knuckle's inertia against the actuator's kp and kv, ~80 rad/s, damping ~0.9), which lags a
+ramp by about 22 ms and, behind slew-limited inputs, looks like a first-order lag of that time
+(identified: ``dhp.surrogate.identify.fit_steering``; both orders are here). A perturbed car
 may also hold each command back for a few control periods (a dead time). The paper's
 single-track model takes the command as the wheel angle; identified on MuJoCo's data that
 way, the fit inflates the yaw inertia by half to stand in for the lag, and the model's
@@ -14,11 +16,14 @@ states. For a command ``u_t`` and dead time ``d`` periods the servo's input is
 ``c_t = u_{t-d}``; over the period's ``SUBSTEPS`` physics steps of ``h = dt / SUBSTEPS``::
 
     target <- target + clip(c_t - target, -STEER_RATE h, STEER_RATE h)
-    angle  <- angle + (1 - exp(-h / time_constant)) (target - angle)
+    angle  <- angle + (1 - exp(-h / time_constant)) (target - angle)          (first order)
+    [angle, rate] <- Ad [angle, rate] + Bd target                              (second order)
 
-and the body sees the period's mean wheel angle (the trapezoid over the sub-steps' ends),
-held over the period as the single-track model's ``delta_f``. Its states are
-``[target, angle, u_{t-1}, ..., u_{t-d}]`` (the last ``d`` commands wait in a register).
+(``Ad, Bd`` the exact discretisation of ``angle'' = w^2 (target - angle) - 2 zeta w angle'``,
+``zeta = time_constant w / 2``) and the body sees the period's mean wheel angle (the trapezoid
+over the sub-steps' ends), held over the period as the single-track model's ``delta_f``. Its
+states are ``[target, angle, (rate,) u_{t-1}, ..., u_{t-d}]`` (the last ``d`` commands wait in a
+register).
 
 **Compliance** (:class:`Compliance`, optional): the chassis also pushes the wheels off the
 servo's angle (the tyre forces act at the contact patch, below a steering axis that rolls and
@@ -31,7 +36,7 @@ period's start and by the same features lagged::
     L    <- decay L + (1 - decay) f
 
 so the body sees ``wheel`` and ``L`` (three states) joins the servo's. Without it the fit
-makes the yaw inertia 21 % too large to stand in for the deflection; with it, within 4 %.
+makes the yaw inertia 21-24 % too large to stand in for the deflection; with it, 6 %.
 
 Every map here is piecewise linear (the slew limit switches between the command and a
 fixed step) or smooth (``rho / v``), so the Jacobians are exact away from the switching
