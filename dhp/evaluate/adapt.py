@@ -100,9 +100,9 @@ class MuJoCoPlant:
 
     def _measure_servo(self) -> np.ndarray:
         """A servo's states as MuJoCo has them: the steering target, the wheels' mean angle (and
-        rate, second order) and the commands still waiting (empty when the surrogate has no servo); then a compliance's
-        lag, which is a filter of measured features (the surrogate's own update of it, fed the
-        measured state, is exact)."""
+        rate, second order) and the commands still waiting (empty when the surrogate has no
+        servo); then a compliance's lag, a filter of measured features (the surrogate's own update
+        of it, fed the measured state, is exact)."""
         servo = self.sur.servo
         if servo is None:
             return np.zeros(0)
