@@ -38,8 +38,8 @@ Internals = Annotated[bool, typer.Option(help="also record the rules' firing str
 Curriculum = Annotated[str | None, typer.Option(
     help="training roads: mixed (the ten curves and generated roads; the default), paper (the ten curves) or "
          "envelope (generated roads)")]
-Workers = Annotated[int, typer.Option(min=1, max=64, help="MuJoCo drives at once, one process each (the same "
-                                                               "results)")]
+Workers = Annotated[int, typer.Option(min=1, max=64, help="MuJoCo drives (and run's candidate tunings) at once, "
+                                                               "one process each (the same results)")]
 RoadTags = Annotated[list[str] | None, typer.Option(
     "--roads", help="registered roads of this tag (repeatable: training, held_out, evaluation) "
                     "[default: training, held_out]")]
@@ -175,12 +175,12 @@ def tune_config(base=None, settings: list[str] | None = None, quick: bool = Fals
     return dataclasses.replace(config, passes=2.0, attempts=1, candidates=1) if quick else config
 
 
-def tune_command(out: Path, surrogate: Path | None, config, label: str | None = None):
+def tune_command(out: Path, surrogate: Path | None, config, label: str | None = None, workers: int = 1):
     from dhp.app.stages import load_surrogate, tune_stage
 
     params, provenance = load_surrogate(surrogate, label)
     with progress_bar(f"tune ({config.cost}, DHP on the surrogate)") as update:
-        result = tune_stage(params, provenance, out, config, progress=update)
+        result = tune_stage(params, provenance, out, config, progress=update, workers=workers)
     return result
 
 
@@ -335,7 +335,8 @@ def run(
             results = {}
             for cost, cfg in configs.items():
                 sub = work if cost == "U2" else work / "U1"
-                results[cost] = tune_command(sub, surrogate, cfg, label=str(final / "surrogate.json"))
+                results[cost] = tune_command(sub, surrogate, cfg, label=str(final / "surrogate.json"),
+                                             workers=workers)
                 print_tuning(cost, results[cost])
             tuning_figures(results, work)
             names = [c.name for c in training_roads(configs["U2"])]

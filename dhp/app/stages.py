@@ -103,8 +103,65 @@ def visitation_table(result: TuneResult) -> list[dict]:
             for r, v, s, p in zip(a.rho_c, a.v_c, *result.visitation)]
 
 
+def _attempt(params: BicycleParams, config: TuneConfig, seed: int, curves, selection_specs,
+             progress: Progress | None = None) -> dict:
+    """One tuning of :func:`tune_stage` (also a process pool's task): its ``record`` for
+    ``training.attempts`` and, unless it diverged, its result, evaluation, score and whether it
+    drives every training road (``good``)."""
+    try:
+        result = tune(params, dataclasses.replace(config, seed=seed), progress=progress)
+    except TrainingDiverged as e:  # a failed tuning like one that leaves the road: the next seed is tried
+        return {"record": {"seed": seed, "diverged": str(e), "drives_every_road": False}, "error": e}
+    evaluation = evaluate_on_surrogate(result.controller, params, config.previews, config.cost, curves=curves)
+    worst = max(m["max_abs_ye"] for m, _ in evaluation.values())
+    crashed = any(m["crashed"] for m, _ in evaluation.values())
+    good = not crashed and worst <= CONVERGED_LATERAL_ERROR
+    record = {"seed": seed, "worst_max_abs_ye": worst, "crashed": crashed, "drives_every_road": good,
+              "wall_time_s": result.wall_time}
+    score = (good, -worst)
+    if good and selection_specs is not None:
+        selection = selection_score(result.controller, params, config, selection_specs)
+        record["selection"] = selection
+        score = (good, -selection["roads_missing_goal"], -selection["cost"])
+    return {"record": record, "result": result, "evaluation": evaluation, "score": score, "good": good}
+
+
+def _ignore_interrupts() -> None:
+    """A pool worker's start: Ctrl-C is the parent's to handle (it ends the pool), not each worker's
+    to print a traceback for."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _attempts(params, config: TuneConfig, curves, selection_specs, progress, workers: int):
+    """The stage's tunings in seed order, as :func:`_attempt` gives them, for as long as the
+    caller takes them. With ``workers`` > 1 and several candidates wanted they run on a pool of
+    spawned processes, ``workers`` seeds ahead; the caller's stop rule, applied in seed order,
+    keeps what the sequential stage keeps, and the pool is ended when it stops (a tuning still
+    running is dropped)."""
+    seeds = [config.seed + a for a in range(config.attempts + config.n_candidates - 1)]
+    if workers <= 1 or config.n_candidates <= 1 or len(seeds) == 1:
+        for seed in seeds:
+            yield _attempt(params, config, seed, curves, selection_specs, progress)
+        return
+    import multiprocessing
+
+    pool = multiprocessing.get_context("spawn").Pool(min(workers, len(seeds)), initializer=_ignore_interrupts)
+    try:
+        pending = [pool.apply_async(_attempt, (params, config, seed, curves, selection_specs)) for seed in seeds]
+        for i, task in enumerate(pending):
+            out = task.get()
+            if progress is not None:
+                progress((i + 1) / len(seeds))
+            yield out
+    finally:
+        pool.terminate()
+        pool.join()
+
+
 def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneConfig,
-               progress: Progress | None = None) -> tuple[TSKController, TuneResult, dict]:
+               progress: Progress | None = None, workers: int = 1) -> tuple[TSKController, TuneResult, dict]:
     """Train, evaluate on the surrogate, and write ``controller.json`` (atomically).
 
     DHP's tuning can drift off after converging, depending on its seed (an SUV's surrogate,
@@ -118,37 +175,24 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
     fewest roads missing the envelope goal, then the least cost. With no candidate the best
     tried is kept. A tuning that diverges (``TrainingDiverged``) counts as one that failed; if
     every one diverges the last error is raised and nothing is written. Every tuning is reported
-    in ``training.attempts``."""
+    in ``training.attempts``. ``workers`` > 1 trains the candidates that many at a time
+    (:func:`_attempts`; the same seeds tried, the same one kept)."""
     params = design_params(params, config)  # with a design dead time, the surrogate tuned on (and recorded)
     curves = training_roads(config)  # the paper's curves, or the road files trained on
     selection_specs = selection_roads() if config.n_candidates > 1 else None  # generated once for every tuning
     attempts, best, found, diverged = [], None, 0, None
-    for attempt in range(config.attempts + config.n_candidates - 1):
-        seed = config.seed + attempt
-        try:
-            result = tune(params, dataclasses.replace(config, seed=seed), progress=progress)
-        except TrainingDiverged as e:  # a failed tuning like one that leaves the road: the next seed is tried
-            attempts.append({"seed": seed, "diverged": str(e), "drives_every_road": False})
-            diverged = e
+    tunings = _attempts(params, config, curves, selection_specs, progress, workers)
+    for attempt, out_ in enumerate(tunings):
+        attempts.append(out_["record"])
+        if "error" in out_:
+            diverged = out_["error"]
         else:
-            evaluation = evaluate_on_surrogate(result.controller, params, config.previews, config.cost,
-                                               curves=curves)
-            worst = max(m["max_abs_ye"] for m, _ in evaluation.values())
-            crashed = any(m["crashed"] for m, _ in evaluation.values())
-            good = not crashed and worst <= CONVERGED_LATERAL_ERROR
-            record = {"seed": seed, "worst_max_abs_ye": worst, "crashed": crashed, "drives_every_road": good,
-                      "wall_time_s": result.wall_time}
-            score = (good, -worst)
-            if good and selection_specs is not None:
-                selection = selection_score(result.controller, params, config, selection_specs)
-                record["selection"] = selection
-                score = (good, -selection["roads_missing_goal"], -selection["cost"])
-            attempts.append(record)
-            if best is None or score > best[0]:
-                best = (score, result, evaluation, seed)
-            found += good
+            if best is None or out_["score"] > best[0]:
+                best = (out_["score"], out_["result"], out_["evaluation"], out_["record"]["seed"])
+            found += out_["good"]
         if found == config.n_candidates or (not found and attempt + 1 == config.attempts):
             break
+    tunings.close()
     if best is None:  # every tuning diverged: nothing is written
         raise diverged
     _, result, evaluation, seed = best
