@@ -137,9 +137,9 @@ def _ignore_interrupts() -> None:
 def _attempts(params, config: TuneConfig, curves, selection_specs, progress, workers: int):
     """The stage's tunings in seed order, as :func:`_attempt` gives them, for as long as the
     caller takes them. With ``workers`` > 1 and several candidates wanted they run on a pool of
-    spawned processes, ``workers`` seeds ahead; the caller's stop rule, applied in seed order,
-    keeps what the sequential stage keeps, and the pool is ended when it stops (a tuning still
-    running is dropped)."""
+    that many spawned processes, every seed queued in order; the caller's stop rule, applied in
+    seed order as the results come back, keeps what the sequential stage keeps, and the pool is
+    ended when it stops (a tuning still running is dropped)."""
     seeds = [config.seed + a for a in range(config.attempts + config.n_candidates - 1)]
     if workers <= 1 or config.n_candidates <= 1 or len(seeds) == 1:
         for seed in seeds:
@@ -182,14 +182,14 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
     selection_specs = selection_roads() if config.n_candidates > 1 else None  # generated once for every tuning
     attempts, best, found, diverged = [], None, 0, None
     tunings = _attempts(params, config, curves, selection_specs, progress, workers)
-    for attempt, out_ in enumerate(tunings):
-        attempts.append(out_["record"])
-        if "error" in out_:
-            diverged = out_["error"]
+    for attempt, tuning in enumerate(tunings):
+        attempts.append(tuning["record"])
+        if "error" in tuning:
+            diverged = tuning["error"]
         else:
-            if best is None or out_["score"] > best[0]:
-                best = (out_["score"], out_["result"], out_["evaluation"], out_["record"]["seed"])
-            found += out_["good"]
+            if best is None or tuning["score"] > best[0]:
+                best = (tuning["score"], tuning["result"], tuning["evaluation"], tuning["record"]["seed"])
+            found += tuning["good"]
         if found == config.n_candidates or (not found and attempt + 1 == config.attempts):
             break
     tunings.close()
