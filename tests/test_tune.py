@@ -332,31 +332,24 @@ def test_a_design_dead_time_tunes_on_the_surrogate_with_that_much_more_delay():
 def test_candidates_on_two_processes_try_the_same_seeds_and_keep_the_same_tuning(tmp_path):
     """tune_stage(workers=2) trains the candidates two at a time on spawned processes: the same
     attempts (seeds, scores on the training and selection roads), the same seed kept and the
-    same gains, to the bit, as one after another; a third seed, started ahead on the pool but
-    not needed, is dropped."""
+    same gains, to the bit, as one after another; the pool is there while the stage takes its
+    tunings and gone once it stops (a third seed, queued but not needed, dropped)."""
+    import multiprocessing
+
     from dhp.app import stages
 
     config = TuneConfig(passes=1.0, attempts=2, curriculum="envelope", cars=2, candidates=2)
-    runs = {w: stages.tune_stage(BicycleParams(), {"source": "test"}, tmp_path / f"w{w}", config, workers=w)
-            for w in (1, 2)}
-    (one, _, _), (two, _, _) = runs[1], runs[2]
+    alive = []
+    one, _, _ = stages.tune_stage(BicycleParams(), {"source": "test"}, tmp_path / "w1", config)
+    two, _, _ = stages.tune_stage(BicycleParams(), {"source": "test"}, tmp_path / "w2", config, workers=2,
+                                  progress=lambda fraction: alive.append(len(multiprocessing.active_children())))
 
     def attempts(ctrl):
         return [{k: v for k, v in a.items() if k != "wall_time_s"} for a in ctrl.metadata["training"]["attempts"]]
 
     assert attempts(one) == attempts(two) and len(attempts(one)) >= 2
     assert one.metadata["seed"] == two.metadata["seed"] and np.array_equal(one.gains, two.gains)
-    # the pool is there while the stage takes tunings, and gone (a running one dropped) once it stops
-    import multiprocessing
-
-    from tasks.generator import selection_roads
-
-    tunings = stages._attempts(BicycleParams(), config, stages.training_roads(config), selection_roads(), None, 2)
-    first = next(tunings)["record"]
-    assert {k: v for k, v in first.items() if k != "wall_time_s"} == attempts(one)[0]
-    assert len(multiprocessing.active_children()) == 2
-    tunings.close()
-    assert multiprocessing.active_children() == []
+    assert alive and set(alive) == {2} and multiprocessing.active_children() == []
 
 
 def test_ctrl_c_while_candidates_train_on_the_pool_ends_it_and_writes_nothing(tmp_path):
