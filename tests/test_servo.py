@@ -251,3 +251,32 @@ def test_the_critic_scales_each_steering_state_to_its_size_in_a_drive():
     named, uniform = peaks[7:] / scales(servo.state_names)[7:], peaks[7:] / scales(servo.n_states)[7:]
     assert np.all((named > 0.2) & (named < 5.0)), dict(zip(servo.state_names, named))
     assert uniform.max() > 5.0 and uniform.min() < 0.2
+
+
+def test_the_steering_path_over_threads_is_the_serial_one_to_the_bit():
+    """From kernels.PARALLEL_BATCH cars the servo's step and its joining to the body's split the
+    cars over numba's threads: the same numbers, bit for bit, as the serial pass (each car's step
+    is its own)."""
+    from dhp.surrogate import servo as servo_lib
+    from dhp.surrogate.kernels import PARALLEL_BATCH
+
+    servo = Servo(0.0223, 2, compliance=BENT, natural_frequency=81.3)
+    p = replace(BicycleParams(), servo=servo)
+    n = PARALLEL_BATCH + 7
+    sur = Surrogate(p, Roads([s_curve(150.0)], np.zeros(n, dtype=int)), v_hat=30.0)
+    rng = np.random.default_rng(5)
+    X = sur.start(s=np.linspace(0.0, 300.0, n), y_e=rng.normal(0.0, 0.2, n))
+    X[:, APPLIED:] = rng.normal(0.0, 0.02, (n, sur.width - APPLIED))
+    u = np.column_stack([rng.normal(0.0, 0.03, n), rng.normal(0.02, 0.02, n)])
+    threaded = sur.step(X, u, jac=True)
+    follow, sys, slew = servo._constants
+    args = (follow, sys, slew, servo.dead_time, servo.compliance.vector(), np.ascontiguousarray(X[:, APPLIED + 1:]),
+            u[:, 0].copy(), np.ascontiguousarray(X[:, :3]), True)
+    for a, b in zip(servo_lib._step_serial(*args), servo_lib._step_parallel(*args, 8)):
+        assert np.array_equal(a, b)
+    applied, after, d_applied, d_after = servo_lib._step_serial(*args)
+    body = sur._body_step(np.ascontiguousarray(X[:, :6]), np.column_stack([applied, u[:, 1]]), True)
+    serial = servo_lib._compose_serial(body.X, body.R, body.dR_dR, body.dR_du, applied, after, d_applied, d_after,
+                                       True)
+    for a, b in zip(serial, (threaded.X, threaded.R, threaded.dR_dR, threaded.dR_du)):
+        assert np.array_equal(a, b)

@@ -50,10 +50,11 @@ from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
-from numba import njit
+from numba import get_num_threads, njit, prange
 from scipy.linalg import expm
 
 from dhp import io
+from dhp.surrogate.kernels import PARALLEL_BATCH
 from tasks.interface import CONTROL_TIMESTEP, STEER_RATE
 
 SUBSTEPS = 10  # physics steps per control period: the car's 2 ms timestep (mjcf/car.xml) in 20 ms
@@ -125,21 +126,20 @@ def _period2(sys, slew, c, target, angle, rate, d):
 
 
 @njit(cache=True)
-def _step(follow, sys, slew, dead, comp, state, command, body, jac):
-    """:meth:`Servo.step` for N cars: first order (``follow``) or, with ``sys`` not empty,
-    second order; ``comp`` is :meth:`Compliance.vector` or empty (none). Derivative columns:
-    ``[state (m), command, beta, v, rho]``."""
-    n, m = state.shape
+def _step_cars(follow, sys, slew, dead, comp, state, command, body, jac, lo, hi, applied, after, d_applied,
+               d_after):
+    """:meth:`Servo.step` for cars ``lo`` to ``hi``, into the outputs (the derivatives zeroed):
+    first order (``follow``) or, with ``sys`` not empty, second order; ``comp`` is
+    :meth:`Compliance.vector` or empty (none). Derivative columns: ``[state (m), command, beta, v,
+    rho]``."""
+    m = state.shape[1]
     second = sys.shape[0] > 0
     core = 3 if second else 2  # [target, angle(, rate)]; the waiting commands follow, then the compliance's lag
     mc = core + dead
     has = comp.shape[0] > 0
     width = m + 1 + BODY_COLUMNS
-    applied, after = np.empty(n), np.empty((n, m))
-    d_applied = np.zeros((n if jac else 0, width))
-    d_after = np.zeros((n if jac else 0, m, width))
     d = np.zeros((4, 4))
-    for i in range(n):
+    for i in range(lo, hi):
         c = command[i] if dead == 0 else state[i, mc - 1]
         c_col = m if dead == 0 else mc - 1  # where c comes from in [state, command]
         if second:
@@ -191,23 +191,53 @@ def _step(follow, sys, slew, dead, comp, state, command, body, jac):
             d_after[i, mc, m + 1] += 1.0 - decay
             d_after[i, mc + 1, m + 2] += (1.0 - decay) * df1_dv
             d_after[i, mc + 1, m + 3] += (1.0 - decay) / v
-    return applied, after, d_applied, d_after
 
 
 @njit(cache=True)
-def compose(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac):
-    """The servo's period and the body's joined (``Surrogate.step`` with a servo), per car:
+def _step_outputs(state, jac):
+    n, m = state.shape
+    width = m + 1 + BODY_COLUMNS
+    return (np.empty(n), np.empty((n, m)), np.zeros((n if jac else 0, width)),
+            np.zeros((n if jac else 0, m, width)))
+
+
+@njit(cache=True)
+def _step_serial(follow, sys, slew, dead, comp, state, command, body, jac):
+    applied, after, d_applied, d_after = _step_outputs(state, jac)
+    _step_cars(follow, sys, slew, dead, comp, state, command, body, jac, 0, state.shape[0], applied, after,
+               d_applied, d_after)
+    return applied, after, d_applied, d_after
+
+
+@njit(cache=True, parallel=True)
+def _step_parallel(follow, sys, slew, dead, comp, state, command, body, jac, chunks):
+    """:func:`_step_serial` with the cars split into ``chunks`` on numba's threads (the same numbers)."""
+    n = state.shape[0]
+    applied, after, d_applied, d_after = _step_outputs(state, jac)
+    size = (n + chunks - 1) // chunks
+    for c in prange(chunks):
+        _step_cars(follow, sys, slew, dead, comp, state, command, body, jac, c * size, min(n, (c + 1) * size),
+                   applied, after, d_applied, d_after)
+    return applied, after, d_applied, d_after
+
+
+def _step(follow, sys, slew, dead, comp, state, command, body, jac):
+    """:meth:`Servo.step` for N cars; over every thread from ``PARALLEL_BATCH`` cars (as the body's step)."""
+    if state.shape[0] >= PARALLEL_BATCH:
+        return _step_parallel(follow, sys, slew, dead, comp, state, command, body, jac, 4 * get_num_threads())
+    return _step_serial(follow, sys, slew, dead, comp, state, command, body, jac)
+
+
+@njit(cache=True)
+def _compose_cars(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac, lo, hi, X, R, dR, du):
+    """:func:`compose` for cars ``lo`` to ``hi``, into its outputs (the derivatives zeroed).
+    The servo's period and the body's joined (``Surrogate.step`` with a servo), per car:
     ``X = [body X, applied, servo state]``, ``R = [body R, servo state]`` and, by the chain rule
     through the applied angle, ``dR'/dR`` (N, M, M) and ``dR'/du`` (N, M, 2), ``M = 7 + n``.
     ``d_applied`` and ``d_after`` are :meth:`Servo.step`'s (columns: state, command, then the
     body's ``beta, v, rho``, which are ``R``'s first three)."""
-    n, n_s = body_X.shape[0], after.shape[1]
-    m = 7 + n_s
-    X = np.empty((n, 7 + n_s))
-    R = np.empty((n, m))
-    dR = np.zeros((n if jac else 0, m, m))
-    du = np.zeros((n if jac else 0, m, 2))
-    for i in range(n):
+    n_s = after.shape[1]
+    for i in range(lo, hi):
         for j in range(6):
             X[i, j] = body_X[i, j]
         X[i, 6] = applied[i]
@@ -234,7 +264,42 @@ def compose(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after
             for c in range(BODY_COLUMNS):
                 dR[i, 7 + k, c] = d_after[i, k, n_s + 1 + c]
             du[i, 7 + k, 0] = d_after[i, k, n_s]
+
+
+@njit(cache=True)
+def _compose_outputs(n, n_s, jac):
+    m = 7 + n_s
+    return np.empty((n, m)), np.empty((n, m)), np.zeros((n if jac else 0, m, m)), np.zeros((n if jac else 0, m, 2))
+
+
+@njit(cache=True)
+def _compose_serial(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac):
+    X, R, dR, du = _compose_outputs(body_X.shape[0], after.shape[1], jac)
+    _compose_cars(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac, 0, body_X.shape[0],
+                  X, R, dR, du)
     return X, R, dR, du
+
+
+@njit(cache=True, parallel=True)
+def _compose_parallel(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac, chunks):
+    n = body_X.shape[0]
+    X, R, dR, du = _compose_outputs(n, after.shape[1], jac)
+    size = (n + chunks - 1) // chunks
+    for c in prange(chunks):
+        _compose_cars(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac, c * size,
+                      min(n, (c + 1) * size), X, R, dR, du)
+    return X, R, dR, du
+
+
+def compose(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac):
+    """The servo's period and the body's joined (``Surrogate.step`` with a servo), per car:
+    ``X = [body X, applied, servo state]``, ``R = [body R, servo state]`` and, by the chain rule
+    through the applied angle, ``dR'/dR`` (N, M, M) and ``dR'/du`` (N, M, 2), ``M = 7 + n``
+    (:func:`_compose_cars`); over every thread from ``PARALLEL_BATCH`` cars."""
+    if body_X.shape[0] >= PARALLEL_BATCH:
+        return _compose_parallel(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac,
+                                 4 * get_num_threads())
+    return _compose_serial(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac)
 
 
 @njit(cache=True)
