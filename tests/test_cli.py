@@ -169,6 +169,27 @@ def test_the_clis_default_steering_is_the_identifications_and_a_bad_one_is_refus
     assert not (tmp_path / "i").exists()
 
 
+def test_tune_workers_train_the_candidates_on_the_pool_with_the_sequential_result(tmp_path):
+    """`dhpcar tune --workers 2` (candidates on two processes) writes the controller the stage
+    writes one tuning after another: the same seeds tried, the same one kept, the same gains."""
+    from dhp.app.stages import tune_stage
+    from dhp.learn.tune import TuneConfig
+    from dhp.surrogate.bicycle import BicycleParams
+
+    proc = _cli("tune", "--curriculum", "envelope", "--set", "passes=1.0", "--set", "attempts=2", "--set",
+                "candidates=2", "--set", "cars=2", "--workers", "2", "--out", str(tmp_path / "t"))
+    assert proc.returncode == 0, proc.stdout[-2000:]
+    pooled = TSKController.load(tmp_path / "t" / "controller.json")
+    config = TuneConfig(curriculum="envelope", passes=1.0, attempts=2, candidates=2, cars=2)
+    sequential, _, _ = tune_stage(BicycleParams(), {"source": "nominal"}, tmp_path / "s", config)
+
+    def tried(ctrl):
+        return [{k: v for k, v in a.items() if k != "wall_time_s"} for a in ctrl.metadata["training"]["attempts"]]
+
+    assert tried(pooled) == tried(sequential) and len(tried(pooled)) >= 2
+    assert pooled.metadata["seed"] == sequential.metadata["seed"] and np.array_equal(pooled.gains, sequential.gains)
+
+
 def test_tune_settings_come_from_the_dataclasses_themselves(tmp_path):
     proc = _cli("tune", "--quick", "--set", "dhp.gamma=0.97", "--set", "restart_noise=0.1,0.01",
                 "--out", str(tmp_path / "t"))

@@ -258,6 +258,8 @@ def tune(
     road: Annotated[list[str] | None, typer.Option(
         "--road", help="train on road files instead of the ten curves (repeatable): FILE, or FILE@SPEED (m/s) "
                        "for a file that gives no speed (TuneConfig.roads)")] = None,
+    workers: Annotated[int, typer.Option(min=1, max=64, help="candidate tunings at once, one process each (the "
+                                                             "same seeds tried and the same one kept)")] = 2,
 ):
     """DHP-tune the TSK controller on the surrogate; writes controller.json and figures."""
     from dhp.learn.tune import training_roads
@@ -268,7 +270,7 @@ def tune(
                              roads=tuple(road) if road else None)
         training_roads(config)  # a bad road file stops the stage here
         io.writable_dir(out)
-        result = tune_command(out, surrogate, config)
+        result = tune_command(out, surrogate, config, workers=workers)
     print_tuning(config.cost, result)
     console.print(f"wrote {out / 'controller.json'}")
 
