@@ -44,7 +44,7 @@ from scipy.optimize import least_squares
 import tasks
 from dhp.surrogate import kernels
 from dhp.surrogate.bicycle import BicycleParams, nominal_params, step_world, world_derivatives
-from dhp.surrogate.servo import COMPLIANCE_FEATURES, MAX_DEAD_TIME, MIN_FEATURE_SPEED, Compliance, Servo
+from dhp.surrogate.servo import COMPLIANCE_FEATURES, MAX_DEAD_TIME, Compliance, Servo, compliance_features
 from tasks import vehicles
 from tasks.car import CAR_XML
 from tasks.driver import SpeedHold
@@ -581,11 +581,11 @@ def steering_example(record: Record, held: Record, servo: Servo, models: dict[st
     n = min(int(round(EXAMPLE_SECONDS / CONTROL_TIMESTEP)), len(record.u))
     m = min(int(round(EXAMPLE_SECONDS / CONTROL_TIMESTEP)), len(held.u))
     yaw = {name: predict(p, held)[:m, 2].tolist() for name, p in models.items()}
+    servo_angle = servo.response(record.u[None, :n, 0])[0][0]
     return {"record": record.name, "time": (CONTROL_TIMESTEP * np.arange(1, n + 1)).tolist(),
             "command": record.u[:n, 0].tolist(), "measured": record.steer[:n].tolist(),
-            "servo": servo.response(record.u[None, :n, 0])[0][0].tolist(),
-            "compliant": (servo.response(record.u[None, :n, 0])[0][0]
-                          + compliance_deflection(record, servo)[:n]).tolist(),
+            "servo": servo_angle.tolist(),
+            "compliant": (servo_angle + compliance_deflection(record, servo)[:n]).tolist(),
             "held_out": held.name, "held_out_time": (CONTROL_TIMESTEP * np.arange(m)).tolist(),
             "yaw_rate_mujoco": held.R[:m, 2].tolist(), "yaw_rate": yaw}
 
@@ -629,8 +629,7 @@ def _compliance_features(record: Record, servo: Servo) -> tuple[np.ndarray, np.n
     """``f = [beta, rho / v, a]`` per period (T, 3), ``a`` the servo's applied angle, and the
     deflection to explain: MuJoCo's wheel angle minus the servo's at each period's end (T,)."""
     angles, applied = servo.without_compliance().response(record.u[None, :, 0])
-    v = np.maximum(record.R[:, 1], MIN_FEATURE_SPEED)
-    return np.column_stack([record.R[:, 0], record.R[:, 2] / v, applied[0]]), record.steer - angles[0]
+    return compliance_features(record.R[:, :3], applied[0]), record.steer - angles[0]
 
 
 def _lagged(F: np.ndarray, decay: float) -> np.ndarray:
@@ -666,37 +665,37 @@ def fit_compliance(records: list[Record], servo: Servo, now: tuple[str, ...] = C
     parts = [_compliance_features(r, servo) for r in with_angle]
     target = np.concatenate([e for _, e in parts])
     best = None
-    keep = _kept(now)
     for decay in COMPLIANCE_DECAYS:
-        A = np.concatenate([np.column_stack([F, _lagged(F, decay)]) for F, _ in parts])
-        coef = np.zeros(A.shape[1])
-        coef[keep], *_ = np.linalg.lstsq(A[:, keep], target, rcond=None)
-        sse = float(np.sum((target - A @ coef) ** 2))
+        A = np.concatenate([_compliance_design(F, decay, now) for F, _ in parts])
+        fitted, *_ = np.linalg.lstsq(A, target, rcond=None)
+        sse = float(np.sum((target - A @ fitted) ** 2))
         if best is None or sse < best[0]:
-            best = (sse, float(decay), coef, A)
-    sse, decay, coef, A = best
+            best = (sse, float(decay), fitted, A)
+    sse, decay, fitted, A = best
+    keep = _kept(now)
+    coef, half = np.zeros(len(keep)), np.zeros(len(keep))
+    coef[keep] = fitted
     dof = max(len(target) - len(coef), 1)
-    half = np.zeros(len(coef))
-    half[keep] = 1.96 * np.sqrt(np.maximum(np.diag(np.linalg.pinv(A[:, keep].T @ A[:, keep]) * sse / dof), 0.0))
+    half[keep] = 1.96 * np.sqrt(np.maximum(np.diag(np.linalg.pinv(A.T @ A) * sse / dof), 0.0))
     measured = np.concatenate([r.steer for r in with_angle])
     servo_angle = measured - target
     ci = [[float(c - h), float(c + h)] for c, h in zip(coef, half)]
     return {"features": list(COMPLIANCE_FEATURES), "now": coef[:3].tolist(), "lagged": coef[3:].tolist(),
             "decay": decay, "ci95_now": ci[:3], "ci95_lagged": ci[3:],
             "explained": float(1.0 - sse / max(float(np.sum((target - target.mean()) ** 2)), 1e-300)),
-            "nrmse": float(nrmse((servo_angle + A @ coef)[:, None], measured[:, None])[0]),
+            "nrmse": float(nrmse((servo_angle + A @ fitted)[:, None], measured[:, None])[0]),
             "nrmse_servo_alone": float(nrmse(servo_angle[:, None], measured[:, None])[0]),
             "model": "wheel = servo's angle + now . f + lagged . L, f = [beta, rho / v, servo's angle], "
                      "L <- decay L + (1 - decay) f"}
 
 
 def compliance_deflection(record: Record, servo: Servo) -> np.ndarray:
-    """The deflection ``servo``'s compliance gives along ``record``'s measured states (T,), zero without one."""
+    """The deflection ``servo``'s compliance gives along ``record``'s measured states (T,), zero
+    without one: the angle its path puts on the wheels (:meth:`Servo.drive`) less the servo's own."""
     if servo.compliance is None:
         return np.zeros(len(record.u))
-    F, _ = _compliance_features(record, servo)
-    c = servo.compliance
-    return F @ np.array(c.now) + _lagged(F, c.decay) @ np.array(c.lagged)
+    wheels = servo.drive(record.u[:, 0], record.R[:, :3])[0]
+    return wheels - servo.without_compliance().response(record.u[None, :, 0])[1][0]
 
 
 # -- the surrogate's Jacobians against MuJoCo's ------------------------------------------

@@ -321,6 +321,15 @@ def _response(follow, sys, slew, dead, commands):
     return angles, applied
 
 
+def compliance_features(body: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """``f = [beta, rho / v, angle]`` (n, 3) for the body's ``[beta, v, rho]`` (n, 3) and the
+    servo's angle (n,), ``rho / v`` taken at no less than ``MIN_FEATURE_SPEED`` (the compiled
+    step's own, per car, is :func:`_step_cars`')."""
+    body = np.asarray(body, dtype=float)
+    v = np.maximum(body[:, 1], MIN_FEATURE_SPEED)
+    return np.column_stack([body[:, 0], body[:, 2] / v, np.broadcast_to(angle, (len(body),))])
+
+
 COEFFICIENT_RANGE = (-10.0, 10.0)  # a compliance coefficient (rad per rad, or rad per rad/m)
 DECAY_RANGE = (0.0, 0.99)  # the lag's decay per control period
 
@@ -352,10 +361,6 @@ class Compliance:
     def vector(self) -> np.ndarray:
         """``[now, lagged, decay]`` (7,), as the compiled step takes it."""
         return np.array([*self.now, *self.lagged, self.decay])
-
-    def static_gain(self) -> np.ndarray:
-        """The held deflection per feature once the lag has settled (``L = f``): ``now + lagged``."""
-        return np.add(self.now, self.lagged)
 
     def to_dict(self) -> dict:
         return {"now": list(self.now), "lagged": list(self.lagged), "decay": self.decay}
@@ -464,8 +469,7 @@ class Servo:
         if self.compliance is None:
             return state
         body = np.zeros((n, BODY_COLUMNS)) if body is None else np.broadcast_to(np.asarray(body, float), (n, 3))
-        v = np.maximum(body[:, 1], MIN_FEATURE_SPEED)
-        return np.column_stack([state, body[:, 0], body[:, 2] / v, angle])
+        return np.column_stack([state, compliance_features(body, angle)])
 
     def _body(self, body, n: int) -> np.ndarray:
         if self.compliance is None:
