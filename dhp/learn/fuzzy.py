@@ -40,7 +40,7 @@ from dhp.learn.antecedents import N_RULES, RHO_CENTRES, SIGMA_RANGES, V_CENTRES,
 from dhp.learn.critic import TSKCritic
 from dhp.surrogate.bicycle import BicycleParams
 from tasks.guidance import MAX_PREVIEW_TIME, PREVIEW_DEFAULTS, RHO_AHEAD, RHO_HAT
-from tasks.interface import STATE_NAMES, clip_action
+from tasks.interface import clip_action
 from tasks.vehicles import PAPER, Vehicle
 
 GAIN_NAMES = ("K0", "Ky", "Kpsi", "Kkap", "Kv", "Kvdot")
@@ -217,8 +217,7 @@ class TSKController:
                 raise ValueError(f"metadata.trained_on.params: {e}") from None
         self.vehicle  # noqa: B018  (a bad car is refused here, with its field named)
         critic = self.critic()
-        servo = self.surrogate_params().servo
-        width = len(STATE_NAMES) + (0 if servo is None else servo.n_states)
+        width = self.surrogate_params().r_width
         if critic is not None and len(critic.r_scale) != width:
             raise ValueError(f"metadata.critic takes R of {len(critic.r_scale)} components, but the surrogate it "
                              f"was tuned on (metadata.trained_on.params) has R of {width}")

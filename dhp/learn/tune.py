@@ -178,7 +178,7 @@ def design_params(params: BicycleParams, config: TuneConfig) -> BicycleParams:
         return params
     if params.servo is None:
         raise ValueError(f"design_dead_time={config.design_dead_time} needs a surrogate with a steering servo "
-                         "(identify with --steering servo); this one takes the command as the wheel angle")
+                         "(identify with --steering compliant or servo); this one takes the command as the wheel angle")
     dead = max(params.servo.dead_time, config.design_dead_time)
     return dataclasses.replace(params, servo=dataclasses.replace(params.servo, dead_time=dead))
 

@@ -75,7 +75,7 @@ from tasks.guidance import (
     sharpness_ahead,
     wrap_angle,
 )
-from tasks.interface import CONTROL_TIMESTEP
+from tasks.interface import CONTROL_TIMESTEP, STATE_NAMES
 from tasks.track import Batch, Track
 from tasks.tyre import MagicFormula
 from tasks.vehicles import Vehicle
@@ -142,6 +142,11 @@ class BicycleParams:
     def understeer_gradient(self) -> float:
         """``K_us = m/l (l_b/C_f - l_f/C_r)`` in rad s^2/m, from the linear cornering stiffnesses."""
         return self.mass / self.wheelbase * (self.l_b / self.front.stiffness - self.l_f / self.rear.stiffness)
+
+    @property
+    def r_width(self) -> int:
+        """Components of DHP's ``R`` on this model: the task's seven, then the servo's states."""
+        return len(STATE_NAMES) + (0 if self.servo is None else self.servo.n_states)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -478,8 +483,8 @@ class Surrogate:
 
     @property
     def r_width(self) -> int:
-        """Columns of ``R``: 7, or with a servo 7 plus its states."""
-        return 7 if self.servo is None else 7 + self.servo.n_states
+        """Columns of ``R``: 7, or with a servo 7 plus its states (``BicycleParams.r_width``)."""
+        return self.params.r_width
 
     def _body_action(self, X, u):
         """The action the single-track body sees: ``u``, with a servo the applied angle instead of the command."""
