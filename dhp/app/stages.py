@@ -389,7 +389,7 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
         adapted = sweep_lib.run_cases(case_list, controller, workers=workers, ray_address=ray_address,
                                       progress=progress, specs=specs, vehicle=vehicle, adapt=adapt)
         change = [a["metrics"]["max_abs_ye"] - f["metrics"]["max_abs_ye"] for a, f in zip(adapted, results)]
-        config = adapt if isinstance(adapt, AdaptConfig) else AdaptConfig()
+        config = sweep_lib.adapt_config(adapt)
         doc["adapting"] = {"summary": {**sweep_lib.summarise(adapted), "worst_max_abs_ye_change": float(max(change)),
                                        "cases_worse_by_over_0.1_m": int(sum(c > 0.1 for c in change))},
                            "config": config.to_dict(), "cases": adapted}

@@ -110,6 +110,14 @@ def _tyre(base, friction):
     return replace(base, lateral=replace(base.lateral, D=friction), longitudinal=replace(base.longitudinal, D=friction))
 
 
+def adapt_config(adapt: bool | AdaptConfig) -> AdaptConfig | None:
+    """The online learning a sweep's ``adapt`` asks for: None (frozen), an ``AdaptConfig`` as given,
+    or for ``True`` the default one."""
+    if isinstance(adapt, AdaptConfig):
+        return adapt
+    return AdaptConfig() if adapt else None
+
+
 def run_case(case: Case, controller: dict, record: bool = False, spec=None, vehicle=None,
              adapt: bool | AdaptConfig = False) -> dict:
     """Drive one case in MuJoCo on ``spec`` (default: the registered road ``case.road``) with the car
@@ -123,8 +131,8 @@ def run_case(case: Case, controller: dict, record: bool = False, spec=None, vehi
     physics, applied, sensed = perturbed_car(case, car, spec.track)
     env = tasks.make_environment(spec.track, spec.speed, physics=physics, **ctrl.previews)
     policy = ctrl.policy
-    if adapt:
-        config = adapt if isinstance(adapt, AdaptConfig) else AdaptConfig()
+    config = adapt_config(adapt)
+    if config is not None:
         trace = adapt_drive(env, ctrl, applied=applied, sensed=sensed, config=config).trace
     else:
         trace = drive(env, lambda obs: applied(policy(sensed(obs["state"])[None], obs["road"][None])[0]))
