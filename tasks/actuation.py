@@ -18,12 +18,18 @@ the same arithmetic with numba into a C function and installs it as MuJoCo's
   step of a batch uses the loads :class:`~tasks.car.Physics` holds (its reset or the last
   batch's), so the two paths agree step for step.
 
+The block has ``SLOTS`` rows, one per car stepping at the same time: a car arms a free row
+(under a lock) and the callback finds the row armed for its ``mjData``, so several cars can
+step at once on threads (MuJoCo releases the GIL inside ``mj_step``; ``tasks.batch``). A car
+that steps again and finds its row as it left it writes only its command and state.
+
 A test holds the compiled path equal to the Python one within 1e-9 over a manoeuvre in
-both tyre modes. Not thread-safe: one car steps at a time in a process (the process
-pool of the sweep gives each worker its own block).
+both tyre modes.
 """
 
 from __future__ import annotations
+
+import threading
 
 import numpy as np
 
@@ -40,9 +46,11 @@ _F_TYRE = 0
  _F_STEER_TARGET) = range(48, 59)
 _F_LOADS, _F_FLONG, _F_FLAT = 59, 63, 67
 N_FLOAT = 71
+SLOTS = 32  # cars that can step at the same time in one process
 
 _compiled = None  # (callback, int block, float block) once built
-_owner = None  # the Block whose car the block holds now
+_owners = [None] * SLOTS  # the Block whose car each row holds now
+_claim_lock = threading.Lock()
 
 
 def _build():
@@ -70,16 +78,23 @@ def _build():
             return builder.ptrtoint(args[0], context.get_value_type(types.intp))
         return sig, codegen
 
-    ints = np.zeros(N_INT, dtype=np.int64)
-    floats = np.zeros(N_FLOAT)
+    ints = np.zeros((SLOTS, N_INT), dtype=np.int64)
+    floats = np.zeros((SLOTS, N_FLOAT))
     int_address, float_address = ints.ctypes.data, floats.ctypes.data
 
     @cfunc(types.void(types.voidptr, types.voidptr), nopython=True, cache=False)
     def control(m, d):
-        b = carray(i64(int_address), N_INT)
-        if b[_I_ARMED] == 0 or b[_I_DATA] != address_of(d):
+        table = carray(i64(int_address), (SLOTS, N_INT))
+        here = address_of(d)
+        row = -1
+        for s in range(SLOTS):
+            if table[s, _I_ARMED] != 0 and table[s, _I_DATA] == here:
+                row = s
+                break
+        if row < 0:
             return
-        p = carray(f64(float_address), N_FLOAT)
+        b = table[row]
+        p = carray(f64(float_address), (SLOTS, N_FLOAT))[row]
         qvel = carray(f64(b[_I_QVEL]), 64)
         xmat = carray(f64(b[_I_XMAT]), 9 * 64)
         xpos = carray(f64(b[_I_XPOS]), 3 * 64)
@@ -219,18 +234,13 @@ class Block:
         floats[_F_STEER_RATE] = STEER_RATE
         floats[_F_WHEELBASE], floats[_F_TRACK] = wheelbase, track_width
         self._floats = floats
+        self._row = None  # the block's row this car last armed
 
     def arm(self, command: tuple[float, float], steer_target: float, loads: np.ndarray, drag: float,
             disturbance: np.ndarray) -> None:
-        """Write this car's block, its command and actuation state; install the callback."""
-        global _owner
-        f, ints = self.floats, self.ints
-        if _owner is not self:  # another car used the block since: write all of this one's
-            if self._mujoco.get_mjcb_control() is not self._callback_object:
-                self._mujoco.set_mjcb_control(self._callback_object)
-            f[:] = self._floats
-            ints[:] = self._ints
-            _owner = self
+        """Write this car's row of the block, its command and actuation state; install the callback."""
+        row = self._claim()
+        f, ints = self.floats[row], self.ints[row]
         f[_F_DRAG] = drag
         f[_F_DIST_X], f[_F_DIST_Y] = disturbance
         f[_F_DELTA], f[_F_KAPPA] = command
@@ -239,9 +249,28 @@ class Block:
         ints[_I_FIRST] = 1
         ints[_I_ARMED] = 1
 
+    def _claim(self) -> int:
+        """A row for this car: its own if no other car took it since, else a free one (all of
+        this car's numbers written to it)."""
+        with _claim_lock:
+            row = self._row
+            if row is not None and _owners[row] is self and not self.ints[row, _I_ARMED]:
+                return row
+            free = [s for s in range(SLOTS) if not self.ints[s, _I_ARMED]]
+            if not free:
+                raise RuntimeError(f"more than {SLOTS} cars stepping at once in one process (tasks.actuation.SLOTS)")
+            row = next((s for s in free if _owners[s] is None), free[0])
+            if self._mujoco.get_mjcb_control() is not self._callback_object:
+                self._mujoco.set_mjcb_control(self._callback_object)
+            self.floats[row] = self._floats
+            self.ints[row] = self._ints
+            _owners[row], self._row = self, row
+            return row
+
     def disarm(self) -> tuple[float, tuple[np.ndarray, np.ndarray]]:
-        """The callback goes idle; returns the slewed steering target and the last step's
-        tyre forces ``(longitudinal, lateral)`` per wheel."""
-        self.ints[_I_ARMED] = 0
-        f = self.floats
+        """The callback goes idle for this car; returns the slewed steering target and the last
+        step's tyre forces ``(longitudinal, lateral)`` per wheel."""
+        row = self._row
+        self.ints[row, _I_ARMED] = 0
+        f = self.floats[row]
         return float(f[_F_STEER_TARGET]), (f[_F_FLONG:_F_FLONG + 4].copy(), f[_F_FLAT:_F_FLAT + 4].copy())

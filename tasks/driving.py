@@ -6,6 +6,7 @@ import collections
 import math
 import numbers
 
+import dm_env
 import numpy as np
 from dm_control.rl import control
 from dm_control.suite import base
@@ -37,8 +38,8 @@ def make_environment(
     environment_kwargs: dict | None = None,
     vehicle="paper",
     actuation: str = "compiled",
-) -> control.Environment:
-    """An Environment driving ``track`` at nominal ``speed``; see :class:`Drive`. ``vehicle``: a
+) -> Environment:
+    """An :class:`Environment` driving ``track`` at nominal ``speed``; see :class:`Drive`. ``vehicle``: a
     registered car's name (``tasks.vehicles``), a JSON file of one, or a ``Vehicle``; ``actuation``:
     ``"compiled"`` or the Python reference ``"python"`` (``tasks.car.Physics.build``)."""
     task = Drive(track, speed, cost=cost, preview_time=preview_time, speed_preview_time=speed_preview_time,
@@ -47,7 +48,48 @@ def make_environment(
     nominal = track.length / speed
     kwargs = dict(time_limit=2.5 * nominal + 10.0, control_timestep=CONTROL_TIMESTEP)
     kwargs.update(environment_kwargs or {})
-    return control.Environment(physics, task, **kwargs)
+    return Environment(physics, task, **kwargs)
+
+
+class Environment(control.Environment):
+    """dm_control's ``Environment`` with its step in two public halves around the physics
+    (:meth:`begin_step`, :meth:`finish_step`), so that :class:`tasks.batch.Batch` can step
+    the physics of several cars at once. :meth:`step` is the two halves around
+    ``physics.step``, line for line dm_control's own step (``dm-control`` is pinned)."""
+
+    @property
+    def n_sub_steps(self) -> int:
+        """Physics steps per control step."""
+        return self._n_sub_steps
+
+    def begin_step(self, action) -> dm_env.TimeStep | None:
+        """The task takes ``action``; returns the reset's first TimeStep instead when the last
+        step ended the episode (then the physics must not be stepped)."""
+        if self._reset_next_step:
+            return self.reset()
+        self._task.before_step(action, self._physics)
+        return None
+
+    def finish_step(self) -> dm_env.TimeStep:
+        """After ``physics.step(n_sub_steps)``: the task observes, rewards and ends the episode."""
+        self._task.after_step(self._physics)
+        reward = self._task.get_reward(self._physics)
+        observation = self._task.get_observation(self._physics)
+        if self._flat_observation:
+            observation = control.flatten_observation(observation)
+        self._step_count += 1
+        discount = 1.0 if self._step_count >= self._step_limit else self._task.get_termination(self._physics)
+        if discount is not None:
+            self._reset_next_step = True
+            return dm_env.TimeStep(dm_env.StepType.LAST, reward, discount, observation)
+        return dm_env.TimeStep(dm_env.StepType.MID, reward, 1.0, observation)
+
+    def step(self, action) -> dm_env.TimeStep:
+        first = self.begin_step(action)
+        if first is not None:
+            return first
+        self._physics.step(self._n_sub_steps)
+        return self.finish_step()
 
 
 def _is_number(x) -> bool:

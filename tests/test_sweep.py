@@ -38,13 +38,20 @@ def test_perturbations_act_on_the_car(hand_tuned):
     assert heavy.mass == pytest.approx(586.0 * 1.2)
 
 
-def test_parallel_sweep_matches_serial_runs(hand_tuned):
-    cases = make_cases(3, seed=1)
+def test_parallel_sweep_matches_serial_runs(hand_tuned, monkeypatch):
+    """The frozen cases drive in batches (two cars, then two, then one) on the pool: each case's
+    metrics as when it drives alone, with its own delays, noise and gusts."""
+    import dhp.evaluate.sweep as sweep
+
+    monkeypatch.setattr(sweep, "FROZEN_BATCH", 2)
+    cases = make_cases(5, seed=1)
+    assert len({c.steer_delay for c in cases}) == 5 and any(c.gust > 0 for c in cases)
     parallel = run_cases(cases, hand_tuned, workers=2)
     serial = [run_case(c, hand_tuned.to_dict()) for c in cases]
+    assert [p["case"] for p in parallel] == [s["case"] for s in serial]
     assert [p["metrics"] for p in parallel] == [s["metrics"] for s in serial]
     summary = summarise(parallel)
-    assert summary["cases"] == 3 and 0.0 <= summary["pass_rate"] <= 1.0
+    assert summary["cases"] == 5 and 0.0 <= summary["pass_rate"] <= 1.0
     assert summary["worst_max_abs_ye"] == max(s["metrics"]["max_abs_ye"] for s in serial)
 
 

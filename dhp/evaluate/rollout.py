@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,14 +57,15 @@ class Recorder:
 
     def __init__(self, env):
         self.env = env
-        self.data = env.physics.named.data
+        physics = env.physics
+        self._bodies = [physics.model.name2id(name, "body") for name in RECORDED_BODIES]
+        self._xpos, self._xquat = physics.data.xpos, physics.data.xquat  # views of mjData (read every step)
         self.rows = {k: [] for k in ("state", "road", "pose", "lateral_acceleration", "action", "cost")}
         self.poses = []
 
     def observed(self, obs, cost: float) -> None:
-        data = self.data
-        self.poses.append(np.concatenate([data.xpos[list(RECORDED_BODIES)], data.xquat[list(RECORDED_BODIES)]],
-                                         axis=1))
+        bodies = self._bodies
+        self.poses.append(np.concatenate([self._xpos[bodies], self._xquat[bodies]], axis=1))
         for key in ("state", "road", "pose"):
             self.rows[key].append(obs[key])
         self.rows["lateral_acceleration"].append(obs["lateral_acceleration"][0])
@@ -89,31 +90,61 @@ class Recorder:
 def drive(env, policy: Policy, max_steps: int | None = None, camera: Camera | None = None) -> Trace:
     """Run one episode of ``env`` (a ``tasks`` environment) under ``policy``; the poses of
     the chassis and wheels are kept for the 3D recording, and with ``camera`` its frames."""
-    ts = env.reset()
-    task = env.task
-    dt = env.control_timestep()
-    recorder = Recorder(env)
-    frames, frame_steps = [], []
+    return drive_many([env], lambda observations, cars: [policy(obs) for obs in observations], max_steps, camera)[0]
+
+
+BatchPolicy = Callable[[list, list], Sequence]  # (observations, their cars' indices) -> actions
+
+
+def drive_many(envs, policy: BatchPolicy, max_steps: int | None = None, camera: Camera | None = None,
+               threads: int = 1, progress: Callable[[float], None] | None = None) -> list[Trace]:
+    """One episode of every environment of ``envs`` at once (:class:`tasks.batch.Batch`, the
+    physics on ``threads`` threads): each control step ``policy(observations, cars)`` gets the
+    observations of the cars still driving and their indices in ``envs``, in order, and
+    returns their actions. The traces
+    are those :func:`drive` gives car by car, bit for bit (``tests/test_batch.py``).
+    ``progress(fraction)``: called as cars end their episodes (the fraction ended)."""
+    from tasks.batch import Batch
+
+    dt = envs[0].control_timestep()
+    recorders = [Recorder(env) for env in envs]
+    frames = [([], []) for _ in envs]
     every = max(1, int(round(1.0 / (camera.fps * dt)))) if camera is not None else 0
 
-    def film(step):
+    def film(i, step):
         if camera is not None and step % every == 0:
-            frames.append(env.physics.render(camera.height, camera.width, camera_id=camera.name))
-            frame_steps.append(step)
+            frames[i][0].append(envs[i].physics.render(camera.height, camera.width, camera_id=camera.name))
+            frames[i][1].append(step)
 
-    recorder.observed(ts.observation, task.cost)
-    film(0)
-    steps = 0
-    while not ts.last() and (max_steps is None or steps < max_steps):
-        action = np.asarray(policy(ts.observation), dtype=float)
-        recorder.applied(action)
-        ts = env.step(action)
-        recorder.observed(ts.observation, task.cost)
-        steps += 1
-        film(steps)
-    film_arrays = {"frames": np.asarray(frames, dtype=np.uint8), "frame_time": dt * np.asarray(frame_steps)} \
-        if camera is not None else {}
-    return recorder.trace(**film_arrays)
+    with Batch(envs, threads=threads) as batch:
+        steps = batch.reset()
+        for i, (recorder, ts) in enumerate(zip(recorders, steps)):
+            recorder.observed(ts.observation, envs[i].task.cost)
+            film(i, 0)
+        driving = [i for i, ts in enumerate(steps) if not ts.last()]
+        observations = [ts.observation for ts in steps]
+        k = 0
+        while driving and (max_steps is None or k < max_steps):
+            actions = [np.asarray(a, dtype=float) for a in policy([observations[i] for i in driving], driving)]
+            for i, action in zip(driving, actions):
+                recorders[i].applied(action)
+            k += 1
+            still = []
+            for i, ts in zip(driving, batch.step(actions, which=driving)):
+                recorders[i].observed(ts.observation, envs[i].task.cost)
+                observations[i] = ts.observation
+                film(i, k)
+                if not ts.last():
+                    still.append(i)
+            if progress is not None and len(still) < len(driving):
+                progress(1.0 - len(still) / len(envs))
+            driving = still
+    traces = []
+    for recorder, (shots, shot_steps) in zip(recorders, frames):
+        film_arrays = {"frames": np.asarray(shots, dtype=np.uint8), "frame_time": dt * np.asarray(shot_steps)} \
+            if camera is not None else {}
+        traces.append(recorder.trace(**film_arrays))
+    return traces
 
 
 def drive_surrogate(surrogate, policy_forward, cost, max_time: float = 60.0) -> list[Trace]:

@@ -32,7 +32,7 @@ import numpy as np
 import tasks
 from dhp.evaluate.adapt import AdaptConfig, adapt_drive
 from dhp.evaluate.metrics import road_metrics
-from dhp.evaluate.rollout import drive
+from dhp.evaluate.rollout import drive_many
 from dhp.evaluate.validate import DEFAULT_TAGS
 from dhp.evaluate.validate import roads as validation_roads
 from dhp.learn.fuzzy import TSKController
@@ -125,17 +125,40 @@ def run_case(case: Case, controller: dict, record: bool = False, spec=None, vehi
     its metrics (and the trace when ``record``). ``adapt``: the controller learns while it drives
     (``dhp.evaluate.adapt``; an ``AdaptConfig``, or ``True`` for the default one), through the same
     delays, noise and gusts."""
+    config = adapt_config(adapt)
+    if config is None:
+        return run_frozen([case], controller, record, [spec], vehicle)[0]
     ctrl = TSKController.from_dict(controller)
+    env, applied, sensed = _case_env(case, ctrl, spec, vehicle)
+    return _result(case, adapt_drive(env, ctrl, applied=applied, sensed=sensed, config=config).trace, record)
+
+
+def run_frozen(cases: list[Case], controller: dict, record: bool = False, specs: list | None = None,
+               vehicle=None) -> list[dict]:
+    """:func:`run_case` without learning for every case, the cars driven together (one batch,
+    :func:`~dhp.evaluate.rollout.drive_many`: one controller call per control step for all of
+    them); the same results as case by case."""
+    ctrl = TSKController.from_dict(controller)
+    cars = [_case_env(case, ctrl, spec, vehicle) for case, spec in zip(cases, specs or [None] * len(cases))]
+    policy = ctrl.policy
+
+    def act(observations, which):
+        R = np.array([cars[i][2](obs["state"]) for i, obs in zip(which, observations)])
+        u = policy(R, np.array([obs["road"] for obs in observations]))
+        return [cars[i][1](u_i) for i, u_i in zip(which, u)]
+    traces = drive_many([env for env, _, _ in cars], act)
+    return [_result(case, trace, record) for case, trace in zip(cases, traces)]
+
+
+def _case_env(case: Case, ctrl: TSKController, spec, vehicle):
+    """The case's task on its perturbed car: ``(env, applied, sensed)`` (:func:`perturbed_car`)."""
     spec = spec or tasks.road(case.road)
     car = ctrl.vehicle if vehicle is None else vehicles.vehicle(vehicle)
     physics, applied, sensed = perturbed_car(case, car, spec.track)
-    env = tasks.make_environment(spec.track, spec.speed, physics=physics, **ctrl.previews)
-    policy = ctrl.policy
-    config = adapt_config(adapt)
-    if config is not None:
-        trace = adapt_drive(env, ctrl, applied=applied, sensed=sensed, config=config).trace
-    else:
-        trace = drive(env, lambda obs: applied(policy(sensed(obs["state"])[None], obs["road"][None])[0]))
+    return tasks.make_environment(spec.track, spec.speed, physics=physics, **ctrl.previews), applied, sensed
+
+
+def _result(case: Case, trace, record: bool) -> dict:
     m = road_metrics(trace, CONTROL_TIMESTEP)
     m["passed"] = bool(not m["crashed"] and m["status"] == "finished" and m["max_abs_ye"] <= LATERAL_ERROR_LIMIT)
     out = {"case": asdict(case), "metrics": m}
@@ -222,10 +245,14 @@ def reidentify_case(case: Case, controller: dict, spec=None, vehicle=None, quick
     return out
 
 
+FROZEN_BATCH = 10  # frozen cases driven together in one task of the pool
+
+
 def run_cases(cases: list[Case], controller: TSKController, workers: int = 2, ray_address: str | None = None,
               progress=None, specs: list | None = None, vehicle=None, adapt: bool | AdaptConfig = False) -> list[dict]:
-    """All cases in parallel (Ray if installed, else a process pool), in case order; ``specs``: the
-    roads the cases name when they are not registered ones; ``vehicle``: see :func:`run_case`."""
+    """All cases in parallel (Ray if installed, a case per task; else a process pool, the frozen
+    cases ``FROZEN_BATCH`` at a time as one batch, :func:`run_frozen`), in case order; ``specs``:
+    the roads the cases name when they are not registered ones; ``vehicle``: see :func:`run_case`."""
     payload = controller.to_dict()
     spec_of = _specs_of(cases, specs)
     try:
@@ -246,8 +273,15 @@ def run_cases(cases: list[Case], controller: TSKController, workers: int = 2, ra
         raise ValueError(f"a Ray address was given ({ray_address}) but ray is not installed; "
                          "pip install 'dhp-car[ray]'")
     n = len(cases)
-    return _on_pool(run_case, cases, ([payload] * n, [False] * n, spec_of, [vehicle] * n, [adapt] * n), workers,
-                    progress)
+    if adapt_config(adapt) is not None:  # every car learns on its own: a case per task
+        return _on_pool(run_case, cases, ([payload] * n, [False] * n, spec_of, [vehicle] * n, [adapt] * n), workers,
+                        progress)
+    # frozen: the cases in batches of FROZEN_BATCH cars, a batch per task
+    batches = [list(range(k, min(k + FROZEN_BATCH, n))) for k in range(0, n, FROZEN_BATCH)]
+    done = _on_pool(run_frozen, [[cases[i] for i in b] for b in batches],
+                    ([payload] * len(batches), [False] * len(batches), [[spec_of[i] for i in b] for b in batches],
+                     [vehicle] * len(batches)), workers, progress)
+    return [result for batch in done for result in batch]
 
 
 def reidentify_cases(cases: list[Case], controller: TSKController, workers: int = 2, progress=None,
@@ -264,8 +298,9 @@ def _specs_of(cases: list[Case], specs: list | None) -> list:
     return [by_name.get(c.road) for c in cases]
 
 
-def _on_pool(work, cases: list[Case], columns: tuple, workers: int, progress) -> list[dict]:
-    """``work(case, *column values)`` for every case on a process pool, in case order, with progress."""
+def _on_pool(work, cases: list, columns: tuple, workers: int, progress) -> list:
+    """``work(case, *column values)`` for every case (or batch of cases) on a process pool, in
+    order, with progress."""
     results = []
     with ProcessPoolExecutor(max_workers=workers) as pool:
         for i, r in enumerate(pool.map(work, cases, *columns)):

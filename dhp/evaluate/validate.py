@@ -18,7 +18,7 @@ import numpy as np
 
 import tasks
 from dhp.evaluate.metrics import road_metrics
-from dhp.evaluate.rollout import Camera, Trace, drive, drive_surrogate
+from dhp.evaluate.rollout import Camera, Trace, drive_many, drive_surrogate
 from dhp.learn.cost import PaperCost
 from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate
 from tasks import vehicles
@@ -53,39 +53,64 @@ def roads(quick: bool = False, tags: tuple[str, ...] = DEFAULT_TAGS) -> list:
     return [spec for tag in tags for spec in tasks.roads(tag)]
 
 
-def drive_mujoco(controller, spec, cost: str, tyres: str, car, previews: dict, camera: Camera | None = None) -> Trace:
-    """One road driven in MuJoCo by ``controller`` (a process pool's unit of work, see :func:`validate`)."""
-    env = tasks.load("drive", track=spec.track, speed=spec.speed, cost=cost, tyres=tyres, vehicle=car, **previews)
-    # A controller that wants the whole observation (dhp.evaluate.policies) gets it in MuJoCo.
+def mujoco_env(spec, cost: str, tyres: str, car, previews: dict):
+    """The MuJoCo task of one validation road."""
+    return tasks.load("drive", track=spec.track, speed=spec.speed, cost=cost, tyres=tyres, vehicle=car, **previews)
+
+
+def batch_policy(controller):
+    """``controller`` as :func:`~dhp.evaluate.rollout.drive_many`'s policy: its ``policy(R, road)``
+    on every car's R and road at once, or (a controller that wants the whole observation,
+    :mod:`dhp.evaluate.policies`) its ``act`` on each car's observation."""
     if getattr(controller, "wants_observation", False):
-        act = controller.act
-    else:
-        policy = controller.policy
+        return lambda observations, cars: [controller.act(obs) for obs in observations]
+    policy = controller.policy
 
-        def act(obs):
-            return policy(obs["state"][None], obs["road"][None])[0]
-    return drive(env, act, camera=camera)
-
-
-POOL_ROADS = 6  # fewer roads drive one after another: a worker's start (the tyre callback compiles anew) costs more
+    def act(observations, cars):
+        return policy(np.array([obs["state"] for obs in observations]), np.array([obs["road"] for obs in observations]))
+    return act
 
 
-def _mujoco_traces(controller, road_specs, cost, tyres, car, previews, camera, workers):
-    """The roads' MuJoCo traces in order: one road after another, or (``workers`` > 1,
-    ``POOL_ROADS`` roads or more) on a process pool, each road in a worker of its own (the same
-    traces and frames: every drive is deterministic and its own). With a camera the workers are
-    spawned, not forked: a forked child's first offscreen (EGL) context can hang on the one
-    its parent holds."""
+def drive_mujoco(controller, spec, cost: str, tyres: str, car, previews: dict, camera: Camera | None = None) -> Trace:
+    """One road driven in MuJoCo by ``controller``."""
+    return drive_many_mujoco(controller, [spec], cost, tyres, car, previews, camera)[0]
+
+
+def drive_many_mujoco(controller, road_specs, cost: str, tyres: str, car, previews: dict,
+                      camera: Camera | None = None, threads: int = 1, progress=None) -> list[Trace]:
+    """The roads driven in MuJoCo by ``controller`` together (:func:`~dhp.evaluate.rollout.drive_many`:
+    one batched controller call per control step, the physics on ``threads`` threads); a
+    process pool's unit of work in :func:`validate`."""
+    envs = [mujoco_env(spec, cost, tyres, car, previews) for spec in road_specs]
+    return drive_many(envs, batch_policy(controller), camera=camera, threads=threads, progress=progress)
+
+
+POOL_ROADS = 6  # fewer roads drive in one process (their physics on threads): a worker's start costs more
+
+
+def _mujoco_traces(controller, road_specs, cost, tyres, car, previews, camera, workers, progress):
+    """The roads' MuJoCo traces in order. ``workers`` <= 1, or fewer than ``POOL_ROADS`` roads:
+    all of them as one batch in this process (the physics on ``workers`` threads). Otherwise
+    the roads are split between ``workers`` processes, each driving its share as a batch (the
+    task's Python per car costs as much as the physics: processes give 1.6x on two cores where
+    threads give 1.15x, README Speed). With a camera the processes are spawned, not forked:
+    a forked child's first offscreen (EGL) context can hang on the one its parent holds. The
+    same traces and frames either way: every drive is deterministic and its own."""
     if workers <= 1 or len(road_specs) < POOL_ROADS:
-        for spec in road_specs:
-            yield drive_mujoco(controller, spec, cost, tyres, car, previews, camera)
-        return
+        return drive_many_mujoco(controller, road_specs, cost, tyres, car, previews, camera, threads=workers,
+                                 progress=progress)
+    shares = [list(range(k, len(road_specs), workers)) for k in range(workers)]
+    traces = [None] * len(road_specs)
     context = multiprocessing.get_context("spawn") if camera is not None else None
     with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        futures = [pool.submit(drive_mujoco, controller, spec, cost, tyres, car, previews, camera)
-                   for spec in road_specs]
-        for f in futures:
-            yield f.result()
+        futures = [pool.submit(drive_many_mujoco, controller, [road_specs[i] for i in share], cost, tyres, car,
+                               previews, camera) for share in shares]
+        for share, future in zip(shares, futures):
+            for i, trace in zip(share, future.result()):
+                traces[i] = trace
+            if progress is not None:
+                progress(sum(t is not None for t in traces) / len(traces))
+    return traces
 
 
 def validate(controller, road_specs, tyres: str = "magic_formula", cost: str = "U2",
@@ -97,9 +122,10 @@ def validate(controller, road_specs, tyres: str = "magic_formula", cost: str = "
     or a baseline); ``previews`` and ``params`` default to the controller's own (its look-aheads,
     the surrogate it was tuned on, the car it was identified on: ``vehicle``, a name, file or
     ``tasks.vehicles.Vehicle``, else the controller's ``vehicle``, else the paper's car). With
-    ``camera`` the MuJoCo traces keep its frames. ``workers`` > 1 drives the MuJoCo roads on
-    that many processes at once; the results are the same (with a camera the workers are
-    spawned, so a script that calls this must guard its entry point with
+    ``camera`` the MuJoCo traces keep its frames. The MuJoCo roads drive as batches
+    (:func:`drive_many_mujoco`); ``workers`` > 1 splits them between that many processes (a
+    few roads: their physics on that many threads); the results are the same (with a camera
+    the processes are spawned, so a script that calls this must guard its entry point with
     ``if __name__ == "__main__":``)."""
     previews = controller.previews if previews is None else previews
     car = vehicles.vehicle(vehicle if vehicle is not None else getattr(controller, "vehicle", vehicles.PAPER))
@@ -110,8 +136,8 @@ def validate(controller, road_specs, tyres: str = "magic_formula", cost: str = "
     sur_traces = drive_surrogate(sur, policy, PaperCost(cost),
                                  max_time=max(2.5 * r.track.length / r.speed + 10.0 for r in road_specs))
     results = []
-    mj_traces = _mujoco_traces(controller, road_specs, cost, tyres, car, previews, camera, workers)
-    for i, (spec, sur_trace, mj_trace) in enumerate(zip(road_specs, sur_traces, mj_traces)):
+    mj_traces = _mujoco_traces(controller, road_specs, cost, tyres, car, previews, camera, workers, progress)
+    for spec, sur_trace, mj_trace in zip(road_specs, sur_traces, mj_traces):
         m_mj = road_metrics(mj_trace, CONTROL_TIMESTEP)
         m_sur = road_metrics(sur_trace, CONTROL_TIMESTEP)
         tags = tasks.tags_of(spec.name)
@@ -123,8 +149,6 @@ def validate(controller, road_specs, tyres: str = "magic_formula", cost: str = "
             "gap": {k: m_mj[k] - m_sur[k] for k in GAP_METRICS},
             "passed": m_mj["passed"],
         }, group=f"{tags[0].replace('_', '-')} roads" if tags else "roads"))
-        if progress is not None:
-            progress((i + 1) / len(road_specs))
     return results
 
 
