@@ -38,8 +38,18 @@ def lateral_excess(rho_hat: np.ndarray, v: np.ndarray) -> np.ndarray:
     return np.maximum(np.abs(rho_hat * v) - LAT_ACC_LIMIT, 0.0)
 
 
+_U1_WEIGHTS = U1_WEIGHTS.tolist()
+
+
 def primary_cost(name: str, R: np.ndarray, rho_hat: np.ndarray) -> np.ndarray:
-    """U1 or U2 for states ``R`` (..., 7) and target yaw rates ``rho_hat`` (...)."""
+    """U1 or U2 for states ``R`` (..., 7) and target yaw rates ``rho_hat`` (...). One state as
+    a tuple of 7 floats (the task's case, every control step) takes plain Python and gives a
+    float: the same sums, without numpy's cost per call (equal within 1e-12, tested)."""
+    if isinstance(R, tuple) and isinstance(rho_hat, float):
+        u = sum(w * r * r for w, r in zip(_U1_WEIGHTS, R))
+        if check_cost(name) == "U2":
+            u += LAT_ACC_WEIGHT * max(abs(rho_hat * R[1]) - LAT_ACC_LIMIT, 0.0) ** 2
+        return u
     R = np.asarray(R, dtype=float)
     u = (R * R) @ U1_WEIGHTS
     if check_cost(name) == "U2":

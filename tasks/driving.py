@@ -192,16 +192,16 @@ class Drive(base.Task):
         g = guidance_lib.guidance(self.track, x, y, psi, v, self.preview_time, self.speed_preview_time,
                                   near=self._s)  # followed along the road from where it was
         v_dot, lat_acc = physics.path_accelerations()
-        self._state = np.array([
-            physics.sideslip(), v, physics.yaw_rate(), float(g.y_e), float(g.psi_e), v - self.speed, v_dot,
-        ])
+        state = (physics.sideslip(), v, physics.yaw_rate(), float(g.y_e), float(g.psi_e), v - self.speed, v_dot)
+        self._state = np.array(state)
         self._road = np.array([float(g.rho_hat), float(g.psi_road), self.speed, float(g.curvature),
                                float(g.rho_ahead)])
         self._pose = np.array([x, y, psi])
         self._lat_acc = lat_acc
         self._s = float(g.s)
-        self.cost = float(cost_lib.primary_cost(self.cost_name, self._state, self._road[guidance_lib.RHO_AHEAD]))
-        crashed, finished = guidance_lib.episode_end(g.y_e, self._s, self.track.length, self.crash_lateral_error)
+        self.cost = float(cost_lib.primary_cost(self.cost_name, state, float(g.rho_ahead)))
+        crashed, finished = guidance_lib.episode_end(float(g.y_e), self._s, self.track.length,
+                                                     self.crash_lateral_error)
         if crashed:
             self.status = "crashed"
         elif finished:

@@ -70,7 +70,10 @@ def episode_end(y_e, s, length, crash_lateral_error: float | None = CRASH_LATERA
     """``(crashed, finished)`` for cars at lateral error ``y_e`` and arc length ``s`` on roads of
     ``length`` (vectorised): a crash is ``|y_e| > crash_lateral_error`` (never with ``None``),
     the end of the road is :func:`at_end` without a crash. The one rule for where an
-    episode ends, in the task and on the surrogate."""
+    episode ends, in the task and on the surrogate (floats in, the task's case: bools out)."""
+    if isinstance(y_e, float) and isinstance(s, float) and isinstance(length, float):
+        crashed = crash_lateral_error is not None and abs(y_e) > crash_lateral_error
+        return crashed, not crashed and s >= length - END_OF_ROAD_MARGIN
     y_e = np.asarray(y_e)
     crashed = np.zeros(y_e.shape, dtype=bool) if crash_lateral_error is None else np.abs(y_e) > crash_lateral_error
     return crashed, ~crashed & at_end(s, length)
@@ -137,8 +140,25 @@ def guidance(track: Track, x, y, psi, v, preview_time: float = 0.0, speed_previe
 
 def follow_one(track: Track, x: float, y: float, psi: float, v: float, preview_time: float,
                speed_preview_time: float, near: float) -> Guidance:
-    """:func:`guidance` for one car followed from ``near``, in plain Python (floats; ``tasks.track``'s
-    scalar queries): the same terms as the batched path, without numpy's cost per call."""
+    """:func:`guidance` for one car followed from ``near`` (floats), compiled
+    (``tasks.road_kernels.follow_terms``, what the MuJoCo task asks every control step): the
+    formulas of :func:`follow_reference`, branch for branch (tested equal)."""
+    from tasks import road_kernels
+
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise ValueError("cannot project a non-finite point onto the track")
+    if not math.isfinite(near):
+        raise ValueError("near must be finite arc lengths")
+    table, lengths, x0, y0 = track.kernel_tables
+    return Guidance(*road_kernels.follow_terms(table, lengths, x0, y0, x, y, psi, v, near, preview_time,
+                                               speed_preview_time, SPEED_HOLD_TIME, track_lib.PROJECTION_REACH,
+                                               track_lib.STRAIGHT_TURN))
+
+
+def follow_reference(track: Track, x: float, y: float, psi: float, v: float, preview_time: float,
+                     speed_preview_time: float, near: float) -> Guidance:
+    """:func:`follow_one` in plain Python (floats; ``tasks.track``'s scalar queries): the same
+    terms as the batched path, without numpy's cost per call."""
     p = track_lib.follow(track, x, y, near)
     s, speed = p.s, abs(v)
     if preview_time <= 0:

@@ -97,3 +97,58 @@ def mean_curvature_derivatives(t, s, ahead):
     for car in range(n):
         mean[car], d_s[car], d_ahead[car] = mean_curvature_derivative_at(t, car, s[car], ahead[car])
     return mean, d_s, d_ahead
+
+
+@njit(cache=True)
+def follow_terms(t, lengths, x0, y0, x, y, psi, v, near, preview_time, speed_preview_time, hold_time, reach,
+                 straight_turn):
+    """One car at ``(x, y, psi)`` moving at ``v``, followed along its road (one road's table,
+    ``Track.kernel_tables``) from arc length ``near``: ``tasks.track.follow`` (the projection)
+    then ``tasks.guidance``'s previews, the formulas of ``tasks.guidance.follow_reference`` branch
+    for branch. Returns ``(s, y_e, psi_e, psi_road, curvature, rho_hat, rho_ahead)``."""
+    s0, h0, curvatures, length = t[6], t[7], t[5], t[4][0]
+    window_lo = min(max(near - reach, 0.0), length)
+    window_hi = min(max(near + reach, 0.0), length)
+    m = lengths.shape[0]
+    first = min(max(np.searchsorted(s0, window_lo, side="right") - 1, 0), m - 1)
+    last = min(max(np.searchsorted(s0, window_hi, side="right") - 1, 0), m - 1)
+    best, best_i, best_local, best_x, best_y = np.inf, 0, 0.0, 0.0, 0.0
+    for i in range(first, last + 1):
+        seg, k, h = lengths[i], curvatures[i], h0[i]
+        lo = min(max(window_lo - s0[i], 0.0), seg)
+        hi = min(max(window_hi - s0[i], 0.0), seg)
+        hint = min(max(near - s0[i], lo), hi)
+        if abs(k) * seg > straight_turn:
+            cx = x0[i] - np.sin(h) / k
+            cy = y0[i] + np.cos(h) / k
+            sign = 1.0 if k > 0 else -1.0
+            turned = (np.arctan2(y - cy, x - cx) + sign * np.pi / 2 - h) * sign
+            mid = 0.5 * abs(k) * seg
+            turned = (turned - mid + np.pi) % (2 * np.pi) + mid - np.pi
+            turned += 2 * np.pi * round((abs(k) * hint - turned) / (2 * np.pi))
+            local = turned / abs(k)
+        else:
+            local = (x - x0[i]) * np.cos(h) + (y - y0[i]) * np.sin(h)
+        local = min(max(local, lo), hi)
+        half = 0.5 * k * local
+        chord = local * (np.sin(half) / half if half != 0.0 else 1.0)
+        fx = x0[i] + chord * np.cos(h + half)
+        fy = y0[i] + chord * np.sin(h + half)
+        dist2 = (x - fx) ** 2 + (y - fy) ** 2
+        if dist2 < best:
+            best, best_i, best_local, best_x, best_y = dist2, i, local, fx, fy
+    heading = h0[best_i] + curvatures[best_i] * best_local
+    y_e = np.cos(heading) * (y - best_y) - np.sin(heading) * (x - best_x)
+    s = s0[best_i] + best_local
+    speed = abs(v)
+    if preview_time <= 0:
+        k_ahead = curvature_at(t, 0, s)
+    else:
+        k_ahead = _mean(t, 0, s, preview_time * speed, False)
+    if speed_preview_time <= 0:
+        k_sharp = abs(curvature_at(t, 0, s))
+    else:
+        back = max(s - hold_time * speed, 0.0)
+        k_sharp = max(_mean(t, 0, s, speed_preview_time * speed, True), _mean(t, 0, back, s - back, True))
+    psi_e = np.pi - (np.pi - (psi - heading)) % (2.0 * np.pi)
+    return s, y_e, psi_e, heading, curvatures[best_i], v * k_ahead, speed * k_sharp

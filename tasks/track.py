@@ -33,7 +33,7 @@ _MIN_SEGMENT_M = 1e-3  # shorter segments are almost certainly a mistake
 _MAX_ABS_CURVATURE = 1.0  # 1/m: a 1 m radius is already far beyond a car's turning circle
 # rad: a segment that turns less projects as a straight. Past it the arc's centre (1/k away) is
 # known to ~1e-16/k m, worse than the arc's own departure from its chord (k L^2 / 8): both ~1e-8 L.
-_STRAIGHT_TURN = 1e-7
+STRAIGHT_TURN = 1e-7
 PROJECTION_REACH = 25.0  # m of road either side of the last arc length that a followed car may move to
 
 
@@ -103,6 +103,13 @@ class Track:
         """The arrays as Python lists (:func:`follow`)."""
         return _Scalar(*(a.tolist() for a in (self.lengths, self.curvatures, self.s0, self.x0, self.y0, self.h0,
                                               self._turned_before)), self.length)
+
+    @cached_property
+    def kernel_tables(self) -> tuple:
+        """The road as ``tasks.road_kernels.follow_terms`` takes it: a one-road :class:`Batch`
+        table, then the segments' lengths and start points."""
+        floats = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+        return (Batch([self], np.zeros(1, dtype=int)).table, floats(self.lengths), floats(self.x0), floats(self.y0))
 
     @cached_property
     def length(self) -> float:
@@ -342,7 +349,7 @@ def follow(track: Track, x: float, y: float, near: float, reach: float = PROJECT
         hi = min(max(window_hi - start, 0.0), length)
         hint = min(max(near - start, lo), hi)
         dx, dy = x - t.x0[i], y - t.y0[i]
-        if abs(k) * length > _STRAIGHT_TURN:  # as _foot_on_segments
+        if abs(k) * length > STRAIGHT_TURN:  # as _foot_on_segments
             cx = t.x0[i] - math.sin(h0) / k
             cy = t.y0[i] + math.cos(h0) / k
             sign = 1.0 if k > 0 else -1.0
@@ -416,13 +423,13 @@ def _foot_on_segments(track: Track, qx, qy, seg, lo, hi, hint) -> np.ndarray:
 
     On an arc the foot is where q's angle about the centre falls; the angle repeats every
     turn, so the branch nearest ``hint`` (an arc length within the segment) is taken. A
-    segment that turns by less than ``_STRAIGHT_TURN`` is projected as a straight: there
+    segment that turns by less than ``STRAIGHT_TURN`` is projected as a straight: there
     the circle's centre is too far away to locate q's angle precisely.
     """
     k, h0, L = track.curvatures[seg], track.h0[seg], track.lengths[seg]
     dx, dy = qx - track.x0[seg], qy - track.y0[seg]
     along = dx * np.cos(h0) + dy * np.sin(h0)  # straight: projection on the tangent
-    curved = np.abs(k) * L > _STRAIGHT_TURN
+    curved = np.abs(k) * L > STRAIGHT_TURN
     safe_k = np.where(curved, k, 1.0)
     # Circle centre is 1/k along the left normal; the foot point's heading follows
     # from the angle of q seen from the centre.

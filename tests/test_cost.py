@@ -73,3 +73,17 @@ def test_u2_steady_speed_rejects_bad_input():
         u2_steady_speed(0.01, 0.0)
     with pytest.raises(ValueError, match="nan"):
         u2_steady_speed(float("nan"), 30.0)
+
+
+@pytest.mark.parametrize("name", ["U1", "U2"])
+def test_one_state_as_floats_costs_what_the_vectorised_cost_says(name):
+    """The task's per-step path (a tuple of floats, plain Python) against the numpy one."""
+    rng = np.random.default_rng(3)
+    R = rng.normal(size=(500, 7)) * [0.05, 10.0, 0.3, 1.0, 0.1, 3.0, 2.0] + [0, 30.0, 0, 0, 0, 0, 0]
+    rho = rng.normal(size=500) * 0.3
+    vectorised = primary_cost(name, R, rho)
+    one = [primary_cost(name, tuple(float(x) for x in r), float(p)) for r, p in zip(R, rho)]
+    assert all(isinstance(u, float) for u in one)
+    np.testing.assert_allclose(one, vectorised, rtol=1e-12, atol=0)
+    if name == "U2":
+        assert np.sum(np.abs(rho * R[:, 1]) > 4.5) > 100  # the penalty is met often
