@@ -88,7 +88,7 @@ def drive_many_mujoco(controller, road_specs, cost: str, tyres: str, car, previe
 POOL_ROADS = 6  # fewer roads drive in one process (their physics on threads): a worker's start costs more
 
 
-def _mujoco_traces(controller, road_specs, cost, tyres, car, previews, camera, workers, progress):
+def mujoco_traces(controller, road_specs, cost, tyres, car, previews, camera, workers, progress):
     """The roads' MuJoCo traces in order. ``workers`` <= 1, or fewer than ``POOL_ROADS`` roads:
     all of them as one batch in this process (the physics on ``workers`` threads). Otherwise
     the roads are split between ``workers`` processes, each driving its share as a batch (the
@@ -136,7 +136,7 @@ def validate(controller, road_specs, tyres: str = "magic_formula", cost: str = "
     sur_traces = drive_surrogate(sur, policy, PaperCost(cost),
                                  max_time=max(2.5 * r.track.length / r.speed + 10.0 for r in road_specs))
     results = []
-    mj_traces = _mujoco_traces(controller, road_specs, cost, tyres, car, previews, camera, workers, progress)
+    mj_traces = mujoco_traces(controller, road_specs, cost, tyres, car, previews, camera, workers, progress)
     for spec, sur_trace, mj_trace in zip(road_specs, sur_traces, mj_traces):
         m_mj = road_metrics(mj_trace, CONTROL_TIMESTEP)
         m_sur = road_metrics(sur_trace, CONTROL_TIMESTEP)
