@@ -208,3 +208,33 @@ def test_a_controller_carries_its_policy_previews_and_surrogate():
     assert ctrl.surrogate_params() == BicycleParams()
     ctrl.metadata["trained_on"] = {"params": BicycleParams(mass=700.0).to_dict()}
     assert ctrl.surrogate_params().mass == 700.0
+
+
+@pytest.mark.parametrize("servo", ["none", "first order", "compliant"])
+@pytest.mark.parametrize("backend", ["compiled", "numpy"])
+def test_a_transitions_R_is_what_the_next_step_observes(servo, backend):
+    """dhp.learn.train.Model's contract, which train_loop relies on to skip an observe per step:
+    step(X, u).R equals observe(step(X, u).X, u)[0] along a drive through turns: bit for bit on
+    the compiled backend (training's), within 1e-15 on the numpy reference (v_dot's last bit)."""
+    from dataclasses import replace
+
+    from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate
+    from dhp.surrogate.servo import Compliance, Servo
+    from tasks.track import s_curve
+
+    servos = {"none": None, "first order": Servo(0.0243, 1),
+              "compliant": Servo(0.0223, compliance=Compliance((0.0,) * 3, (-0.1, 0.45, -0.14), 0.8),
+                                 natural_frequency=81.0)}
+    params = replace(BicycleParams(), servo=servos[servo])
+    sur = Surrogate(params, Roads([s_curve(150.0, 1), s_curve(250.0, -1)], np.arange(2)), [30.0, 25.0],
+                    backend=backend)
+    X, u = sur.start(), np.zeros((2, 2))
+    for k in range(150):
+        u = np.array([[0.02 * np.sin(0.05 * k), 0.01], [-0.015, -0.02 * np.cos(0.1 * k)]])
+        tr = sur.step(X, u, jac=True)
+        if backend == "compiled":
+            np.testing.assert_array_equal(tr.R, sur.observe(tr.X, u)[0])
+        else:
+            np.testing.assert_allclose(tr.R, sur.observe(tr.X, u)[0], rtol=1e-14, atol=1e-15)
+        X = tr.X
+    assert np.ptp(X[:, 2]) > 0.05  # the cars turned

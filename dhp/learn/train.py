@@ -45,6 +45,10 @@ class TrainingDiverged(RuntimeError):
 
 
 class Model(Protocol):
+    """What DHP trains on. ``step(X, u).R`` is ``observe(step(X, u).X, u)[0]`` (the next step
+    starts from it: :func:`train_loop` reuses it; ``tests/test_dhp_parts.py`` holds the surrogate
+    to it, bit for bit on its compiled backend, to the last bit of v_dot on its numpy one)."""
+
     def observe(self, X: np.ndarray, u_prev: np.ndarray): ...
     def step(self, X: np.ndarray, u: np.ndarray, jac: bool = False): ...
     def road(self, X: np.ndarray) -> np.ndarray: ...
@@ -86,7 +90,7 @@ class DHPConfig:
 
 def _check_finite(step: int, **arrays):
     for name, a in arrays.items():
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():
             raise TrainingDiverged(f"step {step}: {name} is not finite")
 
 
@@ -97,12 +101,17 @@ class StepResult:
     cost: np.ndarray
     critic_error: np.ndarray = field(default=None)
     firing: np.ndarray = field(default=None)  # (N, 2, 25) the steering and the speed rules' firing strengths
+    road_next: np.ndarray = field(default=None)  # (N, 5) the road at the new state (when learning)
 
 
 def dhp_step(controller: TSKController, critic: TSKCritic, cost, model: Model, X: np.ndarray,
-             u_prev: np.ndarray, config: DHPConfig, step: int = 0, learn: bool = True) -> StepResult:
-    """One DHP update for the batch ``X`` (see the module docstring); returns the transition."""
-    R, road = model.observe(X, u_prev)
+             u_prev: np.ndarray, config: DHPConfig, step: int = 0, learn: bool = True,
+             observed: tuple[np.ndarray, np.ndarray] | None = None) -> StepResult:
+    """One DHP update for the batch ``X`` (see the module docstring); returns the transition.
+    ``observed``: ``(R, road)`` of ``X`` holding ``u_prev`` when the caller has them (the last
+    transition's ``R`` and ``road_next``, when nothing moved the cars since), else
+    ``model.observe`` computes them."""
+    R, road = model.observe(X, u_prev) if observed is None else observed
     u, du_dR, phi = controller.forward(R, road)
     firing = phi[..., 0]  # each rule's regressor starts with 1: phi[..., 0] is its firing strength
     if config.clip_actions:
@@ -114,7 +123,8 @@ def dhp_step(controller: TSKController, critic: TSKCritic, cost, model: Model, X
     value, dU_dR, dU_du = cost.evaluate(R, u, road)
     if not learn:
         return StepResult(tr, u, value, firing=firing)
-    lam_next = critic(tr.R, model.road(tr.X))
+    road_next = model.road(tr.X)
+    lam_next = critic(tr.R, road_next)
     total = tr.dR_dR + tr.dR_du @ du_dR  # dR'/dR along the policy
     target = dU_dR + np.einsum("nj,nji->ni", dU_du, du_dR) + config.gamma * np.einsum("nk,nki->ni", lam_next, total)
     dJ_du = dU_du + config.gamma * np.einsum("nk,nkj->nj", lam_next, tr.dR_du)
@@ -132,7 +142,7 @@ def dhp_step(controller: TSKController, critic: TSKCritic, cost, model: Model, X
     critic.update(R, road, target, config.critic_lr, value=before)
     _check_finite(step, critic_weights=critic.weights)
     controller.gains += delta
-    return StepResult(tr, u, value, critic_error=target - before, firing=firing)
+    return StepResult(tr, u, value, critic_error=target - before, firing=firing, road_next=road_next)
 
 
 def train_loop(controller, critic, cost, model, X0: np.ndarray, steps: int, config: DHPConfig,
@@ -146,11 +156,16 @@ def train_loop(controller, critic, cost, model, X0: np.ndarray, steps: int, conf
     the last state."""
     X = np.array(X0, dtype=float)
     u = np.zeros((X.shape[0], 2))
+    observed = None
     for k in range(steps):
-        res = dhp_step(controller, critic, cost, model, X, u, config, step=k)
+        res = dhp_step(controller, critic, cost, model, X, u, config, step=k, observed=observed)
         for observe in observers:
             observe(k, res)
         X, u = res.transition.X, res.u
+        observed = res.transition.R, res.road_next  # what the next step observes (see Model)
         if restart is not None:
+            before = X.copy(), u.copy()
             X, u = restart(k, X, u)
+            if not (np.array_equal(X, before[0]) and np.array_equal(u, before[1])):
+                observed = None  # a car was put back at a start: observe all anew
     return X

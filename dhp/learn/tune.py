@@ -247,16 +247,30 @@ def initial_controller(params: BicycleParams, how: str = "paper") -> TSKControll
 
 
 class History:
-    """Observer: every car's lateral error, lateral acceleration and speed at every step."""
+    """Observer: every car's lateral error, lateral acceleration and speed at every step (the
+    lateral acceleration from the kept states and actions when asked, in one call for many
+    steps: per step it cost a tenth of the training)."""
 
     def __init__(self, sur: Surrogate, steps: int):
         self.sur = sur
-        self.y_e, self.lat_acc, self.speed = (np.zeros((steps, len(sur.v_hat))) for _ in range(3))
+        n = len(sur.v_hat)
+        self.y_e, self.speed = np.zeros((steps, n)), np.zeros((steps, n))
+        self._X, self._u = np.zeros((steps, n, sur.width)), np.zeros((steps, n, 2))
 
     def __call__(self, k: int, res) -> None:
         X = res.transition.X
         self.y_e[k], self.speed[k] = X[:, 4], X[:, 1]
-        self.lat_acc[k] = self.sur.lateral_acceleration(X, res.u)
+        self._X[k], self._u[k] = X, res.u
+
+    def lateral_acceleration(self, steps: slice, car: int) -> np.ndarray:
+        """Car ``car``'s lateral acceleration over ``steps``, m/s^2."""
+        return self.sur.lateral_acceleration(self._X[steps, car], self._u[steps, car])
+
+    @property
+    def lat_acc(self) -> np.ndarray:
+        """Every car's lateral acceleration at every step (steps, cars), m/s^2."""
+        steps, n, width = self._X.shape
+        return self.sur.lateral_acceleration(self._X.reshape(-1, width), self._u.reshape(-1, 2)).reshape(steps, n)
 
 
 class Visitation:
@@ -319,7 +333,7 @@ class Restarts:
             self.episodes.append(Episode(
                 car=int(i), start=self.started[i] * dt, end=(k + 1) * dt,
                 max_abs_ye=float(np.max(np.abs(self.history.y_e[sl, i]))),
-                max_sustained_lat_acc=sustained_lat_acc(self.history.lat_acc[sl, i], dt),
+                max_sustained_lat_acc=sustained_lat_acc(self.history.lateral_acceleration(sl, i), dt),
                 crashed=bool(crashed[i]),
             ))
             self.started[i] = k + 1

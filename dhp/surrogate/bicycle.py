@@ -565,8 +565,10 @@ class Surrogate:
         return self.augmented(X, u_prev), self.road(X)
 
     def lateral_acceleration(self, X, u) -> np.ndarray:
-        """``v (beta_dot + rho)`` (N,), m/s^2, positive to the left (``u`` the action being held)."""
-        xdot, _ = self._f(X[:, :6], self._body_action(X, u), self.roads.curvature(X[:, 3]), False)
+        """``v (beta_dot + rho)`` (N,), m/s^2, positive to the left (``u`` the action being held).
+        The body's own: the road's curvature does not enter, so the rows may be any states of
+        this surrogate's model (one car's history, say), not only one per car."""
+        xdot, _ = self._f(X[:, :6], self._body_action(X, u), np.zeros(len(X)), False)
         return X[:, 1] * (xdot[:, 0] + X[:, 2])
 
     def frenet_step(self, X, u, jac: bool = False):
