@@ -66,7 +66,8 @@ class Batch:
     def step(self, actions, which: Sequence[int] | None = None) -> list[dm_env.TimeStep]:
         """Step the cars ``which`` (default: all) with ``actions`` (one per car, in that order);
         returns their time steps in the same order. A car whose last step ended its episode is
-        reset instead, as ``env.step`` does."""
+        reset instead, as ``env.step`` does. An error of a car's physics is raised with the car's
+        index as its ``car`` attribute."""
         which = range(len(self.envs)) if which is None else list(which)
         if len(actions) != len(which):
             raise ValueError(f"need one action per car stepped ({len(which)}), got {len(actions)}")
@@ -95,4 +96,8 @@ class Batch:
     def _run(self, cars: list[int]) -> None:
         for i in cars:
             env = self.envs[i]
-            env.physics.step(env.n_sub_steps)
+            try:
+                env.physics.step(env.n_sub_steps)
+            except Exception as e:  # a car's physics failed (dm_control's PhysicsError): say which car
+                e.car = i
+                raise

@@ -195,3 +195,39 @@ def test_the_compliance_is_recovered_and_the_model_is_scored_on_its_own_states()
     np.testing.assert_allclose(predict(truth, records[1]), records[1].measured, atol=1e-9)
     plain = replace(truth, servo=Servo(0.0243))
     assert np.abs(predict(plain, records[1]) - records[1].measured).max() > 1e-4  # the deflection matters
+
+
+def test_manoeuvres_driven_together_or_on_two_processes_give_the_records_driven_one_by_one():
+    """run_manoeuvres (one batch of cars) and drive_manoeuvres(workers=2) against run_manoeuvre,
+    manoeuvre by manoeuvre: the same records to the bit (their lengths differ)."""
+    from dhp.surrogate.identify import drive_manoeuvres, run_manoeuvres
+
+    ms = [*excitation_set(0, quick=True), *validation_set(1000, 3)]
+    alone = [run_manoeuvre(m) for m in ms]
+    together = run_manoeuvres(ms)
+    fitting, held = drive_manoeuvres(0, quick=True, workers=2)
+    assert len({len(r.R) for r in alone}) > 1
+    for a, b, c in zip(alone, together, fitting + held):
+        assert a.name == b.name == c.name
+        for field in ("R", "u", "lat_acc", "steer"):
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+            np.testing.assert_array_equal(getattr(a, field), getattr(c, field))
+
+
+def test_a_manoeuvre_that_breaks_the_physics_is_named():
+    """A car whose physics fails in a batch (its velocities made non-finite): the error names its manoeuvre."""
+    from dhp.surrogate.identify import run_manoeuvres
+    from tasks.car import Physics
+
+    ms = excitation_set(0, quick=True)[:2]
+
+    def broken(track):
+        physics = Physics.build(track)
+
+        def applied(u):
+            physics.data.qvel[:] = np.nan
+            return u
+        return physics, applied, None
+
+    with pytest.raises(ValueError, match=f"manoeuvre {ms[1].name!r} crashed the simulation"):
+        run_manoeuvres(ms, perturbed=[lambda track: (None, None, None), broken])

@@ -85,14 +85,15 @@ def clear_errors():
         raise typer.Exit(code=130) from None
 
 
-def identify_command(out: Path, seed: int, quick: bool, tyres: str, vehicle, steering: str = DEFAULT_STEERING) -> Path:
-    """``vehicle``: a ``tasks.vehicles.Vehicle``."""
+def identify_command(out: Path, seed: int, quick: bool, tyres: str, vehicle, steering: str = DEFAULT_STEERING,
+                     workers: int = 1) -> Path:
+    """``vehicle``: a ``tasks.vehicles.Vehicle``; ``workers``: processes driving the manoeuvres."""
     from dhp.app import figures
     from dhp.surrogate.identify import identify
 
     with progress_bar(f"identify (the {vehicle.name} car: MuJoCo manoeuvres, then the fit)") as update:
         result, doc = identify(seed=seed, quick=quick, tyres=tyres, progress=update, vehicle=vehicle,
-                               steering=steering)
+                               steering=steering, workers=workers)
     path = io.write_json(out / "surrogate.json", doc)
     figures.steering_servo(doc["report"]["steering"]["example"], out / "figures" / "steering_servo.png")
     table = tables.table("Identified surrogate (95 % intervals)",
@@ -143,6 +144,7 @@ def identify(
     quick: Quick = False,
     vehicle: VehicleOption = "paper",
     steering: Steering = DEFAULT_STEERING,
+    workers: Workers = 2,
 ):
     """Identify the surrogate from MuJoCo manoeuvres; writes surrogate.json."""
     from dhp.surrogate.identify import check_steering_model
@@ -154,7 +156,7 @@ def identify(
         check_steering_model(steering)
         car = vehicles.vehicle(vehicle)
         io.writable_dir(out)
-        path = identify_command(out, seed, quick, tyres, car, steering)
+        path = identify_command(out, seed, quick, tyres, car, steering, workers)
     console.print(f"wrote {path}")
 
 
@@ -333,7 +335,7 @@ def run(
                 "tyres": tyres, "steering": steering, "quick": quick, "video": video, "vehicle": car.to_dict(),
                 "tune": {cost: c.to_dict() for cost, c in configs.items()},
                 "versions": versions(), "argv": sys.argv})
-            surrogate = identify_command(work, 0, quick, tyres, car, steering)
+            surrogate = identify_command(work, 0, quick, tyres, car, steering, workers)
             results = {}
             for cost, cfg in configs.items():
                 sub = work if cost == "U2" else work / "U1"

@@ -36,6 +36,7 @@ from __future__ import annotations
 import hashlib
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -180,24 +181,56 @@ def run_manoeuvre(m: Manoeuvre, tyres: str = "magic_formula", vehicle="paper", p
     sensed)``, its physics, what reaches the car for a command ``u`` (``applied(u)``: delays) and
     what its sensors report for a state (``sensed(R)``: noise); the record keeps the command and
     the sensed state."""
-    track = Track.from_segments([(max(60.0 * m.duration, 100.0), 0.0)])
-    physics, applied, sensed = perturbed(track) if perturbed is not None else (None, None, None)
-    env = tasks.load("drive", track=track, speed=float(np.clip(m.speed, 5.0, 45.0)), tyres=tyres, vehicle=vehicle,
-                     crash_lateral_error=None, environment_kwargs={"time_limit": m.duration + 1.0}, physics=physics)
-    ts = env.reset()
-    R, U, A, S = [], [], [], []
-    steps = int(round(m.duration / CONTROL_TIMESTEP))
-    for k in range(steps):
-        state = ts.observation["state"] if sensed is None else sensed(ts.observation["state"])
-        u = np.asarray(m.inputs(k * CONTROL_TIMESTEP, {**ts.observation, "state": state}), dtype=float)
-        R.append(state)
-        A.append(ts.observation["lateral_acceleration"][0])
-        U.append(u)
-        ts = env.step(u if applied is None else applied(u))
-        S.append(float(np.mean(env.physics.steering_angles())))
-        if ts.last():
-            break
-    return Record(m.name, np.array(R), np.array(U), np.array(A), np.array(S)).check()
+    return run_manoeuvres([m], tyres, vehicle, None if perturbed is None else [perturbed])[0]
+
+
+def run_manoeuvres(ms: list[Manoeuvre], tyres: str = "magic_formula", vehicle="paper", perturbed=None,
+                   progress=None) -> list[Record]:
+    """:func:`run_manoeuvre` for every manoeuvre of ``ms``, the cars driven together
+    (:class:`tasks.batch.Batch`): the same records, bit for bit. ``perturbed``: one
+    ``perturbed(track)`` per manoeuvre, or None; ``progress(fraction)`` after each control step."""
+    from tasks.batch import Batch
+
+    cars = []
+    for i, m in enumerate(ms):
+        track = Track.from_segments([(max(60.0 * m.duration, 100.0), 0.0)])
+        physics, applied, sensed = perturbed[i](track) if perturbed is not None else (None, None, None)
+        env = tasks.load("drive", track=track, speed=float(np.clip(m.speed, 5.0, 45.0)), tyres=tyres,
+                         vehicle=vehicle, crash_lateral_error=None,
+                         environment_kwargs={"time_limit": m.duration + 1.0}, physics=physics)
+        cars.append((env, applied, sensed, int(round(m.duration / CONTROL_TIMESTEP))))
+    rows = [([], [], [], []) for _ in ms]  # R, U, lateral acceleration, steering angle per manoeuvre
+    total = max(steps for *_, steps in cars)
+    with Batch([env for env, *_ in cars]) as batch:
+        steps = batch.reset()
+        driving = list(range(len(ms)))
+        for k in range(total):
+            driving = [i for i in driving if k < cars[i][3]]
+            if not driving:
+                break
+            actions = []
+            for i in driving:
+                env, applied, sensed, _ = cars[i]
+                obs = steps[i].observation
+                state = obs["state"] if sensed is None else sensed(obs["state"])
+                u = np.asarray(ms[i].inputs(k * CONTROL_TIMESTEP, {**obs, "state": state}), dtype=float)
+                R, U, A, _ = rows[i]
+                R.append(state)
+                A.append(obs["lateral_acceleration"][0])
+                U.append(u)
+                actions.append(u if applied is None else applied(u))
+            try:
+                stepped = batch.step(actions, which=driving)
+            except tasks.car.PhysicsError as e:
+                name = ms[e.car].name if hasattr(e, "car") else "?"
+                raise ValueError(f"manoeuvre {name!r} crashed the simulation: {e}") from None
+            for i, ts in zip(driving, stepped):
+                steps[i] = ts
+                rows[i][3].append(float(np.mean(cars[i][0].physics.steering_angles())))
+            driving = [i for i in driving if not steps[i].last()]
+            if progress is not None:
+                progress((k + 1) / total)
+    return [Record(m.name, *(np.array(a) for a in r)).check() for m, r in zip(ms, rows)]
 
 
 # -- the fit ---------------------------------------------------------------------------
@@ -405,23 +438,40 @@ def paper_nominal(vehicle="paper") -> BicycleParams:
 
 
 def drive_manoeuvres(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", vehicle="paper",
-                     perturbed=None, progress=None, share: float = 1.0) -> tuple[list[Record], list[Record]]:
+                     perturbed=None, progress=None, share: float = 1.0,
+                     workers: int = 1) -> tuple[list[Record], list[Record]]:
     """The fitting and held-out records: :func:`excitation_set` and :func:`validation_set` (3 with
-    ``quick``, else 6) driven in MuJoCo on ``vehicle``; ``perturbed(i, track)``: manoeuvre ``i``'s
-    perturbed car (:func:`run_manoeuvre`). ``progress`` runs to ``share`` over the drives."""
+    ``quick``, else 6) driven in MuJoCo on ``vehicle``, together (:func:`run_manoeuvres`), or with
+    ``workers`` > 1 split between that many processes (each driving its share together; not for a
+    perturbed car); ``perturbed(i, track)``: manoeuvre ``i``'s perturbed car (:func:`run_manoeuvre`).
+    ``progress`` runs to ``share`` over the drives. The same records either way."""
     fitting = excitation_set(seed, quick)
-    held = validation_set(seed + 1000, 3 if quick else 6)
-    manoeuvres = [*fitting, *held]
-    records = []
-    for i, m in enumerate(manoeuvres):
-        car = (lambda track, i=i: perturbed(i, track)) if perturbed is not None else None
-        try:
-            records.append(run_manoeuvre(m, tyres, vehicle, perturbed=car))
-        except tasks.car.PhysicsError as e:
-            raise ValueError(f"manoeuvre {m.name!r} crashed the simulation: {e}") from None
-        if progress is not None:
-            progress(share * (i + 1) / len(manoeuvres))
+    manoeuvres = _manoeuvres(seed, quick)
+    if workers > 1 and perturbed is None:
+        shares = [list(range(k, len(manoeuvres), workers)) for k in range(workers)]
+        records = [None] * len(manoeuvres)
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            futures = [pool.submit(_drive_share, seed, quick, indices, tyres, vehicle) for indices in shares]
+            for indices, future in zip(shares, futures):
+                for i, record in zip(indices, future.result()):
+                    records[i] = record
+                if progress is not None:
+                    progress(share * sum(r is not None for r in records) / len(records))
+    else:
+        cars = None if perturbed is None else [(lambda track, i=i: perturbed(i, track)) for i in range(len(manoeuvres))]
+        records = run_manoeuvres(manoeuvres, tyres, vehicle, perturbed=cars,
+                                 progress=None if progress is None else (lambda f: progress(share * f)))
     return records[:len(fitting)], records[len(fitting):]
+
+
+def _manoeuvres(seed: int, quick: bool) -> list[Manoeuvre]:
+    return [*excitation_set(seed, quick), *validation_set(seed + 1000, 3 if quick else 6)]
+
+
+def _drive_share(seed: int, quick: bool, indices: list[int], tyres: str, vehicle) -> list[Record]:
+    """A process's share of :func:`drive_manoeuvres` (its manoeuvres built anew: they hold closures)."""
+    manoeuvres = _manoeuvres(seed, quick)
+    return run_manoeuvres([manoeuvres[i] for i in indices], tyres, vehicle)
 
 
 # The surrogate's steering: the identified servo and the body's deflection of the wheels (its
@@ -437,17 +487,18 @@ def check_steering_model(steering: str) -> str:
 
 
 def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", progress=None,
-             vehicle="paper", steering: str = DEFAULT_STEERING) -> tuple[FitResult, dict]:
+             vehicle="paper", steering: str = DEFAULT_STEERING, workers: int = 1) -> tuple[FitResult, dict]:
     """Run the manoeuvres in MuJoCo on the car ``vehicle``, fit, validate; returns the fit and
     ``surrogate.json``'s content. ``steering`` (``STEERING_MODELS``): ``"compliant"`` identifies
     the steering path (the servo, then the body's deflection of the wheels) and fits the body
     behind it; ``"servo"`` the servo alone; ``"command"`` is the paper's model (the command is
-    the wheel angle)."""
+    the wheel angle). ``workers``: processes driving the manoeuvres (:func:`drive_manoeuvres`)."""
     import mujoco
 
     check_steering_model(steering)
     car = vehicles.vehicle(vehicle)
-    records, held_records = drive_manoeuvres(seed, quick, tyres, car, progress=progress, share=0.95)  # then the fits
+    records, held_records = drive_manoeuvres(seed, quick, tyres, car, progress=progress, share=0.95,
+                                             workers=workers)  # then the fits
     steering_report = fit_steering(records)
     steering_report["compliance"] = fit_compliance(records, servo_of(steering_report))
     servos = {"compliant": servo_of(steering_report), "servo": servo_of(steering_report).without_compliance(),
