@@ -122,7 +122,9 @@ def test_the_kept_controller_is_the_best_clean_drive_that_beat_the_frozen_one(co
     from dhp.evaluate.adapt import adapt_drives, keep_best
     from dhp.evaluate.metrics import road_metrics
 
-    runs = adapt_drives(lambda: _env(controller, "s_curve_05"), controller, 2)
+    clean = AdaptConfig(rollback_margin=None)  # two clean drives (the margin rolls this controller back on this road)
+    runs = adapt_drives(lambda: _env(controller, "s_curve_05"), controller, 2, config=clean)
+    assert [r.events for r in runs] == [[], []]
     costs = [road_metrics(r.trace, 0.02)["cost"] for r in runs]
     best, kept = keep_best(runs, costs, frozen_cost=1e9)
     assert best == int(np.argmin(costs)) and kept is runs[best].controller
@@ -222,3 +224,44 @@ def test_adapting_on_a_local_model_learned_online(controller):
     assert np.max(np.abs(plant.rls.theta - earlier)) > 1e-6  # it keeps learning
     with pytest.raises(ValueError, match="derivatives must be one of"):
         AdaptConfig(derivatives="exact")
+
+
+def test_a_lateral_error_past_the_offline_controllers_expected_one_rolls_back(controller):
+    """rollback_margin: a fast learner is rolled back as soon as |y_e| leaves the offline
+    controller's own expected |y_e| (its surrogate drive) by the margin, long before the 1 m line."""
+    fast = with_rates(AdaptConfig(rollback_margin=None, action_trust=None), actor_lr=5e-3)
+    loose = adapt_drive(_env(controller, "s_curve_09"), controller, config=fast)
+    guarded = adapt_drive(_env(controller, "s_curve_09"), controller,
+                          config=AdaptConfig(dhp=fast.dhp, rollback_margin=0.02, action_trust=None))
+    assert [e["kind"] for e in guarded.events] == ["rollback"]
+    assert not loose.events or loose.events[0]["time"] > guarded.events[0]["time"]
+    when = int(round(guarded.events[0]["time"] / 0.02))
+    ye = abs(guarded.trace.state[when, 3])
+    assert f"|y_e| {ye:.3g} m (limit" in guarded.events[0]["detail"] and ye < 0.5
+    assert np.max(np.abs(guarded.trace.state[:, 3])) < np.max(np.abs(loose.trace.state[:, 3]))
+
+
+def test_the_action_trust_region_holds_the_adapted_action_near_the_offline_one(controller):
+    """action_trust: after every update the adapted action at the state it acts on is within
+    the trust of the offline action (2 % of each half-range), though a fast learner pushes."""
+    from tasks.interface import ACTION_SPEC
+
+    trust = 0.02
+    config = AdaptConfig(dhp=with_rates(AdaptConfig(), actor_lr=5e-3).dhp, action_trust=trust, rollback_margin=None)
+    res = adapt_drive(_env(controller, "s_curve_09"), controller, config=config)
+    half = (np.asarray(ACTION_SPEC.maximum) - np.asarray(ACTION_SPEC.minimum)) / 2
+    width = len(controller.critic().r_scale)
+    gaps = []
+    for k, gains in enumerate(res.gains[:-1]):
+        R = np.zeros((1, width))
+        R[0, :7] = res.trace.state[k + 1]  # the rules read R's first seven components
+        road = res.trace.road[k + 1][None]
+        adapted = TSKController(gains, controller.antecedents).forward(R, road)[0][0]
+        gaps.append(np.abs(adapted - controller.forward(R, road)[0][0]) / half)
+    gaps = np.array(gaps)
+    assert gaps.max() <= trust * (1 + 1e-9)
+    assert gaps.max() > 0.9 * trust  # the learner pushed to the edge: the region acted
+    with pytest.raises(ValueError, match=r"action_trust must be None or in \(0, 1\]"):
+        AdaptConfig(action_trust=0.0)
+    with pytest.raises(ValueError, match=r"rollback_margin must be None or in \(0, 1.5\] m"):
+        AdaptConfig(rollback_margin=-0.1)

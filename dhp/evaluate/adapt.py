@@ -17,8 +17,11 @@ gain is written; and when the running cost (mean ``U`` over the last second, onc
 has been driven) rises past
 ``rollback_factor`` times what the offline controller is expected to cost there (its own
 drive of the same road on the surrogate, plus ``rollback_floor``), or ``|y_e|`` past
-``rollback_lateral_error``, the controller goes back to the offline gains and stops
-adapting for the rest of the drive. Each such event is
+``rollback_lateral_error`` (or, with ``rollback_margin``, past the offline controller's own
+expected ``|y_e|`` there plus that margin), the controller goes back to the offline gains and stops
+adapting for the rest of the drive. With ``action_trust``, after every update the adapted
+controller's action at the new state stays within that fraction of each action's half-range
+of the offline controller's (its gains' departure scaled down where it would not). Each such event is
 reported, and the gains after every update are kept (``AdaptResult.gains``) for the
 recording. The offline controller passed in is never modified (adaptation works on a copy).
 """
@@ -39,6 +42,7 @@ from dhp.learn.fuzzy import TSKController
 from dhp.learn.train import DHPConfig, TrainingDiverged, dhp_step
 from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, Transition
 from dhp.surrogate.servo import COMPLIANCE_STATES
+from tasks.interface import ACTION_SPEC
 
 DERIVATIVES = ("surrogate", "rls")
 
@@ -52,6 +56,11 @@ class AdaptConfig:
     rollback_factor: float = 2.0  # running cost above this x the offline controller's expected: roll back, stop
     rollback_floor: float = 0.05  # added to the expected running cost (where the road asks nothing)
     rollback_lateral_error: float = 1.0  # m, |y_e| above this: the same
+    # m, |y_e| this far above the offline controller's expected |y_e| there: the same (None: off)
+    rollback_margin: float | None = 0.03
+    # after each update the adapted action within this fraction of each action's half-range of the
+    # offline one's at the new state (None: off); both guards measured on the 200-case sweep, README
+    action_trust: float | None = 0.005
     window: float = 1.0  # s, the running cost's window
     derivatives: str = "surrogate"  # dR'/dR, dR'/du: the surrogate's at the measured state, or "rls" (dhp.evaluate.rls)
     rls: RLSConfig = field(default_factory=RLSConfig)
@@ -66,6 +75,11 @@ class AdaptConfig:
         if not 0 < self.rollback_lateral_error <= 1.5:
             raise ValueError(f"rollback_lateral_error must be in (0, 1.5] m (the crash line), "
                              f"got {self.rollback_lateral_error}")
+        if self.rollback_margin is not None and not 0.0 < self.rollback_margin <= 1.5:
+            raise ValueError(f"rollback_margin must be None or in (0, 1.5] m, got {self.rollback_margin}")
+        if self.action_trust is not None and not 0.0 < self.action_trust <= 1.0:
+            raise ValueError(f"action_trust must be None or in (0, 1] (a fraction of each action's half-range), "
+                             f"got {self.action_trust}")
         if not 0.02 <= self.window <= 10.0:
             raise ValueError(f"window must be in [0.02, 10] s, got {self.window}")
 
@@ -184,8 +198,9 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
     window = max(1, int(round(config.window / dt)))
     # What the offline controller is expected to cost along this road, step by step: its own
     # drive on the surrogate, as a running mean (the rollback's reference).
-    expected = drive_surrogate(sur, reference.policy, pc, max_time=2.5 * spec_track.length / speed + 10.0)[0].cost
-    expected = np.convolve(expected, np.ones(window) / window)[:len(expected)]
+    ahead = drive_surrogate(sur, reference.policy, pc, max_time=2.5 * spec_track.length / speed + 10.0)[0]
+    expected = np.convolve(ahead.cost, np.ones(window) / window)[:len(ahead.cost)]
+    expected_ye = np.abs(ahead.state[:, 3])
     plant = MuJoCoPlant(env, sur, applied, sensed, rls=config.rls if config.derivatives == "rls" else None)
     recorder = Recorder(env)
     gains, events, recent = [], [], []
@@ -206,6 +221,8 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
                 events.append({"time": step * dt, "kind": "diverged", "detail": str(e)})
             if not np.all(np.isfinite(ctrl.gains)):  # never a non-finite gain
                 ctrl.gains[:] = before
+            elif config.action_trust is not None and adapting:
+                _hold_near(ctrl, reference, *plant.observe(plant.frenet(), None), config.action_trust)
         if plant.steps == stepped_before:  # frozen (or diverged before the plant stepped): act without learning
             R, road = plant.observe(X, None)
             plant.step(X, ctrl.policy(R, road))
@@ -221,17 +238,34 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
         y_e = float(plant.ts.observation["state"][3])
         limit = config.rollback_factor * (expected[min(step, len(expected) - 1)] + config.rollback_floor)
         full = len(recent) == window  # the running cost is judged over a whole window, not its first steps
-        if adapting and ((full and np.mean(recent) > limit) or abs(y_e) > config.rollback_lateral_error):
+        ye_limit = config.rollback_lateral_error
+        if config.rollback_margin is not None:  # the offline controller's expected |y_e| here, plus the margin
+            ye_limit = min(ye_limit, expected_ye[min(step, len(expected_ye) - 1)] + config.rollback_margin)
+        if adapting and ((full and np.mean(recent) > limit) or abs(y_e) > ye_limit):
             ctrl.gains[:] = offline
             adapting = False
             events.append({"time": step * dt, "kind": "rollback",
                            "detail": f"running cost {np.mean(recent):.3g} (limit {limit:.3g}), "
-                                     f"|y_e| {abs(y_e):.3g} m (limit {config.rollback_lateral_error})"})
+                                     f"|y_e| {abs(y_e):.3g} m (limit {ye_limit:.3g})"})
     trace = recorder.trace()
     adapted = TSKController(ctrl.gains.copy(), ctrl.antecedents,
                             {**controller.metadata, "adapted": {"updates": updates, "events": events,
                                                                 "config": config.to_dict()}})
     return AdaptResult(trace, np.asarray(gains), events, adapted, updates, critic)
+
+
+_HALF_RANGE = (np.asarray(ACTION_SPEC.maximum) - np.asarray(ACTION_SPEC.minimum)) / 2.0
+
+
+def _hold_near(ctrl: TSKController, reference: TSKController, R, road, trust: float) -> None:
+    """The trust region on the action: where the adapted controller's action at ``(R, road)``
+    differs from the offline one's by more than ``trust`` of an action's half-range, its gains'
+    departure from the offline gains is scaled down until it does not (the action is linear in
+    the gains, so the scaling is exact)."""
+    gap = np.abs(ctrl.forward(R, road)[0][0] - reference.forward(R, road)[0][0]) / (trust * _HALF_RANGE)
+    worst = float(np.max(gap))
+    if worst > 1.0:
+        ctrl.gains[:] = reference.gains + (ctrl.gains - reference.gains) / worst
 
 
 def adapt_drives(make_env, controller: TSKController, drives: int, params: BicycleParams | None = None,
