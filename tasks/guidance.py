@@ -142,7 +142,8 @@ def follow_one(track: Track, x: float, y: float, psi: float, v: float, preview_t
                speed_preview_time: float, near: float) -> Guidance:
     """:func:`guidance` for one car followed from ``near`` (floats), compiled
     (``tasks.road_kernels.follow_terms``, what the MuJoCo task asks every control step): the
-    formulas of :func:`follow_reference`, branch for branch (tested equal)."""
+    batched path's formulas (:meth:`Track.project`, the previews) for one car, branch for
+    branch (tested equal on the training, evaluation and waypoint roads)."""
     from tasks import road_kernels
 
     if not (math.isfinite(x) and math.isfinite(y)):
@@ -153,23 +154,3 @@ def follow_one(track: Track, x: float, y: float, psi: float, v: float, preview_t
     return Guidance(*road_kernels.follow_terms(table, lengths, x0, y0, x, y, psi, v, near, preview_time,
                                                speed_preview_time, SPEED_HOLD_TIME, track_lib.PROJECTION_REACH,
                                                track_lib.STRAIGHT_TURN))
-
-
-def follow_reference(track: Track, x: float, y: float, psi: float, v: float, preview_time: float,
-                     speed_preview_time: float, near: float) -> Guidance:
-    """:func:`follow_one` in plain Python (floats; ``tasks.track``'s scalar queries): the same
-    terms as the batched path, without numpy's cost per call."""
-    p = track_lib.follow(track, x, y, near)
-    s, speed = p.s, abs(v)
-    if preview_time <= 0:
-        k_ahead = track_lib.curvature_at(track, s)
-    else:
-        k_ahead = track_lib.mean_curvature(track, s, preview_time * speed)
-    if speed_preview_time <= 0:
-        k_sharp = abs(track_lib.curvature_at(track, s))
-    else:
-        ahead = track_lib.mean_curvature(track, s, speed_preview_time * speed, absolute=True)
-        back = max(s - SPEED_HOLD_TIME * speed, 0.0)
-        k_sharp = max(ahead, track_lib.mean_curvature(track, back, s - back, absolute=True))
-    return Guidance(s=s, y_e=p.y_e, psi_e=math.pi - (math.pi - (psi - p.psi_road)) % (2.0 * math.pi),
-                    psi_road=p.psi_road, curvature=p.curvature, rho_hat=v * k_ahead, rho_ahead=speed * k_sharp)

@@ -103,9 +103,9 @@ def mean_curvature_derivatives(t, s, ahead):
 def follow_terms(t, lengths, x0, y0, x, y, psi, v, near, preview_time, speed_preview_time, hold_time, reach,
                  straight_turn):
     """One car at ``(x, y, psi)`` moving at ``v``, followed along its road (one road's table,
-    ``Track.kernel_tables``) from arc length ``near``: ``tasks.track.follow`` (the projection)
-    then ``tasks.guidance``'s previews, the formulas of ``tasks.guidance.follow_reference`` branch
-    for branch. Returns ``(s, y_e, psi_e, psi_road, curvature, rho_hat, rho_ahead)``."""
+    ``Track.kernel_tables``) from arc length ``near``: ``Track.project`` (the foot point within
+    ``reach`` of ``near``, ``_foot_on_segments``' formulas) then ``tasks.guidance``'s previews,
+    for one car. Returns ``(s, y_e, psi_e, psi_road, curvature, rho_hat, rho_ahead)``."""
     s0, h0, curvatures, length = t[6], t[7], t[5], t[4][0]
     window_lo = min(max(near - reach, 0.0), length)
     window_hi = min(max(near + reach, 0.0), length)

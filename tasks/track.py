@@ -20,7 +20,6 @@ hands the car another part of the road.
 
 from __future__ import annotations
 
-import bisect
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -97,12 +96,6 @@ class Track:
         return cls(arr(lengths), arr(curvatures), arr(s0), arr(x0), arr(y0), arr(h0))
 
     # -- queries along the centreline -------------------------------------------------
-
-    @cached_property
-    def scalar(self) -> _Scalar:
-        """The arrays as Python lists (:func:`follow`)."""
-        return _Scalar(*(a.tolist() for a in (self.lengths, self.curvatures, self.s0, self.x0, self.y0, self.h0,
-                                              self._turned_before)), self.length)
 
     @cached_property
     def kernel_tables(self) -> tuple:
@@ -312,96 +305,6 @@ class Batch:
     mean_curvature = Track.mean_curvature
     mean_abs_curvature = Track.mean_abs_curvature
     mean_curvature_derivatives = Track.mean_curvature_derivatives
-
-
-class _Scalar(NamedTuple):
-    """The track's arrays as Python lists, for one car's queries without numpy's per-call cost."""
-
-    lengths: list
-    curvatures: list
-    s0: list
-    x0: list
-    y0: list
-    h0: list
-    turned_before: list
-    length: float
-
-
-def follow(track: Track, x: float, y: float, near: float, reach: float = PROJECTION_REACH) -> Projection:
-    """:meth:`Track.project` of one point followed from ``near`` (floats in, floats out), in plain
-    Python: the same formulas, branch for branch, about ten times faster than the batched
-    numpy path for a single car (the MuJoCo task's case). Tests hold the two equal."""
-    t = track.scalar
-    if not (math.isfinite(x) and math.isfinite(y)):
-        raise ValueError("cannot project a non-finite point onto the track")
-    if not math.isfinite(near):
-        raise ValueError("near must be finite arc lengths")
-    window_lo = min(max(near - reach, 0.0), t.length)
-    window_hi = min(max(near + reach, 0.0), t.length)
-    m = len(t.lengths)
-    first = min(max(bisect.bisect_right(t.s0, window_lo) - 1, 0), m - 1)
-    last = min(max(bisect.bisect_right(t.s0, window_hi) - 1, 0), m - 1)
-    best = (math.inf, 0, 0.0, 0.0, 0.0)
-    for i in range(first, last + 1):
-        length, k, h0 = t.lengths[i], t.curvatures[i], t.h0[i]
-        start = t.s0[i]
-        lo = min(max(window_lo - start, 0.0), length)
-        hi = min(max(window_hi - start, 0.0), length)
-        hint = min(max(near - start, lo), hi)
-        dx, dy = x - t.x0[i], y - t.y0[i]
-        if abs(k) * length > STRAIGHT_TURN:  # as _foot_on_segments
-            cx = t.x0[i] - math.sin(h0) / k
-            cy = t.y0[i] + math.cos(h0) / k
-            sign = 1.0 if k > 0 else -1.0
-            turned = (math.atan2(y - cy, x - cx) + sign * math.pi / 2 - h0) * sign
-            mid = 0.5 * abs(k) * length
-            turned = (turned - mid + math.pi) % (2 * math.pi) + mid - math.pi
-            turned += 2 * math.pi * round((abs(k) * hint - turned) / (2 * math.pi))
-            local = turned / abs(k)
-        else:
-            local = dx * math.cos(h0) + dy * math.sin(h0)
-        local = min(max(local, lo), hi)
-        half = 0.5 * k * local
-        chord = local * (math.sin(half) / half if half != 0.0 else 1.0)
-        fx = t.x0[i] + chord * math.cos(h0 + half)
-        fy = t.y0[i] + chord * math.sin(h0 + half)
-        dist2 = (x - fx) ** 2 + (y - fy) ** 2
-        if dist2 < best[0]:
-            best = (dist2, i, local, fx, fy)
-    _, i, local, fx, fy = best
-    heading = t.h0[i] + t.curvatures[i] * local
-    y_e = math.cos(heading) * (y - fy) - math.sin(heading) * (x - fx)
-    return Projection(s=t.s0[i] + local, y_e=y_e, psi_road=heading, curvature=t.curvatures[i])
-
-
-def _index(t: _Scalar, s: float) -> int:
-    return min(max(bisect.bisect_right(t.s0, s) - 1, 0), len(t.lengths) - 1)
-
-
-def curvature_at(track: Track, s: float) -> float:
-    """:meth:`Track.curvature_at` for one arc length (a float)."""
-    t = track.scalar
-    return t.curvatures[_index(t, s)]
-
-
-def mean_curvature(track: Track, s: float, ahead: float, absolute: bool = False) -> float:
-    """:meth:`Track.mean_curvature` (``absolute``: :meth:`Track.mean_abs_curvature`) for one
-    arc length, in plain Python with the same formulas."""
-    t = track.scalar
-
-    def integral(q):
-        q = min(max(q, 0.0), t.length)
-        i = _index(t, q)
-        if absolute:
-            return t.turned_before[i] + abs(t.curvatures[i]) * (q - t.s0[i])
-        return t.h0[i] + t.curvatures[i] * (q - t.s0[i])
-
-    far = min(s + max(ahead, 0.0), t.length)
-    span = far - min(s, t.length)
-    if span > 1e-9:
-        return (integral(far) - integral(s)) / span
-    k = t.curvatures[_index(t, s)]
-    return abs(k) if absolute else k
 
 
 def _advance(x, y, h, k, ds):

@@ -255,11 +255,10 @@ def test_progress_follows_the_car_on_random_roads(segments):
     assert s[-1] >= track.length - 0.1 and np.max(np.abs(y_e)) < 1.0
 
 
-@pytest.mark.parametrize("follow", ["follow_one", "follow_reference"])
-def test_one_car_followed_compiled_or_in_plain_python_matches_the_batched_projection_and_previews(follow):
-    """tasks.guidance.follow_one (compiled: the MuJoCo task's path) and its plain-Python reference
-    against the numpy path, on the training curves, generated roads and the fitted waypoint
-    road, from points on and off the road."""
+def test_one_car_followed_compiled_matches_the_batched_projection_and_previews():
+    """tasks.guidance.follow_one (compiled: the MuJoCo task's path) against the numpy path, on
+    the training curves, generated roads and the fitted waypoint road, from points on and off
+    the road."""
     import tasks
     from tasks import guidance as guidance_lib
     from tasks.road_files import load_road
@@ -278,7 +277,7 @@ def test_one_car_followed_compiled_or_in_plain_python_matches_the_batched_projec
             psi, v = float(h + rng.normal() * 0.1), float(rng.uniform(-1.0, 45.0))
             near = float(np.clip(s + rng.normal() * 3.0, 0.0, track.length))
             for preview, speed_preview in ((0.25, 2.0), (0.0, 0.0), (0.5, 0.0)):
-                a = getattr(guidance_lib, follow)(track, x, y, psi, v, preview, speed_preview, near)
+                a = guidance_lib.follow_one(track, x, y, psi, v, preview, speed_preview, near)
                 b = guidance_lib.guidance(track, np.array(x), y, psi, v, preview, speed_preview, near=np.array(near))
                 worst = max(worst, *(abs(float(getattr(a, f)) - float(getattr(b, f))) for f in a._fields))
     assert worst < 1e-9
