@@ -103,3 +103,32 @@ def test_a_batch_refuses_other_environments_and_a_wrong_number_of_actions():
         batch.reset()
         with pytest.raises(ValueError, match=r"one action per car stepped \(1\), got 2"):
             batch.step([np.zeros(2)] * 2)
+
+
+class Integrating:
+    """A user's controller that keeps state: a steering law with an integral of y_e."""
+
+    def __init__(self):
+        self.integral = 0.0
+
+    def __call__(self, observation):
+        R = observation["state"]
+        self.integral += 0.02 * R[3]
+        return np.array([-0.02 * R[3] - 0.3 * R[4] - 0.01 * self.integral, 0.02 * (-R[5])])
+
+
+def test_a_controller_that_keeps_state_gets_a_copy_per_car_in_a_batch():
+    """Anyone's controller (dhp.evaluate.policies) driving several roads at once: each car's copy
+    sees only its own observations, so each road drives as it does alone with a fresh controller."""
+    from dhp.evaluate.policies import ObservationPolicy
+    from dhp.surrogate.bicycle import BicycleParams
+
+    policy = ObservationPolicy(Integrating(), BicycleParams(), "integrating")
+    specs = [RoadSpec("a", short_road(1.0), 22.0), RoadSpec("b", short_road(-1.0, 80.0), 25.0)]
+    args = ("U2", "magic_formula", "paper", policy.previews)
+    together = drive_many_mujoco(policy, specs, *args)
+    for spec, b in zip(specs, together):
+        fresh = ObservationPolicy(Integrating(), BicycleParams(), "integrating")
+        a = drive_mujoco(fresh, spec, *args)
+        np.testing.assert_array_equal(a.action, b.action)
+    assert policy._act.integral == 0.0  # the given controller itself is not driven

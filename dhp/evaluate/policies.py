@@ -6,7 +6,10 @@ current folder or the environment), that returns an
 (``state`` R (7,), ``road`` (5,), and in MuJoCo also ``pose``, ``lateral_acceleration``,
 ``progress``; on the surrogate ``state`` and ``road`` only), ``action`` is
 ``[delta_f rad, kappa]``, clipped to ``tasks.ACTION_SPEC`` by the harness. The factory
-may take one argument, the surrogate's ``BicycleParams``, if it wants the model.
+may take one argument, the surrogate's ``BicycleParams``, if it wants the model. Where several
+cars drive at once (a validation's roads, ``tasks.batch``), each car gets its own copy of the
+callable (``copy.deepcopy``): an object that keeps state between calls (a filter, an integrator)
+sees only its own car; a plain function is the same function for all.
 
 Known by name: ``lqr`` (the scheduled LQR designed on the surrogate) and ``untuned`` (the
 pre-structured TSK controller before DHP).

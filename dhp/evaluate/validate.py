@@ -10,6 +10,7 @@ acceleration <= 4.5 m/s^2, no crash).
 
 from __future__ import annotations
 
+import copy
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -58,12 +59,14 @@ def mujoco_env(spec, cost: str, tyres: str, car, previews: dict):
     return tasks.load("drive", track=spec.track, speed=spec.speed, cost=cost, tyres=tyres, vehicle=car, **previews)
 
 
-def batch_policy(controller):
-    """``controller`` as :func:`~dhp.evaluate.rollout.drive_many`'s policy: its ``policy(R, road)``
-    on every car's R and road at once, or (a controller that wants the whole observation,
-    :mod:`dhp.evaluate.policies`) its ``act`` on each car's observation."""
+def batch_policy(controller, cars: int = 1):
+    """``controller`` as :func:`~dhp.evaluate.rollout.drive_many`'s policy for ``cars`` cars: its
+    ``policy(R, road)`` on every car's R and road at once, or (a controller that wants the whole
+    observation, :mod:`dhp.evaluate.policies`: anyone's, which may keep state between calls)
+    a copy of it per car (``copy.deepcopy``), each acting on its own car's observations only."""
     if getattr(controller, "wants_observation", False):
-        return lambda observations, cars: [controller.act(obs) for obs in observations]
+        own = [copy.deepcopy(controller) for _ in range(cars)]
+        return lambda observations, which: [own[i].act(obs) for i, obs in zip(which, observations)]
     policy = controller.policy
 
     def act(observations, cars):
@@ -82,7 +85,7 @@ def drive_many_mujoco(controller, road_specs, cost: str, tyres: str, car, previe
     one batched controller call per control step, the physics on ``threads`` threads); a
     process pool's unit of work in :func:`validate`."""
     envs = [mujoco_env(spec, cost, tyres, car, previews) for spec in road_specs]
-    return drive_many(envs, batch_policy(controller), camera=camera, threads=threads, progress=progress)
+    return drive_many(envs, batch_policy(controller, len(envs)), camera=camera, threads=threads, progress=progress)
 
 
 POOL_ROADS = 6  # fewer roads drive in one process (their physics on threads): a worker's start costs more
