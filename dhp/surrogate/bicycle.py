@@ -474,7 +474,6 @@ class Surrogate:
         self.servo = params.servo
         if self.servo is not None and abs(self.servo.dt - self.dt) > 1e-12:
             raise ValueError(f"the servo's control period ({self.servo.dt} s) must be the surrogate's ({self.dt} s)")
-        self._road_memo = None  # (s and v it was computed for, road): see road()
 
     @property
     def width(self) -> int:
@@ -496,7 +495,6 @@ class Surrogate:
         """Car ``car`` drives ``track`` at target speed ``v_hat`` from now on (a curriculum's next road)."""
         self.roads.assign(car, track)
         self.v_hat[car] = float(v_hat)
-        self._road_memo = None
 
     def _road_over_step(self, X):
         """Curvature held over a step: the road's mean over the ``v dt`` metres ahead
@@ -531,17 +529,10 @@ class Surrogate:
                         axis=1)
 
     def road(self, X) -> np.ndarray:
-        """``[rho_hat, psi_hat, v_hat, curvature, rho_ahead]`` (N, 5), as the MuJoCo task observes it.
-
-        A function of ``s`` and ``v`` alone (the roads, previews and targets are fixed at
-        construction), so the last result is reused when they are unchanged: a DHP step
-        asks for the road of the next state (for the critic) and the following step
-        asks again for the same state (for the controller).
-        """
+        """``[rho_hat, psi_hat, v_hat, curvature, rho_ahead]`` (N, 5), as the MuJoCo task observes it
+        (a function of ``s`` and ``v`` alone: DHP's next step takes the road of its last one,
+        ``dhp.learn.train.train_loop``)."""
         s, v = X[:, 3], X[:, 1]
-        key = np.stack([s, v])
-        if self._road_memo is not None and np.array_equal(self._road_memo[0], key):
-            return self._road_memo[1].copy()
         if self.backend == "compiled":
             k_ahead, k_sharp, heading, curvature = self.roads.road_terms(s, v, self.preview_time,
                                                                          self.speed_preview_time)
@@ -549,9 +540,7 @@ class Surrogate:
             k_ahead = self.roads.preview_curvature(s, v, self.preview_time)
             k_sharp = self.roads.sharpness_ahead(s, v, self.speed_preview_time)
             heading, curvature = self.roads.heading(s), self.roads.curvature(s)
-        road = np.stack([v * k_ahead, heading, self.v_hat, curvature, np.abs(v) * k_sharp], axis=1)
-        self._road_memo = (key, road.copy())
-        return road
+        return np.stack([v * k_ahead, heading, self.v_hat, curvature, np.abs(v) * k_sharp], axis=1)
 
     def pose(self, X) -> np.ndarray:
         """``[x0, y0, psi]`` (N, 3) of the CG in the world."""
