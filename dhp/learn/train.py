@@ -152,8 +152,9 @@ def train_loop(controller, critic, cost, model, X0: np.ndarray, steps: int, conf
 
     After update ``k`` every observer sees ``(k, result)`` (``result.transition.X`` is the new
     state, ``result.u`` the action that led there); then ``restart(k, X, u)`` may put cars back
-    at a start (a crash, the end of a road) and returns the ``(X, u)`` to go on from. Returns
-    the last state."""
+    at a start (a crash, the end of a road) and returns the ``(X, u)`` to go on from: the
+    given arrays when it moved no car, else new ones (it changes neither in place; the next
+    step then observes the cars anew). Returns the last state."""
     X = np.array(X0, dtype=float)
     u = np.zeros((X.shape[0], 2))
     observed = None
@@ -164,8 +165,8 @@ def train_loop(controller, critic, cost, model, X0: np.ndarray, steps: int, conf
         X, u = res.transition.X, res.u
         observed = res.transition.R, res.road_next  # what the next step observes (see Model)
         if restart is not None:
-            before = X.copy(), u.copy()
-            X, u = restart(k, X, u)
-            if not (np.array_equal(X, before[0]) and np.array_equal(u, before[1])):
+            X_next, u_next = restart(k, X, u)
+            if X_next is not X or u_next is not u:
                 observed = None  # a car was put back at a start: observe all anew
+            X, u = X_next, u_next
     return X

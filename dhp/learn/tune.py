@@ -341,8 +341,9 @@ class Restarts:
                 road = self.curriculum.next_road()
                 self.sur.assign(int(i), road.track, road.speed)
                 self.length[i] = road.track.length
-        if done.any():
+        if done.any():  # new arrays, the given ones untouched (train_loop tells a restart by them)
             offset = np.clip(self.rng.normal(size=(len(X), 2)), -RESTART_NOISE_CLIP, RESTART_NOISE_CLIP) * self.noise
+            X, u = X.copy(), u.copy()
             X[done] = self.sur.start(y_e=offset[:, 0], psi_e=offset[:, 1])[done]
             u[done] = 0.0
         return X, u
