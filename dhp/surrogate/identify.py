@@ -616,10 +616,14 @@ def fit_steering(records: list[Record]) -> dict:
 
 def _intervals(sol) -> tuple[np.ndarray, np.ndarray]:
     """A least-squares solution's parameters and their 95 % half-widths (from its Jacobian)."""
-    dof = max(len(sol.fun) - len(sol.x), 1)
-    s2 = float(sol.fun @ sol.fun) / dof
-    cov = np.linalg.pinv(sol.jac.T @ sol.jac) * s2
-    return sol.x, 1.96 * np.sqrt(np.maximum(np.diag(cov), 0.0))
+    return sol.x, _half_widths(sol.jac, float(sol.fun @ sol.fun), len(sol.x))
+
+
+def _half_widths(jac: np.ndarray, sse: float, n_params: int) -> np.ndarray:
+    """95 % half-widths of least-squares estimates from the Jacobian (rows: residuals) and the
+    residuals' sum of squares, with ``n_params`` parameters taken from the degrees of freedom."""
+    dof = max(len(jac) - n_params, 1)
+    return 1.96 * np.sqrt(np.maximum(np.diag(np.linalg.pinv(jac.T @ jac) * (sse / dof)), 0.0))
 
 
 EXAMPLE_SECONDS = 3.0  # of each record in the report's example (what figures.steering_servo draws)
@@ -726,8 +730,7 @@ def fit_compliance(records: list[Record], servo: Servo, now: tuple[str, ...] = C
     keep = _kept(now)
     coef, half = np.zeros(len(keep)), np.zeros(len(keep))
     coef[keep] = fitted
-    dof = max(len(target) - len(coef), 1)
-    half[keep] = 1.96 * np.sqrt(np.maximum(np.diag(np.linalg.pinv(A.T @ A) * sse / dof), 0.0))
+    half[keep] = _half_widths(A, sse, len(coef))
     measured = np.concatenate([r.steer for r in with_angle])
     servo_angle = measured - target
     ci = [[float(c - h), float(c + h)] for c, h in zip(coef, half)]
