@@ -458,6 +458,11 @@ class Servo:
             sys = np.array([E[0, 0], E[0, 1], E[1, 0], E[1, 1], E[0, 2], E[1, 2]])
         return 1.0 - math.exp(-h / self.time_constant), sys, self.slew_rate * h
 
+    @cached_property
+    def _compliance_vector(self) -> np.ndarray:
+        """The compliance as the compiled step takes it (empty: none), built once, not every step."""
+        return _NO_COMPLIANCE if self.compliance is None else self.compliance.vector()
+
     def rest(self, n: int, angle: float | np.ndarray = 0.0, body: np.ndarray | None = None) -> np.ndarray:
         """States (n, ``n_states``) of a servo holding ``angle`` (every command so far was it);
         a compliance's lag holds its features at the body's ``[beta, v, rho]`` (n, 3) (default:
@@ -489,8 +494,7 @@ class Servo:
         ``d next / d[state, command, beta, v, rho]`` (N, n, n + 4)."""
         follow, sys, slew = self._constants
         state = np.ascontiguousarray(state, dtype=float)
-        comp = _NO_COMPLIANCE if self.compliance is None else self.compliance.vector()
-        applied, after, d_applied, d_after = _step(follow, sys, slew, self.dead_time, comp, state,
+        applied, after, d_applied, d_after = _step(follow, sys, slew, self.dead_time, self._compliance_vector, state,
                                                    np.ascontiguousarray(command, dtype=float),
                                                    self._body(body, len(state)), jac)
         return (applied, after, d_applied, d_after) if jac else (applied, after)
