@@ -22,8 +22,8 @@ from dhp.evaluate import compare as compare_lib
 from dhp.evaluate import sweep as sweep_lib
 from dhp.evaluate.adapt import AdaptConfig, adapt_drives, keep_best
 from dhp.evaluate.metrics import road_metrics
-from dhp.evaluate.rollout import Camera, drive, drive_surrogate
-from dhp.evaluate.validate import DEFAULT_TAGS, RoadResult, roads, summarise, validate
+from dhp.evaluate.rollout import Camera, drive_surrogate
+from dhp.evaluate.validate import DEFAULT_TAGS, RoadResult, drive_mujoco, roads, summarise, validate
 from dhp.learn.cost import PaperCost
 from dhp.learn.fuzzy import TSKController
 from dhp.learn.train import TrainingDiverged
@@ -293,7 +293,7 @@ def adapt_stage(controller: TSKController, out: Path, specs: list, tyres: str = 
         return tasks.load("drive", track=spec.track, speed=spec.speed, tyres=tyres, vehicle=car, **controller.previews)
 
     for i, spec in enumerate(specs):
-        frozen = drive(env(spec), lambda obs: controller.policy(obs["state"][None], obs["road"][None])[0])
+        frozen = drive_mujoco(controller, spec, "U2", tyres, car, controller.previews)
         runs = adapt_drives(lambda spec=spec: env(spec), controller, drives, config=config)
         res = runs[-1]
         m_frozen = road_metrics(frozen, CONTROL_TIMESTEP)
@@ -301,7 +301,7 @@ def adapt_stage(controller: TSKController, out: Path, specs: list, tyres: str = 
         m_adapt = m_runs[-1]
         best, kept = keep_best(runs, [m["cost"] for m in m_runs], m_frozen["cost"])
         kept_metrics = m_frozen if kept is None else road_metrics(  # the kept controller, driven frozen once more
-            drive(env(spec), lambda obs, k=kept: k.policy(obs["state"][None], obs["road"][None])[0]), CONTROL_TIMESTEP)
+            drive_mujoco(kept, spec, "U2", tyres, car, controller.previews), CONTROL_TIMESTEP)
         rows[spec.name] = {"frozen": m_frozen, "adapting": m_adapt, "updates": res.updates, "events": res.events,
                            "cost_ratio": m_adapt["cost"] / max(m_frozen["cost"], 1e-12),
                            "max_abs_ye_change": m_adapt["max_abs_ye"] - m_frozen["max_abs_ye"],
