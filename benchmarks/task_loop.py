@@ -2,8 +2,10 @@
 tyre modes, both actuations (the compiled callback and the Python reference).
 
 All figures are measured side by side in this one run on the same model; the
-ratios are what to compare across machines. Each figure is the median of
-``--repeats`` timings.
+ratios are what to compare across machines. The three timings of a row take turns,
+``--repeats`` rounds of them, and each figure is its fastest round: on a shared machine
+a neighbour's load only ever slows a round, so the fastest is the closest to the code's
+own cost, and the turns keep a slow minute from landing on one column only.
 
     python benchmarks/task_loop.py [--seconds 20] [--repeats 5]
 """
@@ -11,9 +13,9 @@ ratios are what to compare across machines. Each figure is the median of
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import platform
-import statistics
 import sys
 import time
 
@@ -26,13 +28,15 @@ import tasks  # noqa: E402
 from tasks.car import ACTUATIONS, TYRE_MODES  # noqa: E402
 
 
-def _median_time(fn, repeats):
-    times = []
+def _fastest_in_turns(fns: dict, repeats: int) -> dict:
+    """Each of ``fns`` timed ``repeats`` times, taking turns; the fastest time of each."""
+    best = {name: math.inf for name in fns}
     for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
+        for name, fn in fns.items():
+            t = time.perf_counter()
+            fn()
+            best[name] = min(best[name], time.perf_counter() - t)
+    return best
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -43,7 +47,7 @@ def main(argv: list[str] | None = None) -> None:
     spec = tasks.TRAINING_CURVES[8]
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
           f"python {platform.python_version()}, mujoco {mujoco.__version__}")
-    print(f"road {spec.name}, {args.seconds:g} s simulated per timing, median of {args.repeats}\n")
+    print(f"road {spec.name}, {args.seconds:g} s simulated per timing, the fastest of {args.repeats} rounds in turns\n")
     print("Physics.step is driven as the task drives it: step(10) per 20 ms control period.\n")
     print(f"{'tyres':>14} {'actuation':>10} {'raw mj_step RTF':>16} {'Physics.step RTF':>17} {'step/raw':>9} "
           f"{'task loop RTF':>14} {'task/raw':>9}")
@@ -79,8 +83,8 @@ def measure(env, speed, seconds, repeats):
         for _ in range(n_control):
             env.step(action)
 
-    return {name: seconds / _median_time(fn, repeats)
-            for name, fn in (("raw", raw), ("physics", stepped), ("task", task_loop))}
+    best = _fastest_in_turns({"raw": raw, "physics": stepped, "task": task_loop}, repeats)
+    return {name: seconds / t for name, t in best.items()}
 
 
 if __name__ == "__main__":

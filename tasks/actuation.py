@@ -205,6 +205,7 @@ class Block:
         self.callback, self.ints, self.floats = compiled()
         self._callback_object = self.callback.ctypes  # what mujoco.set_mjcb_control takes (not the cfunc itself)
         self._mujoco = mujoco
+        self._addresses = (model._address, data._address)
         if model.nv > 64 or model.nbody > 64 or model.nu > 16 or model.nsensordata > 256:
             raise ValueError(f"the compiled actuation is sized for this car's model (nv <= 64, nbody <= 64, "
                              f"nu <= 16, nsensordata <= 256), got nv={model.nv} nbody={model.nbody} nu={model.nu} "
@@ -248,6 +249,11 @@ class Block:
         f[_F_LOADS:_F_LOADS + 4] = loads
         ints[_I_FIRST] = 1
         ints[_I_ARMED] = 1
+
+    def actuate(self) -> None:
+        """Run the callback for this (armed) car now, as ``mj_step1`` runs it at its end: for a
+        step that starts with ``mj_step2`` on positions and velocities already up to date."""
+        self._callback_object(*self._addresses)
 
     def _claim(self) -> int:
         """A row for this car: its own if no other car took it since, else a free one (all of

@@ -22,6 +22,7 @@ naming it: a divergence never passes as data.
 
 from __future__ import annotations
 
+import logging
 import math
 from functools import lru_cache
 from pathlib import Path
@@ -280,18 +281,30 @@ class Physics(engine.Physics):
     # -- stepping -----------------------------------------------------------------------
 
     def step(self, nstep: int = 1) -> None:
+        """``nstep`` physics steps at the current command. Like dm_control's legacy stepping it
+        assumes positions and velocities up to date (every step, reset and :meth:`restore` ends
+        with them so): after writing ``qpos`` or ``qvel`` by hand, call :meth:`forward` first."""
         m, d = self.model.ptr, self.data.ptr
+        if self._block is not None:  # the whole batch in C: MuJoCo runs the compiled actuation
+            # dm_control's legacy stepping: the last step (or the reset) ended with mj_step1, so
+            # positions and velocities are current and only its control callback is run again,
+            # with this period's command; then mj_step2, mj_step for the rest, mj_step1.
+            np.copyto(self._warnings_before, self._warnings)
+            block = self._block
+            block.arm(self._command, self._steer_target, self._loads, self.drag_coefficient, self.disturbance)
+            try:
+                block.actuate()
+                mujoco.mj_step2(m, d)
+                if nstep > 1:
+                    mujoco.mj_step(m, d, nstep - 1)
+            finally:
+                self._steer_target, self.tyre_forces = block.disarm()
+            self._loads = self._sensordata[self._touch]  # this step's contact solution, for the next
+            mujoco.mj_step1(m, d)  # positions and velocities up to date, as after the Python path
+            if (self._warnings > self._warnings_before).any():
+                self._raise_new_warnings()
+            return
         with self.check_invalid_state():
-            if self._block is not None:  # the whole batch in C: mj_step runs the compiled actuation
-                self._block.arm(self._command, self._steer_target, self._loads, self.drag_coefficient,
-                                self.disturbance)
-                try:
-                    mujoco.mj_step(m, d, nstep)
-                finally:
-                    self._steer_target, self.tyre_forces = self._block.disarm()
-                self._loads = self._sensordata[self._touch]  # this step's contact solution, for the next
-                mujoco.mj_step1(m, d)  # positions and velocities up to date, as after the Python path
-                return
             for _ in range(nstep):
                 self._actuate()
                 mujoco.mj_step2(m, d)
@@ -299,6 +312,16 @@ class Physics(engine.Physics):
                 mujoco.mj_step1(m, d)
                 if np.any(self._warnings > self._warnings_before):  # stop at the first bad step
                     break
+
+    def _raise_new_warnings(self) -> None:
+        """What dm_control's ``check_invalid_state`` does on its exit, for the compiled step
+        that checks the warnings inline (the context manager costs ~4 % of a period)."""
+        new = self._warnings > self._warnings_before
+        names = ", ".join(np.compress(new, list(mujoco.mjtWarning.__members__)))
+        message = f"Physics state is invalid. Warning(s) raised: {names}"
+        if self._warnings_cause_exception:
+            raise control.PhysicsError(message)
+        logging.warning(message)
 
     def after_reset(self) -> None:
         """dm_control's reset ends with ``mj_forward`` with actuation disabled, which leaves the
@@ -508,7 +531,8 @@ class Physics(engine.Physics):
         * ``yaw_rate`` (rad/s); ``lateral`` (m, world y);
         * ``heading`` (rad): turn the body about z, its velocity with it (sideslip unchanged).
 
-        Call :meth:`forward` (or step) afterwards.
+        Call :meth:`forward` afterwards: a step starts from the derived quantities of the last
+        ``mj_step1``, as dm_control's legacy stepping does.
         """
         d = self.data
         vel = d.qvel[:2].copy()
