@@ -106,15 +106,15 @@ def sharpness_ahead(track: Track, s, v, speed_preview_time: float) -> np.ndarray
     return np.maximum(ahead, track.mean_abs_curvature(back, s - back))
 
 
-def road_terms(batch: track_lib.Batch, s, v, preview_time: float, speed_preview_time: float):
-    """``(k_ahead, k_sharp, heading, curvature)`` per car of a :class:`~tasks.track.Batch` in one
-    compiled pass (``tasks.road_kernels``): :func:`preview_curvature`, :func:`sharpness_ahead`,
-    ``heading_at`` and ``curvature_at``, equal to them (tested)."""
+def road_observation(batch: track_lib.Batch, s, v, v_hat, preview_time: float, speed_preview_time: float):
+    """The task's road observation ``[rho_hat, psi_hat, v_hat, curvature, rho_ahead]`` (N, 5) per
+    car of a :class:`~tasks.track.Batch` in one compiled pass (``tasks.road_kernels``): ``v`` times
+    :func:`preview_curvature`, ``heading_at``, ``v_hat``, ``curvature_at`` and ``|v|`` times
+    :func:`sharpness_ahead`, equal to them (tested). ``s``, ``v``, ``v_hat``: (N,) each."""
     from tasks import road_kernels
 
-    s, v = (np.ascontiguousarray(np.broadcast_to(a, batch.offset.shape), dtype=float) for a in (s, v))
-    return road_kernels.road_terms(batch.table, s, v, float(preview_time), float(speed_preview_time),
-                                   SPEED_HOLD_TIME)
+    return road_kernels.road_observation(batch.table, s, v, v_hat, float(preview_time), float(speed_preview_time),
+                                         SPEED_HOLD_TIME)
 
 
 def guidance(track: Track, x, y, psi, v, preview_time: float = 0.0, speed_preview_time: float = 0.0,

@@ -52,23 +52,33 @@ def _mean(t, car, s, ahead, absolute):
 
 
 @njit(cache=True)
-def road_terms(t, s, v, preview_time, speed_preview_time, hold_time):
-    """Per car: ``k_ahead`` (``tasks.guidance.preview_curvature``), ``k_sharp``
-    (``tasks.guidance.sharpness_ahead``), the road's heading and its curvature at ``s``."""
-    n = s.shape[0]
-    k_ahead, k_sharp, heading, curvature = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-    for car in range(n):
-        si, speed = s[car], abs(v[car])
-        curvature[car] = curvature_at(t, car, si)
-        heading[car] = _integral(t, car, si, False)
-        k_ahead[car] = curvature[car] if preview_time <= 0 else _mean(t, car, si, preview_time * speed, False)
-        if speed_preview_time <= 0:
-            k_sharp[car] = abs(curvature[car])
-        else:
-            back = max(si - hold_time * speed, 0.0)
-            ahead = _mean(t, car, si, speed_preview_time * speed, True)
-            k_sharp[car] = max(ahead, _mean(t, car, back, si - back, True))
+def _terms_at(t, car, si, speed, preview_time, speed_preview_time, hold_time):
+    """One car's ``(k_ahead, k_sharp, heading, curvature)`` at ``si``, moving at ``speed`` >= 0."""
+    curvature = curvature_at(t, car, si)
+    heading = _integral(t, car, si, False)
+    k_ahead = curvature if preview_time <= 0 else _mean(t, car, si, preview_time * speed, False)
+    if speed_preview_time <= 0:
+        k_sharp = abs(curvature)
+    else:
+        back = max(si - hold_time * speed, 0.0)
+        ahead = _mean(t, car, si, speed_preview_time * speed, True)
+        k_sharp = max(ahead, _mean(t, car, back, si - back, True))
     return k_ahead, k_sharp, heading, curvature
+
+
+@njit(cache=True)
+def road_observation(t, s, v, v_hat, preview_time, speed_preview_time, hold_time):
+    """Per car the task's road observation ``[rho_hat, psi_hat, v_hat, curvature, rho_ahead]``
+    (N, 5), with ``rho_hat = v k_ahead`` (``k_ahead``: ``tasks.guidance.preview_curvature``) and
+    ``rho_ahead = |v| k_sharp`` (``k_sharp``: ``tasks.guidance.sharpness_ahead``)."""
+    n = s.shape[0]
+    out = np.empty((n, 5))
+    for car in range(n):
+        k_ahead, k_sharp, heading, curvature = _terms_at(t, car, s[car], abs(v[car]), preview_time,
+                                                         speed_preview_time, hold_time)
+        out[car, 0], out[car, 1], out[car, 2] = v[car] * k_ahead, heading, v_hat[car]
+        out[car, 3], out[car, 4] = curvature, abs(v[car]) * k_sharp
+    return out
 
 
 @njit(cache=True)

@@ -47,3 +47,20 @@ def test_the_critic_equals_its_reference_in_value_and_update():
     np.testing.assert_array_equal(given.update(R, road, target, 0.05, value=given(R, road)),
                                   critic.update(R, road, target, 0.05))
     np.testing.assert_array_equal(given.weights, critic.weights)
+
+
+@pytest.mark.parametrize("n, m", [(10, 7), (20, 13), (1, 7)])
+def test_the_dhp_signals_equal_the_einsums_to_the_bit(n, m):
+    """dhp_step's three signals compiled: the same sums in the same order as numpy's einsums, so
+    a training gives the same controller with either."""
+    from dhp.learn import kernels
+
+    rng = np.random.default_rng(n + m)
+    total, dR_du, du_dR = rng.normal(size=(n, m, m)), rng.normal(size=(n, m, 2)), rng.normal(size=(n, 2, m))
+    dU_dR, dU_du, lam, phi = rng.normal(size=(n, m)), rng.normal(size=(n, 2)), rng.normal(size=(n, m)), \
+        rng.normal(size=(n, 2, 25, 3))
+    target, dJ_du, grad = kernels.dhp_signals(total, dR_du, du_dR, dU_dR, dU_du, lam, phi, 0.98)
+    np.testing.assert_array_equal(
+        target, dU_dR + np.einsum("nj,nji->ni", dU_du, du_dR) + 0.98 * np.einsum("nk,nki->ni", lam, total))
+    np.testing.assert_array_equal(dJ_du, dU_du + 0.98 * np.einsum("nk,nkj->nj", lam, dR_du))
+    np.testing.assert_array_equal(grad, np.einsum("nj,njrc->rjc", dJ_du, phi).reshape(25, 6))

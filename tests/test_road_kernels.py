@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from tasks.guidance import preview_curvature, road_terms, sharpness_ahead
+from tasks.guidance import preview_curvature, road_observation, sharpness_ahead
 from tasks.track import Batch, Track, s_curve
 
 
@@ -30,16 +30,23 @@ def _cars(n, seed):
 
 
 @pytest.mark.parametrize("previews", [(0.6, 2.0), (0.0, 2.0), (0.6, 0.0), (0.0, 0.0)])
-def test_road_terms_equal_the_guidance_rules_and_the_track_queries(previews):
+def test_the_road_observation_equals_the_guidance_rules_and_the_track_queries(previews):
     tracks, batch, s, v = _cars(200, 0)
-    k_ahead, k_sharp, heading, curvature = road_terms(batch, s, v, *previews)
-    np.testing.assert_allclose(k_ahead, preview_curvature(batch, s, v, previews[0]), rtol=1e-12, atol=1e-15)
-    np.testing.assert_allclose(k_sharp, sharpness_ahead(batch, s, v, previews[1]), rtol=1e-12, atol=1e-15)
-    np.testing.assert_allclose(heading, batch.heading_at(s), rtol=1e-12, atol=1e-15)
-    np.testing.assert_array_equal(curvature, batch.curvature_at(s))
+    v_hat = np.linspace(20.0, 40.0, len(s))
+    road = road_observation(batch, s, v, v_hat, *previews)
+    assert road.shape == (len(s), 5)
+    k_ahead, k_sharp = preview_curvature(batch, s, v, previews[0]), sharpness_ahead(batch, s, v, previews[1])
+    np.testing.assert_allclose(road[:, 0], v * k_ahead, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(road[:, 1], batch.heading_at(s), rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(road[:, 2], v_hat)
+    np.testing.assert_array_equal(road[:, 3], batch.curvature_at(s))
+    np.testing.assert_allclose(road[:, 4], np.abs(v) * k_sharp, rtol=1e-12, atol=1e-15)
     one = tracks[3]  # and road by road, against Track itself
     cars = np.flatnonzero(batch.offset == batch.offset[3])
-    np.testing.assert_allclose(k_sharp[cars], sharpness_ahead(one, s[cars], v[cars], previews[1]), atol=1e-15)
+    np.testing.assert_allclose(road[cars, 4], np.abs(v[cars]) * sharpness_ahead(one, s[cars], v[cars], previews[1]),
+                               rtol=1e-12, atol=1e-15)
+    strided = np.column_stack([s, v])  # the cars' state columns, as the surrogate passes them
+    np.testing.assert_array_equal(road_observation(batch, strided[:, 0], strided[:, 1], v_hat, *previews), road)
 
 
 def test_the_held_curvature_and_its_derivatives_equal_the_tracks():

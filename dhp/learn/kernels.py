@@ -74,21 +74,31 @@ def controller_forward(gains, rho_c, v_c, sigma_rho, sigma_v, R, rho_hat, rho_ah
 
 @njit(cache=True)
 def critic_value(weights, r_scale, rho_c, v_c, sigma_rho, sigma_v, R, rho_hat):
-    """``lambda`` (N, M) = sum_r w_r W_r (R / R_scale): ``TSKCritic.__call__``."""
+    """``lambda`` (N, M) = sum_r w_r W_r (R / R_scale): ``TSKCritic.__call__``. Each ``W_r x`` is
+    summed over ``q`` in order, as a plain loop would, but all ``p`` at once from the weights
+    transposed (``W_r^T`` rows contiguous): the compiler vectorises over ``p`` with the same sums."""
     n, rules, m = R.shape[0], weights.shape[0], R.shape[1]
     out = np.zeros((n, m))
     w, dw = np.empty(rules), np.empty(rules)
-    x = np.empty(m)
+    x, acc = np.empty(m), np.empty(m)
+    wt = np.empty((rules, m, m))
+    for r in range(rules):
+        for p in range(m):
+            for q in range(m):
+                wt[r, q, p] = weights[r, p, q]
     for i in range(n):
         _fire(rho_c, v_c, sigma_rho, sigma_v, rho_hat[i], R[i, 1], w, dw)
         for q in range(m):
             x[q] = R[i, q] / r_scale[q]
         for r in range(rules):
+            acc[:] = 0.0
+            for q in range(m):
+                xq = x[q]
+                for p in range(m):
+                    acc[p] += wt[r, q, p] * xq
+            wr = w[r]
             for p in range(m):
-                acc = 0.0
-                for q in range(m):
-                    acc += weights[r, p, q] * x[q]
-                out[i, p] += w[r] * acc
+                out[i, p] += wr * acc[p]
     return out
 
 
@@ -117,3 +127,40 @@ def critic_update(weights, r_scale, rho_c, v_c, sigma_rho, sigma_v, R, rho_hat, 
                     delta[r, p, q] += scale * x[q]
     weights += delta
     return delta
+
+
+@njit(cache=True)
+def dhp_signals(total, dR_du, du_dR, dU_dR, dU_du, lam, phi, gamma):
+    """DHP's three signals for a batch (``dhp.learn.train.dhp_step``), in the order numpy's
+    einsums sum them (the same numbers to the bit, tested):
+
+    * the critic's target ``dU/dR + dU/du du/dR + gamma lambda' total`` (N, M), ``total`` being
+      ``dR'/dR + dR'/du du/dR`` (computed by the caller: numpy's matmul rounds as BLAS does);
+    * ``dJ/du = dU/du + gamma lambda' dR'/du`` (N, 2);
+    * the controller's gradient ``sum_cars dJ/du phi`` (25, 6), gains in ``TSKController`` order.
+    """
+    n, m = total.shape[0], total.shape[1]
+    rules = phi.shape[2]
+    target, dJ_du, grad = np.empty((n, m)), np.empty((n, 2)), np.zeros((rules, 6))
+    for i in range(n):
+        for c in range(m):
+            s = 0.0
+            for j in range(2):
+                s += dU_du[i, j] * du_dR[i, j, c]
+            t = 0.0
+            for k in range(m):
+                t += lam[i, k] * total[i, k, c]
+            target[i, c] = dU_dR[i, c] + s + gamma * t
+        for j in range(2):
+            t = 0.0
+            for k in range(m):
+                t += lam[i, k] * dR_du[i, k, j]
+            dJ_du[i, j] = dU_du[i, j] + gamma * t
+    for r in range(rules):
+        for j in range(2):
+            for c in range(3):
+                s = 0.0
+                for i in range(n):
+                    s += dJ_du[i, j] * phi[i, j, r, c]
+                grad[r, 3 * j + c] = s
+    return target, dJ_du, grad

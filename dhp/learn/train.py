@@ -33,6 +33,7 @@ from typing import Protocol
 
 import numpy as np
 
+from dhp.learn import kernels
 from dhp.learn.critic import TSKCritic
 from dhp.learn.fuzzy import GAIN_NAMES, TSKController
 from tasks.interface import ACTION_SPEC, clip_action
@@ -89,6 +90,8 @@ class DHPConfig:
 
 
 def _check_finite(step: int, **arrays):
+    if all(np.isfinite(a.sum()) for a in arrays.values()):  # one reduction each; a NaN or Inf makes it non-finite
+        return
     for name, a in arrays.items():
         if not np.isfinite(a).all():
             raise TrainingDiverged(f"step {step}: {name} is not finite")
@@ -116,9 +119,10 @@ def dhp_step(controller: TSKController, critic: TSKCritic, cost, model: Model, X
     firing = phi[..., 0]  # each rule's regressor starts with 1: phi[..., 0] is its firing strength
     if config.clip_actions:
         clipped = (u < ACTION_SPEC.minimum) | (u > ACTION_SPEC.maximum)
-        u = clip_action(u)
-        du_dR = np.where(clipped[:, :, None], 0.0, du_dR)
-        phi = np.where(clipped[:, :, None, None], 0.0, phi)
+        if clipped.any():  # most steps clip nothing
+            u = clip_action(u)
+            du_dR = np.where(clipped[:, :, None], 0.0, du_dR)
+            phi = np.where(clipped[:, :, None, None], 0.0, phi)
     tr = model.step(X, u, jac=True)
     value, dU_dR, dU_du = cost.evaluate(R, u, road)
     if not learn:
@@ -126,9 +130,7 @@ def dhp_step(controller: TSKController, critic: TSKCritic, cost, model: Model, X
     road_next = model.road(tr.X)
     lam_next = critic(tr.R, road_next)
     total = tr.dR_dR + tr.dR_du @ du_dR  # dR'/dR along the policy
-    target = dU_dR + np.einsum("nj,nji->ni", dU_du, du_dR) + config.gamma * np.einsum("nk,nki->ni", lam_next, total)
-    dJ_du = dU_du + config.gamma * np.einsum("nk,nkj->nj", lam_next, tr.dR_du)
-    grad = np.einsum("nj,njrc->rjc", dJ_du, phi).reshape(controller.gains.shape)
+    target, dJ_du, grad = kernels.dhp_signals(total, tr.dR_du, du_dR, dU_dR, dU_du, lam_next, phi, config.gamma)
     delta = -config.actor_rate(step) * PRECONDITION * grad
     _check_finite(step, state=tr.R, critic_target=target, controller_gradient=grad)
     worst = float(np.max(np.abs(delta)))

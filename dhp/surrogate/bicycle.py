@@ -71,7 +71,7 @@ from tasks.guidance import (
     SPEED_PREVIEW_TIME,
     STEER_PREVIEW_TIME,
     preview_curvature,
-    road_terms,
+    road_observation,
     sharpness_ahead,
     wrap_angle,
 )
@@ -411,9 +411,9 @@ class Roads:
             return road_kernels.mean_curvature_derivatives(self._batch.table, s, ahead)
         return self._batch.mean_curvature_derivatives(s, ahead)
 
-    def road_terms(self, s, v, preview_time: float, speed_preview_time: float):
-        """``(k_ahead, k_sharp, heading, curvature)`` per car, compiled (``tasks.guidance.road_terms``)."""
-        return road_terms(self._batch, s, v, preview_time, speed_preview_time)
+    def observation(self, s, v, v_hat, preview_time: float, speed_preview_time: float):
+        """The task's road observation (N, 5) per car, compiled (``tasks.guidance.road_observation``)."""
+        return road_observation(self._batch, s, v, v_hat, preview_time, speed_preview_time)
 
     def length(self):
         return np.array([self.tracks[i].length for i in self.index])
@@ -534,12 +534,10 @@ class Surrogate:
         ``dhp.learn.train.train_loop``)."""
         s, v = X[:, 3], X[:, 1]
         if self.backend == "compiled":
-            k_ahead, k_sharp, heading, curvature = self.roads.road_terms(s, v, self.preview_time,
-                                                                         self.speed_preview_time)
-        else:
-            k_ahead = self.roads.preview_curvature(s, v, self.preview_time)
-            k_sharp = self.roads.sharpness_ahead(s, v, self.speed_preview_time)
-            heading, curvature = self.roads.heading(s), self.roads.curvature(s)
+            return self.roads.observation(s, v, self.v_hat, self.preview_time, self.speed_preview_time)
+        k_ahead = self.roads.preview_curvature(s, v, self.preview_time)
+        k_sharp = self.roads.sharpness_ahead(s, v, self.speed_preview_time)
+        heading, curvature = self.roads.heading(s), self.roads.curvature(s)
         return np.stack([v * k_ahead, heading, self.v_hat, curvature, np.abs(v) * k_sharp], axis=1)
 
     def pose(self, X) -> np.ndarray:
