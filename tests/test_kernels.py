@@ -119,7 +119,7 @@ def test_the_fused_road_step_is_the_same_serial_threaded_and_against_the_referen
     roads = Roads(tracks, np.arange(n) % 3)
     fast, ref = (Surrogate(P, roads, v_hat=np.linspace(20.0, 40.0, n), backend=b) for b in ("compiled", "numpy"))
     args = (kernels.pack(P), roads.table, X, u, fast.v_hat, fast.dt, True)
-    for serial, threaded in zip(kernels._transition(*args), kernels._transition_parallel(*args, 7)):
+    for serial, threaded in zip(kernels.transition_serial(*args), kernels._transition_parallel(*args, 7)):
         np.testing.assert_array_equal(serial, threaded)
     a, b = fast.step(X, u, jac=True), ref.step(X, u, jac=True)
     for name in ("X", "R", "dR_dR", "dR_du"):

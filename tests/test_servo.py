@@ -280,3 +280,29 @@ def test_the_steering_path_over_threads_is_the_serial_one_to_the_bit():
                                        True)
     for a, b in zip(serial, (threaded.X, threaded.R, threaded.dR_dR, threaded.dR_du)):
         assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("dead, compliance", [(0, None), (2, BENT)])
+@pytest.mark.parametrize("jac", [True, False])
+def test_the_steering_path_in_one_call_is_its_three_parts_to_the_bit(dead, compliance, jac):
+    """Below PARALLEL_BATCH cars the compiled surrogate steps servo, body and their joining in one
+    call (Servo.step_along_roads): the same numbers as the three called one after the other."""
+    from dhp.surrogate import servo as servo_lib
+
+    p = replace(BicycleParams(), servo=Servo(0.0223, dead, compliance=compliance, natural_frequency=81.3))
+    n = 10
+    sur = Surrogate(p, Roads([s_curve(150.0), s_curve(90.0, -1)], np.arange(n) % 2), v_hat=np.linspace(20, 40, n))
+    rng = np.random.default_rng(6)
+    X = sur.start(s=np.linspace(0.0, 250.0, n), y_e=rng.normal(0.0, 0.2, n))
+    X[:, APPLIED:] = rng.normal(0.0, 0.02, (n, sur.width - APPLIED))
+    u = np.column_stack([rng.normal(0.0, 0.03, n), rng.normal(0.02, 0.02, n)])
+    fused = sur.step(X, u, jac=jac)
+    stepped = p.servo.step(X[:, APPLIED + 1:], u[:, 0], jac, body=X[:, :3])
+    body = sur._body_step(np.ascontiguousarray(X[:, :6]), np.column_stack([stepped[0], u[:, 1]]), jac)
+    if jac:
+        parts = servo_lib.compose(body.X, body.R, body.dR_dR, body.dR_du, *stepped, True)
+    else:
+        no = np.zeros((0, 0, 0))
+        parts = servo_lib.compose(body.X, body.R, no, no, *stepped, np.zeros((0, 0)), no, False)[:2] + (None, None)
+    for a, b in zip((fused.X, fused.R, fused.dR_dR, fused.dR_du), parts):
+        assert (a is None and b is None) or np.array_equal(a, b)

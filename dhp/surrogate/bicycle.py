@@ -64,7 +64,7 @@ import numpy as np
 from dhp import io
 from dhp.surrogate import dual, kernels
 from dhp.surrogate.dual import Dual
-from dhp.surrogate.servo import Servo
+from dhp.surrogate.servo import APPLIED, Servo
 from dhp.surrogate.servo import compose as servo_compose
 from tasks import road_kernels, vehicles
 from tasks.guidance import (
@@ -440,7 +440,6 @@ class Transition:
     dR_du: np.ndarray | None  # (N, M, 2) dR[t+1]/du[t]
 
 
-APPLIED = 6  # the column of X holding the steering angle the last period applied (with a servo)
 _NO_JAC, _NO_U = np.zeros((0, 0, 0)), np.zeros((0, 0))  # what servo_compose is given in place of Jacobians
 
 
@@ -579,6 +578,10 @@ class Surrogate:
     def _step_with_servo(self, X, u, jac: bool) -> Transition:
         """The servo's period, then the body's under the angle it applied; the Jacobians by the
         chain rule through both (exact; joined per car in :func:`dhp.surrogate.servo.compose`)."""
+        if self.backend == "compiled" and X.shape[0] < kernels.PARALLEL_BATCH:  # the three parts in one call
+            X_next, R, dR_dR, dR_du = self.servo.step_along_roads(kernels.pack(self.params), self.roads.table, X, u,
+                                                                  self.v_hat, self.dt, jac)
+            return Transition(X_next, R, dR_dR, dR_du) if jac else Transition(X_next, R, None, None)
         stepped = self.servo.step(X[:, APPLIED + 1:], u[:, 0], jac, body=X[:, :3])
         applied, after = stepped[0], stepped[1]
         body = self._body_step(np.ascontiguousarray(X[:, :6]), np.column_stack([applied, u[:, 1]]), jac)

@@ -432,7 +432,8 @@ def _transition_cars(p, road, X, u, v_hat, dt, jac, start, stop, X_next, R, dR_d
 
 
 @njit(cache=True)
-def _transition(p, road, X, u, v_hat, dt, jac):
+def transition_serial(p, road, X, u, v_hat, dt, jac):
+    """:func:`transition` on one thread (what other kernels call)."""
     n = X.shape[0]
     m = n if jac else 0
     X_next, R, dR_dR, dR_du = np.empty((n, 6)), np.empty((n, 7)), np.empty((m, 7, 7)), np.empty((m, 7, 2))
@@ -459,4 +460,4 @@ def transition(p, road, X, u, v_hat, dt, jac):
     one by one (tested); over every thread from ``PARALLEL_BATCH`` cars, like :func:`step`."""
     if X.shape[0] >= PARALLEL_BATCH:
         return _transition_parallel(p, road, X, u, v_hat, dt, jac, 4 * get_num_threads())
-    return _transition(p, road, X, u, v_hat, dt, jac)
+    return transition_serial(p, road, X, u, v_hat, dt, jac)

@@ -54,7 +54,7 @@ from numba import get_num_threads, njit, prange
 from scipy.linalg import expm
 
 from dhp import io
-from dhp.surrogate.kernels import PARALLEL_BATCH
+from dhp.surrogate.kernels import PARALLEL_BATCH, transition_serial
 from tasks.interface import CONTROL_TIMESTEP, STEER_RATE
 
 SUBSTEPS = 10  # physics steps per control period: the car's 2 ms timestep (mjcf/car.xml) in 20 ms
@@ -64,6 +64,7 @@ COMPLIANCE_STATES = len(COMPLIANCE_FEATURES)  # L, the features lagged
 MAX_STATES = 3 + MAX_DEAD_TIME + COMPLIANCE_STATES  # the widest steering path's states (second order)
 MIN_FEATURE_SPEED = 1.0  # m/s: rho / v is taken at no less (the surrogate's cars drive forward)
 BODY_COLUMNS = 3  # the body's state a step reads: beta, v, rho (R's first three coordinates)
+APPLIED = 6  # the column of a surrogate's X holding the angle the last period applied (compose's layout)
 
 
 @njit(cache=True)
@@ -303,6 +304,23 @@ def compose(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after
 
 
 @njit(cache=True)
+def _step_along_roads(follow, sys, slew, dead, comp, p, road, X, u, v_hat, dt, jac):
+    """:meth:`Servo.step_along_roads`: the servo's period, the body's (``transition_serial``) under
+    the angle it applied, and :func:`compose`, in one call (each part on the arrays it takes
+    when called alone, so the same numbers)."""
+    n = X.shape[0]
+    body = np.ascontiguousarray(X[:, :BODY_COLUMNS]) if comp.shape[0] > 0 else np.zeros((0, BODY_COLUMNS))
+    applied, after, d_applied, d_after = _step_serial(follow, sys, slew, dead, comp,
+                                                      np.ascontiguousarray(X[:, APPLIED + 1:]),
+                                                      np.ascontiguousarray(u[:, 0]), body, jac)
+    body_u = np.empty((n, 2))
+    for i in range(n):
+        body_u[i, 0], body_u[i, 1] = applied[i], u[i, 1]
+    X_next, R, dR_dR, dR_du = transition_serial(p, road, np.ascontiguousarray(X[:, :APPLIED]), body_u, v_hat, dt, jac)
+    return _compose_serial(X_next, R, dR_dR, dR_du, applied, after, d_applied, d_after, jac)
+
+
+@njit(cache=True)
 def _response(follow, sys, slew, dead, commands):
     """:meth:`Servo.response`: (angles, applied), each (R, T), every record from rest."""
     R, T = commands.shape
@@ -498,6 +516,17 @@ class Servo:
                                                    np.ascontiguousarray(command, dtype=float),
                                                    self._body(body, len(state)), jac)
         return (applied, after, d_applied, d_after) if jac else (applied, after)
+
+    def step_along_roads(self, packed, road_table, X: np.ndarray, u: np.ndarray, v_hat: np.ndarray, dt: float,
+                         jac: bool):
+        """A surrogate's whole period with this servo, compiled in one call for a batch below
+        ``PARALLEL_BATCH`` cars: ``(X_next, R, dR'/dR, dR'/du)`` for ``X`` (N, 7 + n) and ``u``
+        (N, 2), the body's parameters ``packed`` (``dhp.surrogate.kernels.pack``) on the road
+        table ``road_table``. The numbers of :meth:`step`, ``kernels.transition`` and
+        :func:`compose` called one after the other (``Surrogate.step``; tested)."""
+        follow, sys, slew = self._constants
+        return _step_along_roads(follow, sys, slew, self.dead_time, self._compliance_vector, packed, road_table,
+                                 X, u, v_hat, float(dt), jac)
 
     def drive(self, commands: np.ndarray, body: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Along a drive of ``commands`` (T,) from rest, with the body's measured ``[beta, v,
