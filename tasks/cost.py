@@ -50,11 +50,18 @@ def primary_cost(name: str, R: np.ndarray, rho_hat: np.ndarray) -> np.ndarray:
         if check_cost(name) == "U2":
             u += LAT_ACC_WEIGHT * max(abs(rho_hat * R[1]) - LAT_ACC_LIMIT, 0.0) ** 2
         return u
+    return cost_and_excess(name, R, rho_hat)[0]
+
+
+def cost_and_excess(name: str, R: np.ndarray, rho_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """:func:`primary_cost` for arrays, with U2's :func:`lateral_excess` (``None`` for U1): what
+    its gradient needs too (``dhp.learn.cost``)."""
     R = np.asarray(R, dtype=float)
     u = (R * R) @ U1_WEIGHTS
-    if check_cost(name) == "U2":
-        u = u + LAT_ACC_WEIGHT * lateral_excess(rho_hat, R[..., 1]) ** 2
-    return u
+    if check_cost(name) == "U1":
+        return u, None
+    excess = lateral_excess(rho_hat, R[..., 1])
+    return u + LAT_ACC_WEIGHT * excess ** 2, excess
 
 
 def u2_steady_speed(curvature: float, v_hat: float) -> float:

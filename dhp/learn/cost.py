@@ -17,9 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tasks.cost import LAT_ACC_WEIGHT, U1_WEIGHTS, check_cost, lateral_excess, primary_cost
+from tasks.cost import LAT_ACC_WEIGHT, U1_WEIGHTS, check_cost, cost_and_excess
 from tasks.guidance import RHO_AHEAD
 from tasks.interface import STATE_NAMES
+
+_TWICE_U1_WEIGHTS = 2.0 * U1_WEIGHTS
 
 
 @dataclass(frozen=True)
@@ -36,11 +38,11 @@ class PaperCost:
         states), which the cost does not look at (their gradient is zero)."""
         rho = road[:, RHO_AHEAD]
         task = R[:, :len(STATE_NAMES)]
-        value = primary_cost(self.name, task, rho)
+        value, excess = cost_and_excess(self.name, task, rho)
         grad = np.zeros_like(R)
-        grad[:, :len(STATE_NAMES)] = 2.0 * U1_WEIGHTS * task
-        if self.name == "U2":
-            grad[:, 1] += 4.0 * LAT_ACC_WEIGHT * lateral_excess(rho, R[:, 1]) * np.abs(rho)
+        grad[:, :len(STATE_NAMES)] = _TWICE_U1_WEIGHTS * task
+        if excess is not None:  # U2
+            grad[:, 1] += 4.0 * LAT_ACC_WEIGHT * excess * np.abs(rho)
         return value, grad, np.zeros_like(u)
 
 
