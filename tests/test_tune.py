@@ -367,3 +367,33 @@ def test_ctrl_c_while_candidates_train_on_the_pool_ends_it_and_writes_nothing(tm
     with pytest.raises(KeyboardInterrupt):
         stages.tune_stage(BicycleParams(), {"source": "test"}, tmp_path, config, progress=interrupted, workers=2)
     assert multiprocessing.active_children() == [] and not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("exploring", [0.0, 1.0])
+def test_exploring_starts_put_generated_roads_cars_anywhere_on_their_road_and_the_curves_at_their_start(exploring):
+    """TuneConfig.exploring_starts: a restarted car on a generated road starts at a random point of
+    it (at least EXPLORING_END before its end) with that probability; the paper's curves, never."""
+    from dhp.learn.tune import EXPLORING_END, EnvelopeCurriculum, History, Restarts, make_surrogate
+    from tasks.curves import TRAINING_CURVES
+
+    curriculum = EnvelopeCurriculum(seed=0)
+    curves = list(TRAINING_CURVES[:2]) + [curriculum.next_road() for _ in range(6)]
+    sur = make_surrogate(BicycleParams(), curves=curves)
+    history = History(sur, 10)
+    restarts = Restarts(sur, history, np.random.default_rng(1), (0.0, 0.0), curriculum, first_generated=2,
+                        exploring=exploring)
+    X = sur.start(s=50.0)
+    X[:, 4] = 2.0  # every car off the road: all restart
+    X_next, _ = restarts(0, X, np.zeros((len(X), 2)))
+    s = X_next[:, 3]
+    assert np.all(s[:2] == 0.0)
+    if exploring == 0.0:
+        assert np.all(s == 0.0)
+    else:
+        length = np.array([t.length for t in sur.roads.tracks])[sur.roads.index]
+        assert np.all((s[2:] > 0.0) & (s[2:] <= length[2:] - EXPLORING_END))
+        assert len(set(s[2:].tolist())) == 6  # each its own point
+    np.testing.assert_array_equal(X_next[:, 1], sur.v_hat)  # at each road's target speed
+    for bad in (-0.1, 1.5, "half"):
+        with pytest.raises(ValueError, match=r"exploring_starts must be a probability in \[0, 1\]"):
+            TuneConfig(exploring_starts=bad)

@@ -51,6 +51,7 @@ CONVERGED_LATERAL_ERROR = 0.5  # m: the paper's "within +/-0.5 m in the latter s
 # controller (an unclipped 0.2 m std put a car 0.55 m off the line about once per 80 restarts,
 # which alone broke the 0.5 m criterion below).
 RESTART_NOISE_CLIP = 1.5
+EXPLORING_END = 50.0  # m: an exploring start is at least this far before its road's end
 CURRICULA = ("paper", "envelope", "mixed")
 PASSES_RANGE = (0.0, 1000.0)  # curve durations per car: above 0 (no training writes no controller)
 SNAPSHOT_STEPS = 50  # the Kpsi history and the averaged iterates are taken every this many steps
@@ -82,6 +83,10 @@ class TuneConfig:
     # control periods of steering dead time the tuning assumes at least (a design margin against delays the
     # car may have; 0: the surrogate as identified). Needs a surrogate with a servo (design_params)
     design_dead_time: int = 0
+    # the probability that a generated road's car starts again at a random point of its road (at the road's
+    # target speed) rather than at its start: exploring starts, so that sharp, fast corners are driven into
+    # at speed and their rules see them (U2 brakes a car out of them from the road's start); 0: never
+    exploring_starts: float = 0.0
     dhp: DHPConfig = field(default_factory=DHPConfig)
 
     def __post_init__(self):
@@ -107,6 +112,8 @@ class TuneConfig:
         lo, hi = PASSES_RANGE
         if not (isinstance(self.passes, (int, float)) and math.isfinite(self.passes) and lo < self.passes <= hi):
             raise ValueError(f"passes must be in ({lo}, {hi}] (curve durations per car), got {self.passes!r}")
+        if not (isinstance(self.exploring_starts, (int, float)) and 0.0 <= self.exploring_starts <= 1.0):
+            raise ValueError(f"exploring_starts must be a probability in [0, 1], got {self.exploring_starts!r}")
         if not 0.0 <= self.average_from <= 1.0:
             raise ValueError(f"average_from must be in [0, 1] (fraction of training), got {self.average_from}")
 
@@ -316,9 +323,10 @@ class Restarts:
     curriculum, from the start of its next road when it finished this one)."""
 
     def __init__(self, sur: Surrogate, history: History, rng: np.random.Generator, noise: tuple[float, float],
-                 curriculum: EnvelopeCurriculum | None = None, first_generated: int = 0):
+                 curriculum: EnvelopeCurriculum | None = None, first_generated: int = 0, exploring: float = 0.0):
         self.sur, self.history, self.rng, self.noise = sur, history, rng, np.array(noise)
         self.curriculum, self.first_generated = curriculum, first_generated  # cars before it keep their road
+        self.exploring = exploring  # TuneConfig.exploring_starts (for the cars on generated roads)
         self.length = sur.roads.length()
         self.started = np.zeros(len(sur.v_hat), dtype=int)  # step at which each car's episode began
         self.episodes: list[Episode] = []
@@ -345,6 +353,11 @@ class Restarts:
             offset = np.clip(self.rng.normal(size=(len(X), 2)), -RESTART_NOISE_CLIP, RESTART_NOISE_CLIP) * self.noise
             X, u = X.copy(), u.copy()
             X[done] = self.sur.start(y_e=offset[:, 0], psi_e=offset[:, 1])[done]
+            if self.exploring > 0 and self.curriculum is not None:
+                cars = np.flatnonzero(done)
+                cars = cars[cars >= self.first_generated]
+                cars = cars[self.rng.random(len(cars)) < self.exploring]
+                X[cars, 3] = self.rng.random(len(cars)) * np.maximum(self.length[cars] - EXPLORING_END, 0.0)
             u[done] = 0.0
         return X, u
 
@@ -399,7 +412,8 @@ def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
     steps = int(round(config.passes * CURVE_TIME / CONTROL_TIMESTEP))
 
     history = History(sur, steps)
-    restarts = Restarts(sur, history, rng, config.restart_noise, curriculum, first_generated=len(fixed))
+    restarts = Restarts(sur, history, rng, config.restart_noise, curriculum, first_generated=len(fixed),
+                        exploring=config.exploring_starts)
     snapshots = Snapshots(controller, config.average_from * steps, progress, steps)
     visitation = Visitation(sur.dt)
     t0 = time.perf_counter()
