@@ -1,5 +1,6 @@
 """The MuJoCo car against closed forms, in both tyre modes."""
 
+import logging
 import math
 
 import mujoco
@@ -142,12 +143,18 @@ def test_non_finite_commands_never_reach_mujoco(physics):
     assert np.all(np.isfinite(physics.data.ctrl))
 
 
-def test_a_divergence_raises_instead_of_resetting_silently(physics):
+def test_a_divergence_raises_instead_of_resetting_silently(physics, caplog):
     with physics.reset_context():
         physics.place(0.0, 0.0, 0.0, 20.0)
     physics.data.qvel[0] = 1e12
     with pytest.raises(PhysicsError, match="BADQVEL|BADQACC"):
         physics.step(10)
+    with physics.reset_context():  # inside dm_control's suppress_physics_errors it is logged instead, as there
+        physics.place(0.0, 0.0, 0.0, 20.0)
+    physics.data.qvel[0] = 1e12
+    with physics.suppress_physics_errors(), caplog.at_level(logging.WARNING):
+        physics.step(10)
+    assert "Physics state is invalid" in caplog.text and "BAD" in caplog.text
 
 
 def test_a_snapshot_restores_the_whole_plant_so_a_replay_repeats(physics):
