@@ -247,3 +247,19 @@ def test_sweep_reidentify_drives_the_first_cases_a_third_way(quick_run):
     assert "re-identified (the first 1 cases" in proc.stdout
     bad = _cli("sweep", "--run", str(out), "--cases", "2", "--reidentify", "-1")
     assert bad.returncode == 2
+
+
+def test_the_tuning_report_warns_when_no_tuning_drives_every_training_road(capsys):
+    """The stage keeps the least bad tuning when none is a candidate; the report says so in words."""
+    from dhp.app.cli import print_tuning
+    from dhp.learn.fuzzy import TSKController
+
+    tried = [{"seed": s, "worst_max_abs_ye": 1.55, "crashed": True, "drives_every_road": False} for s in (3, 4, 5)]
+    ctrl = TSKController(metadata={"seed": 4, "training": {"sim_seconds_to_converge": None, "wall_time_s": 1.0,
+                                                            "attempts": tried}})
+    print_tuning("U2", (ctrl, None, {}))
+    out = capsys.readouterr().out
+    assert "none of the 3 tunings drives every training road" in " ".join(out.split())
+    tried[1].update(crashed=False, worst_max_abs_ye=0.2, drives_every_road=True)
+    print_tuning("U2", (ctrl, None, {}))
+    assert "none of the" not in capsys.readouterr().out

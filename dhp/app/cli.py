@@ -244,6 +244,10 @@ def print_tuning(cost: str, result) -> None:
                 text += f", J {sel['cost']:.1f}"
             return text
         console.print("; ".join(map(line, tried)) + f" on the surrogate; kept seed {ctrl.metadata['seed']}")
+    if tried and not any(a.get("drives_every_road") for a in tried):
+        console.print(f"[bold red]warning:[/] none of the {len(tried)} tunings drives every training road on the "
+                      f"surrogate (seeds {', '.join(str(a['seed']) for a in tried)}); the least bad is kept, and it "
+                      "crashes or leaves 0.5 m: try other seeds (--set seed=N) or more (--set attempts=N)")
 
 
 @app.command()
