@@ -168,6 +168,15 @@ def test_a_bad_number_of_passes_is_refused_before_any_work(tmp_path, passes):
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.parametrize("setting", ["speed_preview_time=4.0", "preview_time=-0.1"])
+def test_a_preview_the_task_cannot_drive_is_refused_before_any_training(tmp_path, setting):
+    """``--set speed_preview_time=4.0`` used to train and write a controller that validate then refused."""
+    name = setting.split("=")[0]
+    line = one_clear_line(dhpcar("tune", "--quick", "--set", setting, "--out", str(tmp_path / "run")))
+    assert f"{name} must be a number in [0, 3.0] s" in line
+    assert not (tmp_path / "run").exists()
+
+
 @pytest.mark.parametrize("stage", [["tune", "--quick"], ["identify", "--quick"],
                                    ["validate", "--controller", str(DATA / "controller.json"), "--quick"]])
 def test_an_output_path_through_a_file_is_refused_before_any_work(tmp_path, stage):

@@ -42,7 +42,7 @@ from tasks.cost import check_cost
 from tasks.criteria import sustained_lat_acc
 from tasks.curves import CURVE_TIME, TRAINING_CURVES
 from tasks.generator import SELECTION_SEED, Envelope, generate
-from tasks.guidance import SPEED_PREVIEW_TIME, STEER_PREVIEW_TIME, episode_end
+from tasks.guidance import SPEED_PREVIEW_TIME, STEER_PREVIEW_TIME, check_preview_time, episode_end
 from tasks.interface import CONTROL_TIMESTEP, SPEED_RANGE
 from tasks.road_files import load_road
 
@@ -92,6 +92,8 @@ class TuneConfig:
     def __post_init__(self):
         check_cost(self.cost)
         check_prestructure(self.prestructure)
+        check_preview_time(self.preview_time)  # the task's range: a controller it cannot drive is never trained
+        check_preview_time(self.speed_preview_time, "speed_preview_time")
         if not (isinstance(self.design_dead_time, int) and 0 <= self.design_dead_time <= MAX_DEAD_TIME):
             raise ValueError(f"design_dead_time must be an integer number of control periods in [0, {MAX_DEAD_TIME}], "
                              f"got {self.design_dead_time!r}")
