@@ -23,7 +23,7 @@ from dhp.evaluate import sweep as sweep_lib
 from dhp.evaluate.adapt import AdaptConfig, adapt_drives, keep_best
 from dhp.evaluate.metrics import road_metrics
 from dhp.evaluate.rollout import Camera, drive_surrogate
-from dhp.evaluate.validate import DEFAULT_TAGS, RoadResult, drive_mujoco, roads, summarise, validate
+from dhp.evaluate.validate import DEFAULT_TAGS, RoadResult, drive_mujoco, mujoco_env, roads, summarise, validate
 from dhp.learn.cost import PaperCost
 from dhp.learn.fuzzy import TSKController
 from dhp.learn.train import TrainingDiverged
@@ -290,7 +290,7 @@ def adapt_stage(controller: TSKController, out: Path, specs: list, tyres: str = 
     rows, results = {}, []
 
     def env(spec):
-        return tasks.load("drive", track=spec.track, speed=spec.speed, tyres=tyres, vehicle=car, **controller.previews)
+        return mujoco_env(spec, "U2", tyres, car, controller.previews)
 
     for i, spec in enumerate(specs):
         frozen = drive_mujoco(controller, spec, "U2", tyres, car, controller.previews)
