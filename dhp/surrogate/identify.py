@@ -445,8 +445,8 @@ def drive_manoeuvres(seed: int = 0, quick: bool = False, tyres: str = "magic_for
     ``workers`` > 1 split between that many processes (each driving its share together; not for a
     perturbed car); ``perturbed(i, track)``: manoeuvre ``i``'s perturbed car (:func:`run_manoeuvre`).
     ``progress`` runs to ``share`` over the drives. The same records either way."""
-    fitting = excitation_set(seed, quick)
-    manoeuvres = _manoeuvres(seed, quick)
+    fitting, held = _manoeuvres(seed, quick)
+    manoeuvres = [*fitting, *held]
     if workers > 1 and perturbed is None:
         shares = [list(range(k, len(manoeuvres), workers)) for k in range(workers)]
         records = [None] * len(manoeuvres)
@@ -464,13 +464,14 @@ def drive_manoeuvres(seed: int = 0, quick: bool = False, tyres: str = "magic_for
     return records[:len(fitting)], records[len(fitting):]
 
 
-def _manoeuvres(seed: int, quick: bool) -> list[Manoeuvre]:
-    return [*excitation_set(seed, quick), *validation_set(seed + 1000, 3 if quick else 6)]
+def _manoeuvres(seed: int, quick: bool) -> tuple[list[Manoeuvre], list[Manoeuvre]]:
+    """The fitting and the held-out manoeuvres of :func:`drive_manoeuvres`."""
+    return excitation_set(seed, quick), validation_set(seed + 1000, 3 if quick else 6)
 
 
 def _drive_share(seed: int, quick: bool, indices: list[int], tyres: str, vehicle) -> list[Record]:
     """A process's share of :func:`drive_manoeuvres` (its manoeuvres built anew: they hold closures)."""
-    manoeuvres = _manoeuvres(seed, quick)
+    manoeuvres = [m for ms in _manoeuvres(seed, quick) for m in ms]
     return run_manoeuvres([manoeuvres[i] for i in indices], tyres, vehicle)
 
 
