@@ -151,14 +151,6 @@ def follow_terms(t, lengths, x0, y0, x, y, psi, v, near, preview_time, speed_pre
     y_e = np.cos(heading) * (y - best_y) - np.sin(heading) * (x - best_x)
     s = s0[best_i] + best_local
     speed = abs(v)
-    if preview_time <= 0:
-        k_ahead = curvature_at(t, 0, s)
-    else:
-        k_ahead = _mean(t, 0, s, preview_time * speed, False)
-    if speed_preview_time <= 0:
-        k_sharp = abs(curvature_at(t, 0, s))
-    else:
-        back = max(s - hold_time * speed, 0.0)
-        k_sharp = max(_mean(t, 0, s, speed_preview_time * speed, True), _mean(t, 0, back, s - back, True))
+    k_ahead, k_sharp, _, _ = _terms_at(t, 0, s, speed, preview_time, speed_preview_time, hold_time)
     psi_e = np.pi - (np.pi - (psi - heading)) % (2.0 * np.pi)
     return s, y_e, psi_e, heading, curvatures[best_i], v * k_ahead, speed * k_sharp
