@@ -147,9 +147,9 @@ def follow_one(track: Track, x: float, y: float, psi: float, v: float, preview_t
     from tasks import road_kernels
 
     if not (math.isfinite(x) and math.isfinite(y)):
-        raise ValueError("cannot project a non-finite point onto the track")
+        raise ValueError(track_lib.NON_FINITE_POINT)
     if not math.isfinite(near):
-        raise ValueError("near must be finite arc lengths")
+        raise ValueError(track_lib.NON_FINITE_NEAR)
     table, lengths, x0, y0 = track.kernel_tables
     return Guidance(*road_kernels.follow_terms(table, lengths, x0, y0, x, y, psi, v, near, preview_time,
                                                speed_preview_time, SPEED_HOLD_TIME, track_lib.PROJECTION_REACH,

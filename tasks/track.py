@@ -34,6 +34,9 @@ _MAX_ABS_CURVATURE = 1.0  # 1/m: a 1 m radius is already far beyond a car's turn
 # known to ~1e-16/k m, worse than the arc's own departure from its chord (k L^2 / 8): both ~1e-8 L.
 STRAIGHT_TURN = 1e-7
 PROJECTION_REACH = 25.0  # m of road either side of the last arc length that a followed car may move to
+# what a projection says of a non-finite point or last arc length (the batched path and the one-car one)
+NON_FINITE_POINT = "cannot project a non-finite point onto the track"
+NON_FINITE_NEAR = "near must be finite arc lengths"
 
 
 class Projection(NamedTuple):
@@ -217,7 +220,7 @@ class Track:
         if x.shape != y.shape:
             raise ValueError(f"x and y must have the same shape, got {x.shape} and {y.shape}")
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
-            raise ValueError("cannot project a non-finite point onto the track")
+            raise ValueError(NON_FINITE_POINT)
         shape = x.shape
         qx, qy = x.reshape(-1, 1), y.reshape(-1, 1)
         n, m = qx.shape[0], len(self.lengths)
@@ -227,7 +230,7 @@ class Track:
         else:
             near = np.broadcast_to(np.asarray(near, dtype=float), shape).reshape(-1, 1)
             if not np.all(np.isfinite(near)):
-                raise ValueError("near must be finite arc lengths")
+                raise ValueError(NON_FINITE_NEAR)
             window_lo, window_hi = self._clamp(near - reach), self._clamp(near + reach)
             first, last = self.segment_index(window_lo), self.segment_index(window_hi)
             seg = first + np.arange(int(np.max(last - first)) + 1)  # (N, K) candidate segments
