@@ -397,3 +397,15 @@ def test_exploring_starts_put_generated_roads_cars_anywhere_on_their_road_and_th
     for bad in (-0.1, 1.5, "half"):
         with pytest.raises(ValueError, match=r"exploring_starts must be a probability in \[0, 1\]"):
             TuneConfig(exploring_starts=bad)
+
+
+def test_a_configuration_written_before_exploring_starts_existed_replays_without_them():
+    """The default became 0.3 after files without the field were written: they trained with none,
+    so ``from_dict`` gives them 0, while a file that names the field keeps its value."""
+    from dhp.app import config as config_lib
+
+    assert TuneConfig().exploring_starts == 0.3
+    old = TuneConfig(seed=4).to_dict()
+    del old["exploring_starts"]
+    assert config_lib.from_dict(old) == TuneConfig(seed=4, exploring_starts=0.0)
+    assert config_lib.from_dict(TuneConfig(seed=4).to_dict()) == TuneConfig(seed=4)

@@ -85,15 +85,21 @@ def _set(obj, path: list[str], value: str, key: str, known: list[str]):
     return dataclasses.replace(obj, **{path[0]: _parse(value, kind, key)})
 
 
+# Fields whose default changed after files without them were written: such a file meant the value
+# before the field existed, so it replays with that value, not with today's default.
+BEFORE_ADDED = {TuneConfig: {"exploring_starts": 0.0}}
+
+
 def from_dict(d: dict, cls=TuneConfig):
-    """A configuration from its ``to_dict()`` (as ``config.json`` and ``controller.json`` hold it)."""
+    """A configuration from its ``to_dict()`` (as ``config.json`` and ``controller.json`` hold it);
+    a field missing from ``d`` takes its default, or its value before it existed (``BEFORE_ADDED``)."""
     if not isinstance(d, dict):
         raise ValueError(f"a {cls.__name__} must be an object, got {type(d).__name__}")
     fields = _fields(cls)
     unknown = set(d) - set(fields)
     if unknown:
         raise ValueError(f"unknown {cls.__name__} fields {sorted(unknown)}; known: {sorted(fields)}")
-    values = {}
+    values = {k: v for k, v in BEFORE_ADDED.get(cls, {}).items() if k not in d}
     for name, value in d.items():
         kind = fields[name]
         if dataclasses.is_dataclass(kind):

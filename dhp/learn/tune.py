@@ -85,8 +85,9 @@ class TuneConfig:
     design_dead_time: int = 0
     # the probability that a generated road's car starts again at a random point of its road (at the road's
     # target speed) rather than at its start: exploring starts, so that sharp, fast corners are driven into
-    # at speed and their rules see them (U2 brakes a car out of them from the road's start); 0: never
-    exploring_starts: float = 0.0
+    # at speed and their rules see them (U2 brakes a car out of them from the road's start); 0: never (the
+    # default until it won on the evaluation set, README "Exploring starts"; files without it replay with 0)
+    exploring_starts: float = 0.3
     dhp: DHPConfig = field(default_factory=DHPConfig)
 
     def __post_init__(self):
