@@ -143,3 +143,20 @@ def test_the_compiled_open_loop_simulation_is_the_step_by_step_reference():
     np.testing.assert_allclose(fast, ref, rtol=1e-9, atol=1e-9)
     with pytest.raises(ValueError, match="backend must be one of"):
         simulate(P, X0, U, backend="jax")
+
+
+def test_the_open_loop_windows_on_every_thread_are_the_serial_drives_to_the_bit():
+    """A fit's hundreds of windows run split over numba's threads (``simulate_windows``): every
+    window's drive is its own, so the numbers are the serial kernel's exactly, whatever the split."""
+    from dhp.surrogate import kernels
+    from dhp.surrogate.identify import CONTROL_TIMESTEP
+
+    rng = np.random.default_rng(4)
+    W = kernels.SIMULATE_PARALLEL + 37
+    X0 = np.column_stack([rng.normal(0, 0.02, W), rng.uniform(10, 40, W), rng.normal(0, 0.1, W)])
+    U = np.ascontiguousarray(np.stack([rng.normal(0, 0.03, (W, 50)), rng.uniform(-0.05, 0.05, (W, 50))], axis=2))
+    p = kernels.pack(P)
+    serial = kernels.simulate(p, X0, U, CONTROL_TIMESTEP)
+    assert np.ptp(serial[:, :, 2]) > 0.05  # the cars turn
+    for threads in (None, 1, 2, 3, 7):
+        np.testing.assert_array_equal(kernels.simulate_windows(p, X0, U, CONTROL_TIMESTEP, threads), serial)

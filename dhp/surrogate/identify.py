@@ -257,11 +257,12 @@ def simulate(p: BicycleParams, X0: np.ndarray, U: np.ndarray, backend: str = "co
     for W starts ``X0`` (W, 3: beta, v, rho) under actions ``U`` (W, H, 2) whose steering is
     the wheel angle (the single-track body alone; :func:`with_servo` turns commands into
     angles); ``backend``:
-    the whole drive in one compiled call (``dhp.surrogate.kernels.simulate``) or step by step
+    the whole drive in one compiled call (``dhp.surrogate.kernels.simulate_windows``: many starts
+    on every thread, the same numbers) or step by step
     on the numpy reference."""
     if backend == "compiled":  # any other name: the reference's functions check it
         X0, U = (np.ascontiguousarray(a, dtype=float) for a in (X0, U))
-        return kernels.simulate(kernels.pack(p), X0, U, CONTROL_TIMESTEP)
+        return kernels.simulate_windows(kernels.pack(p), X0, U, CONTROL_TIMESTEP)
     W, H, _ = U.shape
     X = np.zeros((W, 6))
     X[:, :3] = X0

@@ -313,7 +313,7 @@ def rk4(p, frenet, X, u, k, k_tangent, dt, jac):
     return X_next, dX, dU
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def simulate(p, X0, U, dt):
     """Open-loop world-frame drives (``dhp.surrogate.identify.simulate``): for W starts ``X0``
     (W, 3: beta, v, rho) under actions ``U`` (W, H, 2), ``(beta, v, rho, a_y)`` (W, H, 4) at
@@ -331,6 +331,30 @@ def simulate(p, X0, U, dt):
             out[w, h, 3] = X[w, 1] * (f_start[w, 0] + X[w, 2])
         X, X_next = X_next, X
     return out
+
+
+SIMULATE_PARALLEL = 64  # starts: from here on :func:`simulate_windows` splits them over threads
+
+
+@lru_cache(maxsize=1)
+def _threads(n: int):
+    from concurrent.futures import ThreadPoolExecutor
+
+    return ThreadPoolExecutor(n, thread_name_prefix="simulate")
+
+
+def simulate_windows(p, X0, U, dt, threads: int | None = None):
+    """:func:`simulate`, from ``SIMULATE_PARALLEL`` starts split over ``threads`` (default:
+    numba's thread count) Python threads, each running the compiled drive of its share without
+    the GIL (an identification fit's hundreds of 1 s windows). The same numbers: every start's
+    drive is its own. (A ``parallel=True`` kernel would compile for 14 s on first use.)"""
+    W = X0.shape[0]
+    threads = get_num_threads() if threads is None else threads
+    if W < SIMULATE_PARALLEL or threads <= 1:
+        return simulate(p, X0, U, dt)
+    size = (W + threads - 1) // threads
+    parts = [slice(a, min(W, a + size)) for a in range(0, W, size)]
+    return np.concatenate(list(_threads(threads).map(lambda sl: simulate(p, X0[sl], U[sl], dt), parts)))
 
 
 PARALLEL_BATCH = 2000  # cars: from here on :func:`step` splits the batch over numba's threads
