@@ -266,6 +266,21 @@ def test_with_candidates_the_tuning_that_drives_the_selection_roads_best_is_kept
         TuneConfig(candidates=0)
 
 
+def test_u1_tunings_are_selected_by_the_lane_half_of_the_goal_u2_tunings_by_the_whole(hand_tuned):
+    """U1 does not price lateral acceleration, so its candidates are not ranked by U2's a_y level: the
+    same controller on the selection roads misses the U1 selection goal (lane only) on fewer roads
+    than the whole envelope goal, and every road meeting the whole goal meets its lane half."""
+    from dhp.app import stages
+    from tasks.generator import selection_roads
+
+    specs = selection_roads()
+    u1, u2 = (stages.selection_score(hand_tuned, BicycleParams(), TuneConfig(cost=c), specs) for c in ("U1", "U2"))
+    assert (u1["goal"], u2["goal"]) == ("meets_lateral_goal", "meets_envelope_goal")
+    assert u1["roads_missing_goal"] < u2["roads_missing_goal"]
+    evaluation = stages.evaluate_on_surrogate(hand_tuned, BicycleParams(), TuneConfig().previews, "U2", curves=specs)
+    assert all(m["meets_lateral_goal"] for m, _ in evaluation.values() if m["meets_envelope_goal"])
+
+
 def test_the_mixed_curriculum_keeps_the_ten_curves_and_adds_generated_roads(monkeypatch):
     """The default curriculum: cars 0-9 drive the paper's curves throughout, the others go on to new
     generated roads; DHP's rates are scaled by 10 / cars, the updates being summed over the cars."""

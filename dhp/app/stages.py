@@ -79,13 +79,22 @@ def evaluate_on_surrogate(controller: TSKController, params: BicycleParams, prev
     return {c.name: (road_metrics(tr, CONTROL_TIMESTEP), tr) for c, tr in zip(curves, traces)}
 
 
+# The selection's goal per cost: U2's tunings are ranked by the envelope goal, which holds the
+# lateral acceleration to U2's own steady level; U1 does not price lateral acceleration at all (the
+# paper's contrast: U1 holds more), so its tunings are ranked by the goal's lane half alone. (By
+# the whole goal the U1 tuning that missed it least was one whose cars crawled: J 475 on the
+# selection roads against 1.0, and a contrast on s_curve_10 of 1.2 m/s^2.)
+SELECTION_GOAL = {"U1": "meets_lateral_goal", "U2": "meets_envelope_goal"}
+
+
 def selection_score(controller: TSKController, params: BicycleParams, config: TuneConfig, specs) -> dict:
     """How a tuning drives the selection roads ``specs`` (``tasks.generator.selection_roads``) on the
-    surrogate (no learning): roads missing the envelope goal (``meets_envelope_goal``) and the total
-    cost under the tuning's own cost."""
+    surrogate (no learning): roads missing the cost's selection goal (``SELECTION_GOAL``) and the
+    total cost under the tuning's own cost."""
     evaluation = evaluate_on_surrogate(controller, params, config.previews, config.cost, curves=specs)
     metrics = [m for m, _ in evaluation.values()]
-    return {"roads": len(specs), "roads_missing_goal": int(sum(not m["meets_envelope_goal"] for m in metrics)),
+    goal = SELECTION_GOAL[config.cost]
+    return {"roads": len(specs), "goal": goal, "roads_missing_goal": int(sum(not m[goal] for m in metrics)),
             "cost": float(sum(m["cost"] for m in metrics))}
 
 

@@ -52,8 +52,7 @@ def road_metrics(trace: Trace, dt: float) -> dict:
         and m["max_abs_ye"] <= LATERAL_ERROR_LIMIT and sustained <= LAT_ACC_LIMIT
     )
     m["lat_acc_over_u2_steady"] = sustained - m["u2_steady_lat_acc"]
-    m["meets_envelope_goal"] = bool(
-        not m["crashed"] and trace.status == "finished" and m["max_abs_ye"] <= ENVELOPE_LATERAL_ERROR
-        and m["lat_acc_over_u2_steady"] <= LAT_ACC_TOLERANCE
-    )
+    m["meets_lateral_goal"] = bool(  # the envelope goal's lane half
+        not m["crashed"] and trace.status == "finished" and m["max_abs_ye"] <= ENVELOPE_LATERAL_ERROR)
+    m["meets_envelope_goal"] = bool(m["meets_lateral_goal"] and m["lat_acc_over_u2_steady"] <= LAT_ACC_TOLERANCE)
     return m
