@@ -367,6 +367,42 @@ def test_candidates_on_two_processes_try_the_same_seeds_and_keep_the_same_tuning
     assert alive and set(alive) == {2} and multiprocessing.active_children() == []
 
 
+def test_two_stages_on_one_pool_keep_what_each_keeps_alone_and_the_second_starts_before_the_first_ends(tmp_path):
+    """The main job's U2 and U1 stages share one TuningPool: each tries the same seeds and keeps
+    the same gains, to the bit, as on its own one after another, and the second stage's first
+    tuning is running before the first stage has taken its last result."""
+    import multiprocessing
+
+    from dhp.app import stages
+
+    configs = {cost: TuneConfig(cost=cost, passes=1.0, attempts=2, curriculum="envelope", cars=2, candidates=2)
+               for cost in ("U2", "U1")}
+    alone = {cost: stages.tune_stage(BicycleParams(), {"source": "test"}, tmp_path / f"a{cost}", c)[0]
+             for cost, c in configs.items()}
+    started_early = []
+    with stages.TuningPool(2) as pool:
+        queued = {cost: pool.queue(BicycleParams(), c) for cost, c in configs.items()}
+
+        def watch(fraction):  # each time U2's stage takes a result
+            started_early.extend(k for k in pool.started if k in queued["U1"].keys)
+
+        shared = {cost: stages.tune_stage(BicycleParams(), {"source": "test"}, tmp_path / f"s{cost}", c,
+                                          progress=watch if cost == "U2" else None, queued=queued[cost])[0]
+                  for cost, c in configs.items()}
+        with pytest.raises(ValueError, match="queued are for another configuration"):
+            stages.tune_stage(BicycleParams(), {"source": "test"}, tmp_path / "x", configs["U1"], queued=queued["U2"])
+    assert multiprocessing.active_children() == []
+
+    def attempts(ctrl):
+        return [{k: v for k, v in a.items() if k != "wall_time_s"} for a in ctrl.metadata["training"]["attempts"]]
+
+    for cost in configs:
+        assert attempts(alone[cost]) == attempts(shared[cost]) and len(attempts(alone[cost])) >= 2
+        assert alone[cost].metadata["seed"] == shared[cost].metadata["seed"]
+        assert np.array_equal(alone[cost].gains, shared[cost].gains)
+    assert started_early  # U1's tunings did not wait for U2's stage to end
+
+
 def test_ctrl_c_while_candidates_train_on_the_pool_ends_it_and_writes_nothing(tmp_path):
     """Ctrl-C (a KeyboardInterrupt in the stage's process, here from its progress callback once the
     first tuning is back) while candidates train on two processes: it reaches the caller, the

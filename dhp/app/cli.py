@@ -177,13 +177,26 @@ def tune_config(base=None, settings: list[str] | None = None, quick: bool = Fals
     return dataclasses.replace(config, passes=2.0, attempts=1, candidates=1) if quick else config
 
 
-def tune_command(out: Path, surrogate: Path | None, config, label: str | None = None, workers: int = 1):
+def tune_command(out: Path, surrogate: Path | None, config, label: str | None = None, workers: int = 1,
+                 queued=None):
     from dhp.app.stages import load_surrogate, tune_stage
 
     params, provenance = load_surrogate(surrogate, label)
     with progress_bar(f"tune ({config.cost}, DHP on the surrogate)") as update:
-        result = tune_stage(params, provenance, out, config, progress=update, workers=workers)
+        result = tune_stage(params, provenance, out, config, progress=update, workers=workers, queued=queued)
     return result
+
+
+def tuning_pool(configs: dict, workers: int):
+    """One :class:`~dhp.app.stages.TuningPool` for every cost's candidates when there are several
+    to train on several workers, else a context that gives ``None`` (each stage as it would alone)."""
+    import contextlib
+
+    from dhp.app.stages import TuningPool
+
+    if workers <= 1 or all(c.n_candidates <= 1 for c in configs.values()):
+        return contextlib.nullcontext()
+    return TuningPool(workers)
 
 
 def road_specs(files: list[Path] | None, speed: float | None) -> list | None:
@@ -310,7 +323,7 @@ def run(
     complete: an interrupted or failed run leaves --out as it was. config.json holds the full
     configuration; --config replays it (options and --set given beside it apply on top)."""
     from dhp.app import config as config_lib
-    from dhp.app.stages import tuning_figures, validate_stage
+    from dhp.app.stages import load_surrogate, tuning_figures, validate_stage
     from dhp.learn.tune import training_roads
     from dhp.surrogate.identify import check_steering_model
     from tasks import vehicles
@@ -341,11 +354,14 @@ def run(
                 "versions": versions(), "argv": sys.argv})
             surrogate = identify_command(work, 0, quick, tyres, car, steering, workers)
             results = {}
-            for cost, cfg in configs.items():
-                sub = work if cost == "U2" else work / "U1"
-                results[cost] = tune_command(sub, surrogate, cfg, label=str(final / "surrogate.json"),
-                                             workers=workers)
-                print_tuning(cost, results[cost])
+            with tuning_pool(configs, workers) as pool:  # U1's tunings start while U2's last ones run
+                queued = {cost: pool.queue(load_surrogate(surrogate)[0], cfg) for cost, cfg in configs.items()
+                          } if pool is not None else {}
+                for cost, cfg in configs.items():
+                    sub = work if cost == "U2" else work / "U1"
+                    results[cost] = tune_command(sub, surrogate, cfg, label=str(final / "surrogate.json"),
+                                                 workers=workers, queued=queued.get(cost))
+                    print_tuning(cost, results[cost])
             tuning_figures(results, work)
             names = [c.name for c in training_roads(configs["U2"])]
             curves = {c: (r[1].y_e, r[1].kpsi_history, names, CONTROL_TIMESTEP) for c, r in results.items()}

@@ -11,6 +11,7 @@ import json
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -143,34 +144,123 @@ def _ignore_interrupts() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _attempts(params, config: TuneConfig, curves, selection_specs, progress, workers: int):
+def _seeds(config: TuneConfig) -> list[int]:
+    return [config.seed + a for a in range(config.attempts + config.n_candidates - 1)]
+
+
+def _prepared(params: BicycleParams, config: TuneConfig):
+    """What every tuning of a stage shares: the surrogate tuned on (with a design dead time, the
+    one recorded), the training roads (the paper's curves or road files) and the selection roads
+    (generated once for every tuning)."""
+    return (design_params(params, config), training_roads(config),
+            selection_roads() if config.n_candidates > 1 else None)
+
+
+class QueuedStage(NamedTuple):
+    """A tune stage's tunings queued on a :class:`TuningPool`: what :func:`tune_stage` takes as ``queued``."""
+
+    pool: TuningPool
+    config: TuneConfig
+    prepared: tuple  # _prepared's: the surrogate tuned on, the training roads, the selection roads
+    keys: list
+
+
+class TuningPool:
+    """Spawned processes that train the candidates of one tune stage or of several (the main job's
+    U2 and U1): each stage's seeds are queued in order (:meth:`queue`), at most ``workers``
+    tunings run at a time in the order queued, so one stage's tunings start as soon as the stages
+    queued before it have none left to start, and a stage takes its own results in seed order
+    (:meth:`result`); the seeds a stage stops before are dropped unstarted (:meth:`drop`). Each
+    tuning is its own process's work, so a stage tries the same seeds and keeps the same tuning as
+    one after another. A context manager: leaving it ends the processes (a tuning still running
+    is dropped)."""
+
+    POLL = 0.05  # s between looks at the running tunings while a stage waits for one
+
+    def __init__(self, workers: int):
+        import multiprocessing
+
+        self.workers = workers
+        self._pool = multiprocessing.get_context("spawn").Pool(workers, initializer=_ignore_interrupts)
+        self._waiting: list = []  # (key, arguments of _attempt), in the order queued
+        self._started: dict = {}  # key -> its AsyncResult
+        self._stages = 0
+
+    def __enter__(self) -> TuningPool:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._pool.terminate()
+        self._pool.join()
+
+    def queue(self, params: BicycleParams, config: TuneConfig) -> QueuedStage:
+        """Queues a stage's tunings (``tune_stage(params, ..., config, queued=...)`` takes them)."""
+        prepared = _prepared(params, config)
+        stage, self._stages = self._stages, self._stages + 1
+        keys = [(stage, seed) for seed in _seeds(config)]
+        self._waiting += [(key, (prepared[0], config, key[1], *prepared[1:])) for key in keys]
+        self._start()
+        return QueuedStage(self, config, prepared, keys)
+
+    def _start(self) -> None:
+        running = sum(not task.ready() for task in self._started.values())
+        while self._waiting and running < self.workers:
+            key, args = self._waiting.pop(0)
+            self._started[key] = self._pool.apply_async(_attempt, args)
+            running += 1
+
+    def result(self, key) -> dict:
+        """The tuning queued as ``key`` (:func:`_attempt`'s dict), once it is back."""
+        while True:
+            self._start()
+            task = self._started.get(key)
+            if task is not None and task.ready():
+                return self._started.pop(key).get()
+            (task or next(t for t in self._started.values() if not t.ready())).wait(self.POLL)
+
+    @property
+    def started(self) -> list:
+        """The keys of the tunings started whose results no stage has taken yet."""
+        return list(self._started)
+
+    def drop(self, keys) -> None:
+        """Forgets these tunings: those not started never are; a running one's result is discarded."""
+        keys = set(keys)
+        self._waiting = [(k, a) for k, a in self._waiting if k not in keys]
+        for key in keys & self._started.keys():
+            del self._started[key]
+
+
+def _attempts(params, config: TuneConfig, curves, selection_specs, progress, workers: int, queued=None):
     """The stage's tunings in seed order, as :func:`_attempt` gives them, for as long as the
-    caller takes them. With ``workers`` > 1 and several candidates wanted they run on a pool of
-    that many spawned processes, every seed queued in order; the caller's stop rule, applied in
-    seed order as the results come back, keeps what the sequential stage keeps, and the pool is
-    ended when it stops (a tuning still running is dropped)."""
-    seeds = [config.seed + a for a in range(config.attempts + config.n_candidates - 1)]
-    if workers <= 1 or config.n_candidates <= 1 or len(seeds) == 1:
+    caller takes them: from ``queued`` (a :class:`TuningPool`'s, for this stage), or with
+    ``workers`` > 1 and several candidates wanted from a pool of their own, else one after another.
+    The caller's stop rule, applied in seed order as the results come back, keeps what the
+    sequential stage keeps; what it stops before is dropped."""
+    seeds = _seeds(config)
+    if queued is None and (workers <= 1 or config.n_candidates <= 1 or len(seeds) == 1):
         for seed in seeds:
             yield _attempt(params, config, seed, curves, selection_specs, progress)
         return
-    import multiprocessing
-
-    pool = multiprocessing.get_context("spawn").Pool(min(workers, len(seeds)), initializer=_ignore_interrupts)
+    if queued is None:
+        with TuningPool(min(workers, len(seeds))) as pool:
+            yield from _attempts(params, config, curves, selection_specs, progress, workers,
+                                 queued=pool.queue(params, config))
+        return
+    pool, keys = queued.pool, queued.keys
     try:
-        pending = [pool.apply_async(_attempt, (params, config, seed, curves, selection_specs)) for seed in seeds]
-        for i, task in enumerate(pending):
-            out = task.get()
+        for i, key in enumerate(keys):
+            out = pool.result(key)
             if progress is not None:
-                progress((i + 1) / len(seeds))
+                progress((i + 1) / len(keys))
             yield out
     finally:
-        pool.terminate()
-        pool.join()
+        pool.drop(keys)
 
 
 def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneConfig,
-               progress: Progress | None = None, workers: int = 1) -> tuple[TSKController, TuneResult, dict]:
+               progress: Progress | None = None, workers: int = 1,
+               queued=None) -> tuple[TSKController, TuneResult, dict]:
     """Train, evaluate on the surrogate, and write ``controller.json`` (atomically).
 
     DHP's tuning can drift off after converging, depending on its seed (an SUV's surrogate,
@@ -185,12 +275,14 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
     tried is kept. A tuning that diverges (``TrainingDiverged``) counts as one that failed; if
     every one diverges the last error is raised and nothing is written. Every tuning is reported
     in ``training.attempts``. ``workers`` > 1 trains the candidates that many at a time
-    (:func:`_attempts`; the same seeds tried, the same one kept)."""
-    params = design_params(params, config)  # with a design dead time, the surrogate tuned on (and recorded)
-    curves = training_roads(config)  # the paper's curves, or the road files trained on
-    selection_specs = selection_roads() if config.n_candidates > 1 else None  # generated once for every tuning
+    (:func:`_attempts`; the same seeds tried, the same one kept); ``queued``: this stage's
+    tunings already queued on a :class:`TuningPool` shared with other stages (``config`` the same).
+    With a design dead time the surrogate tuned on, and recorded, is the delayed one."""
+    if queued is not None and queued.config != config:
+        raise ValueError(f"the tunings queued are for another configuration ({queued.config}), not {config}")
+    params, curves, selection_specs = queued.prepared if queued is not None else _prepared(params, config)
     attempts, best, found, diverged = [], None, 0, None
-    tunings = _attempts(params, config, curves, selection_specs, progress, workers)
+    tunings = _attempts(params, config, curves, selection_specs, progress, workers, queued)
     for attempt, tuning in enumerate(tunings):
         attempts.append(tuning["record"])
         if "error" in tuning:
