@@ -160,3 +160,14 @@ def test_the_open_loop_windows_on_every_thread_are_the_serial_drives_to_the_bit(
     assert np.ptp(serial[:, :, 2]) > 0.05  # the cars turn
     for threads in (None, 1, 2, 3, 7):
         np.testing.assert_array_equal(kernels.simulate_windows(p, X0, U, CONTROL_TIMESTEP, threads), serial)
+    # a process forked after this one's threads started (the sweep's pools fork) runs on threads of its own
+    import multiprocessing
+
+    kernels.simulate_windows(p, X0, U, CONTROL_TIMESTEP, 2)  # this process's threads, just before the fork
+    pool = multiprocessing.get_context("fork").Pool(1)
+    try:  # with the parent's executor the child would wait for ever: a timeout, not a hung suite
+        forked = pool.apply_async(kernels.simulate_windows, (p, X0, U, CONTROL_TIMESTEP, 2)).get(timeout=60)
+    finally:
+        pool.terminate()
+        pool.join()
+    np.testing.assert_array_equal(forked, serial)

@@ -26,6 +26,7 @@ the kernels no faster.
 from __future__ import annotations
 
 import math
+import os
 from functools import lru_cache
 
 import numpy as np
@@ -341,6 +342,11 @@ def _threads(n: int):
     from concurrent.futures import ThreadPoolExecutor
 
     return ThreadPoolExecutor(n, thread_name_prefix="simulate")
+
+
+# A forked child (the sweep's and validation's process pools fork) has none of its parent's threads:
+# the parent's executor there would queue work that no thread takes, so the child makes its own.
+os.register_at_fork(after_in_child=_threads.cache_clear)
 
 
 def simulate_windows(p, X0, U, dt, threads: int | None = None):
