@@ -163,13 +163,26 @@ def test_re_identification_sees_the_perturbed_cars_grip_and_drives_with_its_own_
     assert slippery["metrics"]["cost"] != run_case(case, ctrl.to_dict())["metrics"]["cost"]
 
 
-def test_re_identification_puts_the_cars_steering_dead_time_into_the_surrogate():
+def test_re_identification_puts_the_cars_steering_dead_time_into_the_surrogate(monkeypatch):
     """A car whose steering command waits 60 ms: with a controller whose surrogate carries a servo,
     re-identification finds the three periods, the new surrogate carries them, and DHP tunes a
-    controller through them (at the shorter discount tune gives a dead time) that drives the case."""
+    controller through them (at the shorter discount tune gives a dead time) that drives the case.
+    A tuning that does not drive its own training roads on that surrogate is not the one used
+    (here seed 0's, its steering gains zeroed): the next seed is tried, as the tune stage would."""
+    import dhp.learn.tune as tune_lib
     from dhp.learn.fuzzy import TSKController
     from dhp.surrogate.servo import Servo
 
+    real, tried = tune_lib.tune, []
+
+    def seed_zero_cannot_steer(params, config, progress=None):
+        result = real(params, config, progress)
+        tried.append(config.seed)
+        if config.seed == 0:
+            result.controller.gains[:, :3] = 0.0
+        return result
+
+    monkeypatch.setattr(tune_lib, "tune", seed_zero_cannot_steer)
     ctrl = TSKController.load("tests/data/controller.json").to_dict()
     ctrl["metadata"]["trained_on"]["params"]["servo"] = Servo(0.0243).to_dict()
     del ctrl["metadata"]["critic"]  # its 7 components no longer match that surrogate's R (refused if kept)
@@ -177,4 +190,5 @@ def test_re_identification_puts_the_cars_steering_dead_time_into_the_surrogate()
     late = reidentify_case(case, ctrl)
     assert late["identified"]["steering"]["dead_time_s"] == pytest.approx(0.06)
     assert late["identified"]["params"]["servo"]["dead_time"] == 3
+    assert tried[0] == 0 and late["identified"]["tuning_seed"] > 0
     assert "failed" not in late and late["metrics"]["status"] == "finished"

@@ -23,23 +23,20 @@ from dhp.evaluate import compare as compare_lib
 from dhp.evaluate import sweep as sweep_lib
 from dhp.evaluate.adapt import AdaptConfig, adapt_drives, keep_best
 from dhp.evaluate.metrics import road_metrics
-from dhp.evaluate.rollout import Camera, drive_surrogate
+from dhp.evaluate.on_surrogate import drives_every_road, evaluate_on_surrogate
+from dhp.evaluate.rollout import Camera
 from dhp.evaluate.validate import DEFAULT_TAGS, RoadResult, drive_mujoco, mujoco_env, roads, summarise, validate
-from dhp.learn.cost import PaperCost
 from dhp.learn.fuzzy import TSKController
 from dhp.learn.train import TrainingDiverged
 from dhp.learn.tune import (
-    CONVERGED_LATERAL_ERROR,
     TuneConfig,
     TuneResult,
     design_params,
-    make_surrogate,
     training_roads,
     tune,
 )
 from dhp.surrogate.bicycle import BicycleParams
 from tasks import vehicles
-from tasks.curves import TRAINING_CURVES
 from tasks.generator import selection_roads
 from tasks.interface import CONTROL_TIMESTEP
 from tasks.vehicles import PAPER, Vehicle
@@ -69,15 +66,6 @@ def load_surrogate(path: Path | None, label: str | None = None) -> tuple[Bicycle
     if car is not None:  # the MuJoCo car it was identified on (files before vehicles: the paper's)
         provenance["vehicle"] = Vehicle.from_dict(car, f"{path}: provenance.vehicle").to_dict()
     return params, provenance
-
-
-def evaluate_on_surrogate(controller: TSKController, params: BicycleParams, previews: dict,
-                          cost: str, curves=TRAINING_CURVES) -> dict:
-    """Drive each curve once on the surrogate (no learning); per-curve metrics and traces.
-    ``previews``: the look-aheads (``TuneConfig.previews``)."""
-    sur = make_surrogate(params, **previews, curves=curves)
-    traces = drive_surrogate(sur, controller.policy, PaperCost(cost))
-    return {c.name: (road_metrics(tr, CONTROL_TIMESTEP), tr) for c, tr in zip(curves, traces)}
 
 
 # The selection's goal per cost: U2's tunings are ranked by the envelope goal, which holds the
@@ -123,9 +111,7 @@ def _attempt(params: BicycleParams, config: TuneConfig, seed: int, curves, selec
     except TrainingDiverged as e:  # a failed tuning like one that leaves the road: the next seed is tried
         return {"record": {"seed": seed, "diverged": str(e), "drives_every_road": False}, "error": e}
     evaluation = evaluate_on_surrogate(result.controller, params, config.previews, config.cost, curves=curves)
-    worst = max(m["max_abs_ye"] for m, _ in evaluation.values())
-    crashed = any(m["crashed"] for m, _ in evaluation.values())
-    good = not crashed and worst <= CONVERGED_LATERAL_ERROR
+    good, worst, crashed = drives_every_road(evaluation)
     record = {"seed": seed, "worst_max_abs_ye": worst, "crashed": crashed, "drives_every_road": good,
               "wall_time_s": result.wall_time}
     score = (good, -worst)

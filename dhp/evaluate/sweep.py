@@ -32,6 +32,7 @@ import numpy as np
 import tasks
 from dhp.evaluate.adapt import AdaptConfig, adapt_drive
 from dhp.evaluate.metrics import road_metrics
+from dhp.evaluate.on_surrogate import drives_every_road, evaluate_on_surrogate
 from dhp.evaluate.rollout import drive_many
 from dhp.evaluate.validate import DEFAULT_TAGS
 from dhp.evaluate.validate import roads as validation_roads
@@ -199,17 +200,22 @@ def perturbed_car(case: Case, car, track, seed: int | None = None):
     return physics, applied, sensed
 
 
+REIDENTIFY_SEEDS = 3  # tunings tried on a re-identified surrogate until one drives its training roads
+
+
 def reidentify_case(case: Case, controller: dict, spec=None, vehicle=None, quick: bool = True) -> dict:
     """The third mode: identify the case's car (the identification manoeuvres driven on it, with its
     delays, noise and gusts; ``quick``: the reduced set), tune a controller on that surrogate with
-    the given controller's configuration (one tuning; the next seed if it diverges, up to three),
+    the given controller's configuration (one tuning; the next seed, up to ``REIDENTIFY_SEEDS``, if
+    it diverges or does not drive its own training roads on that surrogate, as the tune stage
+    would not keep it: the least bad kept),
     and drive the case with it. Returns :func:`run_case`'s result with the identified parameters,
     their held-out NRMSE, the identified steering path (servo lag and dead time, and the
     compliance, in the surrogate when the given controller's surrogate had them) and the
     tuning's seed (``identified``), or ``{"case", "identified", "failed"}`` when every tuning
     diverged."""
     from dhp.learn.train import TrainingDiverged
-    from dhp.learn.tune import TuneConfig, tune
+    from dhp.learn.tune import TuneConfig, training_roads, tune
     from dhp.surrogate import identify as ident
     from dhp.surrogate.bicycle import nominal_params
 
@@ -228,16 +234,24 @@ def reidentify_case(case: Case, controller: dict, spec=None, vehicle=None, quick
     identified = {"params": fitted.params.to_dict(), "held_out_nrmse": fitted.held_out_nrmse, "steering": steering}
     keys = ("cost", "curriculum", "passes", "preview_time", "speed_preview_time")
     base = {k: v for k, v in ctrl.metadata.get("config", {}).items() if k in keys}
-    for seed in range(3):
+    best = None  # (score, controller, config, seed)
+    for seed in range(REIDENTIFY_SEEDS):
         config = TuneConfig(**base, seed=seed)
         try:
             tuned = tune(fitted.params, config).controller
-            break
         except TrainingDiverged:
             continue
-    else:
+        evaluation = evaluate_on_surrogate(tuned, fitted.params, config.previews, config.cost,
+                                           curves=training_roads(config))
+        good, worst, crashed = drives_every_road(evaluation)
+        if best is None or (not crashed, -worst) > best[0]:
+            best = ((not crashed, -worst), tuned, config, seed)
+        if good:
+            break
+    if best is None:
         return {"case": asdict(case), "identified": identified,
                 "failed": "every tuning on the re-identified surrogate diverged"}
+    _, tuned, config, seed = best
     tuned.metadata["config"] = config.to_dict()
     tuned.metadata["trained_on"] = {"params": fitted.params.to_dict(), "vehicle": car.to_dict()}
     out = run_case(case, tuned.to_dict(), spec=spec, vehicle=car)
