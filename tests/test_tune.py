@@ -344,6 +344,11 @@ def test_a_design_dead_time_tunes_on_the_surrogate_with_that_much_more_delay():
         TuneConfig(design_dead_time=6)
 
 
+def _attempts_tried(ctrl):
+    """A tune stage's ``training.attempts`` without their wall times (which differ run to run)."""
+    return [{k: v for k, v in a.items() if k != "wall_time_s"} for a in ctrl.metadata["training"]["attempts"]]
+
+
 def test_candidates_on_two_processes_try_the_same_seeds_and_keep_the_same_tuning(tmp_path):
     """tune_stage(workers=2) trains the candidates two at a time on spawned processes: the same
     attempts (seeds, scores on the training and selection roads), the same seed kept and the
@@ -359,10 +364,7 @@ def test_candidates_on_two_processes_try_the_same_seeds_and_keep_the_same_tuning
     two, _, _ = stages.tune_stage(BicycleParams(), {"source": "test"}, tmp_path / "w2", config, workers=2,
                                   progress=lambda fraction: alive.append(len(multiprocessing.active_children())))
 
-    def attempts(ctrl):
-        return [{k: v for k, v in a.items() if k != "wall_time_s"} for a in ctrl.metadata["training"]["attempts"]]
-
-    assert attempts(one) == attempts(two) and len(attempts(one)) >= 2
+    assert _attempts_tried(one) == _attempts_tried(two) and len(_attempts_tried(one)) >= 2
     assert one.metadata["seed"] == two.metadata["seed"] and np.array_equal(one.gains, two.gains)
     assert alive and set(alive) == {2} and multiprocessing.active_children() == []
 
@@ -393,11 +395,8 @@ def test_two_stages_on_one_pool_keep_what_each_keeps_alone_and_the_second_starts
             stages.tune_stage(BicycleParams(), {"source": "test"}, tmp_path / "x", configs["U1"], queued=queued["U2"])
     assert multiprocessing.active_children() == []
 
-    def attempts(ctrl):
-        return [{k: v for k, v in a.items() if k != "wall_time_s"} for a in ctrl.metadata["training"]["attempts"]]
-
     for cost in configs:
-        assert attempts(alone[cost]) == attempts(shared[cost]) and len(attempts(alone[cost])) >= 2
+        assert _attempts_tried(alone[cost]) == _attempts_tried(shared[cost]) and len(_attempts_tried(alone[cost])) >= 2
         assert alone[cost].metadata["seed"] == shared[cost].metadata["seed"]
         assert np.array_equal(alone[cost].gains, shared[cost].gains)
     assert started_early  # U1's tunings did not wait for U2's stage to end

@@ -355,8 +355,8 @@ def run(
             surrogate = identify_command(work, 0, quick, tyres, car, steering, workers)
             results = {}
             with tuning_pool(configs, workers) as pool:  # U1's tunings start while U2's last ones run
-                queued = {cost: pool.queue(load_surrogate(surrogate)[0], cfg) for cost, cfg in configs.items()
-                          } if pool is not None else {}
+                params = load_surrogate(surrogate)[0] if pool is not None else None
+                queued = {cost: pool.queue(params, cfg) for cost, cfg in configs.items()} if pool is not None else {}
                 for cost, cfg in configs.items():
                     sub = work if cost == "U2" else work / "U1"
                     results[cost] = tune_command(sub, surrogate, cfg, label=str(final / "surrogate.json"),
