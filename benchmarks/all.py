@@ -6,7 +6,8 @@
 2. the surrogate's throughput by batch size, with and without Jacobians;
 3. simulated seconds to converge and wall time of a DHP tuning (U2 and U1);
 4. the validation wall time (the tuned controller on all 15 roads, MuJoCo + surrogate);
-5. the MuJoCo drives one by one, as a batch and as batches on a process pool (``batch.py``).
+5. the MuJoCo drives one by one, as a batch and as batches on a process pool (``batch.py``);
+6. the chase camera's CPU time per frame by the ground's rendering grid (``camera.py``).
 
 Figures that vary from run to run are medians of repeats or ratios measured side
 by side in this one run.
@@ -25,6 +26,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import batch as batch_bench  # noqa: E402
+import camera as camera_bench  # noqa: E402
 import surrogate as surrogate_bench  # noqa: E402
 import task_loop  # noqa: E402
 
@@ -74,6 +76,8 @@ def main(argv: list[str] | None = None) -> None:
           f"{sim / wall:.1f}x real time for MuJoCo + surrogate together")
     print()
     batch_bench.main(["--quick"] if args.quick else [])
+    print()
+    camera_bench.main(["--frames", "10", "--repeats", "1"] if args.quick else [])
 
 
 if __name__ == "__main__":
