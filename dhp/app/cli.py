@@ -613,6 +613,46 @@ def plant_check(
     console.print(f"wrote {path}")
 
 
+@app.command("speed-law")
+def speed_law(
+    controller: Annotated[Path, typer.Option("--controller", help="controller.json from tune")],
+    fit: Annotated[Path | None, typer.Option(
+        "--fit", help="also write the controller with its slip biases refitted to U2's steady optimum here "
+                      "(a diagnosis: DHP does not produce it)")] = None,
+):
+    """What the speed rules hold in steady driving against U2's own optimum, over the envelope
+    (rho_hat 0-0.2 rad/s x 20-40 m/s): the steady speed's error, and what the rule base could hold."""
+    from dhp.learn import speed_law as sl
+    from dhp.learn.fuzzy import TSKController
+
+    with clear_errors():
+        ctrl = TSKController.load(controller)
+        if fit is not None:
+            io.writable_dir(fit.parent)
+        with console.status("steady speeds on the surrogate"):
+            rows = {"the controller": sl.steady_speed_error(ctrl)}
+            fitted = sl.fit_speed_biases(ctrl)
+            rows["its slip biases refitted"] = sl.steady_speed_error(fitted)
+        table = tables.table("steady speed - U2's optimum (m/s), on the surrogate it was tuned on",
+                             ("speed law", "worst, U2 keeps the target", "rms there", "worst, asking <= 4 m/s^2",
+                              "worst, U2 slows", "no steady speed"))
+        for label, result in rows.items():
+            f = sl.summary(result)
+            table.add_row(label, f"{f['worst_where_u2_keeps_target']:.2f}", f"{f['rms_where_u2_keeps_target']:.2f}",
+                          f"{f['worst_asking_up_to_4']:.2f}", f"{f['worst_where_u2_slows']:.2f}",
+                          str(f["no_steady_speed"]))
+        console.print(table)
+        grid = tables.table("the controller's steady speed - U2's optimum (m/s) by rho_hat (rows) and target speed",
+                            ("rho_hat", *(f"{v:g}" for v in rows["the controller"]["v_hat"][::4])))
+        result = rows["the controller"]
+        for i in range(0, len(result["rho_hat"]), 4):
+            grid.add_row(f"{result['rho_hat'][i]:.2f}", *(f"{e:+.2f}" for e in result["error"][i, ::4]))
+        console.print(grid)
+        if fit is not None:
+            fitted.save(fit)
+            console.print(f"wrote {fit}")
+
+
 @app.command()
 def roads(
     out: Annotated[Path, typer.Option("--out", help="Folder for evaluation_coverage.png")] = Path("."),
