@@ -23,8 +23,14 @@ The block has ``SLOTS`` rows, one per car stepping at the same time: a car arms 
 step at once on threads (MuJoCo releases the GIL inside ``mj_step``; ``tasks.batch``). A car
 that steps again and finds its row as it left it writes only its command and state.
 
-A test holds the compiled path equal to the Python one within 1e-9 over a manoeuvre in
-both tyre modes.
+A control period is one compiled call (:meth:`Block.period`): it arms the car's row, runs
+the callback, then MuJoCo's ``mj_step2``, ``mj_step`` and ``mj_step1`` through its shared
+library (numba calls them as C functions; no Python runs between them), and reads the loads
+and the warning counters. :meth:`Block.arm`, :meth:`Block.actuate` and :meth:`Block.disarm`
+are the same period through the Python bindings, stage by stage.
+
+Tests hold the compiled path equal to the Python one within 1e-9 over a manoeuvre in both
+tyre modes, and the compiled period equal to the bindings' sequence to the bit.
 """
 
 from __future__ import annotations
@@ -175,7 +181,87 @@ def _build():
         xfrc[6 * chassis] = -p[_F_DRAG] * speed * vx + p[_F_DIST_X]
         xfrc[6 * chassis + 1] = -p[_F_DRAG] * speed * vy + p[_F_DIST_Y]
 
-    return control, ints, floats
+    period = _build_period(control, pointer_to, int_address, float_address)
+    return control, period, ints, floats
+
+
+def _build_period(control, pointer_to, int_address, float_address):
+    """A whole control period in one compiled call (no Python between MuJoCo's stages): arm this
+    car's row with its command and state, run the callback (the last period ended with
+    ``mj_step1``), ``mj_step2``, ``mj_step`` for the rest, read the loads, disarm, ``mj_step1``;
+    MuJoCo's functions called through its shared library, as its Python bindings call them but
+    without their error guard (see :meth:`Block.period`)."""
+    import ctypes
+
+    import mujoco
+    from numba import carray, njit, types
+    from numba.extending import intrinsic
+
+    library = ctypes.CDLL(_libmujoco(mujoco))  # the library the bindings loaded: the same mjcb_control
+    stages = []
+    for name in ("mj_step", "mj_step1", "mj_step2"):
+        fn = getattr(library, name)
+        fn.argtypes, fn.restype = [ctypes.c_void_p, ctypes.c_void_p], None
+        stages.append(fn)
+    mj_step, mj_step1, mj_step2 = stages
+    callback = control.ctypes
+    f64, i64 = pointer_to(types.float64), pointer_to(types.int64)
+
+    @intrinsic
+    def as_voidptr(typingctx, address):
+        sig = types.voidptr(types.intp)
+
+        def codegen(context, builder, signature, args):
+            return builder.inttoptr(args[0], context.get_value_type(types.voidptr))
+        return sig, codegen
+
+    @njit(nogil=True, cache=False)
+    def period(m_address, d_address, row, nstep, delta, kappa, drag, dist_x, dist_y, state, warnings, before):
+        b = carray(i64(int_address), (SLOTS, N_INT))[row]
+        p = carray(f64(float_address), (SLOTS, N_FLOAT))[row]
+        p[_F_DRAG], p[_F_DIST_X], p[_F_DIST_Y] = drag, dist_x, dist_y
+        p[_F_DELTA], p[_F_KAPPA] = delta, kappa
+        p[_F_STEER_TARGET] = state[0]
+        for w in range(4):
+            p[_F_LOADS + w] = state[1 + w]
+        b[_I_FIRST] = 1
+        b[_I_ARMED] = 1
+        for i in range(len(warnings)):  # mjData's warning counters (a strided view), before the period
+            before[i] = warnings[i]
+        m, d = as_voidptr(m_address), as_voidptr(d_address)
+        callback(m, d)
+        mj_step2(m, d)
+        for _ in range(nstep - 1):
+            mj_step(m, d)
+        b[_I_ARMED] = 0
+        sensor = carray(f64(b[_I_SENSOR]), 256)
+        for w in range(4):
+            state[1 + w] = sensor[b[_I_TOUCH_ADR + w]]  # this step's contact solution, for the next
+        mj_step1(m, d)  # positions and velocities up to date, as after the Python path
+        state[0] = p[_F_STEER_TARGET]
+        for w in range(4):
+            state[5 + w] = p[_F_FLONG + w]
+            state[9 + w] = p[_F_FLAT + w]
+        new = False
+        for i in range(len(warnings)):
+            if warnings[i] > before[i]:
+                new = True
+        return new
+
+    return period
+
+
+def _libmujoco(mujoco) -> str:
+    """The path of the MuJoCo shared library the ``mujoco`` package carries."""
+    import glob
+    import os
+
+    found = sorted(glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "libmujoco.so*")) +
+                   glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "libmujoco*.dylib")) +
+                   glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "mujoco.dll")))
+    if not found:
+        raise ImportError(f"no MuJoCo shared library beside {mujoco.__file__}")
+    return found[0]
 
 
 def compiled():
@@ -202,7 +288,7 @@ class Block:
                  wheelbase: float, track_width: float):
         import mujoco
 
-        self.callback, self.ints, self.floats = compiled()
+        self.callback, self._period, self.ints, self.floats = compiled()
         self._callback_object = self.callback.ctypes  # what mujoco.set_mjcb_control takes (not the cfunc itself)
         self._mujoco = mujoco
         self._addresses = (model._address, data._address)
@@ -254,6 +340,29 @@ class Block:
         """Run the callback for this (armed) car now, as ``mj_step1`` runs it at its end: for a
         step that starts with ``mj_step2`` on positions and velocities already up to date."""
         self._callback_object(*self._addresses)
+
+    def period(self, nstep: int, command: tuple[float, float], drag: float, disturbance, state: np.ndarray,
+               warnings: np.ndarray, before: np.ndarray) -> bool:
+        """``nstep`` physics steps of this car in one compiled call (:func:`_build_period`);
+        ``state`` (13,) carries the steering target and the four loads in, and the target, the
+        loads and the last step's tyre forces (longitudinal, lateral) out; ``warnings``: mjData's
+        warning counters (a view), copied into ``before`` first. Returns whether a count rose.
+
+        MuJoCo's stages are called in C, not through the Python bindings, so a MuJoCo *error*
+        inside them (not a warning: an arena too small for the model, say) ends the process
+        with MuJoCo's message instead of raising ``mujoco.FatalError``; this car's model never
+        comes near one."""
+        with _claim_lock:  # this car's row, armed under the lock (another car may claim it otherwise)
+            row = self._row
+            if row is None or _owners[row] is not self or self.ints[row, _I_ARMED]:
+                row = None
+            else:
+                self.ints[row, _I_ARMED] = 1
+        if row is None:
+            row = self._claim()
+        m, d = self._addresses
+        return self._period(m, d, row, nstep, command[0], command[1], drag, disturbance[0], disturbance[1], state,
+                            warnings, before)
 
     def _claim(self) -> int:
         """A row for this car: its own if no other car took it since, else a free one (all of

@@ -249,6 +249,8 @@ class Physics(engine.Physics):
         self._timestep = float(m.opt.timestep)
         self.disturbance = np.zeros(2)  # N, extra horizontal world-frame force on the chassis (gusts)
         self.actuation = actuation
+        self._period_state = np.zeros(13)  # the compiled period's state in and out (Physics.step)
+        self._period_loads = self._period_state[1:5]
         self._block = None if actuation == "python" else actuation_lib.Block(
             m.ptr, raw, {"wheel_body": self._wheel_body, "spin_dof": self._spin_dof, "drive_act": self._drive_act,
                          "hub_vel": self._hub_vel[:, 0], "touch": self._touch, "steer_act": self._steer_act,
@@ -285,23 +287,20 @@ class Physics(engine.Physics):
         assumes positions and velocities up to date (every step, reset and :meth:`restore` ends
         with them so): after writing ``qpos`` or ``qvel`` by hand, call :meth:`forward` first."""
         m, d = self.model.ptr, self.data.ptr
-        if self._block is not None:  # the whole batch in C: MuJoCo runs the compiled actuation
+        if self._block is not None:  # the whole period in one compiled call: no Python between MuJoCo's stages
             # dm_control's legacy stepping: the last step (or the reset) ended with mj_step1, so
             # positions and velocities are current and only its control callback is run again,
             # with this period's command; then mj_step2, mj_step for the rest, mj_step1.
-            np.copyto(self._warnings_before, self._warnings)
-            block = self._block
-            block.arm(self._command, self._steer_target, self._loads, self.drag_coefficient, self.disturbance)
-            try:
-                block.actuate()
-                mujoco.mj_step2(m, d)
-                if nstep > 1:
-                    mujoco.mj_step(m, d, nstep - 1)
-            finally:
-                self._steer_target, self.tyre_forces = block.disarm()
-            self._loads = self._sensordata[self._touch]  # this step's contact solution, for the next
-            mujoco.mj_step1(m, d)  # positions and velocities up to date, as after the Python path
-            if (self._warnings > self._warnings_before).any():
+            state = self._period_state  # [steering target, 4 loads, 4 + 4 tyre forces], in and out
+            state[0] = self._steer_target
+            if self._loads is not self._period_loads:  # set by a reset or a restore since the last period
+                state[1:5] = self._loads
+            warned = self._block.period(nstep, self._command, self.drag_coefficient, self.disturbance, state,
+                                        self._warnings, self._warnings_before)
+            self._steer_target = float(state[0])
+            self._loads = self._period_loads  # a view of state[1:5]: read only between periods
+            self._tyre_forces = None  # in state[5:13] until asked for
+            if warned:
                 self._raise_new_warnings()
             return
         with self.check_invalid_state():
@@ -312,6 +311,18 @@ class Physics(engine.Physics):
                 mujoco.mj_step1(m, d)
                 if np.any(self._warnings > self._warnings_before):  # stop at the first bad step
                     break
+
+    @property
+    def tyre_forces(self) -> tuple[np.ndarray, np.ndarray]:
+        """The last physics step's tyre forces per wheel (N): ``(longitudinal, lateral)``."""
+        if self._tyre_forces is None:  # the compiled period left them in its state
+            state = self._period_state
+            self._tyre_forces = (state[5:9].copy(), state[9:13].copy())
+        return self._tyre_forces
+
+    @tyre_forces.setter
+    def tyre_forces(self, value: tuple[np.ndarray, np.ndarray]) -> None:
+        self._tyre_forces = value
 
     def _raise_new_warnings(self) -> None:
         """What dm_control's ``check_invalid_state`` does on its exit, for the compiled step

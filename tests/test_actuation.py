@@ -78,3 +78,38 @@ def test_a_missing_compiler_is_named():
 def test_an_unknown_actuation_is_refused():
     with pytest.raises(ValueError, match=r"actuation must be one of \('compiled', 'python'\), got 'numpy'"):
         Physics.build(STRAIGHT, actuation="numpy")
+
+
+def bindings_period(physics, nstep):
+    """The compiled period's sequence through MuJoCo's Python bindings, stage by stage (what
+    ``Physics.step`` did before the period was one compiled call)."""
+    m, d, block = physics.model.ptr, physics.data.ptr, physics._block
+    block.arm(physics._command, physics._steer_target, physics._loads, physics.drag_coefficient, physics.disturbance)
+    try:
+        block.actuate()
+        mujoco.mj_step2(m, d)
+        if nstep > 1:
+            mujoco.mj_step(m, d, nstep - 1)
+    finally:
+        physics._steer_target, physics.tyre_forces = block.disarm()
+    physics._loads = physics._sensordata[physics._touch]
+    mujoco.mj_step1(m, d)
+
+
+@pytest.mark.parametrize("tyres", ["magic_formula", "contact"])
+def test_the_compiled_period_is_the_bindings_sequence_to_the_bit(tyres):
+    """One compiled call per period calls MuJoCo's stages in C: the same car, bit for bit, as the
+    same stages called one by one through the bindings; a warning still raises."""
+    ref_physics = Physics.build(STRAIGHT, tyres=tyres)
+    ref_physics.step = lambda nstep=1: bindings_period(ref_physics, nstep)
+    ref = manoeuvre(ref_physics)
+    out = manoeuvre(Physics.build(STRAIGHT, tyres=tyres))
+    for a, b in zip(out, ref):
+        np.testing.assert_array_equal(a, b)
+    physics = Physics.build(STRAIGHT, tyres=tyres)
+    with physics.reset_context():
+        physics.place(0.0, 0.0, 0.0, 30.0)
+    physics.data.qvel[0] = np.inf  # a diverged state: MuJoCo warns (bad qacc/qvel) on its next step
+    from dm_control.rl import control
+    with pytest.raises(control.PhysicsError, match="Physics state is invalid"):
+        physics.step(10)
