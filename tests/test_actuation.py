@@ -113,3 +113,21 @@ def test_the_compiled_period_is_the_bindings_sequence_to_the_bit(tyres):
     from dm_control.rl import control
     with pytest.raises(control.PhysicsError, match="Physics state is invalid"):
         physics.step(10)
+
+
+def test_a_mujoco_error_inside_the_compiled_period_ends_the_process_with_mujocos_message():
+    """The price of calling MuJoCo's stages in C (``Block.period``): its *errors* skip the bindings'
+    guard. Not silent, not a hang (stdin closed): MuJoCo's message and a failing exit status,
+    where the bindings would raise ``mujoco.FatalError`` (checked first, same model)."""
+    code = ("import mujoco\nfrom tasks.car import Physics\nfrom tasks.track import Track\n"
+            "p = Physics.build(Track.from_segments([(300.0, 0.0)]))\n"
+            "with p.reset_context():\n    p.place(0.0, 0.0, 0.0, 20.0)\n"
+            "p.model.ptr.opt.integrator = 17\n"
+            "try:\n    mujoco.mj_step(p.model.ptr, p.data.ptr, 1)\n"
+            "except mujoco.FatalError as e:\n    print('raised', e)\n"
+            "p.step(10)\nprint('returned')\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          stdin=subprocess.DEVNULL)
+    assert "raised mj_step: invalid integrator" in proc.stdout
+    assert proc.returncode != 0 and "returned" not in proc.stdout
+    assert "invalid integrator" in proc.stderr
