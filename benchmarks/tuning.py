@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 from dhp.app.stages import load_surrogate
+from dhp.learn.train import TrainingDiverged
 from dhp.learn.tune import TuneConfig, tune
 
 
@@ -29,25 +30,30 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--surrogate", type=Path, default=None, help="surrogate.json (default: nominal parameters)")
     ap.add_argument("--curriculum", default="paper", help="paper (the ten curves: comparable with the paper's "
-                                                           "~600 s) or envelope")
+                                                           "~600 s), mixed (the default tuning's) or envelope")
     args = ap.parse_args(argv)
     params, provenance = load_surrogate(args.surrogate)
     print(f"surrogate: {provenance['source']}")
     print(f"machine: {platform.machine()}, {os.cpu_count()} cpus, python {platform.python_version()}\n")
-    print(f"{'cost':>5} {'converged runs':>15} {'sim s to converge (median)':>27} {'wall s (median)':>16} "
-          f"{'car-s per wall s':>17}")
+    print(f"{'cost':>5} {'converged runs':>15} {'diverged':>9} {'sim s to converge (median)':>27} "
+          f"{'wall s (median)':>16} {'car-s per wall s':>17}")
     for cost in ("U2", "U1"):
-        conv, wall, rate = [], [], []
+        conv, wall, rate, diverged = [], [], [], 0
         for seed in range(args.repeats):
-            res = tune(params, TuneConfig(cost=cost, seed=seed, curriculum=args.curriculum))
+            try:
+                res = tune(params, TuneConfig(cost=cost, seed=seed, curriculum=args.curriculum))
+            except TrainingDiverged:  # a seed the tuning itself would drop: counted, not timed
+                diverged += 1
+                continue
             wall.append(res.wall_time)
-            rate.append(res.sim_seconds_per_car * 10 / res.wall_time)
-            c = res.sim_seconds_to_converge(10)
+            rate.append(res.sim_seconds_per_car * res.y_e.shape[1] / res.wall_time)  # all its cars
+            c = res.sim_seconds_to_converge(res.y_e.shape[1])
             if c is not None:
                 conv.append(c)
         med = f"{statistics.median(conv):.0f}" if conv else "-"
-        print(f"{cost:>5} {len(conv):>7}/{args.repeats:<7} {med:>27} {statistics.median(wall):>16.1f} "
-              f"{statistics.median(rate):>16.0f}x")
+        timed = (f"{statistics.median(wall):>16.1f} {statistics.median(rate):>16.0f}x" if wall else
+                 f"{'-':>16} {'-':>17}")
+        print(f"{cost:>5} {len(conv):>7}/{args.repeats:<7} {diverged:>9} {med:>27} {timed}")
 
 
 if __name__ == "__main__":
