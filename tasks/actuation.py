@@ -352,24 +352,20 @@ class Block:
         inside them (not a warning: an arena too small for the model, say) ends the process
         with MuJoCo's message instead of raising ``mujoco.FatalError``; this car's model never
         comes near one."""
-        with _claim_lock:  # this car's row, armed under the lock (another car may claim it otherwise)
-            row = self._row
-            if row is None or _owners[row] is not self or self.ints[row, _I_ARMED]:
-                row = None
-            else:
-                self.ints[row, _I_ARMED] = 1
-        if row is None:
-            row = self._claim()
+        row = self._claim()
         m, d = self._addresses
         return self._period(m, d, row, nstep, command[0], command[1], drag, disturbance[0], disturbance[1], state,
                             warnings, before)
 
     def _claim(self) -> int:
-        """A row for this car: its own if no other car took it since, else a free one (all of
-        this car's numbers written to it)."""
+        """A row for this car, reserved (armed) before the lock is let go, so that no other
+        car's thread can take it in between: its own if no other car took it since, else a
+        free one (all of this car's numbers written to it). When every row has an owner, a
+        free row is taken from its owner, which claims another at its next step."""
         with _claim_lock:
             row = self._row
             if row is not None and _owners[row] is self and not self.ints[row, _I_ARMED]:
+                self.ints[row, _I_ARMED] = 1
                 return row
             free = [s for s in range(SLOTS) if not self.ints[s, _I_ARMED]]
             if not free:
@@ -379,6 +375,7 @@ class Block:
                 self._mujoco.set_mjcb_control(self._callback_object)
             self.floats[row] = self._floats
             self.ints[row] = self._ints
+            self.ints[row, _I_ARMED] = 1
             _owners[row], self._row = self, row
             return row
 

@@ -132,3 +132,22 @@ def test_a_controller_that_keeps_state_gets_a_copy_per_car_in_a_batch():
         a = drive_mujoco(fresh, spec, *args)
         np.testing.assert_array_equal(a.action, b.action)
     assert policy._act.integral == 0.0  # the given controller itself is not driven
+
+
+def test_cars_on_threads_drive_as_alone_when_every_row_of_the_block_has_an_owner():
+    """The compiled actuation's block has ``SLOTS`` rows; once earlier cars own them all, a car
+    takes a free row from its owner. Two threads claiming at once must never share one (they
+    did, once a test run had built 32 cars: found in the full suite, not alone)."""
+    from tasks import actuation
+    from tasks.car import Physics
+
+    idle = [Physics.build(short_road(1.0)) for _ in range(actuation.SLOTS)]
+    for physics in idle:
+        physics.step(1)  # each owns a row now
+    assert all(owner is not None for owner in actuation._owners)
+    ctrl = TSKController.load(CONTROLLER)
+    alone = [drive(env, ctrl.act) for env in cars()]
+    for _ in range(3):
+        together = drive_many(cars(), batch_policy(ctrl), threads=2)
+        for a, b in zip(alone, together):
+            np.testing.assert_array_equal(a.state, b.state)
