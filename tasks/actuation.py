@@ -63,14 +63,17 @@ def _build():
     from numba import carray, cfunc, types
     from numba.extending import intrinsic
 
-    def pointer_to(kind):
-        """An intrinsic turning an address (an integer) into a typed pointer, for ``carray``."""
+    def pointer_to(kind, pointer=None):
+        """An intrinsic turning an address (an integer) into a typed pointer, for ``carray``
+        (or into ``pointer``, a numba pointer type: ``types.voidptr`` for a C function's argument)."""
+        target = pointer or types.CPointer(kind)
+
         @intrinsic
         def cast(typingctx, address):
-            sig = types.CPointer(kind)(types.intp)
+            sig = target(types.intp)
 
             def codegen(context, builder, signature, args):
-                return builder.inttoptr(args[0], context.get_value_type(types.CPointer(kind)))
+                return builder.inttoptr(args[0], context.get_value_type(target))
             return sig, codegen
         return cast
 
@@ -195,7 +198,6 @@ def _build_period(control, pointer_to, int_address, float_address):
 
     import mujoco
     from numba import carray, njit, types
-    from numba.extending import intrinsic
 
     library = ctypes.CDLL(_libmujoco(mujoco))  # the library the bindings loaded: the same mjcb_control
     stages = []
@@ -206,14 +208,7 @@ def _build_period(control, pointer_to, int_address, float_address):
     mj_step, mj_step1, mj_step2 = stages
     callback = control.ctypes
     f64, i64 = pointer_to(types.float64), pointer_to(types.int64)
-
-    @intrinsic
-    def as_voidptr(typingctx, address):
-        sig = types.voidptr(types.intp)
-
-        def codegen(context, builder, signature, args):
-            return builder.inttoptr(args[0], context.get_value_type(types.voidptr))
-        return sig, codegen
+    as_voidptr = pointer_to(None, types.voidptr)
 
     @njit(nogil=True, cache=False)
     def period(m_address, d_address, row, nstep, delta, kappa, drag, dist_x, dist_y, state, warnings, before):
