@@ -54,20 +54,28 @@ _F_LOADS, _F_FLONG, _F_FLAT = 59, 63, 67
 N_FLOAT = 71
 SLOTS = 32  # cars that can step at the same time in one process
 
-_compiled = None  # (callback, int block, float block) once built
+_compiled = None  # (callback, period, their addresses, int block, float block) once built
+_kernels = {}  # the cached kernels by name, once built (their cache statistics: tests)
 _owners = [None] * SLOTS  # the Block whose car each row holds now
 _claim_lock = threading.Lock()
 
 
-def _build():
-    from numba import carray, cfunc, types
+# The kernels' numba intrinsics (module globals, so that the kernels that use them can be cached:
+# numba caches a function that reads module globals, not one that closes over local variables)
+_F64 = _I64 = _VOIDPTR = _ADDRESS_OF = _CALL = _CARRAY = None
+
+
+def _intrinsics():
+    """Pointer casts (an address, an integer, to a typed pointer for ``carray`` or to ``void*``),
+    a pointer's address, and a call of a ``void f(void*, void*)`` C function by its address."""
+    global _F64, _I64, _VOIDPTR, _ADDRESS_OF, _CALL, _CARRAY
+    from llvmlite import ir
+    from numba import carray, types
     from numba.extending import intrinsic
 
-    def pointer_to(kind, pointer=None):
-        """An intrinsic turning an address (an integer) into a typed pointer, for ``carray``
-        (or into ``pointer``, a numba pointer type: ``types.voidptr`` for a C function's argument)."""
-        target = pointer or types.CPointer(kind)
+    _CARRAY = carray
 
+    def pointer_to(target):
         @intrinsic
         def cast(typingctx, address):
             sig = target(types.intp)
@@ -77,8 +85,6 @@ def _build():
             return sig, codegen
         return cast
 
-    f64, i64 = pointer_to(types.float64), pointer_to(types.int64)
-
     @intrinsic
     def address_of(typingctx, pointer):
         sig = types.intp(types.voidptr)
@@ -87,14 +93,36 @@ def _build():
             return builder.ptrtoint(args[0], context.get_value_type(types.intp))
         return sig, codegen
 
-    ints = np.zeros((SLOTS, N_INT), dtype=np.int64)
-    floats = np.zeros((SLOTS, N_FLOAT))
-    int_address, float_address = ints.ctypes.data, floats.ctypes.data
+    @intrinsic
+    def call(typingctx, function, m, d):
+        sig = types.void(types.intp, types.intp, types.intp)
 
-    @cfunc(types.void(types.voidptr, types.voidptr), nopython=True, cache=False)
-    def control(m, d):
-        table = carray(i64(int_address), (SLOTS, N_INT))
-        here = address_of(d)
+        def codegen(context, builder, signature, args):
+            void_p = ir.IntType(8).as_pointer()
+            fn = builder.inttoptr(args[0], ir.FunctionType(ir.VoidType(), [void_p, void_p]).as_pointer())
+            builder.call(fn, [builder.inttoptr(args[1], void_p), builder.inttoptr(args[2], void_p)])
+            return context.get_dummy_value()
+        return sig, codegen
+
+    _F64, _I64 = pointer_to(types.CPointer(types.float64)), pointer_to(types.CPointer(types.int64))
+    _VOIDPTR, _ADDRESS_OF, _CALL = pointer_to(types.voidptr), address_of, call
+
+
+def _build():
+    """The callback, the period and the blocks. The two kernels take the blocks' and MuJoCo's
+    addresses as arguments and are cached on disk; only the callback itself, which MuJoCo calls
+    with ``(m, d)`` alone and so carries the blocks' addresses in its code, is compiled in every
+    process (a line)."""
+    import ctypes
+
+    import mujoco
+    from numba import cfunc, njit, types
+
+    _intrinsics()
+
+    @njit(nogil=True, cache=True)
+    def tyres(int_address, float_address, here):
+        table = _CARRAY(_I64(int_address), (SLOTS, N_INT))
         row = -1
         for s in range(SLOTS):
             if table[s, _I_ARMED] != 0 and table[s, _I_DATA] == here:
@@ -103,14 +131,14 @@ def _build():
         if row < 0:
             return
         b = table[row]
-        p = carray(f64(float_address), (SLOTS, N_FLOAT))[row]
-        qvel = carray(f64(b[_I_QVEL]), 64)
-        xmat = carray(f64(b[_I_XMAT]), 9 * 64)
-        xpos = carray(f64(b[_I_XPOS]), 3 * 64)
-        sensor = carray(f64(b[_I_SENSOR]), 256)
-        ctrl = carray(f64(b[_I_CTRL]), 16)
-        xfrc = carray(f64(b[_I_XFRC]), 6 * 64)
-        qfrc = carray(f64(b[_I_QFRC]), 64)
+        p = _CARRAY(_F64(float_address), (SLOTS, N_FLOAT))[row]
+        qvel = _CARRAY(_F64(b[_I_QVEL]), 64)
+        xmat = _CARRAY(_F64(b[_I_XMAT]), 9 * 64)
+        xpos = _CARRAY(_F64(b[_I_XPOS]), 3 * 64)
+        sensor = _CARRAY(_F64(b[_I_SENSOR]), 256)
+        ctrl = _CARRAY(_F64(b[_I_CTRL]), 16)
+        xfrc = _CARRAY(_F64(b[_I_XFRC]), 6 * 64)
+        qfrc = _CARRAY(_F64(b[_I_QFRC]), 64)
 
         # 1. the steering target slews towards the command; Ackermann splits it per wheel
         step = p[_F_STEER_RATE] * p[_F_DT]
@@ -184,36 +212,30 @@ def _build():
         xfrc[6 * chassis] = -p[_F_DRAG] * speed * vx + p[_F_DIST_X]
         xfrc[6 * chassis + 1] = -p[_F_DRAG] * speed * vy + p[_F_DIST_Y]
 
-    period = _build_period(control, pointer_to, int_address, float_address)
-    return control, period, ints, floats
 
+    ints = np.zeros((SLOTS, N_INT), dtype=np.int64)
+    floats = np.zeros((SLOTS, N_FLOAT))
+    int_address, float_address = ints.ctypes.data, floats.ctypes.data
 
-def _build_period(control, pointer_to, int_address, float_address):
-    """A whole control period in one compiled call (no Python between MuJoCo's stages): arm this
-    car's row with its command and state, run the callback (the last period ended with
-    ``mj_step1``), ``mj_step2``, ``mj_step`` for the rest, read the loads, disarm, ``mj_step1``;
-    MuJoCo's functions called through its shared library, as its Python bindings call them but
-    without their error guard (see :meth:`Block.period`)."""
-    import ctypes
+    blocks = np.array([int_address, float_address], dtype=np.int64)  # read as int64, not as literals: so
+    # that the cached tyres is called with its cached signature, not compiled anew for this process' addresses
 
-    import mujoco
-    from numba import carray, njit, types
+    @cfunc(types.void(types.voidptr, types.voidptr), nopython=True, cache=False)
+    def control(m, d):
+        tyres(blocks[0], blocks[1], _ADDRESS_OF(d))
 
-    library = ctypes.CDLL(_libmujoco(mujoco))  # the library the bindings loaded: the same mjcb_control
-    stages = []
-    for name in ("mj_step", "mj_step1", "mj_step2"):
-        fn = getattr(library, name)
-        fn.argtypes, fn.restype = [ctypes.c_void_p, ctypes.c_void_p], None
-        stages.append(fn)
-    mj_step, mj_step1, mj_step2 = stages
-    callback = control.ctypes
-    f64, i64 = pointer_to(types.float64), pointer_to(types.int64)
-    as_voidptr = pointer_to(None, types.voidptr)
-
-    @njit(nogil=True, cache=False)
-    def period(m_address, d_address, row, nstep, delta, kappa, drag, dist_x, dist_y, state, warnings, before):
-        b = carray(i64(int_address), (SLOTS, N_INT))[row]
-        p = carray(f64(float_address), (SLOTS, N_FLOAT))[row]
+    @njit(nogil=True, cache=True)
+    def period(addresses, m_address, d_address, row, nstep, delta, kappa, drag, dist_x, dist_y, state, warnings,
+               before):
+        """A whole control period (no Python between MuJoCo's stages): arm this car's row with its
+        command and state, run the callback (the last period ended with ``mj_step1``),
+        ``mj_step2``, ``mj_step`` for the rest, read the loads, disarm, ``mj_step1``. MuJoCo's
+        functions are called through its shared library, as its Python bindings call them but
+        without their error guard (see :meth:`Block.period`). ``addresses``: the int block's,
+        the float block's, the callback's, ``mj_step``'s, ``mj_step1``'s and ``mj_step2``'s."""
+        int_address, float_address, callback, mj_step, mj_step1, mj_step2 = addresses
+        b = _CARRAY(_I64(int_address), (SLOTS, N_INT))[row]
+        p = _CARRAY(_F64(float_address), (SLOTS, N_FLOAT))[row]
         p[_F_DRAG], p[_F_DIST_X], p[_F_DIST_Y] = drag, dist_x, dist_y
         p[_F_DELTA], p[_F_KAPPA] = delta, kappa
         p[_F_STEER_TARGET] = state[0]
@@ -223,16 +245,15 @@ def _build_period(control, pointer_to, int_address, float_address):
         b[_I_ARMED] = 1
         for i in range(len(warnings)):  # mjData's warning counters (a strided view), before the period
             before[i] = warnings[i]
-        m, d = as_voidptr(m_address), as_voidptr(d_address)
-        callback(m, d)
-        mj_step2(m, d)
+        _CALL(callback, m_address, d_address)
+        _CALL(mj_step2, m_address, d_address)
         for _ in range(nstep - 1):
-            mj_step(m, d)
+            _CALL(mj_step, m_address, d_address)
         b[_I_ARMED] = 0
-        sensor = carray(f64(b[_I_SENSOR]), 256)
+        sensor = _CARRAY(_F64(b[_I_SENSOR]), 256)
         for w in range(4):
             state[1 + w] = sensor[b[_I_TOUCH_ADR + w]]  # this step's contact solution, for the next
-        mj_step1(m, d)  # positions and velocities up to date, as after the Python path
+        _CALL(mj_step1, m_address, d_address)  # positions and velocities up to date, as after the Python path
         state[0] = p[_F_STEER_TARGET]
         for w in range(4):
             state[5 + w] = p[_F_FLONG + w]
@@ -243,7 +264,12 @@ def _build_period(control, pointer_to, int_address, float_address):
                 new = True
         return new
 
-    return period
+    library = ctypes.CDLL(_libmujoco(mujoco))  # the library the bindings loaded: the same mjcb_control
+    stages = tuple(ctypes.cast(getattr(library, name), ctypes.c_void_p).value
+                   for name in ("mj_step", "mj_step1", "mj_step2"))
+    addresses = (int_address, float_address, control.address, *stages)
+    _kernels.update(tyres=tyres, period=period)
+    return control, period, addresses, ints, floats
 
 
 def _libmujoco(mujoco) -> str:
@@ -283,7 +309,7 @@ class Block:
                  wheelbase: float, track_width: float):
         import mujoco
 
-        self.callback, self._period, self.ints, self.floats = compiled()
+        self.callback, self._period, self._kernel_addresses, self.ints, self.floats = compiled()
         self._callback_object = self.callback.ctypes  # what mujoco.set_mjcb_control takes (not the cfunc itself)
         self._mujoco = mujoco
         self._addresses = (model._address, data._address)
@@ -349,8 +375,8 @@ class Block:
         comes near one."""
         row = self._claim()
         m, d = self._addresses
-        return self._period(m, d, row, nstep, command[0], command[1], drag, disturbance[0], disturbance[1], state,
-                            warnings, before)
+        return self._period(self._kernel_addresses, m, d, row, nstep, command[0], command[1], drag, disturbance[0],
+                            disturbance[1], state, warnings, before)
 
     def _claim(self) -> int:
         """A row for this car, reserved (armed) before the lock is let go, so that no other

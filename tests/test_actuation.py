@@ -131,3 +131,19 @@ def test_a_mujoco_error_inside_the_compiled_period_ends_the_process_with_mujocos
     assert "raised mj_step: invalid integrator" in proc.stdout
     assert proc.returncode != 0 and "returned" not in proc.stdout
     assert "invalid integrator" in proc.stderr
+
+
+def test_the_kernels_come_from_numbas_cache_in_a_new_process():
+    """The tyre kernel and the period take every address as an argument, so a new process loads
+    them from the on-disk cache (only the callback's one line is compiled anew): a closure over
+    the block's addresses, or an address typed as a literal, would compile them in every process
+    (2.2 s each, every spawned worker and CLI start) and grow the cache file by an entry a process."""
+    code = ("from tasks.car import Physics; from tasks.track import Track; from tasks import actuation\n"
+            "Physics.build(Track.from_segments([(100.0, 0.0)])).step(10)\n"
+            "hits = {name: sum(actuation._kernels[name].stats.cache_hits.values()) "
+            "for name in ('tyres', 'period')}\nprint(hits)\n")
+    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=180)
+            for _ in range(2)]  # the first may fill the cache
+    for run in runs:
+        assert run.returncode == 0, run.stderr
+    assert runs[1].stdout.strip() == "{'tyres': 1, 'period': 1}"
