@@ -62,13 +62,13 @@ _claim_lock = threading.Lock()
 
 # The kernels' numba intrinsics (module globals, so that the kernels that use them can be cached:
 # numba caches a function that reads module globals, not one that closes over local variables)
-_F64 = _I64 = _VOIDPTR = _ADDRESS_OF = _CALL = _CARRAY = None
+_F64 = _I64 = _ADDRESS_OF = _CALL = _CARRAY = None
 
 
 def _intrinsics():
-    """Pointer casts (an address, an integer, to a typed pointer for ``carray`` or to ``void*``),
-    a pointer's address, and a call of a ``void f(void*, void*)`` C function by its address."""
-    global _F64, _I64, _VOIDPTR, _ADDRESS_OF, _CALL, _CARRAY
+    """Pointer casts (an address, an integer, to a typed pointer for ``carray``), a pointer's
+    address, and a call of a ``void f(void*, void*)`` C function by its address."""
+    global _F64, _I64, _ADDRESS_OF, _CALL, _CARRAY
     from llvmlite import ir
     from numba import carray, types
     from numba.extending import intrinsic
@@ -105,7 +105,7 @@ def _intrinsics():
         return sig, codegen
 
     _F64, _I64 = pointer_to(types.CPointer(types.float64)), pointer_to(types.CPointer(types.int64))
-    _VOIDPTR, _ADDRESS_OF, _CALL = pointer_to(types.voidptr), address_of, call
+    _ADDRESS_OF, _CALL = address_of, call
 
 
 def _build():
@@ -212,13 +212,13 @@ def _build():
         xfrc[6 * chassis] = -p[_F_DRAG] * speed * vx + p[_F_DIST_X]
         xfrc[6 * chassis + 1] = -p[_F_DRAG] * speed * vy + p[_F_DIST_Y]
 
-
     ints = np.zeros((SLOTS, N_INT), dtype=np.int64)
     floats = np.zeros((SLOTS, N_FLOAT))
     int_address, float_address = ints.ctypes.data, floats.ctypes.data
 
-    blocks = np.array([int_address, float_address], dtype=np.int64)  # read as int64, not as literals: so
-    # that the cached tyres is called with its cached signature, not compiled anew for this process' addresses
+    # read from an array, not as closure ints (numba types those as literals): so that the callback
+    # calls the cached tyres with its cached signature instead of compiling it for this process' addresses
+    blocks = np.array([int_address, float_address], dtype=np.int64)
 
     @cfunc(types.void(types.voidptr, types.voidptr), nopython=True, cache=False)
     def control(m, d):
@@ -277,9 +277,9 @@ def _libmujoco(mujoco) -> str:
     import glob
     import os
 
-    found = sorted(glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "libmujoco.so*")) +
-                   glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "libmujoco*.dylib")) +
-                   glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "mujoco.dll")))
+    here = os.path.dirname(mujoco.__file__)
+    found = sorted(p for pattern in ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll")
+                   for p in glob.glob(os.path.join(here, pattern)))
     if not found:
         raise ImportError(f"no MuJoCo shared library beside {mujoco.__file__}")
     return found[0]
@@ -364,7 +364,7 @@ class Block:
 
     def period(self, nstep: int, command: tuple[float, float], drag: float, disturbance, state: np.ndarray,
                warnings: np.ndarray, before: np.ndarray) -> bool:
-        """``nstep`` physics steps of this car in one compiled call (:func:`_build_period`);
+        """``nstep`` physics steps of this car in one compiled call (the period :func:`_build` compiles);
         ``state`` (13,) carries the steering target and the four loads in, and the target, the
         loads and the last step's tyre forces (longitudinal, lateral) out; ``warnings``: mjData's
         warning counters (a view), copied into ``before`` first. Returns whether a count rose.

@@ -286,7 +286,6 @@ class Physics(engine.Physics):
         """``nstep`` physics steps at the current command. Like dm_control's legacy stepping it
         assumes positions and velocities up to date (every step, reset and :meth:`restore` ends
         with them so): after writing ``qpos`` or ``qvel`` by hand, call :meth:`forward` first."""
-        m, d = self.model.ptr, self.data.ptr
         if self._block is not None:  # the whole period in one compiled call: no Python between MuJoCo's stages
             # dm_control's legacy stepping: the last step (or the reset) ended with mj_step1, so
             # positions and velocities are current and only its control callback is run again,
@@ -303,6 +302,7 @@ class Physics(engine.Physics):
             if warned:
                 self._raise_new_warnings()
             return
+        m, d = self.model.ptr, self.data.ptr
         with self.check_invalid_state():
             for _ in range(nstep):
                 self._actuate()

@@ -642,9 +642,9 @@ def speed_law(
                           f"{f['worst_asking_up_to_4']:.2f}", f"{f['worst_where_u2_slows']:.2f}",
                           str(f["no_steady_speed"]))
         console.print(table)
-        grid = tables.table("the controller's steady speed - U2's optimum (m/s) by rho_hat (rows) and target speed",
-                            ("rho_hat", *(f"{v:g}" for v in rows["the controller"]["v_hat"][::4])))
         result = rows["the controller"]
+        grid = tables.table("the controller's steady speed - U2's optimum (m/s) by rho_hat (rows) and target speed",
+                            ("rho_hat", *(f"{v:g}" for v in result["v_hat"][::4])))
         for i in range(0, len(result["rho_hat"]), 4):
             grid.add_row(f"{result['rho_hat'][i]:.2f}", *(f"{e:+.2f}" for e in result["error"][i, ::4]))
         console.print(grid)
