@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import tasks
-from dhp.evaluate.baselines import ScheduledLQR, linearise, riccati_gain, untuned
+from dhp.evaluate.baselines import ScheduledLQR, linearise, riccati_gain, untuned, with_dead_time
 from dhp.evaluate.optimal import optimal_cost
 from dhp.evaluate.validate import validate
 from dhp.surrogate.bicycle import BicycleParams
@@ -87,3 +87,48 @@ def test_a_crashed_untuned_drive_never_stands_for_j_star():
     assert not untuned_bounds_optimum({"crashed": True, "cost": 1.95}, 7.0)
     assert untuned_bounds_optimum({"crashed": False, "cost": 1.95}, 7.0)
     assert not untuned_bounds_optimum({"crashed": False, "cost": 8.0}, 7.0)
+
+
+def test_the_dead_time_model_is_the_plant_fed_its_input_d_periods_late():
+    A, B, *_ = linearise(P, 30.0)
+    Q = np.diag([0.0, 0.0, 1.0, 13.0])
+    assert all(a is b for a, b in zip(with_dead_time(A, B, Q, 0), (A, B, Q)))
+    d = 3
+    A_d, B_d, Q_d = with_dead_time(A, B, Q, d)
+    u = np.random.default_rng(0).normal(size=(12, 1))
+    x, z = np.zeros(4), np.zeros(4 + d)
+    for k in range(12):
+        x = A @ x + B @ (u[k - d] if k >= d else np.zeros(1))
+        z = A_d @ z + B_d @ u[k]
+        np.testing.assert_allclose(z[:4], x, atol=1e-15)
+    np.testing.assert_array_equal(z[4:], u[-d:, 0])  # the commands still in flight
+    assert np.all(Q_d[4:] == 0) and np.all(Q_d[:, 4:] == 0)
+
+
+def test_an_lqr_designed_through_the_dead_time_damps_the_delayed_loop_the_plain_one_does_not():
+    d = 5  # 100 ms at 20 ms
+    plain, told = ScheduledLQR(P), ScheduledLQR(P, dead_time=d)
+    A, B, *_ = linearise(P, 35.0)
+    A_d, B_d, _ = with_dead_time(A, B, np.zeros((4, 4)), d)
+    K_plain = np.concatenate([plain.gains(np.array([35.0]))[0][0], np.zeros(d)])
+    K_told = told.gains(np.array([35.0]))[0][0]
+    radius = [max(abs(np.linalg.eigvals(A_d - B_d @ K[None]))) for K in (K_plain, K_told)]
+    assert radius[1] < 1.0 and radius[1] < radius[0] - 0.02, radius
+
+
+def test_a_dead_time_lqr_keeps_its_cars_commands_and_refuses_bad_values():
+    told = ScheduledLQR(P, dead_time=2)
+    R, road = np.zeros((2, 7)), np.zeros((2, 5))
+    R[:, 1], road[:, 2] = 30.0, 30.0
+    R[0, 3] = 0.5  # the first car 0.5 m off the line
+    first = told.policy(R, road)
+    assert first[0, 0] != first[1, 0]
+    second = told.policy(R, road)  # the same states, but the first car's correction is now in flight
+    assert abs(second[0, 0]) < abs(first[0, 0])
+    with pytest.raises(ValueError, match="2 cars and was called with 3"):
+        told.policy(np.zeros((3, 7)), np.zeros((3, 5)))
+    for bad in (-1, 2.5, 26):
+        with pytest.raises(ValueError, match=f"dead_time must be .* got {bad!r}"):
+            ScheduledLQR(P, dead_time=bad)
+    with pytest.raises(ValueError, match="lat_acc_limit must be a positive"):
+        ScheduledLQR(P, lat_acc_limit=0.0)

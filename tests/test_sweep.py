@@ -7,14 +7,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import tasks
 from dhp.evaluate.sweep import (
+    DRIVERS,
     fixed_cases,
     make_cases,
     nominal_case,
     reidentify_case,
     run_case,
     run_cases,
+    run_frozen,
     summarise,
+    told_lqr,
 )
 from tasks.car import build_model
 
@@ -192,3 +196,48 @@ def test_re_identification_puts_the_cars_steering_dead_time_into_the_surrogate(m
     assert late["identified"]["params"]["servo"]["dead_time"] == 3
     assert tried[0] == 0 and late["identified"]["tuning_seed"] > 0
     assert "failed" not in late and late["metrics"]["status"] == "finished"
+
+
+def test_the_lqr_told_the_steering_delay_holds_the_road_where_the_plain_lqr_crashes(hand_tuned):
+    """s_curve_10 with 90 ms of steering dead time and nothing else: the LQR designed without it
+    loses the road, the same LQR designed through the case's dead time keeps it within 1 m."""
+    (case,) = fixed_cases({"steer_delay": 0.09}, specs=[tasks.road("s_curve_10")])
+    plain, told = (run_frozen([case], hand_tuned.to_dict(), driver=d)[0]["metrics"] for d in ("lqr", "lqr_told"))
+    assert not plain["passed"] and told["passed"], (plain["max_abs_ye"], told["max_abs_ye"])
+    lqr = told_lqr(hand_tuned.surrogate_params(), replace(case, friction=0.7))
+    assert lqr.dead_time == 4 and lqr.lat_acc_limit == pytest.approx(4.5 * 0.7)
+
+
+def test_references_drive_the_same_cases_side_by_side_and_never_adapt(hand_tuned):
+    cases = make_cases(3, seed=2)
+    assert set(DRIVERS) == {"dhp", "lqr", "lqr_told"}
+    together = run_cases(cases, hand_tuned, workers=2, driver="lqr_told")
+    assert [r["metrics"] for r in together] == [run_case(c, hand_tuned.to_dict(), driver="lqr_told")["metrics"]
+                                                for c in cases]
+    with pytest.raises(ValueError, match="reference controller: it does not adapt"):
+        run_cases(cases, hand_tuned, workers=1, driver="lqr", adapt=True)
+    with pytest.raises(ValueError, match="unknown driver 'mpc'; known: dhp, lqr, lqr_told"):
+        run_cases(cases, hand_tuned, workers=1, driver="mpc")
+
+
+def test_a_sweep_with_references_writes_and_prints_each_drivers_pass_rate_per_delay(tmp_path):
+    from rich.console import Console
+
+    from dhp.app.stages import sweep_stage
+    from dhp.app.tables import print_sweep
+    from dhp.learn.fuzzy import TSKController
+
+    ctrl = TSKController.load("tests/data/controller.json")
+    results, summary = sweep_stage(ctrl, tmp_path, 3, seed=5, workers=1, references=True)
+    doc = json.loads((tmp_path / "sweep.json").read_text())
+    assert set(doc["references"]) == {"lqr", "lqr_told"}
+    for name, ref in doc["references"].items():
+        assert [c["case"] for c in ref["cases"]] == [c["case"] for c in doc["cases"]]
+        assert ref["about"] == DRIVERS[name] and summary["references"][name] == ref["summary"]
+    console = Console(record=True, width=200)
+    print_sweep(console, results, summary)
+    text = console.export_text()
+    assert "frozen / lqr / lqr_told" in text
+    passed = [summary["passed"], summary["references"]["lqr"]["passed"], summary["references"]["lqr_told"]["passed"]]
+    row = next(line for line in text.splitlines() if line.strip("│ ").startswith("all"))
+    assert [int(x) for x in row.replace("│", " ").split()[1:]] == [3, *passed]

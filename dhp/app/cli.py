@@ -487,6 +487,9 @@ def sweep(
     reidentify: Annotated[int, typer.Option(
         min=0, max=1000, help="the first N cases also re-identified: their car identified (quick manoeuvres), a "
                               "controller tuned on it and driven, side by side")] = 0,
+    references: Annotated[bool, typer.Option(
+        help="drive every case also with the scheduled LQR and with the LQR told the case's car (designed "
+             "through its steering delay, lateral limit scaled by its friction), side by side")] = False,
     fixed: Annotated[list[str] | None, typer.Option(
         "--fixed", help="KEY=VALUE (repeatable): one case per road, all with this perturbation, instead of random "
                         "cases; keys mass_scale, cg_shift, friction, steer_delay, drive_delay, sensor_noise, gust "
@@ -512,7 +515,8 @@ def sweep(
         with progress_bar("sweep (one case per road)" if perturbation else f"sweep ({cases} cases)") as update:
             results, summary = sweep_stage(ctrl, run_dir, cases, seed, workers=workers, ray_address=ray_address,
                                            progress=update, tags=tuple(roads or DEFAULT_TAGS), specs=specs,
-                                           vehicle=car, adapt=adapting, fixed=perturbation, reidentify=reidentify)
+                                           vehicle=car, adapt=adapting, fixed=perturbation, reidentify=reidentify,
+                                           references=references)
     tables.print_sweep(console, results, summary)
     console.print(f"pass rate {summary['pass_rate']:.0%}; worst max |y_e| {summary['worst_max_abs_ye']:.2f} m, "
                   f"worst sustained a_y {summary['worst_sustained_lat_acc']:.1f} m/s^2; wrote {run_dir / 'sweep.json'}")

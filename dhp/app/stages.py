@@ -454,7 +454,7 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
                 ray_address: str | None = None, progress=None,
                 tags: tuple[str, ...] = DEFAULT_TAGS, specs: list | None = None,
                 vehicle=None, adapt: bool | AdaptConfig = False, fixed: dict | None = None,
-                reidentify: int = 0) -> tuple[list[dict], dict]:
+                reidentify: int = 0, references: bool = False) -> tuple[list[dict], dict]:
     """Run ``cases`` seeded cases on the roads of ``tags`` (or on ``specs``, e.g. road files') with
     ``vehicle`` (default: the controller's own car), write ``sweep.json`` and record the
     worst three again, with their traces, in ``sweep.rrd``; returns the per-case results and the summary.
@@ -465,7 +465,8 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
     (:func:`dhp.evaluate.sweep.fixed_cases`). ``reidentify``: the first that many cases also
     re-identified (their car identified, a controller tuned on it, driven:
     :func:`dhp.evaluate.sweep.reidentify_case`), side by side in ``sweep.json``
-    (``reidentified``)."""
+    (``reidentified``). ``references``: every case is also driven by the scheduled LQR and by the
+    LQR told the case's car (:data:`dhp.evaluate.sweep.DRIVERS`; ``references``)."""
     case_list = (sweep_lib.fixed_cases(fixed, tags, specs) if fixed else sweep_lib.make_cases(cases, seed, tags, specs))
     results = sweep_lib.run_cases(case_list, controller, workers=workers, ray_address=ray_address,
                                   progress=progress, specs=specs, vehicle=vehicle)
@@ -481,6 +482,14 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
                                        "cases_worse_by_over_0.1_m": int(sum(c > 0.1 for c in change))},
                            "config": config.to_dict(), "cases": adapted}
         summary["adapting"] = doc["adapting"]["summary"]
+    if references:  # the same cases driven by the LQR and by the LQR told each car, side by side
+        doc["references"] = {}
+        for driver in ("lqr", "lqr_told"):
+            driven = sweep_lib.run_cases(case_list, controller, workers=workers, ray_address=ray_address,
+                                         progress=progress, specs=specs, vehicle=vehicle, driver=driver)
+            doc["references"][driver] = {"summary": sweep_lib.summarise(driven), "about": sweep_lib.DRIVERS[driver],
+                                         "cases": driven}
+        summary["references"] = {name: ref["summary"] for name, ref in doc["references"].items()}
     if reidentify:
         subset = case_list[:reidentify]
         again = sweep_lib.reidentify_cases(subset, controller, workers=workers, progress=progress, specs=specs,

@@ -94,13 +94,17 @@ def print_sweep(console, results: list[dict], summary: dict) -> None:
                   f"{c['sensor_noise']:.2f}", f"{c['gust']:.0f}", f"{m['max_abs_ye']:.2f}",
                   f"{m['max_sustained_lat_acc']:.1f}", m["status"] if m["passed"] else f"[red]{m['status']}[/]")
     console.print(t)
-    bins = table("Pass rate by steering delay" + (": frozen / adapting" if "adapting" in summary else ""),
-                 ("steering delay ms", "cases", "frozen", *(("adapting",) if "adapting" in summary else ())))
-    adapting = {tuple(b["steer_delay_ms"]): b for b in summary.get("adapting", {}).get("by_steering_delay", [])}
+    modes = {"adapting": summary.get("adapting"), **summary.get("references", {})}
+    modes = {name: {tuple(b["steer_delay_ms"]): b["passed"] for b in mode["by_steering_delay"]}
+             for name, mode in modes.items() if mode}
+    bins = table("Pass rate by steering delay: " + " / ".join(("frozen", *modes)),
+                 ("steering delay ms", "cases", "frozen", *modes))
     for b in summary["by_steering_delay"]:
         key = tuple(b["steer_delay_ms"])
         bins.add_row(f"{key[0]:.0f}-{key[1]:.0f}", str(b["cases"]), str(b["passed"]),
-                     *((str(adapting[key]["passed"]),) if adapting else ()))
+                     *(str(mode[key]) for mode in modes.values()))
+    bins.add_row("all", str(summary["cases"]), str(summary["passed"]),
+                 *(str(sum(mode.values())) for mode in modes.values()))
     console.print(bins)
     again = summary.get("reidentified")
     if again:

@@ -13,7 +13,10 @@ controller's surrogate was identified on; any ``tasks.vehicles`` car can be give
 
 Each case can be driven three ways: frozen (the tuned controller as it is), adapting (online
 DHP while it drives, ``dhp.evaluate.adapt``) and re-identified (the case's car identified, a
-controller tuned on that surrogate: :func:`reidentify_case`).
+controller tuned on that surrogate: :func:`reidentify_case`). Beside them, two references
+(``DRIVERS``): the scheduled LQR designed on the same surrogate, and the same LQR told the
+case's car, designed through its steering dead time with its speed law's lateral limit scaled
+by its tyre friction: what a controller that knew the perturbation could do.
 
 Cases run in parallel: on Ray when it is installed (a cluster when given an
 address, else a local Ray), otherwise in a process pool. The same
@@ -31,6 +34,7 @@ import numpy as np
 
 import tasks
 from dhp.evaluate.adapt import AdaptConfig, adapt_drive
+from dhp.evaluate.baselines import ScheduledLQR
 from dhp.evaluate.metrics import road_metrics
 from dhp.evaluate.on_surrogate import drives_every_road, evaluate_on_surrogate
 from dhp.evaluate.rollout import drive_many
@@ -39,6 +43,7 @@ from dhp.evaluate.validate import roads as validation_roads
 from dhp.learn.fuzzy import TSKController
 from tasks import vehicles
 from tasks.car import Physics
+from tasks.cost import LAT_ACC_LIMIT
 from tasks.criteria import LATERAL_ERROR_LIMIT
 from tasks.interface import CONTROL_TIMESTEP
 
@@ -120,43 +125,81 @@ def adapt_config(adapt: bool | AdaptConfig) -> AdaptConfig | None:
 
 
 def run_case(case: Case, controller: dict, record: bool = False, spec=None, vehicle=None,
-             adapt: bool | AdaptConfig = False) -> dict:
+             adapt: bool | AdaptConfig = False, driver: str = "dhp") -> dict:
     """Drive one case in MuJoCo on ``spec`` (default: the registered road ``case.road``) with the car
     ``vehicle`` perturbed (default: the one the controller's surrogate was identified on); returns
     its metrics (and the trace when ``record``). ``adapt``: the controller learns while it drives
     (``dhp.evaluate.adapt``; an ``AdaptConfig``, or ``True`` for the default one), through the same
-    delays, noise and gusts."""
+    delays, noise and gusts. ``driver``: who drives it frozen (``DRIVERS``)."""
     config = adapt_config(adapt)
     if config is None:
-        return run_frozen([case], controller, record, [spec], vehicle)[0]
+        return run_frozen([case], controller, record, [spec], vehicle, driver)[0]
     ctrl = TSKController.from_dict(controller)
     env, applied, sensed = _case_env(case, ctrl, spec, vehicle)
     return _result(case, adapt_drive(env, ctrl, applied=applied, sensed=sensed, config=config).trace, record)
 
 
+# Who drives a frozen case: the tuned controller, or a reference on the controller's surrogate.
+DRIVERS = {
+    "dhp": "the tuned controller",
+    "lqr": "the scheduled LQR designed on the same surrogate",
+    "lqr_told": "the LQR told the case's car: designed through its steering dead time, lateral limit x friction",
+}
+
+
+def case_drivers(driver: str, ctrl: TSKController, cases: list[Case]) -> list:
+    """The controller that drives each case (one object shared where it is the same for all)."""
+    if driver == "dhp":
+        return [ctrl] * len(cases)
+    if driver == "lqr":
+        return [ScheduledLQR(ctrl.surrogate_params())] * len(cases)
+    if driver == "lqr_told":
+        return [told_lqr(ctrl.surrogate_params(), case) for case in cases]
+    raise ValueError(f"unknown driver {driver!r}; known: {', '.join(DRIVERS)}")
+
+
+def told_lqr(params, case: Case) -> ScheduledLQR:
+    """The scheduled LQR for a car whose perturbation it is told: designed through the case's
+    steering dead time (in whole control periods, as the case's FIFO holds it) and holding the
+    lateral acceleration its speed law allows to ``LAT_ACC_LIMIT`` times the tyre friction (at
+    most the nominal limit). It sees the same noisy states and gusts as the tuned controller."""
+    return ScheduledLQR(params, dead_time=int(round(case.steer_delay / CONTROL_TIMESTEP)),
+                        lat_acc_limit=LAT_ACC_LIMIT * min(1.0, case.friction))
+
+
 def run_frozen(cases: list[Case], controller: dict, record: bool = False, specs: list | None = None,
-               vehicle=None) -> list[dict]:
+               vehicle=None, driver: str = "dhp") -> list[dict]:
     """:func:`run_case` without learning for every case, the cars driven together (one batch,
-    :func:`~dhp.evaluate.rollout.drive_many`: one controller call per control step for all of
-    them); the same results as case by case."""
+    :func:`~dhp.evaluate.rollout.drive_many`: one controller call per control step for each
+    driver, all of its cars at once); the same results as case by case. ``driver``: who drives
+    (``DRIVERS``)."""
     ctrl = TSKController.from_dict(controller)
-    cars = [_case_env(case, ctrl, spec, vehicle) for case, spec in zip(cases, specs or [None] * len(cases))]
-    policy = ctrl.policy
+    drivers = case_drivers(driver, ctrl, cases)
+    cars = [_case_env(case, ctrl, spec, vehicle, d.previews)
+            for case, spec, d in zip(cases, specs or [None] * len(cases), drivers)]
 
     def act(observations, which):
         R = np.array([cars[i][2](obs["state"]) for i, obs in zip(which, observations)])
-        u = policy(R, np.array([obs["road"] for obs in observations]))
+        road = np.array([obs["road"] for obs in observations])
+        u = np.empty((len(which), 2))
+        groups = collections.defaultdict(list)  # the cars of each driver object
+        for row, i in enumerate(which):
+            groups[id(drivers[i])].append(row)
+        for rows in groups.values():
+            u[rows] = drivers[which[rows[0]]].policy(R[rows], road[rows])
         return [cars[i][1](u_i) for i, u_i in zip(which, u)]
     traces = drive_many([env for env, _, _ in cars], act)
     return [_result(case, trace, record) for case, trace in zip(cases, traces)]
 
 
-def _case_env(case: Case, ctrl: TSKController, spec, vehicle):
-    """The case's task on its perturbed car: ``(env, applied, sensed)`` (:func:`perturbed_car`)."""
+def _case_env(case: Case, ctrl: TSKController, spec, vehicle, previews: dict | None = None):
+    """The case's task on its perturbed car: ``(env, applied, sensed)`` (:func:`perturbed_car`),
+    with ``previews`` (default: the controller's)."""
     spec = spec or tasks.road(case.road)
     car = ctrl.vehicle if vehicle is None else vehicles.vehicle(vehicle)
     physics, applied, sensed = perturbed_car(case, car, spec.track)
-    return tasks.make_environment(spec.track, spec.speed, physics=physics, **ctrl.previews), applied, sensed
+    env = tasks.make_environment(spec.track, spec.speed, physics=physics, **(previews or ctrl.previews))
+    return env, applied, sensed
 
 
 def _result(case: Case, trace, record: bool) -> dict:
@@ -263,12 +306,18 @@ FROZEN_BATCH = 10  # frozen cases driven together in one task of the pool
 
 
 def run_cases(cases: list[Case], controller: TSKController, workers: int = 2, ray_address: str | None = None,
-              progress=None, specs: list | None = None, vehicle=None, adapt: bool | AdaptConfig = False) -> list[dict]:
+              progress=None, specs: list | None = None, vehicle=None, adapt: bool | AdaptConfig = False,
+              driver: str = "dhp") -> list[dict]:
     """All cases in parallel (Ray if installed, a case per task; else a process pool, the frozen
     cases ``FROZEN_BATCH`` at a time as one batch, :func:`run_frozen`), in case order; ``specs``:
-    the roads the cases name when they are not registered ones; ``vehicle``: see :func:`run_case`."""
+    the roads the cases name when they are not registered ones; ``vehicle``: see :func:`run_case`;
+    ``driver``: who drives the frozen cases (``DRIVERS``; a reference never adapts)."""
     payload = controller.to_dict()
     spec_of = _specs_of(cases, specs)
+    if driver not in DRIVERS:
+        raise ValueError(f"unknown driver {driver!r}; known: {', '.join(DRIVERS)}")
+    if driver != "dhp" and adapt_config(adapt) is not None:
+        raise ValueError(f"driver {driver!r} is a reference controller: it does not adapt")
     try:
         import ray
     except ImportError:
@@ -276,7 +325,7 @@ def run_cases(cases: list[Case], controller: TSKController, workers: int = 2, ra
     if ray is not None:
         ray.init(address=ray_address, ignore_reinit_error=True, log_to_driver=False)
         remote = ray.remote(run_case)
-        futures = [remote.remote(c, payload, False, s, vehicle, adapt) for c, s in zip(cases, spec_of)]
+        futures = [remote.remote(c, payload, False, s, vehicle, adapt, driver) for c, s in zip(cases, spec_of)]
         results = []
         for i, f in enumerate(futures):
             results.append(ray.get(f))
@@ -292,9 +341,10 @@ def run_cases(cases: list[Case], controller: TSKController, workers: int = 2, ra
                         progress)
     # frozen: the cases in batches of FROZEN_BATCH cars, a batch per task
     batches = [list(range(k, min(k + FROZEN_BATCH, n))) for k in range(0, n, FROZEN_BATCH)]
+    k = len(batches)
     done = _on_pool(run_frozen, [[cases[i] for i in b] for b in batches],
-                    ([payload] * len(batches), [False] * len(batches), [[spec_of[i] for i in b] for b in batches],
-                     [vehicle] * len(batches)), workers, progress)
+                    ([payload] * k, [False] * k, [[spec_of[i] for i in b] for b in batches], [vehicle] * k,
+                     [driver] * k), workers, progress)
     return [result for batch in done for result in batch]
 
 
