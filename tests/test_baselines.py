@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import tasks
-from dhp.evaluate.baselines import ScheduledLQR, linearise, riccati_gain, untuned, with_dead_time
+from dhp.evaluate.baselines import ScheduledLQR, linearise, riccati_gain, static_gain, untuned, with_dead_time
 from dhp.evaluate.optimal import optimal_cost
 from dhp.evaluate.validate import validate
 from dhp.surrogate.bicycle import BicycleParams
@@ -132,3 +132,34 @@ def test_a_dead_time_lqr_keeps_its_cars_commands_and_refuses_bad_values():
             ScheduledLQR(P, dead_time=bad)
     with pytest.raises(ValueError, match="lat_acc_limit must be a positive"):
         ScheduledLQR(P, lat_acc_limit=0.0)
+
+
+def _delayed_cost(A, B, Q, S, d, K):
+    """The LQ cost of u = -K x through d periods of dead time from unit initial states (or inf)."""
+    from scipy.linalg import solve_discrete_lyapunov
+
+    A_d, B_d, Q_d = with_dead_time(A, B, Q, d)
+    K_d = np.concatenate([K, np.zeros(d)])[None]
+    closed = A_d - B_d @ K_d
+    if max(abs(np.linalg.eigvals(closed))) >= 1.0:
+        return math.inf
+    P_d = solve_discrete_lyapunov(closed.T, Q_d + K_d.T @ S @ K_d)
+    return float(np.trace(P_d[:4, :4]))
+
+
+def test_the_best_static_gain_is_the_riccati_gain_without_a_dead_time_and_softer_through_one():
+    A, B, *_ = linearise(P, 35.0)
+    Q, S = np.diag([0.0, 0.0, 1.0, 13.0]), np.array([[20.0]])
+    K, _ = riccati_gain(A, B, Q, S)
+    np.testing.assert_allclose(static_gain(A, B, Q, S, 0, 0.5 * K[0]), K[0], rtol=1e-3, atol=1e-4)
+    d = 5
+    through, _ = riccati_gain(*with_dead_time(A, B, Q, d), S)
+    best = static_gain(A, B, Q, S, d, through[0, :4])
+    costs = [_delayed_cost(A, B, Q, S, d, k) for k in (K[0], through[0, :4], best)]
+    assert costs[2] < min(costs[:2]), costs  # better than the plain gains and than the queue design's x part
+    assert abs(best[2]) < abs(K[0, 2]) and abs(best[3]) < abs(K[0, 3])  # softer on y_e and psi_e
+    static = ScheduledLQR(P, dead_time=d, static=True)
+    assert static.gains(np.array([35.0]))[0].shape == (1, 4)  # no commands in flight among its inputs
+    R, road = np.zeros((3, 7)), np.zeros((3, 5))
+    R[:, 1], road[:, 2] = 30.0, 30.0
+    np.testing.assert_array_equal(static.policy(R, road), static.policy(R[:1], road[:1]).repeat(3, 0))

@@ -3,6 +3,7 @@
 import json
 from dataclasses import replace
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -206,17 +207,19 @@ def test_the_lqr_told_the_steering_delay_holds_the_road_where_the_plain_lqr_cras
     assert not plain["passed"] and told["passed"], (plain["max_abs_ye"], told["max_abs_ye"])
     lqr = told_lqr(hand_tuned.surrogate_params(), replace(case, friction=0.7))
     assert lqr.dead_time == 4 and lqr.lat_acc_limit == pytest.approx(4.5 * 0.7)
+    again = told_lqr(hand_tuned.surrogate_params(), case)  # the same design, its own copy and speed law
+    assert again is not lqr and again.lat_acc_limit == 4.5 and np.array_equal(again._lat, lqr._lat)
 
 
 def test_references_drive_the_same_cases_side_by_side_and_never_adapt(hand_tuned):
     cases = make_cases(3, seed=2)
-    assert set(DRIVERS) == {"dhp", "lqr", "lqr_told"}
+    assert set(DRIVERS) == {"dhp", "lqr", "lqr_told", "lqr_told_static"}
     together = run_cases(cases, hand_tuned, workers=2, driver="lqr_told")
     assert [r["metrics"] for r in together] == [run_case(c, hand_tuned.to_dict(), driver="lqr_told")["metrics"]
                                                 for c in cases]
     with pytest.raises(ValueError, match="reference controller: it does not adapt"):
         run_cases(cases, hand_tuned, workers=1, driver="lqr", adapt=True)
-    with pytest.raises(ValueError, match="unknown driver 'mpc'; known: dhp, lqr, lqr_told"):
+    with pytest.raises(ValueError, match="unknown driver 'mpc'; known: dhp, lqr, lqr_told, lqr_told_static"):
         run_cases(cases, hand_tuned, workers=1, driver="mpc")
 
 
@@ -230,14 +233,15 @@ def test_a_sweep_with_references_writes_and_prints_each_drivers_pass_rate_per_de
     ctrl = TSKController.load("tests/data/controller.json")
     results, summary = sweep_stage(ctrl, tmp_path, 3, seed=5, workers=1, references=True)
     doc = json.loads((tmp_path / "sweep.json").read_text())
-    assert set(doc["references"]) == {"lqr", "lqr_told"}
+    assert set(doc["references"]) == {"lqr", "lqr_told", "lqr_told_static"}
     for name, ref in doc["references"].items():
         assert [c["case"] for c in ref["cases"]] == [c["case"] for c in doc["cases"]]
         assert ref["about"] == DRIVERS[name] and summary["references"][name] == ref["summary"]
     console = Console(record=True, width=200)
     print_sweep(console, results, summary)
     text = console.export_text()
-    assert "frozen / lqr / lqr_told" in text
-    passed = [summary["passed"], summary["references"]["lqr"]["passed"], summary["references"]["lqr_told"]["passed"]]
+    assert "frozen / lqr / lqr_told / lqr_told_static" in text
+    passed = [summary["passed"], *(summary["references"][name]["passed"] for name in ("lqr", "lqr_told",
+                                                                                       "lqr_told_static"))]
     row = next(line for line in text.splitlines() if line.strip("│ ").startswith("all"))
     assert [int(x) for x in row.replace("│", " ").split()[1:]] == [3, *passed]

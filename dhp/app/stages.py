@@ -484,7 +484,7 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
         summary["adapting"] = doc["adapting"]["summary"]
     if references:  # the same cases driven by the LQR and by the LQR told each car, side by side
         doc["references"] = {}
-        for driver in ("lqr", "lqr_told"):
+        for driver in ("lqr", "lqr_told", "lqr_told_static"):
             driven = sweep_lib.run_cases(case_list, controller, workers=workers, ray_address=ray_address,
                                          progress=progress, specs=specs, vehicle=vehicle, driver=driver)
             doc["references"][driver] = {"summary": sweep_lib.summarise(driven), "about": sweep_lib.DRIVERS[driver],

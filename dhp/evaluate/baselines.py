@@ -14,7 +14,9 @@
   With ``dead_time`` = d > 0 control periods the lateral design goes through a steering
   dead time of d periods: the d commands in flight (their feedback parts) are states of the
   design (``with_dead_time``), so each car's controller keeps its own commands; the robustness
-  sweep's reference that knows each case's delay (``dhp.evaluate.sweep.DRIVERS``).
+  sweep's reference that knows each case's delay (``dhp.evaluate.sweep.DRIVERS``). With
+  ``static`` as well, the lateral gains are the best feedback on the state alone through that
+  dead time (``static_gain``): the structure the TSK controller has, no commands in flight.
 """
 
 from __future__ import annotations
@@ -22,7 +24,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solve_discrete_are
+from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
+from scipy.optimize import minimize
 
 from dhp.learn.fuzzy import TSKController
 from dhp.learn.tune import initial_controller
@@ -69,6 +72,31 @@ def with_dead_time(A, B, Q, d: int):
     return A_d, B_d, Q_d
 
 
+def static_gain(A, B, Q, S, d: int, start: np.ndarray) -> np.ndarray:
+    """The static feedback ``u = -K x`` (no commands in flight among its inputs) with the least LQ
+    cost ``sum x'Qx + u'Su`` of the loop through ``d`` periods of input dead time, from unit
+    initial states of ``x`` (the queue empty): Nelder-Mead on the gains from ``start`` and its
+    softer multiples, each cost a discrete Lyapunov solve; an unstable loop costs infinity."""
+    A_d, B_d, Q_d = with_dead_time(A, B, Q, d)
+    n, size = A.shape[0], A_d.shape[0]
+    X0 = np.zeros((size, size))
+    X0[:n, :n] = np.eye(n)
+
+    def cost(k):
+        K = np.concatenate([k, np.zeros(size - n)])[None]
+        closed = A_d - B_d @ K
+        if max(abs(np.linalg.eigvals(closed))) >= 1.0 - 1e-6:
+            return np.inf
+        return float(np.trace(solve_discrete_lyapunov(closed.T, Q_d + K.T @ S @ K) @ X0))
+
+    runs = [minimize(cost, start * scale, method="Nelder-Mead", options={"maxiter": 4000, "xatol": 1e-7,
+                                                                         "fatol": 1e-10})
+            for scale in (1.0, 0.7, 0.5, 0.3) if np.isfinite(cost(start * scale))]
+    if not runs:
+        raise ValueError(f"no stabilising static gain near the LQR's through {d} periods of dead time")
+    return min(runs, key=lambda r: r.fun).x
+
+
 def riccati_gain(A, B, Q, S):
     """LQR gain ``K`` (u = -K x) and ``P`` of the discrete Riccati equation."""
     P = solve_discrete_are(A, B, Q, S)
@@ -83,6 +111,7 @@ class ScheduledLQR:
     slip_weight: float = 2.0  # on kappa^2, against U1's v_e^2 / 20
     lat_acc_limit: float = LAT_ACC_LIMIT
     dead_time: int = 0  # control periods of steering dead time the lateral design goes through
+    static: bool = False  # through a dead time: feedback on the state alone, no commands in flight (static_gain)
 
     def __post_init__(self):
         if not (isinstance(self.dead_time, (int, np.integer)) and 0 <= self.dead_time <= MAX_DEAD_TIME):
@@ -94,7 +123,10 @@ class ScheduledLQR:
         lat, lon, ff = [], [], []
         for v in self.speeds:
             A, B, a, b, kappa0 = linearise(self.params, v)
-            K, _ = riccati_gain(*with_dead_time(A, B, Q, self.dead_time), np.array([[self.steer_weight]]))
+            S = np.array([[self.steer_weight]])
+            K, _ = riccati_gain(*with_dead_time(A, B, Q, self.dead_time), S)
+            if self.static and self.dead_time:
+                K = static_gain(A, B, Q, S, self.dead_time, K[0, :4])[None]
             k_v, _ = riccati_gain(np.array([[a]]), np.array([[b]]), np.array([[1.0 / 20.0]]),
                                   np.array([[self.slip_weight]]))
             lat.append(K[0])
@@ -103,7 +135,7 @@ class ScheduledLQR:
         self._lat, self._lon, self._kappa0 = np.array(lat), np.array(lon), np.array(ff)
         self.k_us = self.params.understeer_gradient
         self.metadata = {"kind": "ScheduledLQR", "steer_weight": self.steer_weight, "slip_weight": self.slip_weight,
-                         "lat_acc_limit": self.lat_acc_limit, "dead_time": self.dead_time}
+                         "lat_acc_limit": self.lat_acc_limit, "dead_time": self.dead_time, "static": self.static}
         self._in_flight = None  # with a dead time: each car's commands in flight, (N, dead_time)
 
     def gains(self, v: np.ndarray):
@@ -122,7 +154,7 @@ class ScheduledLQR:
         _, _, v_hat, k, rho_ahead = road.T
         lat, k_v, kappa0 = self.gains(v)
         x = np.column_stack([beta, rho - v * k, y_e, psi_e])
-        if self.dead_time:
+        if self._lat.shape[1] > 4:  # through a dead time, with the commands in flight
             x = np.column_stack([x, self._queue(R.shape[0])])
         delta = self._feedforward(R, road) - np.sum(lat * x, axis=1)
         k_ahead = rho_ahead / np.maximum(v, 1.0)
@@ -146,7 +178,7 @@ class ScheduledLQR:
         """Batched actions (N, 2) clipped to the task's action spec. With a dead time, each call is
         one control step: the command's feedback part (after the clip) joins the car's queue."""
         u = clip_action(self.forward(R, road)[0])
-        if self.dead_time:
+        if self._lat.shape[1] > 4:
             self._in_flight = np.column_stack([self._in_flight[:, 1:], u[:, 0] - self._feedforward(R, road)])
         return u
 

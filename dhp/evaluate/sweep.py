@@ -27,6 +27,8 @@ stays within the paper's 1 m of the centreline.
 from __future__ import annotations
 
 import collections
+import copy
+import functools
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
 
@@ -144,6 +146,7 @@ DRIVERS = {
     "dhp": "the tuned controller",
     "lqr": "the scheduled LQR designed on the same surrogate",
     "lqr_told": "the LQR told the case's car: designed through its steering dead time, lateral limit x friction",
+    "lqr_told_static": "the same, its feedback on the state alone (no commands in flight), as the TSK controller's",
 }
 
 
@@ -153,18 +156,27 @@ def case_drivers(driver: str, ctrl: TSKController, cases: list[Case]) -> list:
         return [ctrl] * len(cases)
     if driver == "lqr":
         return [ScheduledLQR(ctrl.surrogate_params())] * len(cases)
-    if driver == "lqr_told":
-        return [told_lqr(ctrl.surrogate_params(), case) for case in cases]
+    if driver in ("lqr_told", "lqr_told_static"):
+        return [told_lqr(ctrl.surrogate_params(), case, static=driver == "lqr_told_static") for case in cases]
     raise ValueError(f"unknown driver {driver!r}; known: {', '.join(DRIVERS)}")
 
 
-def told_lqr(params, case: Case) -> ScheduledLQR:
+def told_lqr(params, case: Case, static: bool = False) -> ScheduledLQR:
     """The scheduled LQR for a car whose perturbation it is told: designed through the case's
     steering dead time (in whole control periods, as the case's FIFO holds it) and holding the
     lateral acceleration its speed law allows to ``LAT_ACC_LIMIT`` times the tyre friction (at
-    most the nominal limit). It sees the same noisy states and gusts as the tuned controller."""
-    return ScheduledLQR(params, dead_time=int(round(case.steer_delay / CONTROL_TIMESTEP)),
-                        lat_acc_limit=LAT_ACC_LIMIT * min(1.0, case.friction))
+    most the nominal limit); ``static``: its feedback on the state alone. It sees the same noisy
+    states and gusts as the tuned controller. The gains of each dead time are designed once per
+    process (``_told_design``); each case gets its own copy (its own commands in flight)."""
+    lqr = copy.deepcopy(_told_design(params, int(round(case.steer_delay / CONTROL_TIMESTEP)), static))
+    lqr.lat_acc_limit = LAT_ACC_LIMIT * min(1.0, case.friction)  # the speed law's alone: the gains do not read it
+    lqr.metadata["lat_acc_limit"] = lqr.lat_acc_limit
+    return lqr
+
+
+@functools.lru_cache(maxsize=64)
+def _told_design(params, dead_time: int, static: bool) -> ScheduledLQR:
+    return ScheduledLQR(params, dead_time=dead_time, static=static)
 
 
 def run_frozen(cases: list[Case], controller: dict, record: bool = False, specs: list | None = None,
