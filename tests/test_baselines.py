@@ -159,7 +159,9 @@ def test_the_best_static_gain_is_the_riccati_gain_without_a_dead_time_and_softer
     assert costs[2] < min(costs[:2]), costs  # better than the plain gains and than the queue design's x part
     assert abs(best[2]) < abs(K[0, 2]) and abs(best[3]) < abs(K[0, 3])  # softer on y_e and psi_e
     static = ScheduledLQR(P, dead_time=d, static=True)
-    assert static.gains(np.array([35.0]))[0].shape == (1, 4)  # no commands in flight among its inputs
+    gains = static.gains(np.array([35.0]))[0]
+    assert gains.shape == (1, 4) and np.all(gains[0, :2] == 0)  # y_e and psi_e alone, no commands in flight
+    assert np.all(gains[0, 2:] > 0)
     R, road = np.zeros((3, 7)), np.zeros((3, 5))
     R[:, 1], road[:, 2] = 30.0, 30.0
     np.testing.assert_array_equal(static.policy(R, road), static.policy(R[:1], road[:1]).repeat(3, 0))

@@ -15,8 +15,9 @@
   dead time of d periods: the d commands in flight (their feedback parts) are states of the
   design (``with_dead_time``), so each car's controller keeps its own commands; the robustness
   sweep's reference that knows each case's delay (``dhp.evaluate.sweep.DRIVERS``). With
-  ``static`` as well, the lateral gains are the best feedback on the state alone through that
-  dead time (``static_gain``): the structure the TSK controller has, no commands in flight.
+  ``static``, the lateral gains are the best feedback on ``y_e`` and ``psi_e`` alone (through the
+  dead time, if any; ``static_gain``): the structure of the TSK controller's steering rules
+  (``K0 + Ky y_e + Kpsi psi_e``, scheduled in speed), no commands in flight.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from tasks.track import Track
 
 _LATERAL = [0, 2, 4, 5]  # beta, rho, y_e, psi_e in the Frenet state X
 MAX_DEAD_TIME = 25  # control periods (0.5 s): the most a design goes through
+STATIC_INPUTS = (2, 3)  # y_e and psi_e: what the TSK controller's steering consequents read (K0 + Ky y_e + Kpsi psi_e)
 
 
 def untuned(params: BicycleParams) -> TSKController:
@@ -72,29 +74,36 @@ def with_dead_time(A, B, Q, d: int):
     return A_d, B_d, Q_d
 
 
-def static_gain(A, B, Q, S, d: int, start: np.ndarray) -> np.ndarray:
+def static_gain(A, B, Q, S, d: int, start: np.ndarray, free=None) -> np.ndarray:
     """The static feedback ``u = -K x`` (no commands in flight among its inputs) with the least LQ
     cost ``sum x'Qx + u'Su`` of the loop through ``d`` periods of input dead time, from unit
     initial states of ``x`` (the queue empty): Nelder-Mead on the gains from ``start`` and its
-    softer multiples, each cost a discrete Lyapunov solve; an unstable loop costs infinity."""
+    softer multiples, each cost a discrete Lyapunov solve; an unstable loop costs infinity.
+    ``free``: the indices of ``x`` the feedback may read (default all; the others' gains 0)."""
     A_d, B_d, Q_d = with_dead_time(A, B, Q, d)
     n, size = A.shape[0], A_d.shape[0]
+    free = np.arange(n) if free is None else np.asarray(free)
     X0 = np.zeros((size, size))
     X0[:n, :n] = np.eye(n)
 
+    def full(k):
+        out = np.zeros(n)
+        out[free] = k
+        return out
+
     def cost(k):
-        K = np.concatenate([k, np.zeros(size - n)])[None]
+        K = np.concatenate([full(k), np.zeros(size - n)])[None]
         closed = A_d - B_d @ K
         if max(abs(np.linalg.eigvals(closed))) >= 1.0 - 1e-6:
             return np.inf
         return float(np.trace(solve_discrete_lyapunov(closed.T, Q_d + K.T @ S @ K) @ X0))
 
-    runs = [minimize(cost, start * scale, method="Nelder-Mead", options={"maxiter": 4000, "xatol": 1e-7,
-                                                                         "fatol": 1e-10})
-            for scale in (1.0, 0.7, 0.5, 0.3) if np.isfinite(cost(start * scale))]
+    starts = [start[free] * scale for scale in (1.0, 0.5, 0.2, 0.1, 0.05, 0.02)]
+    runs = [minimize(cost, k, method="Nelder-Mead", options={"maxiter": 4000, "xatol": 1e-7, "fatol": 1e-10})
+            for k in starts if np.isfinite(cost(k))]
     if not runs:
         raise ValueError(f"no stabilising static gain near the LQR's through {d} periods of dead time")
-    return min(runs, key=lambda r: r.fun).x
+    return full(min(runs, key=lambda r: r.fun).x)
 
 
 def riccati_gain(A, B, Q, S):
@@ -111,7 +120,7 @@ class ScheduledLQR:
     slip_weight: float = 2.0  # on kappa^2, against U1's v_e^2 / 20
     lat_acc_limit: float = LAT_ACC_LIMIT
     dead_time: int = 0  # control periods of steering dead time the lateral design goes through
-    static: bool = False  # through a dead time: feedback on the state alone, no commands in flight (static_gain)
+    static: bool = False  # the TSK controller's steering structure: feedback on y_e and psi_e alone (static_gain)
 
     def __post_init__(self):
         if not (isinstance(self.dead_time, (int, np.integer)) and 0 <= self.dead_time <= MAX_DEAD_TIME):
@@ -125,8 +134,8 @@ class ScheduledLQR:
             A, B, a, b, kappa0 = linearise(self.params, v)
             S = np.array([[self.steer_weight]])
             K, _ = riccati_gain(*with_dead_time(A, B, Q, self.dead_time), S)
-            if self.static and self.dead_time:
-                K = static_gain(A, B, Q, S, self.dead_time, K[0, :4])[None]
+            if self.static:
+                K = static_gain(A, B, Q, S, self.dead_time, K[0, :4], free=STATIC_INPUTS)[None]
             k_v, _ = riccati_gain(np.array([[a]]), np.array([[b]]), np.array([[1.0 / 20.0]]),
                                   np.array([[self.slip_weight]]))
             lat.append(K[0])

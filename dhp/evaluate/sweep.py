@@ -16,7 +16,8 @@ DHP while it drives, ``dhp.evaluate.adapt``) and re-identified (the case's car i
 controller tuned on that surrogate: :func:`reidentify_case`). Beside them, two references
 (``DRIVERS``): the scheduled LQR designed on the same surrogate, and the same LQR told the
 case's car, designed through its steering dead time with its speed law's lateral limit scaled
-by its tyre friction: what a controller that knew the perturbation could do.
+by its tyre friction (with all its feedback, or with the TSK steering rules' structure alone):
+what a controller that knew the perturbation could do.
 
 Cases run in parallel: on Ray when it is installed (a cluster when given an
 address, else a local Ray), otherwise in a process pool. The same
@@ -146,7 +147,7 @@ DRIVERS = {
     "dhp": "the tuned controller",
     "lqr": "the scheduled LQR designed on the same surrogate",
     "lqr_told": "the LQR told the case's car: designed through its steering dead time, lateral limit x friction",
-    "lqr_told_static": "the same, its feedback on the state alone (no commands in flight), as the TSK controller's",
+    "lqr_told_static": "the same told LQR with the TSK steering rules' structure: feedback on y_e and psi_e alone",
 }
 
 
