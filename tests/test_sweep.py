@@ -209,6 +209,10 @@ def test_the_lqr_told_the_steering_delay_holds_the_road_where_the_plain_lqr_cras
     assert lqr.dead_time == 4 and lqr.lat_acc_limit == pytest.approx(4.5 * 0.7)
     again = told_lqr(hand_tuned.surrogate_params(), case)  # the same design, its own copy and speed law
     assert again is not lqr and again.lat_acc_limit == 4.5 and np.array_equal(again._lat, lqr._lat)
+    grip = told_lqr(hand_tuned.surrogate_params(), replace(case, friction=0.7), static=True, told=("grip",))
+    assert grip.dead_time == 0 and grip.static and grip.lat_acc_limit == pytest.approx(4.5 * 0.7)
+    with pytest.raises(ValueError, match="knows delay, grip; got mass"):
+        told_lqr(hand_tuned.surrogate_params(), case, told=("mass",))
 
 
 def test_references_drive_the_same_cases_side_by_side_and_never_adapt(hand_tuned):

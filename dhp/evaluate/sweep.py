@@ -151,8 +151,11 @@ DRIVERS = {
 }
 
 
-def case_drivers(driver: str, ctrl: TSKController, cases: list[Case]) -> list:
-    """The controller that drives each case (one object shared where it is the same for all)."""
+def case_drivers(driver, ctrl: TSKController, cases: list[Case]) -> list:
+    """The controller that drives each case (one object shared where it is the same for all):
+    ``driver`` is a name of ``DRIVERS`` or a picklable ``driver(ctrl, cases) -> list`` of them."""
+    if callable(driver):
+        return driver(ctrl, cases)
     if driver == "dhp":
         return [ctrl] * len(cases)
     if driver == "lqr":
@@ -162,16 +165,25 @@ def case_drivers(driver: str, ctrl: TSKController, cases: list[Case]) -> list:
     raise ValueError(f"unknown driver {driver!r}; known: {', '.join(DRIVERS)}")
 
 
-def told_lqr(params, case: Case, static: bool = False) -> ScheduledLQR:
-    """The scheduled LQR for a car whose perturbation it is told: designed through the case's
-    steering dead time (in whole control periods, as the case's FIFO holds it) and holding the
-    lateral acceleration its speed law allows to ``LAT_ACC_LIMIT`` times the tyre friction (at
-    most the nominal limit); ``static``: its feedback on the state alone. It sees the same noisy
-    states and gusts as the tuned controller. The gains of each dead time are designed once per
-    process (``_told_design``); each case gets its own copy (its own commands in flight)."""
-    lqr = copy.deepcopy(_told_design(params, int(round(case.steer_delay / CONTROL_TIMESTEP)), static))
-    lqr.lat_acc_limit = LAT_ACC_LIMIT * min(1.0, case.friction)  # the speed law's alone: the gains do not read it
-    lqr.metadata["lat_acc_limit"] = lqr.lat_acc_limit
+TOLD = ("delay", "grip")  # what a told reference may know of its case's car
+
+
+def told_lqr(params, case: Case, static: bool = False, told: tuple[str, ...] = TOLD) -> ScheduledLQR:
+    """The scheduled LQR for a car whose perturbation it is told: with ``"delay"``, designed
+    through the case's steering dead time (in whole control periods, as the case's FIFO holds
+    it); with ``"grip"``, holding the lateral acceleration its speed law allows to
+    ``LAT_ACC_LIMIT`` times the tyre friction (at most the nominal limit). ``static``: the TSK
+    steering rules' structure (``ScheduledLQR.static``). It sees the same noisy states and gusts
+    as the tuned controller. The gains of each dead time are designed once per process
+    (``_told_design``); each case gets its own copy (its own commands in flight)."""
+    unknown = set(told) - set(TOLD)
+    if unknown:
+        raise ValueError(f"a told reference knows {', '.join(TOLD)}; got {', '.join(sorted(unknown))}")
+    dead_time = int(round(case.steer_delay / CONTROL_TIMESTEP)) if "delay" in told else 0
+    lqr = copy.deepcopy(_told_design(params, dead_time, static))
+    if "grip" in told:  # the speed law's alone: the gains do not read it
+        lqr.lat_acc_limit = LAT_ACC_LIMIT * min(1.0, case.friction)
+        lqr.metadata["lat_acc_limit"] = lqr.lat_acc_limit
     return lqr
 
 
@@ -324,10 +336,11 @@ def run_cases(cases: list[Case], controller: TSKController, workers: int = 2, ra
     """All cases in parallel (Ray if installed, a case per task; else a process pool, the frozen
     cases ``FROZEN_BATCH`` at a time as one batch, :func:`run_frozen`), in case order; ``specs``:
     the roads the cases name when they are not registered ones; ``vehicle``: see :func:`run_case`;
-    ``driver``: who drives the frozen cases (``DRIVERS``; a reference never adapts)."""
+    ``driver``: who drives the frozen cases (``DRIVERS``, or see :func:`case_drivers`; a reference
+    never adapts)."""
     payload = controller.to_dict()
     spec_of = _specs_of(cases, specs)
-    if driver not in DRIVERS:
+    if not callable(driver) and driver not in DRIVERS:
         raise ValueError(f"unknown driver {driver!r}; known: {', '.join(DRIVERS)}")
     if driver != "dhp" and adapt_config(adapt) is not None:
         raise ValueError(f"driver {driver!r} is a reference controller: it does not adapt")
