@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 import tasks
-from dhp.evaluate.baselines import ScheduledLQR, linearise, riccati_gain, static_gain, untuned, with_dead_time
+from dhp.evaluate.baselines import ScheduledLQR, untuned
 from dhp.evaluate.optimal import optimal_cost
 from dhp.evaluate.validate import validate
+from dhp.learn.lq import linearise, riccati_gain, static_gain, with_dead_time
 from dhp.surrogate.bicycle import BicycleParams
 from tasks.track import s_curve
 

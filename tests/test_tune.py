@@ -459,3 +459,44 @@ def test_a_configuration_written_before_exploring_starts_existed_replays_without
     del old["exploring_starts"]
     assert config_lib.from_dict(old) == TuneConfig(seed=4, exploring_starts=0.0)
     assert config_lib.from_dict(TuneConfig(seed=4).to_dict()) == TuneConfig(seed=4)
+
+
+def _servo_surrogate(dead_time: int) -> BicycleParams:
+    """The nominal body behind the identified car's steering path (second-order servo, compliance)
+    with ``dead_time`` waiting periods."""
+    from dhp.surrogate.servo import Compliance, Servo
+
+    return replace(BicycleParams(), servo=Servo(0.0223, dead_time, natural_frequency=81.3,
+                                                compliance=Compliance((0.0,) * 3, (-0.106, 0.449, -0.137), 0.8)))
+
+
+def test_the_lqr_prestructure_gives_each_steering_rule_the_static_design_through_the_dead_time():
+    from dhp.learn.lq import steering_gains
+
+    late, paper = initial_controller(_servo_surrogate(4), "lqr"), initial_controller(_servo_surrogate(4))
+    np.testing.assert_array_equal(late.gains[:, [0, 3, 4, 5]], paper.gains[:, [0, 3, 4, 5]])  # the paper's biases
+    assert np.all(paper.gains[:, 1:3] == 0)
+    v_c = late.antecedents.v_c
+    for v in np.unique(v_c):
+        np.testing.assert_allclose(late.gains[v_c == v, 1:3], -steering_gains(_servo_surrogate(4), [v], 4).repeat(5, 0))
+    prompt = initial_controller(_servo_surrogate(0), "lqr")
+    assert np.all(late.gains[:, 1:3] < 0) and np.all(np.abs(late.gains[:, 2]) < np.abs(prompt.gains[:, 2]))
+    assert late.metadata["prestructure"]["dead_time"] == 4 and prompt.metadata["prestructure"]["dead_time"] == 0
+    with pytest.raises(ValueError, match="prestructure must be one of .*'lqr'.*, got 'riccati'"):
+        initial_controller(BicycleParams(), "riccati")
+
+
+def test_from_the_lqr_prestructure_dhp_tunes_through_a_dead_time_it_cannot_tune_through_from_zero_gains():
+    """80 ms of steering dead time (4 periods) on the servo surrogate, the paper's ten curves: from
+    the paper's start (zero gains) the tuning crashes; from the LQR pre-structuring (which itself
+    crashes: its speed rules are the paper's biases alone) it drives every curve."""
+    from dhp.evaluate.on_surrogate import drives_every_road, evaluate_on_surrogate
+
+    p = _servo_surrogate(4)
+    config = TuneConfig(passes=4.0, curriculum="paper")
+    good = {}
+    for how in ("lqr", "paper"):
+        tuned = tune(p, replace(config, prestructure=how)).controller
+        good[how] = drives_every_road(evaluate_on_surrogate(tuned, p, config.previews, config.cost))
+    start = drives_every_road(evaluate_on_surrogate(initial_controller(p, "lqr"), p, config.previews, config.cost))
+    assert good["lqr"][0] and not good["paper"][0] and not start[0], (good, start)

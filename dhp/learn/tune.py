@@ -35,6 +35,7 @@ from dhp.learn.cost import PaperCost
 from dhp.learn.critic import TSKCritic
 from dhp.learn.critic import scales as critic_scales
 from dhp.learn.fuzzy import TSKController, prestructure
+from dhp.learn.lq import steering_gains
 from dhp.learn.train import DHPConfig, train_loop
 from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, steady_turn
 from dhp.surrogate.servo import MAX_DEAD_TIME
@@ -79,7 +80,7 @@ class TuneConfig:
     # surrogate chosen (tasks.generator.selection_roads); None: 1 with the paper curriculum, else 3
     candidates: int | None = None
     roads: tuple[str, ...] = ()  # road files to train on, one car each, not the ten curves: PATH or PATH@SPEED
-    prestructure: str = "paper"  # initial_controller's: "paper" (linear in the rule centres) or "steady"
+    prestructure: str = "paper"  # initial_controller's: "paper" (linear in the rule centres), "steady" or "lqr"
     # control periods of steering dead time the tuning assumes at least (a design margin against delays the
     # car may have; 0: the surrogate as identified). Needs a surrogate with a servo (design_params)
     design_dead_time: int = 0
@@ -235,7 +236,7 @@ def training_roads(config: TuneConfig) -> list:
 # (27 of 99 at 0.8, 47 of 100 at 0.7).
 DEAD_TIME_DISCOUNT = {1: 0.9, 2: 0.85, 3: 0.8, 4: 0.8, 5: 0.7}
 
-PRESTRUCTURES = ("paper", "steady")
+PRESTRUCTURES = ("paper", "steady", "lqr")
 
 
 def check_prestructure(how: str) -> None:
@@ -247,12 +248,22 @@ def initial_controller(params: BicycleParams, how: str = "paper") -> TSKControll
     """Pre-structuring on the surrogate: hold 0.1 rad/s at 30 m/s, scale by rule centres
     (``"paper"``); ``"steady"``: the same steering biases, and each rule's slip bias the slip
     that holds its speed on a straight (drag grows with v^2: the paper's linear scaling asks
-    too little above 30 m/s, and the learned speed law droops there)."""
+    too little above 30 m/s, and the learned speed law droops there); ``"lqr"``: the paper's
+    biases, and each steering rule's ``Ky`` and ``Kpsi`` the best feedback on ``y_e`` and
+    ``psi_e`` at its speed through the surrogate's steering dead time (``dhp.learn.lq.steering_gains``,
+    on the linearised body, U1's weights): a start that holds the road where zero gains
+    do not, so that DHP tunes through a dead time it cannot learn from zero."""
     check_prestructure(how)
     delta, kappa, _ = steady_turn(params, 0.1, 30.0)
     slip = (lambda v: steady_turn(params, 0.0, v)[1]) if how == "steady" else None
     ctrl = prestructure(delta, kappa, slip=slip)
     ctrl.metadata["prestructure"] = {"rho": 0.1, "v": 30.0, "delta_f": delta, "kappa": kappa, "how": how}
+    if how == "lqr":
+        dead_time = params.servo.dead_time if params.servo is not None else 0
+        speeds = np.unique(ctrl.antecedents.v_c)
+        k = dict(zip(speeds.tolist(), steering_gains(params, speeds, dead_time)))
+        ctrl.gains[:, 1:3] = [-k[v] for v in ctrl.antecedents.v_c.tolist()]
+        ctrl.metadata["prestructure"]["dead_time"] = dead_time
     return ctrl
 
 
