@@ -30,6 +30,7 @@ from __future__ import annotations
 import collections
 import copy
 import functools
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
 
@@ -128,7 +129,7 @@ def adapt_config(adapt: bool | AdaptConfig) -> AdaptConfig | None:
 
 
 def run_case(case: Case, controller: dict, record: bool = False, spec=None, vehicle=None,
-             adapt: bool | AdaptConfig = False, driver: str = "dhp") -> dict:
+             adapt: bool | AdaptConfig = False, driver: str | Callable = "dhp") -> dict:
     """Drive one case in MuJoCo on ``spec`` (default: the registered road ``case.road``) with the car
     ``vehicle`` perturbed (default: the one the controller's surrogate was identified on); returns
     its metrics (and the trace when ``record``). ``adapt``: the controller learns while it drives
@@ -193,7 +194,7 @@ def _told_design(params, dead_time: int, static: bool) -> ScheduledLQR:
 
 
 def run_frozen(cases: list[Case], controller: dict, record: bool = False, specs: list | None = None,
-               vehicle=None, driver: str = "dhp") -> list[dict]:
+               vehicle=None, driver: str | Callable = "dhp") -> list[dict]:
     """:func:`run_case` without learning for every case, the cars driven together (one batch,
     :func:`~dhp.evaluate.rollout.drive_many`: one controller call per control step for each
     driver, all of its cars at once); the same results as case by case. ``driver``: who drives
@@ -332,7 +333,7 @@ FROZEN_BATCH = 10  # frozen cases driven together in one task of the pool
 
 def run_cases(cases: list[Case], controller: TSKController, workers: int = 2, ray_address: str | None = None,
               progress=None, specs: list | None = None, vehicle=None, adapt: bool | AdaptConfig = False,
-              driver: str = "dhp") -> list[dict]:
+              driver: str | Callable = "dhp") -> list[dict]:
     """All cases in parallel (Ray if installed, a case per task; else a process pool, the frozen
     cases ``FROZEN_BATCH`` at a time as one batch, :func:`run_frozen`), in case order; ``specs``:
     the roads the cases name when they are not registered ones; ``vehicle``: see :func:`run_case`;

@@ -1,0 +1,62 @@
+"""DHP told the steering delay: the robustness sweep's cases, each driven by a controller tuned
+(on the run's surrogate, from the LQR pre-structuring) through its own case's dead time.
+
+    python -m examples.told_dhp --run logs/<run-id> [--cases 200] [--out DIR]
+
+Tunes one U2 controller per dead time of 0-5 control periods (``dhpcar tune --set
+prestructure=lqr --set design_dead_time=D``, about 30 s each on two cores, kept in ``--out``),
+then drives each case with the one of its delay rounded to whole periods (the case's FIFO),
+and prints the pass rate per steering-delay bin beside the run's own controller. A reference,
+like ``dhpcar sweep --references``: the delay is told, not measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import subprocess
+import sys
+from pathlib import Path
+
+from dhp.evaluate import sweep
+from dhp.learn.fuzzy import TSKController
+from dhp.surrogate.servo import MAX_DEAD_TIME
+from tasks.interface import CONTROL_TIMESTEP
+
+
+@functools.cache
+def _controller(folder: str, dead_time: int) -> TSKController:
+    return TSKController.load(Path(folder) / f"dead_time_{dead_time}" / "controller.json")
+
+
+def by_dead_time(ctrl, cases, folder: str):
+    """A driver factory for ``sweep.run_cases``: each case's controller tuned through its dead time."""
+    return [_controller(folder, min(MAX_DEAD_TIME, int(round(c.steer_delay / CONTROL_TIMESTEP)))) for c in cases]
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", type=Path, required=True, help="a run directory (controller.json, surrogate.json)")
+    ap.add_argument("--cases", type=int, default=200)
+    ap.add_argument("--out", type=Path, default=Path("logs/told_dhp"), help="where the tuned controllers go")
+    args = ap.parse_args(argv)
+    for d in range(MAX_DEAD_TIME + 1):
+        out = args.out / f"dead_time_{d}"
+        if not (out / "controller.json").exists():
+            print(f"tuning through {d} periods of dead time -> {out}", flush=True)
+            subprocess.run([sys.executable, "-m", "dhp", "tune", "--surrogate", str(args.run / "surrogate.json"),
+                            "--cost", "U2", "--out", str(out), "--set", "prestructure=lqr",
+                            "--set", f"design_dead_time={d}"], check=True, stdin=subprocess.DEVNULL,
+                           stdout=subprocess.DEVNULL)
+    ctrl = TSKController.load(args.run / "controller.json")
+    cases = sweep.make_cases(args.cases)
+    told = functools.partial(by_dead_time, folder=str(args.out))
+    for name, driver in (("the run's controller", "dhp"), ("tuned through each case's dead time", told)):
+        s = sweep.summarise(sweep.run_cases(cases, ctrl, driver=driver))
+        bins = " / ".join(str(b["passed"]) for b in s["by_steering_delay"])
+        print(f"{name}: {s['passed']} of {s['cases']} pass, {s['crashes']} crash; by steering delay 0-25 / 25-50 / "
+              f"50-75 / 75-100 ms: {bins}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
