@@ -42,8 +42,8 @@ def test_the_steady_prestructure_holds_each_rules_speed_where_the_papers_droops(
         assert np.all(np.abs(v_dot) < 1e-6) == holds
         assert holds or np.all(v_dot[fast] < -0.05)  # the paper's slows at 40 m/s
     assert steady.metadata["prestructure"]["how"] == "steady"
-    with pytest.raises(ValueError, match=r"prestructure must be one of \('paper', 'steady'\), got 'lqr'"):
-        TuneConfig(prestructure="lqr")
+    with pytest.raises(ValueError, match=r"prestructure must be one of \('paper', 'steady', 'lqr'\), got 'ramp'"):
+        TuneConfig(prestructure="ramp")
 
 
 def test_a_short_tuning_learns_to_stop_crashing():
