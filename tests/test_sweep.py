@@ -241,6 +241,10 @@ def test_a_sweep_with_references_writes_and_prints_each_drivers_pass_rate_per_de
     for name, ref in doc["references"].items():
         assert [c["case"] for c in ref["cases"]] == [c["case"] for c in doc["cases"]]
         assert ref["about"] == DRIVERS[name] and summary["references"][name] == ref["summary"]
+    import matplotlib.image
+
+    figure = matplotlib.image.imread(tmp_path / "figures" / "sweep_by_delay.png")
+    assert figure.shape[0] > 200 and figure.shape[1] > 600  # the four drivers' bars per delay bin
     console = Console(record=True, width=200)
     print_sweep(console, results, summary)
     text = console.export_text()

@@ -197,3 +197,30 @@ def steering_servo(example: dict, path: Path) -> Path:
     for ax in (a, b):
         ax.grid(alpha=0.3)
     return _save(fig, path)
+
+
+def sweep_by_delay(modes: dict[str, list[dict]], path: Path) -> Path:
+    """The robustness sweep's pass rate per steering-delay bin, one bar per mode (frozen, adapting,
+    the references: ``dhp.evaluate.sweep.by_steering_delay`` rows each), its count on top."""
+    names = list(modes)
+    bins = modes[names[0]]
+    fig, ax = plt.subplots(figsize=(2.2 + 1.4 * len(bins) * max(1, len(names)) / 3, 3.6), layout="constrained")
+    width = 0.8 / len(names)
+    x = np.arange(len(bins))
+    for j, name in enumerate(names):
+        rows = modes[name]
+        rate = [100.0 * b["passed"] / b["cases"] if b["cases"] else 0.0 for b in rows]
+        passed, cases = sum(b["passed"] for b in rows), sum(b["cases"] for b in rows)
+        bars = ax.bar(x + (j - (len(names) - 1) / 2) * width, rate, width * 0.95, label=f"{name}: {passed} / {cases}")
+        for bar, b in zip(bars, rows):
+            ax.text(bar.get_x() + bar.get_width() / 2, bar.get_height() + 1, str(b["passed"]), ha="center",
+                    va="bottom", fontsize=7)
+    ax.set_xticks(x, [f"{lo:.0f}-{hi:.0f} ms\n({b['cases']} cases)" for b, (lo, hi) in
+                      zip(bins, (b["steer_delay_ms"] for b in bins))])
+    ax.axhline(90.0, color="k", ls=":", lw=0.8)
+    ax.set_ylim(0, 112)
+    ax.set_ylabel("cases passed (%): within 1 m, no crash")
+    ax.set_xlabel("steering delay")
+    ax.set_title("Robustness sweep by steering delay (dotted: 90 %)")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="passed, all delays", title_fontsize=8)
+    return _save(fig, path)
