@@ -265,3 +265,48 @@ def test_the_action_trust_region_holds_the_adapted_action_near_the_offline_one(c
         AdaptConfig(action_trust=0.0)
     with pytest.raises(ValueError, match=r"rollback_margin must be None or in \(0, 1.5\] m"):
         AdaptConfig(rollback_margin=-0.1)
+
+
+def _bank(folder, controller):
+    """A stand-in bank: the controller for every dead time, its heading gains 0.8x for 4 periods
+    (so that which one drives can be told apart)."""
+    for d in range(6):
+        ctrl = TSKController(controller.gains.copy(), controller.antecedents, dict(controller.metadata))
+        if d == 4:
+            ctrl.gains[:, 2] *= 0.8
+        (folder / f"dead_time_{d}").mkdir(parents=True)
+        ctrl.save(folder / f"dead_time_{d}" / "controller.json")
+    return str(folder)
+
+
+def test_with_a_bank_the_drive_measures_the_steering_dead_time_and_switches_to_its_controller(controller, tmp_path):
+    """80 ms of steering delay in the case's FIFO: after a second the wheels' measured angles give
+    4 periods, and the bank's controller for 4 periods drives on, frozen; without a delay nothing
+    switches and the drive learns. A bank with a controller missing is refused."""
+    from dataclasses import replace
+
+    from dhp.evaluate import sweep
+    from dhp.learn.critic import TSKCritic, scales
+    from dhp.surrogate.servo import Compliance, Servo
+
+    bank = _bank(tmp_path / "bank", controller)
+    params = replace(controller.surrogate_params(), servo=Servo(
+        0.0223, natural_frequency=81.3, compliance=Compliance((0.0,) * 3, (-0.106, 0.449, -0.137), 0.8)))
+    config = AdaptConfig(bank=bank)
+    for delay, switched in ((0.08, True), (0.0, False)):
+        (case,) = sweep.fixed_cases({"steer_delay": delay, "sensor_noise": 1.0}, specs=[tasks.road("s_curve_04")])
+        env, applied, sensed = sweep._case_env(case, controller, None, None)
+        critic = TSKCritic(controller.antecedents, r_scale=scales(params.servo.n_states))
+        res = adapt_drive(env, controller, params=params, config=config, applied=applied, sensed=sensed,
+                          critic=critic)
+        events = [e for e in res.events if e["kind"] == "switched"]
+        if switched:
+            assert len(events) == 1 and events[0]["detail"].startswith("dead time 4 periods measured")
+            assert events[0]["time"] == pytest.approx(1.0, abs=0.05)
+            np.testing.assert_array_equal(res.controller.gains[:, 2], 0.8 * controller.gains[:, 2])
+            assert np.all(res.gains[-1] == res.gains[60])  # frozen after the switch
+        else:
+            assert not events and res.updates > 0  # it learned (until a guard, with this noise, stops it)
+    shutil.rmtree(tmp_path / "bank" / "dead_time_2")
+    with pytest.raises(ValueError, match="a controller per dead time 0-5 is needed; missing .*dead_time_2"):
+        AdaptConfig(bank=bank)

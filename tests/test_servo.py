@@ -306,3 +306,17 @@ def test_the_steering_path_in_one_call_is_its_three_parts_to_the_bit(dead, compl
         parts = servo_lib.compose(body.X, body.R, no, no, *stepped, np.zeros((0, 0)), no, False)[:2] + (None, None)
     for a, b in zip((fused.X, fused.R, fused.dR_dR, fused.dR_du), parts):
         assert (a is None and b is None) or np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("dead", [0, 3, MAX_DEAD_TIME])
+def test_the_servo_fits_the_dead_time_behind_a_drives_wheel_angles(dead):
+    """The wheel angles a servo with ``dead`` waiting periods answers a noisy command sequence with
+    (and a 0.1 mrad measurement noise) give that dead time back, its error the least by far."""
+    rng = np.random.default_rng(dead)
+    commands = np.cumsum(rng.normal(0.0, 2e-3, 60))
+    angles = replace(LAG, dead_time=dead).response(commands)[0][0] + rng.normal(0.0, 1e-4, 60)
+    fitted, errors = LAG.fit_dead_time(commands, angles)
+    assert fitted == dead and len(errors) == MAX_DEAD_TIME + 1
+    assert errors[dead] < 0.5 * np.min(np.delete(errors, dead))
+    with pytest.raises(ValueError, match="two \\(T,\\) arrays with T >= 10"):
+        LAG.fit_dead_time(commands[:5], angles[:5])

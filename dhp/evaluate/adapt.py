@@ -24,13 +24,23 @@ controller's action at the new state stays within that fraction of each action's
 of the offline controller's (its gains' departure scaled down where it would not). Each such event is
 reported, and the gains after every update are kept (``AdaptResult.gains``) for the
 recording. The offline controller passed in is never modified (adaptation works on a copy).
+
+Estimate and switch (``AdaptConfig.bank``): online DHP on the surrogate's derivatives cannot
+learn a steering dead time the surrogate does not have (README, Robustness). With a bank of
+controllers tuned offline through 0-5 periods of dead time (``examples/told_dhp.py`` writes
+one), the drive logs its commands and the wheels' measured angle; after ``estimate_after``
+seconds the surrogate's servo fits the dead time to them (:meth:`Servo.fit_dead_time`) and,
+where it differs from the surrogate's own, the drive goes on with the bank's controller of
+that dead time, frozen (event ``switched``): multiple-model adaptation, not a DHP update.
 """
 
 from __future__ import annotations
 
 import copy
+import functools
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -41,7 +51,7 @@ from dhp.learn.critic import TSKCritic
 from dhp.learn.fuzzy import TSKController
 from dhp.learn.train import DHPConfig, TrainingDiverged, dhp_step
 from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, Transition
-from dhp.surrogate.servo import COMPLIANCE_STATES
+from dhp.surrogate.servo import COMPLIANCE_STATES, MAX_DEAD_TIME
 from tasks.interface import ACTION_SPEC
 
 DERIVATIVES = ("surrogate", "rls")
@@ -64,6 +74,10 @@ class AdaptConfig:
     window: float = 1.0  # s, the running cost's window
     derivatives: str = "surrogate"  # dR'/dR, dR'/du: the surrogate's at the measured state, or "rls" (dhp.evaluate.rls)
     rls: RLSConfig = field(default_factory=RLSConfig)
+    # a folder of controllers tuned through each dead time (dead_time_D/controller.json, D = 0-5), or None:
+    # after estimate_after seconds, switch to the one of the dead time measured (module docstring)
+    bank: str | None = None
+    estimate_after: float = 1.0  # s of driving the dead time is fitted over
 
     def __post_init__(self):
         if self.derivatives not in DERIVATIVES:
@@ -82,9 +96,28 @@ class AdaptConfig:
                              f"got {self.action_trust}")
         if not 0.02 <= self.window <= 10.0:
             raise ValueError(f"window must be in [0.02, 10] s, got {self.window}")
+        if not 0.2 <= self.estimate_after <= 10.0:
+            raise ValueError(f"estimate_after must be in [0.2, 10] s, got {self.estimate_after}")
+        if self.bank is not None:
+            missing = [str(bank_file(self.bank, d)) for d in range(MAX_DEAD_TIME + 1)
+                       if not bank_file(self.bank, d).is_file()]
+            if missing:
+                raise ValueError(f"bank {self.bank}: a controller per dead time 0-{MAX_DEAD_TIME} is needed; missing "
+                                 f"{', '.join(missing)} (python -m examples.told_dhp --run RUN --out {self.bank})")
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def bank_file(bank: str, dead_time: int) -> Path:
+    """A bank's controller tuned through ``dead_time`` periods."""
+    return Path(bank) / f"dead_time_{dead_time}" / "controller.json"
+
+
+@functools.lru_cache(maxsize=8)
+def load_bank(bank: str) -> dict[int, TSKController]:
+    """A bank's controllers by dead time (read once per process)."""
+    return {d: TSKController.load(bank_file(bank, d)) for d in range(MAX_DEAD_TIME + 1)}
 
 
 class MuJoCoPlant:
@@ -101,6 +134,7 @@ class MuJoCoPlant:
         self.applied = applied or (lambda u: u)
         self.sensed = sensed or (lambda R: R)
         self.steps = 0
+        self.commands, self.angles = [], []  # each step's steering command and the wheels' mean angle after it
         dead = 0 if surrogate.servo is None else surrogate.servo.dead_time
         self.waiting = np.zeros(dead)  # the controller's last commands, newest first (the servo's dead time)
         self.lag = None  # a compliance's lag (dhp.surrogate.servo): at rest at the first state, then the model's
@@ -152,6 +186,8 @@ class MuJoCoPlant:
         if self.lag is not None:
             self.lag = model.X[0, -COMPLIANCE_STATES:].copy()
         self._reached(self.env.step(self.last_applied))
+        self.commands.append(float(u[0, 0]))
+        self.angles.append(float(np.mean(self.env.physics.steering_angles())))
         self.steps += 1
         R_after = self._R()
         dR_dR, dR_du = model.dR_dR, model.dR_du
@@ -205,6 +241,9 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
     recorder = Recorder(env)
     gains, events, recent = [], [], []
     adapting, updates, step = True, 0, 0
+    if config.bank is not None and params.servo is None:
+        raise ValueError("AdaptConfig.bank measures the dead time with the surrogate's servo: this surrogate has none")
+    estimate_at = int(round(config.estimate_after / dt)) if config.bank is not None else None
 
     recorder.observed(plant.ts.observation, env.task.cost)
     while not plant.ts.last():
@@ -231,6 +270,13 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
                            "detail": f"{plant.rls.failed}: the surrogate's derivatives from here on"})
         recorder.applied(plant.last_applied)
         recorder.observed(plant.ts.observation, env.task.cost)
+        if plant.steps == estimate_at:
+            switched = _switch(params.servo, plant, load_bank(config.bank), controller.previews)
+            if switched is not None:
+                bank_ctrl, detail = switched
+                ctrl = TSKController(bank_ctrl.gains.copy(), bank_ctrl.antecedents, dict(bank_ctrl.metadata))
+                offline, reference, adapting = bank_ctrl.gains.copy(), bank_ctrl, False
+                events.append({"time": step * dt, "kind": "switched", "detail": detail})
         gains.append(ctrl.gains.copy())
         step += 1
         recent.append(env.task.cost)
@@ -252,6 +298,20 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
                             {**controller.metadata, "adapted": {"updates": updates, "events": events,
                                                                 "config": config.to_dict()}})
     return AdaptResult(trace, np.asarray(gains), events, adapted, updates, critic)
+
+
+def _switch(servo, plant: MuJoCoPlant, bank: dict[int, TSKController], previews: dict):
+    """The bank's controller of the dead time the drive so far measures, and why; None where that
+    is the surrogate's own dead time (the drive goes on as it was)."""
+    dead, errors = servo.fit_dead_time(np.array(plant.commands), np.array(plant.angles))
+    if dead == servo.dead_time:
+        return None
+    chosen = bank[dead]
+    if chosen.previews != previews:
+        raise ValueError(f"the bank's controller for {dead} periods looks ahead {chosen.previews}, the drive's "
+                         f"task {previews}: tune the bank with the run's own settings")
+    return chosen, (f"dead time {dead} periods measured ({errors[dead] * 1e3:.2f} mrad rms; "
+                    f"{errors[servo.dead_time] * 1e3:.2f} at the surrogate's {servo.dead_time}): its bank controller")
 
 
 _HALF_RANGE = (np.asarray(ACTION_SPEC.maximum) - np.asarray(ACTION_SPEC.minimum)) / 2.0

@@ -560,6 +560,19 @@ class Servo:
     def without_compliance(self) -> Servo:
         return replace(self, compliance=None)
 
+    def fit_dead_time(self, commands: np.ndarray, angles: np.ndarray) -> tuple[int, np.ndarray]:
+        """The dead time (whole periods, 0-``MAX_DEAD_TIME``) at which this servo's response from
+        rest to ``commands`` (T,) best fits the wheel ``angles`` (T,) measured at the end of each
+        period (least squares; the compliance left out), and every candidate's rms error (rad)."""
+        commands, angles = np.asarray(commands, dtype=float), np.asarray(angles, dtype=float)
+        if commands.ndim != 1 or commands.shape != angles.shape or len(commands) < 2 * MAX_DEAD_TIME:
+            raise ValueError(f"commands and angles must be two (T,) arrays with T >= {2 * MAX_DEAD_TIME}, got "
+                             f"{commands.shape} and {angles.shape}")
+        base = self.without_compliance()
+        errors = np.array([np.sqrt(np.mean((replace(base, dead_time=d).response(commands)[0][0] - angles) ** 2))
+                           for d in range(MAX_DEAD_TIME + 1)])
+        return int(np.argmin(errors)), errors
+
     def to_dict(self) -> dict:
         d = {k: getattr(self, k) for k in ("time_constant", "dead_time", "slew_rate", "dt", "natural_frequency")}
         d["compliance"] = None if self.compliance is None else self.compliance.to_dict()
