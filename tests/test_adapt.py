@@ -307,6 +307,13 @@ def test_with_a_bank_the_drive_measures_the_steering_dead_time_and_switches_to_i
             assert np.all(res.gains[-1] == res.gains[60])  # frozen after the switch
         else:
             assert not events and res.updates > 0  # it learned (until a guard, with this noise, stops it)
+    (case,) = sweep.fixed_cases({"steer_delay": 0.08, "sensor_noise": 1.0}, specs=[tasks.road("s_curve_04")])
+    env, applied, sensed = sweep._case_env(case, controller, None, None)
+    late = adapt_drive(env, controller, params=params, config=replace(config, switch_from=5), applied=applied,
+                       sensed=sensed, critic=TSKCritic(controller.antecedents, r_scale=scales(params.servo.n_states)))
+    assert not any(e["kind"] == "switched" for e in late.events)  # 4 periods measured, below switch_from
+    with pytest.raises(ValueError, match=r"switch_from must be an integer number of periods in \[1, 5\], got 0"):
+        AdaptConfig(switch_from=0)
     shutil.rmtree(tmp_path / "bank" / "dead_time_2")
     with pytest.raises(ValueError, match="a controller per dead time 0-5 is needed; missing .*dead_time_2"):
         AdaptConfig(bank=bank)

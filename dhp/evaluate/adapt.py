@@ -30,8 +30,9 @@ learn a steering dead time the surrogate does not have (README, Robustness). Wit
 controllers tuned offline through 0-5 periods of dead time (``examples/told_dhp.py`` writes
 one), the drive logs its commands and the wheels' measured angle; after ``estimate_after``
 seconds the surrogate's servo fits the dead time to them (:meth:`Servo.fit_dead_time`) and,
-where it differs from the surrogate's own, the drive goes on with the bank's controller of
-that dead time, frozen (event ``switched``): multiple-model adaptation, not a DHP update.
+where it differs from the surrogate's own and is at least ``switch_from`` periods, the drive
+goes on with the bank's controller of that dead time, frozen (event ``switched``):
+multiple-model adaptation, not a DHP update.
 """
 
 from __future__ import annotations
@@ -78,6 +79,7 @@ class AdaptConfig:
     # after estimate_after seconds, switch to the one of the dead time measured (module docstring)
     bank: str | None = None
     estimate_after: float = 1.0  # s of driving the dead time is fitted over
+    switch_from: int = 1  # periods: a measured dead time below this keeps the drive's own controller
 
     def __post_init__(self):
         if self.derivatives not in DERIVATIVES:
@@ -98,6 +100,9 @@ class AdaptConfig:
             raise ValueError(f"window must be in [0.02, 10] s, got {self.window}")
         if not 0.2 <= self.estimate_after <= 10.0:
             raise ValueError(f"estimate_after must be in [0.2, 10] s, got {self.estimate_after}")
+        if not (isinstance(self.switch_from, int) and 1 <= self.switch_from <= MAX_DEAD_TIME):
+            raise ValueError(f"switch_from must be an integer number of periods in [1, {MAX_DEAD_TIME}], "
+                             f"got {self.switch_from!r}")
         if self.bank is not None:
             missing = [str(bank_file(self.bank, d)) for d in range(MAX_DEAD_TIME + 1)
                        if not bank_file(self.bank, d).is_file()]
@@ -271,7 +276,7 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
         recorder.applied(plant.last_applied)
         recorder.observed(plant.ts.observation, env.task.cost)
         if plant.steps == estimate_at:
-            switched = _switch(params.servo, plant, load_bank(config.bank), controller.previews)
+            switched = _switch(params.servo, plant, load_bank(config.bank), controller.previews, config.switch_from)
             if switched is not None:
                 bank_ctrl, detail = switched
                 ctrl = TSKController(bank_ctrl.gains.copy(), bank_ctrl.antecedents, dict(bank_ctrl.metadata))
@@ -300,11 +305,11 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
     return AdaptResult(trace, np.asarray(gains), events, adapted, updates, critic)
 
 
-def _switch(servo, plant: MuJoCoPlant, bank: dict[int, TSKController], previews: dict):
+def _switch(servo, plant: MuJoCoPlant, bank: dict[int, TSKController], previews: dict, switch_from: int):
     """The bank's controller of the dead time the drive so far measures, and why; None where that
-    is the surrogate's own dead time (the drive goes on as it was)."""
+    is the surrogate's own dead time or below ``switch_from`` (the drive goes on as it was)."""
     dead, errors = servo.fit_dead_time(np.array(plant.commands), np.array(plant.angles))
-    if dead == servo.dead_time:
+    if dead == servo.dead_time or dead < switch_from:
         return None
     chosen = bank[dead]
     if chosen.previews != previews:
