@@ -276,7 +276,7 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
         recorder.applied(plant.last_applied)
         recorder.observed(plant.ts.observation, env.task.cost)
         if plant.steps == estimate_at:
-            switched = _switch(params.servo, plant, load_bank(config.bank), controller.previews, config.switch_from)
+            switched = _switch(params.servo, plant, config.bank, controller.previews, config.switch_from)
             if switched is not None:
                 bank_ctrl, detail = switched
                 ctrl = TSKController(bank_ctrl.gains.copy(), bank_ctrl.antecedents, dict(bank_ctrl.metadata))
@@ -305,18 +305,19 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
     return AdaptResult(trace, np.asarray(gains), events, adapted, updates, critic)
 
 
-def _switch(servo, plant: MuJoCoPlant, bank: dict[int, TSKController], previews: dict, switch_from: int):
+def _switch(servo, plant: MuJoCoPlant, bank: str, previews: dict, switch_from: int):
     """The bank's controller of the dead time the drive so far measures, and why; None where that
     is the surrogate's own dead time or below ``switch_from`` (the drive goes on as it was)."""
     dead, errors = servo.fit_dead_time(np.array(plant.commands), np.array(plant.angles))
     if dead == servo.dead_time or dead < switch_from:
         return None
-    chosen = bank[dead]
+    chosen = load_bank(bank)[dead]
     if chosen.previews != previews:
         raise ValueError(f"the bank's controller for {dead} periods looks ahead {chosen.previews}, the drive's "
                          f"task {previews}: tune the bank with the run's own settings")
     return chosen, (f"dead time {dead} periods measured ({errors[dead] * 1e3:.2f} mrad rms; "
-                    f"{errors[servo.dead_time] * 1e3:.2f} at the surrogate's {servo.dead_time}): its bank controller")
+                    f"{errors[servo.dead_time] * 1e3:.2f} at the surrogate's {servo.dead_time}): "
+                    f"{bank_file(bank, dead)}")
 
 
 _HALF_RANGE = (np.asarray(ACTION_SPEC.maximum) - np.asarray(ACTION_SPEC.minimum)) / 2.0
