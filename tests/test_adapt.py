@@ -306,12 +306,15 @@ def test_with_a_bank_the_drive_measures_the_steering_dead_time_and_switches_to_i
             np.testing.assert_array_equal(res.controller.gains[:, 2], 0.8 * controller.gains[:, 2])
             assert np.all(res.gains[-1] == res.gains[60])  # frozen after the switch
         else:
+            assert not [e for e in res.events if e["kind"] == "frozen"]
             assert not events and res.updates > 0  # it learned (until a guard, with this noise, stops it)
     (case,) = sweep.fixed_cases({"steer_delay": 0.08, "sensor_noise": 1.0}, specs=[tasks.road("s_curve_04")])
     env, applied, sensed = sweep._case_env(case, controller, None, None)
     late = adapt_drive(env, controller, params=params, config=replace(config, switch_from=5), applied=applied,
                        sensed=sensed, critic=TSKCritic(controller.antecedents, r_scale=scales(params.servo.n_states)))
-    assert not any(e["kind"] == "switched" for e in late.events)  # 4 periods measured, below switch_from
+    (event,) = [e for e in late.events if e["kind"] in ("switched", "frozen")]  # 4 periods, below switch_from 5
+    assert event["kind"] == "frozen" and "dead time 4 periods measured" in event["detail"]
+    np.testing.assert_array_equal(late.controller.gains, controller.gains)  # the offline gains, learning stopped
     with pytest.raises(ValueError, match=r"switch_from must be an integer number of periods in \[1, 5\], got 0"):
         AdaptConfig(switch_from=0)
     shutil.rmtree(tmp_path / "bank" / "dead_time_2")

@@ -32,7 +32,9 @@ one), the drive logs its commands and the wheels' measured angle; after ``estima
 seconds the surrogate's servo fits the dead time to them (:meth:`Servo.fit_dead_time`) and,
 where it differs from the surrogate's own and is at least ``switch_from`` periods, the drive
 goes on with the bank's controller of that dead time, frozen (event ``switched``):
-multiple-model adaptation, not a DHP update.
+multiple-model adaptation, not a DHP update. A dead time that differs but is shorter goes back
+to the offline gains and stops learning (event ``frozen``): the surrogate's derivatives do not
+hold that delay.
 """
 
 from __future__ import annotations
@@ -276,12 +278,16 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
         recorder.applied(plant.last_applied)
         recorder.observed(plant.ts.observation, env.task.cost)
         if plant.steps == estimate_at:
-            switched = _switch(params.servo, plant, config.bank, controller.previews, config.switch_from)
-            if switched is not None:
-                bank_ctrl, detail = switched
-                ctrl = TSKController(bank_ctrl.gains.copy(), bank_ctrl.antecedents, dict(bank_ctrl.metadata))
-                offline, reference, adapting = bank_ctrl.gains.copy(), bank_ctrl, False
-                events.append({"time": step * dt, "kind": "switched", "detail": detail})
+            kind, chosen, detail = _measured(params.servo, plant, config.bank, controller.previews,
+                                             config.switch_from)
+            if kind == "switched":
+                ctrl = TSKController(chosen.gains.copy(), chosen.antecedents, dict(chosen.metadata))
+                offline, reference = chosen.gains.copy(), chosen
+            elif kind == "frozen":  # the surrogate's derivatives lack this dead time: learning on them would mislead
+                ctrl.gains[:] = offline
+            if kind is not None:
+                adapting = False
+                events.append({"time": step * dt, "kind": kind, "detail": detail})
         gains.append(ctrl.gains.copy())
         step += 1
         recent.append(env.task.cost)
@@ -305,19 +311,23 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
     return AdaptResult(trace, np.asarray(gains), events, adapted, updates, critic)
 
 
-def _switch(servo, plant: MuJoCoPlant, bank: str, previews: dict, switch_from: int):
-    """The bank's controller of the dead time the drive so far measures, and why; None where that
-    is the surrogate's own dead time or below ``switch_from`` (the drive goes on as it was)."""
+def _measured(servo, plant: MuJoCoPlant, bank: str, previews: dict, switch_from: int):
+    """What the dead time the drive so far measures asks for: ``(kind, controller, detail)`` with
+    ``kind`` None (the surrogate's own dead time: the drive goes on as it was), ``"switched"``
+    (at least ``switch_from`` periods: the bank's controller of it) or ``"frozen"`` (another dead
+    time below ``switch_from``: the offline gains, learning stopped)."""
     dead, errors = servo.fit_dead_time(np.array(plant.commands), np.array(plant.angles))
-    if dead == servo.dead_time or dead < switch_from:
-        return None
+    detail = (f"dead time {dead} periods measured ({errors[dead] * 1e3:.2f} mrad rms; "
+              f"{errors[servo.dead_time] * 1e3:.2f} at the surrogate's {servo.dead_time})")
+    if dead == servo.dead_time:
+        return None, None, detail
+    if dead < switch_from:
+        return "frozen", None, detail + f": below switch_from {switch_from}, the offline gains, learning stopped"
     chosen = load_bank(bank)[dead]
     if chosen.previews != previews:
         raise ValueError(f"the bank's controller for {dead} periods looks ahead {chosen.previews}, the drive's "
                          f"task {previews}: tune the bank with the run's own settings")
-    return chosen, (f"dead time {dead} periods measured ({errors[dead] * 1e3:.2f} mrad rms; "
-                    f"{errors[servo.dead_time] * 1e3:.2f} at the surrogate's {servo.dead_time}): "
-                    f"{bank_file(bank, dead)}")
+    return "switched", chosen, detail + f": {bank_file(bank, dead)}"
 
 
 _HALF_RANGE = (np.asarray(ACTION_SPEC.maximum) - np.asarray(ACTION_SPEC.minimum)) / 2.0
