@@ -81,7 +81,8 @@ class AdaptConfig:
     # after estimate_after seconds, switch to the one of the dead time measured (module docstring)
     bank: str | None = None
     estimate_after: float = 1.0  # s of driving the dead time is fitted over
-    switch_from: int = 1  # periods: a measured dead time below this keeps the drive's own controller
+    # periods: from here the bank's controller drives; a shorter measured one (not the surrogate's) freezes
+    switch_from: int = 4
 
     def __post_init__(self):
         if self.derivatives not in DERIVATIVES:
