@@ -132,17 +132,23 @@ class MuJoCoPlant:
     """``dhp.learn.train``'s model protocol over a MuJoCo task: the states are measured, the
     Jacobians are the surrogate's at the measured state. ``applied(u)`` maps the controller's
     action to what reaches the car (a delay, for instance; default: as it is); ``sensed(R)``
-    the true state to the measured one, once per step (sensor noise; default: exact)."""
+    the true state to the measured one, once per step (sensor noise; default: exact). With
+    ``log_steering`` (a surrogate with a servo), each step's steering command and the wheels'
+    measured mean angle after it are kept (``commands``, ``angles``: what a bank measures the
+    dead time from)."""
 
     def __init__(self, env, surrogate: Surrogate, applied: Callable[[np.ndarray], np.ndarray] | None = None,
-                 sensed: Callable[[np.ndarray], np.ndarray] | None = None, rls: RLSConfig | None = None):
+                 sensed: Callable[[np.ndarray], np.ndarray] | None = None, rls: RLSConfig | None = None,
+                 log_steering: bool = False):
+        if log_steering and surrogate.servo is None:
+            raise ValueError("logging the steering needs a surrogate with a servo (its measured wheel angle)")
         self.env, self.sur = env, surrogate
         self.rls_config, self.rls = rls, None  # with a config: the derivatives from a local model (dhp.evaluate.rls)
         self._previous = None  # (R, u) of the step before, for the local model's increments
         self.applied = applied or (lambda u: u)
         self.sensed = sensed or (lambda R: R)
         self.steps = 0
-        self.commands, self.angles = [], []  # each step's steering command and the wheels' mean angle after it
+        self.commands, self.angles = ([], []) if log_steering else (None, None)
         dead = 0 if surrogate.servo is None else surrogate.servo.dead_time
         self.waiting = np.zeros(dead)  # the controller's last commands, newest first (the servo's dead time)
         self.lag = None  # a compliance's lag (dhp.surrogate.servo): at rest at the first state, then the model's
@@ -194,8 +200,9 @@ class MuJoCoPlant:
         if self.lag is not None:
             self.lag = model.X[0, -COMPLIANCE_STATES:].copy()
         self._reached(self.env.step(self.last_applied))
-        self.commands.append(float(u[0, 0]))
-        self.angles.append(float(np.mean(self.env.physics.steering_angles())))
+        if self.commands is not None:
+            self.commands.append(float(u[0, 0]))
+            self.angles.append(float(self.servo_state[1]))  # the wheels' mean angle, as _measure_servo read it
         self.steps += 1
         R_after = self._R()
         dR_dR, dR_du = model.dR_dR, model.dR_du
@@ -235,6 +242,8 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
     ctrl = TSKController(controller.gains.copy(), controller.antecedents, dict(controller.metadata))
     critic = copy.deepcopy(critic) if critic is not None else controller.critic()
     params = params or controller.surrogate_params()
+    if config.bank is not None and params.servo is None:
+        raise ValueError("AdaptConfig.bank measures the dead time with the surrogate's servo: this surrogate has none")
     spec_track, speed = env.task.track, env.task.speed
     sur = Surrogate(params, Roads([spec_track]), v_hat=speed, **controller.previews)
     pc = PaperCost(cost)
@@ -245,12 +254,11 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
     ahead = drive_surrogate(sur, reference.policy, pc, max_time=2.5 * spec_track.length / speed + 10.0)[0]
     expected = np.convolve(ahead.cost, np.ones(window) / window)[:len(ahead.cost)]
     expected_ye = np.abs(ahead.state[:, 3])
-    plant = MuJoCoPlant(env, sur, applied, sensed, rls=config.rls if config.derivatives == "rls" else None)
+    plant = MuJoCoPlant(env, sur, applied, sensed, rls=config.rls if config.derivatives == "rls" else None,
+                        log_steering=config.bank is not None)
     recorder = Recorder(env)
     gains, events, recent = [], [], []
     adapting, updates, step = True, 0, 0
-    if config.bank is not None and params.servo is None:
-        raise ValueError("AdaptConfig.bank measures the dead time with the surrogate's servo: this surrogate has none")
     estimate_at = int(round(config.estimate_after / dt)) if config.bank is not None else None
 
     recorder.observed(plant.ts.observation, env.task.cost)
