@@ -74,23 +74,29 @@ class ScheduledLQR:
         lat = np.stack([np.interp(v, self.speeds, self._lat[:, j]) for j in range(self._lat.shape[1])], axis=1)
         return lat, np.interp(v, self.speeds, self._lon), np.interp(v, self.speeds, self._kappa0)
 
-    def _feedforward(self, R: np.ndarray, road: np.ndarray) -> np.ndarray:
-        """The steady single-track steering of the road's curvature at the car's speed (N,)."""
-        v = R[:, 1]
-        return (self.params.wheelbase + self.k_us * v * v) * road[:, 3]
+    @property
+    def _queued(self) -> bool:
+        """Whether the lateral gains read commands in flight (a design through a dead time, not static)."""
+        return self._lat.shape[1] > 4
 
-    def forward(self, R: np.ndarray, road: np.ndarray):
+    def _command(self, R: np.ndarray, road: np.ndarray):
+        """The actions (N, 2), unclipped, and their steering's feedforward part (N,): the steady
+        single-track steering of the road's curvature at the car's speed."""
         beta, v, rho, y_e, psi_e = R[:, 0], R[:, 1], R[:, 2], R[:, 3], R[:, 4]
         _, _, v_hat, k, rho_ahead = road.T
         lat, k_v, kappa0 = self.gains(v)
         x = np.column_stack([beta, rho - v * k, y_e, psi_e])
-        if self._lat.shape[1] > 4:  # through a dead time, with the commands in flight
+        if self._queued:
             x = np.column_stack([x, self._queue(R.shape[0])])
-        delta = self._feedforward(R, road) - np.sum(lat * x, axis=1)
+        feedforward = (self.params.wheelbase + self.k_us * v * v) * k
+        delta = feedforward - np.sum(lat * x, axis=1)
         k_ahead = rho_ahead / np.maximum(v, 1.0)
         v_target = np.minimum(v_hat, np.sqrt(self.lat_acc_limit / np.maximum(k_ahead, 1e-9)))
         kappa = kappa0 - k_v * (v - v_target)
-        return np.column_stack([delta, kappa]), None, None
+        return np.column_stack([delta, kappa]), feedforward
+
+    def forward(self, R: np.ndarray, road: np.ndarray):
+        return self._command(R, road)[0], None, None
 
     def _queue(self, cars: int) -> np.ndarray:
         if self._in_flight is None:
@@ -107,9 +113,10 @@ class ScheduledLQR:
     def policy(self, R: np.ndarray, road: np.ndarray) -> np.ndarray:
         """Batched actions (N, 2) clipped to the task's action spec. With a dead time, each call is
         one control step: the command's feedback part (after the clip) joins the car's queue."""
-        u = clip_action(self.forward(R, road)[0])
-        if self._lat.shape[1] > 4:
-            self._in_flight = np.column_stack([self._in_flight[:, 1:], u[:, 0] - self._feedforward(R, road)])
+        u, feedforward = self._command(R, road)
+        u = clip_action(u)
+        if self._queued:
+            self._in_flight = np.column_stack([self._in_flight[:, 1:], u[:, 0] - feedforward])
         return u
 
     @property
