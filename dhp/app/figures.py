@@ -215,8 +215,8 @@ def sweep_by_delay(modes: dict[str, list[dict]], path: Path) -> Path:
         for bar, b in zip(bars, rows):
             ax.text(bar.get_x() + bar.get_width() / 2, bar.get_height() + 1, str(b["passed"]), ha="center",
                     va="bottom", fontsize=7)
-    ax.set_xticks(x, [f"{lo:.0f}-{hi:.0f} ms\n({b['cases']} cases)" for b, (lo, hi) in
-                      zip(bins, (b["steer_delay_ms"] for b in bins))])
+    ax.set_xticks(x, [f"{b['steer_delay_ms'][0]:.0f}-{b['steer_delay_ms'][1]:.0f} ms\n({b['cases']} cases)"
+                      for b in bins])
     ax.axhline(90.0, color="k", ls=":", lw=0.8)
     ax.set_ylim(0, 112)
     ax.set_ylabel("cases passed (%): within 1 m, no crash")
