@@ -203,8 +203,8 @@ def _road_tab(r) -> rrb.Container:
                                         plot_legend=rrb.PlotLegend(visible=True)))
     # The eye follows the chassis' first geom: tracking needs an entity that draws something.
     scene = rrb.Spatial3DView(
-        origin=f"world/{name}", name=f"{name}: MuJoCo car (solid), " + ", ".join(
-            f"{PLANTS[p][0]} (outline)" for p in plants if p != "mujoco"),
+        origin=f"world/{name}", name=f"{name}: " + ", ".join(
+            ["MuJoCo car (solid)"] + [f"{PLANTS[p][0]} (outline)" for p in plants if p != "mujoco"]),
         eye_controls=rrb.EyeControls3D(tracking_entity=f"world/{name}/mujoco/chassis/geom_0",
                                        position=[-30.0, -16.0, 12.0], look_target=[0.0, 0.0, 0.0],
                                        eye_up=[0.0, 0.0, 1.0]))
