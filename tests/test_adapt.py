@@ -14,6 +14,9 @@ from dhp.learn.fuzzy import TSKController
 from dhp.learn.train import DHPConfig
 
 CONTROLLER = "tests/data/controller.json"
+# Learning from the first step: the tests of what learning does and of its guards drive the nominal car,
+# which the default dead zone keeps frozen (test_the_dead_zone_...).
+LEARNING = AdaptConfig(dead_zone=None)
 
 
 @pytest.fixture(scope="module")
@@ -27,8 +30,8 @@ def _env(ctrl, road="s_curve_04"):
 
 def test_adapting_learns_while_driving_and_leaves_the_offline_controller_alone(controller):
     offline = controller.gains.copy()
-    res = adapt_drive(_env(controller), controller)
-    assert res.trace.status == "finished" and res.events == []
+    res = adapt_drive(_env(controller), controller, config=LEARNING)
+    assert res.trace.status == "finished" and res.events == [] and res.learning_from == 0.0
     assert res.updates == len(res.gains) > 500  # one update per control step
     assert np.all(np.isfinite(res.gains))
     moved = np.max(np.abs(res.gains[-1] - offline))
@@ -40,7 +43,7 @@ def test_adapting_learns_while_driving_and_leaves_the_offline_controller_alone(c
 
 def test_a_diverging_update_is_caught_rolled_back_and_reported(controller):
     # Every update "explodes" past a tiny max_gain_step: the first one is caught before any gain moves.
-    exploding = AdaptConfig(dhp=DHPConfig(trust_gain_step=1e-12, max_gain_step=1e-12))
+    exploding = AdaptConfig(dhp=DHPConfig(trust_gain_step=1e-12, max_gain_step=1e-12), dead_zone=None)
     res = adapt_drive(_env(controller), controller, config=exploding)
     assert [e["kind"] for e in res.events] == ["diverged"] and "exceeds max_gain_step" in res.events[0]["detail"]
     assert res.updates == 0
@@ -51,7 +54,7 @@ def test_a_diverging_update_is_caught_rolled_back_and_reported(controller):
 
 def test_a_rising_running_cost_rolls_back_to_the_offline_gains(controller):
     # A fast learner and a rollback at any cost above the offline controller's own expected cost.
-    strict = with_rates(AdaptConfig(rollback_factor=1.0, rollback_floor=0.0), actor_lr=5e-3)
+    strict = with_rates(AdaptConfig(rollback_factor=1.0, rollback_floor=0.0, dead_zone=None), actor_lr=5e-3)
     res = adapt_drive(_env(controller, "s_curve_09"), controller, config=strict)
     kinds = [e["kind"] for e in res.events]
     assert kinds == ["rollback"], res.events
@@ -59,6 +62,31 @@ def test_a_rising_running_cost_rolls_back_to_the_offline_gains(controller):
     np.testing.assert_array_equal(res.gains[-1], controller.gains)  # back to the offline gains ...
     assert all(np.array_equal(g, controller.gains) for g in res.gains[when:])  # ... and frozen after
     assert res.updates == when
+
+
+def test_the_dead_zone_keeps_the_offline_controller_where_the_surrogate_predicts_the_car(controller):
+    """The default dead zone: on the nominal car the surrogate predicts every step within the zone,
+    so nothing is learned and the drive is the frozen controller's own, step for step; on a car 20 %
+    heavier with 20 % less grip the surrogate misses, and learning starts after a window."""
+    from dhp.evaluate import sweep
+    from dhp.evaluate.validate import drive_mujoco
+
+    res = adapt_drive(_env(controller), controller)
+    assert res.learning_from is None and res.updates == 0 and res.events == []
+    assert all(np.array_equal(g, controller.gains) for g in res.gains)
+    frozen = drive_mujoco(controller, tasks.road("s_curve_04"), "U2", "magic_formula", controller.vehicle,
+                          controller.previews)
+    np.testing.assert_allclose(res.trace.state, frozen.state, rtol=0, atol=1e-9)
+    (case,) = sweep.fixed_cases({"mass_scale": 1.2, "friction": 0.8}, specs=[tasks.road("s_curve_04")])
+    env, applied, sensed = sweep._case_env(case, controller, None, None)
+    heavy = adapt_drive(env, controller, applied=applied, sensed=sensed)
+    assert heavy.learning_from is not None and heavy.learning_from >= AdaptConfig().window
+    start = int(round(heavy.learning_from / 0.02))
+    assert heavy.updates > 0 and all(np.array_equal(g, controller.gains) for g in heavy.gains[:start])
+    assert not np.array_equal(heavy.gains[start], controller.gains)  # the first update, where the zone let it
+    assert heavy.controller.metadata["adapted"]["learning_from"] == heavy.learning_from
+    with pytest.raises(ValueError, match=r"dead_zone must be None or three positive errors .* got \(0.0, 1.0, 1.0\)"):
+        AdaptConfig(dead_zone=(0.0, 1.0, 1.0))
 
 
 def test_bad_adapt_settings_are_refused():
@@ -105,12 +133,12 @@ def test_ctrl_c_during_adapt_writes_nothing(tmp_path, interrupt_stage):
 def test_learning_is_carried_from_drive_to_drive_but_not_from_a_rolled_back_one(controller):
     from dhp.evaluate.adapt import adapt_drives
 
-    runs = adapt_drives(lambda: _env(controller), controller, 2)
+    runs = adapt_drives(lambda: _env(controller), controller, 2, config=LEARNING)
     assert [r.events for r in runs] == [[], []]
     # Drive 2 starts where drive 1 ended (its first update moves the gains by at most the trust region).
     assert np.max(np.abs(runs[1].gains[0] - runs[0].gains[-1])) <= 0.02 + 1e-12
     assert np.max(np.abs(runs[1].gains[0] - controller.gains)) > 1e-4
-    strict = with_rates(AdaptConfig(rollback_factor=1.0, rollback_floor=0.0), actor_lr=5e-3)
+    strict = with_rates(AdaptConfig(rollback_factor=1.0, rollback_floor=0.0, dead_zone=None), actor_lr=5e-3)
     rolled = adapt_drives(lambda: _env(controller, "s_curve_09"), controller, 2, config=strict)
     assert [e["kind"] for r in rolled for e in r.events] == ["rollback", "rollback"]
     np.testing.assert_array_equal(rolled[1].gains[0] - rolled[0].gains[0], 0)  # drive 2 started afresh
@@ -122,7 +150,8 @@ def test_the_kept_controller_is_the_best_clean_drive_that_beat_the_frozen_one(co
     from dhp.evaluate.adapt import adapt_drives, keep_best
     from dhp.evaluate.metrics import road_metrics
 
-    clean = AdaptConfig(rollback_margin=None)  # two clean drives (the margin rolls this controller back on this road)
+    # two clean drives (the margin rolls this controller back on this road)
+    clean = AdaptConfig(rollback_margin=None, dead_zone=None)
     runs = adapt_drives(lambda: _env(controller, "s_curve_05"), controller, 2, config=clean)
     assert [r.events for r in runs] == [[], []]
     costs = [road_metrics(r.trace, 0.02)["cost"] for r in runs]
@@ -161,7 +190,7 @@ def test_adapting_with_a_servo_surrogate_measures_the_servos_states_in_mujoco(co
     assert R[0, 8] == pytest.approx(float(np.mean(env.physics.steering_angles())))
     np.testing.assert_allclose(R[0, 9:], commands[::-1][:2])  # the newest first
     critic = TSKCritic(controller.antecedents, r_scale=scales(4))
-    res = adapt_drive(_env(controller), controller, params=params, critic=critic)
+    res = adapt_drive(_env(controller), controller, params=params, critic=critic, config=LEARNING)
     assert res.trace.status == "finished" and res.updates > 500
     assert np.max(np.abs(res.critic.weights[:, :, 7:])) > 0  # it learned on the servo's states
 
@@ -207,7 +236,7 @@ def test_adapting_on_a_local_model_learned_online(controller):
     from dhp.evaluate.rls import RLSConfig
     from dhp.surrogate.bicycle import Roads, Surrogate
 
-    res = adapt_drive(_env(controller), controller, config=AdaptConfig(derivatives="rls"))
+    res = adapt_drive(_env(controller), controller, config=AdaptConfig(derivatives="rls", dead_zone=None))
     assert res.trace.status == "finished" and res.updates > 500 and res.events == []
     env = _env(controller)
     sur = Surrogate(controller.surrogate_params(), Roads([env.task.track]), v_hat=env.task.speed,
@@ -229,10 +258,10 @@ def test_adapting_on_a_local_model_learned_online(controller):
 def test_a_lateral_error_past_the_offline_controllers_expected_one_rolls_back(controller):
     """rollback_margin: a fast learner is rolled back as soon as |y_e| leaves the offline
     controller's own expected |y_e| (its surrogate drive) by the margin, long before the 1 m line."""
-    fast = with_rates(AdaptConfig(rollback_margin=None, action_trust=None), actor_lr=5e-3)
+    fast = with_rates(AdaptConfig(rollback_margin=None, action_trust=None, dead_zone=None), actor_lr=5e-3)
     loose = adapt_drive(_env(controller, "s_curve_09"), controller, config=fast)
     guarded = adapt_drive(_env(controller, "s_curve_09"), controller,
-                          config=AdaptConfig(dhp=fast.dhp, rollback_margin=0.02, action_trust=None))
+                          config=AdaptConfig(dhp=fast.dhp, rollback_margin=0.02, action_trust=None, dead_zone=None))
     assert [e["kind"] for e in guarded.events] == ["rollback"]
     assert not loose.events or loose.events[0]["time"] > guarded.events[0]["time"]
     when = int(round(guarded.events[0]["time"] / 0.02))
@@ -247,7 +276,8 @@ def test_the_action_trust_region_holds_the_adapted_action_near_the_offline_one(c
     from tasks.interface import ACTION_SPEC
 
     trust = 0.02
-    config = AdaptConfig(dhp=with_rates(AdaptConfig(), actor_lr=5e-3).dhp, action_trust=trust, rollback_margin=None)
+    config = AdaptConfig(dhp=with_rates(AdaptConfig(), actor_lr=5e-3).dhp, action_trust=trust, rollback_margin=None,
+                         dead_zone=None)
     res = adapt_drive(_env(controller, "s_curve_09"), controller, config=config)
     half = (np.asarray(ACTION_SPEC.maximum) - np.asarray(ACTION_SPEC.minimum)) / 2
     width = len(controller.critic().r_scale)
@@ -292,7 +322,7 @@ def test_with_a_bank_the_drive_measures_the_steering_dead_time_and_switches_to_i
     bank = _bank(tmp_path / "bank", controller)
     params = replace(controller.surrogate_params(), servo=Servo(
         0.0223, natural_frequency=81.3, compliance=Compliance((0.0,) * 3, (-0.106, 0.449, -0.137), 0.8)))
-    config = AdaptConfig(bank=bank)
+    config = AdaptConfig(bank=bank, dead_zone=None)
     for delay, switched in ((0.08, True), (0.0, False)):
         (case,) = sweep.fixed_cases({"steer_delay": delay, "sensor_noise": 1.0}, specs=[tasks.road("s_curve_04")])
         env, applied, sensed = sweep._case_env(case, controller, None, None)

@@ -390,6 +390,7 @@ def adapt_stage(controller: TSKController, out: Path, specs: list, tyres: str = 
         kept_metrics = m_frozen if kept is None else road_metrics(  # the kept controller, driven frozen once more
             drive_mujoco(kept, spec, "U2", tyres, car, controller.previews), CONTROL_TIMESTEP)
         rows[spec.name] = {"frozen": m_frozen, "adapting": m_adapt, "updates": res.updates, "events": res.events,
+                           "learning_from": res.learning_from,
                            "cost_ratio": m_adapt["cost"] / max(m_frozen["cost"], 1e-12),
                            "max_abs_ye_change": m_adapt["max_abs_ye"] - m_frozen["max_abs_ye"],
                            "drives": [{"max_abs_ye": m["max_abs_ye"], "cost": m["cost"], "updates": r.updates,

@@ -60,16 +60,22 @@ def print_comparison(console, doc: dict) -> None:
     console.print(t)
 
 
+def _learning_from(time: float | None) -> str:
+    """When a drive's dead zone let learning start (``AdaptConfig.dead_zone``)."""
+    return "never (dead zone)" if time is None else f"{time:.1f} s"
+
+
 def print_adapt(console, doc: dict) -> None:
     """Each road frozen beside adapting (``dhpcar adapt``), a worse adapting J in yellow."""
     s = doc["summary"]
     t = table(f"Online DHP in MuJoCo: {s['roads']} roads, {s['rolled_back']} rolled back, {s['diverged']} diverged",
-              ("road", "J frozen", "J adapting", "ratio", "max |y_e| frozen", "adapting", "updates", "events"))
+              ("road", "J frozen", "J adapting", "ratio", "max |y_e| frozen", "adapting", "learning from", "updates",
+               "events"))
     for name, r in doc["roads"].items():
         ratio = f"{r['cost_ratio']:.2f}"
         t.add_row(name, f"{r['frozen']['cost']:.2f}", f"{r['adapting']['cost']:.2f}",
                   ratio if r["cost_ratio"] <= 1.05 else f"[yellow]{ratio}[/]", f"{r['frozen']['max_abs_ye']:.2f}",
-                  f"{r['adapting']['max_abs_ye']:.2f}", str(r["updates"]),
+                  f"{r['adapting']['max_abs_ye']:.2f}", _learning_from(r.get("learning_from", 0.0)), str(r["updates"]),
                   ", ".join(f"{e['kind']} at {e['time']:.1f} s" for e in r["events"]) or "-")
     console.print(t)
     if doc.get("drives", 1) > 1:

@@ -25,6 +25,14 @@ of the offline controller's (its gains' departure scaled down where it would not
 reported, and the gains after every update are kept (``AdaptResult.gains``) for the
 recording. The offline controller passed in is never modified (adaptation works on a copy).
 
+A dead zone (``AdaptConfig.dead_zone``, the classical robust-adaptive-control modification):
+learning starts only once the surrogate's one-step prediction at the measured state misses
+MuJoCo's measured next state, averaged over ``window``, by more than the zone in sideslip,
+lateral error or heading error. Where the surrogate predicts the car as well as it predicts
+the nominal car, the offline tuning is already its optimum, and updates driven by the
+remaining noise of the Jacobians could only make it worse (README, Online DHP). The guards
+above judge only a learning drive.
+
 Estimate and switch (``AdaptConfig.bank``): online DHP on the surrogate's derivatives cannot
 learn a steering dead time the surrogate does not have (README, Robustness). With a bank of
 controllers tuned offline through 0-5 periods of dead time (``examples/told_dhp.py`` writes
@@ -58,6 +66,7 @@ from dhp.surrogate.servo import COMPLIANCE_STATES, MAX_DEAD_TIME
 from tasks.interface import ACTION_SPEC
 
 DERIVATIVES = ("surrogate", "rls")
+PREDICTED = [0, 3, 4]  # R's beta, y_e, psi_e: the states the dead zone compares (AdaptConfig.dead_zone)
 
 
 @dataclass(frozen=True)
@@ -83,6 +92,10 @@ class AdaptConfig:
     estimate_after: float = 1.0  # s of driving the dead time is fitted over
     # periods: from here the bank's controller drives; a shorter measured one (not the surrogate's) freezes
     switch_from: int = 4
+    # the one-step prediction error (beta rad, y_e m, psi_e rad) the surrogate must miss by, averaged over
+    # window, before learning starts (None: from the first step); about 3x the nominal car's worst over the
+    # 15 validation roads (0.09 mrad, 0.11 mm, 0.021 mrad; every case of the 200-case sweep misses by more)
+    dead_zone: tuple[float, float, float] | None = (2.5e-4, 3.0e-4, 6.0e-5)
 
     def __post_init__(self):
         if self.derivatives not in DERIVATIVES:
@@ -106,6 +119,10 @@ class AdaptConfig:
         if not (isinstance(self.switch_from, int) and 1 <= self.switch_from <= MAX_DEAD_TIME):
             raise ValueError(f"switch_from must be an integer number of periods in [1, {MAX_DEAD_TIME}], "
                              f"got {self.switch_from!r}")
+        if self.dead_zone is not None and not (len(self.dead_zone) == 3 and all(
+                np.isfinite(z) and z > 0 for z in self.dead_zone)):
+            raise ValueError(f"dead_zone must be None or three positive errors (beta rad, y_e m, psi_e rad), "
+                             f"got {self.dead_zone!r}")
         if self.bank is not None:
             missing = [str(bank_file(self.bank, d)) for d in range(MAX_DEAD_TIME + 1)
                        if not bank_file(self.bank, d).is_file()]
@@ -148,6 +165,7 @@ class MuJoCoPlant:
         self.applied = applied or (lambda u: u)
         self.sensed = sensed or (lambda R: R)
         self.steps = 0
+        self.prediction_error = np.zeros(len(PREDICTED))  # the surrogate's one-step miss of the last step
         self.commands, self.angles = ([], []) if log_steering else (None, None)
         dead = 0 if surrogate.servo is None else surrogate.servo.dead_time
         self.waiting = np.zeros(dead)  # the controller's last commands, newest first (the servo's dead time)
@@ -205,6 +223,7 @@ class MuJoCoPlant:
             self.angles.append(float(self.servo_state[1]))  # the wheels' mean angle, as _measure_servo read it
         self.steps += 1
         R_after = self._R()
+        self.prediction_error = model.R[0, PREDICTED] - R_after[0, PREDICTED]
         dR_dR, dR_du = model.dR_dR, model.dR_du
         if self.rls_config is not None:
             if self.rls is None:  # the surrogate's Jacobians at the first step are the prior
@@ -227,6 +246,7 @@ class AdaptResult:
     controller: TSKController  # the adapted controller at the end (a copy)
     updates: int  # gain updates made
     critic: TSKCritic  # the critic at the end (to go on from in a later drive)
+    learning_from: float | None = None  # s, when the dead zone let learning start (None: it never did)
 
 
 def adapt_drive(env, controller: TSKController, params: BicycleParams | None = None, cost: str = "U2",
@@ -257,15 +277,17 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
     plant = MuJoCoPlant(env, sur, applied, sensed, rls=config.rls if config.derivatives == "rls" else None,
                         log_steering=config.bank is not None)
     recorder = Recorder(env)
-    gains, events, recent = [], [], []
+    gains, events, recent, missed = [], [], [], []
     adapting, updates, step = True, 0, 0
+    learning_from = 0.0 if config.dead_zone is None else None
     estimate_at = int(round(config.estimate_after / dt)) if config.bank is not None else None
 
     recorder.observed(plant.ts.observation, env.task.cost)
     while not plant.ts.last():
         X = plant.frenet()
         stepped_before = plant.steps
-        if adapting:
+        learning = adapting and learning_from is not None
+        if learning:
             before = ctrl.gains.copy()
             try:
                 dhp_step(ctrl, critic, pc, plant, X, np.zeros((1, 2)), config.dhp, step=step)
@@ -301,13 +323,18 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
         step += 1
         recent.append(env.task.cost)
         recent = recent[-window:]
+        if learning_from is None:
+            missed = (missed + [plant.prediction_error])[-window:]
+            if len(missed) == window and np.any(np.abs(np.mean(missed, axis=0)) > config.dead_zone):
+                learning_from = step * dt
         y_e = float(plant.ts.observation["state"][3])
         limit = config.rollback_factor * (expected[min(step, len(expected) - 1)] + config.rollback_floor)
         full = len(recent) == window  # the running cost is judged over a whole window, not its first steps
         ye_limit = config.rollback_lateral_error
         if config.rollback_margin is not None:  # the offline controller's expected |y_e| here, plus the margin
             ye_limit = min(ye_limit, expected_ye[min(step, len(expected_ye) - 1)] + config.rollback_margin)
-        if adapting and ((full and np.mean(recent) > limit) or abs(y_e) > ye_limit):
+        learning = adapting and learning_from is not None
+        if learning and ((full and np.mean(recent) > limit) or abs(y_e) > ye_limit):
             ctrl.gains[:] = offline
             adapting = False
             events.append({"time": step * dt, "kind": "rollback",
@@ -316,8 +343,9 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
     trace = recorder.trace()
     adapted = TSKController(ctrl.gains.copy(), ctrl.antecedents,
                             {**controller.metadata, "adapted": {"updates": updates, "events": events,
+                                                                "learning_from": learning_from,
                                                                 "config": config.to_dict()}})
-    return AdaptResult(trace, np.asarray(gains), events, adapted, updates, critic)
+    return AdaptResult(trace, np.asarray(gains), events, adapted, updates, critic, learning_from)
 
 
 def _measured(servo, plant: MuJoCoPlant, bank: str, previews: dict, switch_from: int):
