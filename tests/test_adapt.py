@@ -350,3 +350,47 @@ def test_with_a_bank_the_drive_measures_the_steering_dead_time_and_switches_to_i
     shutil.rmtree(tmp_path / "bank" / "dead_time_2")
     with pytest.raises(ValueError, match="a controller per dead time 0-5 is needed; missing .*dead_time_2"):
         AdaptConfig(bank=bank)
+
+
+def test_a_library_model_that_predicts_the_car_better_takes_over(controller, tmp_path):
+    """A car on tyres of 0.7 friction: when the dead zone opens, the library's model with tyres of
+    0.7 predicts it better than the drive's own surrogate, and that model's controller drives on,
+    frozen. With 80 ms of steering delay instead the low-grip model predicts worse: nothing
+    switches and the drive learns. On the nominal car the zone never opens."""
+    from dataclasses import replace
+
+    from dhp.evaluate import sweep
+
+    params = controller.surrogate_params()
+    grip = {name: replace(getattr(params, name), D=0.7 * getattr(params, name).D)
+            for name in ("front", "rear", "drive")}
+    metadata = {k: v for k, v in controller.metadata.items() if k != "critic"}
+    low_grip = TSKController(controller.gains * [1.0, 1.0, 0.8, 1.0, 1.0, 1.0], controller.antecedents,
+                             {**metadata, "trained_on": {"params": replace(params, **grip).to_dict()}})
+    low_grip.save(tmp_path / "low_grip.json")
+    config = AdaptConfig(library=(str(tmp_path / "low_grip.json"),))
+
+    def drive(**perturbation):
+        (case,) = sweep.fixed_cases(perturbation, specs=[tasks.road("s_curve_04")])
+        env, applied, sensed = sweep._case_env(case, controller, None, None)
+        return adapt_drive(env, controller, config=config, applied=applied, sensed=sensed)
+
+    res = drive(friction=0.7)
+    (event,) = res.events
+    assert event["kind"] == "switched" and "low_grip.json predicts the car" in event["detail"]
+    assert event["time"] == pytest.approx(res.learning_from)
+    start = int(round(res.learning_from / 0.02))
+    assert all(np.array_equal(g, controller.gains) for g in res.gains[:start])
+    np.testing.assert_array_equal(res.gains[start], low_grip.gains)  # the library's controller from the switch
+    assert np.all(res.gains[-1] == res.gains[start]) and res.updates == 0  # frozen
+    delayed = drive(steer_delay=0.08)
+    assert delayed.learning_from is not None and not [e for e in delayed.events if e["kind"] == "switched"]
+    assert delayed.updates > 0
+    nominal = drive()
+    assert nominal.learning_from is None and nominal.events == [] and nominal.updates == 0
+    with pytest.raises(ValueError, match="a library is consulted when the dead zone opens"):
+        AdaptConfig(library=config.library, dead_zone=None)
+    with pytest.raises(ValueError, match="library: controller files needed .*missing .*nowhere.json"):
+        AdaptConfig(library=(str(tmp_path / "nowhere.json"),))
+    with pytest.raises(ValueError, match=r"library_ratio must be in \(0, 1\], got 0"):
+        AdaptConfig(library_ratio=0)

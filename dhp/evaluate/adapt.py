@@ -43,6 +43,12 @@ goes on with the bank's controller of that dead time, frozen (event ``switched``
 multiple-model adaptation, not a DHP update. A dead time that differs but is shorter goes back
 to the offline gains and stops learning (event ``frozen``): the surrogate's derivatives do not
 hold that delay.
+
+A library of models (``AdaptConfig.library``; :mod:`dhp.evaluate.library`): controllers each with
+the surrogate it was tuned on (another tyre model's, another car's). Every one of their surrogates
+predicts every period beside the drive's own; when the dead zone opens, the controller whose
+surrogate predicts the car best over the last window drives on, frozen (event ``switched``), if
+its miss is within ``library_ratio`` of the own surrogate's: multiple-model adaptation again.
 """
 
 from __future__ import annotations
@@ -55,6 +61,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dhp.evaluate.library import PREDICTED, ModelLibrary, ServoReading, frenet, score
 from dhp.evaluate.rls import RecursiveLeastSquares, RLSConfig
 from dhp.evaluate.rollout import Recorder, Trace, drive_surrogate
 from dhp.learn.cost import PaperCost
@@ -62,11 +69,10 @@ from dhp.learn.critic import TSKCritic
 from dhp.learn.fuzzy import TSKController
 from dhp.learn.train import DHPConfig, TrainingDiverged, dhp_step
 from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, Transition
-from dhp.surrogate.servo import COMPLIANCE_STATES, MAX_DEAD_TIME
+from dhp.surrogate.servo import MAX_DEAD_TIME
 from tasks.interface import ACTION_SPEC
 
 DERIVATIVES = ("surrogate", "rls")
-PREDICTED = [0, 3, 4]  # R's beta, y_e, psi_e: the states the dead zone compares (AdaptConfig.dead_zone)
 
 
 @dataclass(frozen=True)
@@ -96,6 +102,11 @@ class AdaptConfig:
     # window, before learning starts (None: from the first step); about 3x the nominal car's worst over the
     # 15 validation roads (0.09 mrad, 0.11 mm, 0.021 mrad; every case of the 200-case sweep misses by more)
     dead_zone: tuple[float, float, float] | None = (2.5e-4, 3.0e-4, 6.0e-5)
+    # controller files, each with the surrogate it was tuned on: when the dead zone opens, the one whose
+    # surrogate predicts the car best over the last window drives on, frozen, if it predicts within
+    # library_ratio of the drive's own surrogate's miss (dhp.evaluate.library); None: no library
+    library: tuple[str, ...] | None = None
+    library_ratio: float = 0.5
 
     def __post_init__(self):
         if self.derivatives not in DERIVATIVES:
@@ -123,6 +134,15 @@ class AdaptConfig:
                 np.isfinite(z) and z > 0 for z in self.dead_zone)):
             raise ValueError(f"dead_zone must be None or three positive errors (beta rad, y_e m, psi_e rad), "
                              f"got {self.dead_zone!r}")
+        if not 0.0 < self.library_ratio <= 1.0:
+            raise ValueError(f"library_ratio must be in (0, 1], got {self.library_ratio}")
+        if self.library is not None:
+            if self.dead_zone is None:
+                raise ValueError("a library is consulted when the dead zone opens: it needs a dead_zone")
+            missing = [f for f in self.library if not Path(f).is_file()]
+            if missing or not self.library:
+                raise ValueError(f"library: controller files needed (dhpcar run writes RUN/controller.json); "
+                                 f"missing {', '.join(missing) or 'all'}")
         if self.bank is not None:
             missing = [str(bank_file(self.bank, d)) for d in range(MAX_DEAD_TIME + 1)
                        if not bank_file(self.bank, d).is_file()]
@@ -137,6 +157,12 @@ class AdaptConfig:
 def bank_file(bank: str, dead_time: int) -> Path:
     """A bank's controller tuned through ``dead_time`` periods."""
     return Path(bank) / f"dead_time_{dead_time}" / "controller.json"
+
+
+@functools.lru_cache(maxsize=8)
+def load_library(files: tuple[str, ...]) -> dict[str, TSKController]:
+    """A library's controllers by file (read once per process)."""
+    return {f: TSKController.load(f) for f in files}
 
 
 @functools.lru_cache(maxsize=8)
@@ -156,7 +182,7 @@ class MuJoCoPlant:
 
     def __init__(self, env, surrogate: Surrogate, applied: Callable[[np.ndarray], np.ndarray] | None = None,
                  sensed: Callable[[np.ndarray], np.ndarray] | None = None, rls: RLSConfig | None = None,
-                 log_steering: bool = False):
+                 log_steering: bool = False, library: ModelLibrary | None = None):
         if log_steering and surrogate.servo is None:
             raise ValueError("logging the steering needs a surrogate with a servo (its measured wheel angle)")
         self.env, self.sur = env, surrogate
@@ -167,41 +193,24 @@ class MuJoCoPlant:
         self.steps = 0
         self.prediction_error = np.zeros(len(PREDICTED))  # the surrogate's one-step miss of the last step
         self.commands, self.angles = ([], []) if log_steering else (None, None)
-        dead = 0 if surrogate.servo is None else surrogate.servo.dead_time
-        self.waiting = np.zeros(dead)  # the controller's last commands, newest first (the servo's dead time)
-        self.lag = None  # a compliance's lag (dhp.surrogate.servo): at rest at the first state, then the model's
+        self.reading = ServoReading(surrogate.servo)  # the servo's states as MuJoCo has them
+        self.library = library  # other models predicting every period beside the surrogate (dhp.evaluate.library)
         self._reached(env.reset())
 
     def _reached(self, ts) -> None:
         """A new time step: its measured state and the servo's states, read once."""
         self.ts = ts
         self.measured = np.asarray(self.sensed(ts.observation["state"]), dtype=float).copy()
-        self.servo_state = self._measure_servo()
+        self.servo_state = self.reading.read(self.env.physics, self.measured)
 
-    def _measure_servo(self) -> np.ndarray:
-        """A servo's states as MuJoCo has them: the steering target, the wheels' mean angle (and
-        rate, second order) and the commands still waiting (empty when the surrogate has no
-        servo); then a compliance's lag, a filter of measured features (the surrogate's own update
-        of it, fed the measured state, is exact)."""
-        servo = self.sur.servo
-        if servo is None:
-            return np.zeros(0)
-        physics = self.env.physics
-        rate = [float(np.mean(physics.steering_rates()))] if servo.order == 2 else []
-        state = [[physics.steer_target(), float(np.mean(physics.steering_angles())), *rate], self.waiting]
-        if servo.compliance is not None:
-            if self.lag is None:
-                self.lag = servo.rest(1, state[0][1], body=self.measured[None, :3])[0, -COMPLIANCE_STATES:]
-            state.append(self.lag)
-        return np.concatenate(state)
+    def _body(self) -> list[float]:
+        R = self.measured
+        return [R[0], R[1], R[2], self.ts.observation["progress"][0], R[3], R[4]]
 
     def frenet(self) -> np.ndarray:
         """The measured state as the surrogate's ``X`` (1, ``width``): ``[beta, v, rho, s, y_e, psi_e]``,
         then with a servo the applied angle (the wheels' now) and the servo's states."""
-        R = self.measured
-        body = [R[0], R[1], R[2], self.ts.observation["progress"][0], R[3], R[4]]
-        servo = self.servo_state
-        return np.array([body + ([servo[1], *servo] if len(servo) else [])])
+        return frenet(self._body(), self.servo_state)
 
     def _R(self) -> np.ndarray:
         return np.concatenate([self.measured, self.servo_state])[None]
@@ -213,17 +222,18 @@ class MuJoCoPlant:
         model = self.sur.step(self.frenet(), u, jac=True)  # the derivatives only
         R_before = self._R()[0]
         self.last_applied = np.asarray(self.applied(u[0]), dtype=float)  # once per step: it may hold state
-        if len(self.waiting):
-            self.waiting = np.concatenate([[u[0, 0]], self.waiting[:-1]])
-        if self.lag is not None:
-            self.lag = model.X[0, -COMPLIANCE_STATES:].copy()
+        self.reading.sent(float(u[0, 0]), model.X)
+        if self.library is not None:
+            self.library.predict(self.env.physics, self.measured, self._body(), u)
         self._reached(self.env.step(self.last_applied))
         if self.commands is not None:
             self.commands.append(float(u[0, 0]))
-            self.angles.append(float(self.servo_state[1]))  # the wheels' mean angle, as _measure_servo read it
+            self.angles.append(float(self.servo_state[1]))  # the wheels' mean angle, as the reading has it
         self.steps += 1
         R_after = self._R()
         self.prediction_error = model.R[0, PREDICTED] - R_after[0, PREDICTED]
+        if self.library is not None:
+            self.library.measured(R_after[0])
         dR_dR, dR_du = model.dR_dR, model.dR_du
         if self.rls_config is not None:
             if self.rls is None:  # the surrogate's Jacobians at the first step are the prior
@@ -274,10 +284,11 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
     ahead = drive_surrogate(sur, reference.policy, pc, max_time=2.5 * spec_track.length / speed + 10.0)[0]
     expected = np.convolve(ahead.cost, np.ones(window) / window)[:len(ahead.cost)]
     expected_ye = np.abs(ahead.state[:, 3])
+    library = _library(config, controller.previews, spec_track, speed, window)
     plant = MuJoCoPlant(env, sur, applied, sensed, rls=config.rls if config.derivatives == "rls" else None,
-                        log_steering=config.bank is not None)
+                        log_steering=config.bank is not None, library=library)
     recorder = Recorder(env)
-    gains, events, recent, missed = [], [], [], []
+    gains, events, recent, missed, own = [], [], [], [], []
     adapting, updates, step = True, 0, 0
     learning_from = 0.0 if config.dead_zone is None else None
     estimate_at = int(round(config.estimate_after / dt)) if config.bank is not None else None
@@ -308,7 +319,7 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
                            "detail": f"{plant.rls.failed}: the surrogate's derivatives from here on"})
         recorder.applied(plant.last_applied)
         recorder.observed(plant.ts.observation, env.task.cost)
-        if plant.steps == estimate_at:
+        if plant.steps == estimate_at and not any(e["kind"] == "switched" for e in events):
             kind, chosen, detail = _measured(params.servo, plant, config.bank, controller.previews,
                                              config.switch_from)
             if kind == "switched":
@@ -323,10 +334,17 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
         step += 1
         recent.append(env.task.cost)
         recent = recent[-window:]
+        if library is not None:
+            own = (own + [plant.prediction_error])[-window:]
         if learning_from is None:
             missed = (missed + [plant.prediction_error])[-window:]
             if len(missed) == window and np.any(np.abs(np.mean(missed, axis=0)) > config.dead_zone):
                 learning_from = step * dt
+                chosen, detail = _recognised(library, own, config) if adapting else (None, None)
+                if chosen is not None:
+                    ctrl = TSKController(chosen.gains.copy(), chosen.antecedents, dict(chosen.metadata))
+                    offline, reference, adapting = chosen.gains.copy(), chosen, False
+                    events.append({"time": step * dt, "kind": "switched", "detail": detail})
         y_e = float(plant.ts.observation["state"][3])
         limit = config.rollback_factor * (expected[min(step, len(expected) - 1)] + config.rollback_floor)
         full = len(recent) == window  # the running cost is judged over a whole window, not its first steps
@@ -346,6 +364,32 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
                                                                 "learning_from": learning_from,
                                                                 "config": config.to_dict()}})
     return AdaptResult(trace, np.asarray(gains), events, adapted, updates, critic, learning_from)
+
+
+def _library(config: AdaptConfig, previews: dict, track, speed: float, window: int) -> ModelLibrary | None:
+    """The drive's library of models (``AdaptConfig.library``), or None."""
+    if config.library is None:
+        return None
+    controllers = load_library(tuple(config.library))
+    for name, c in controllers.items():
+        if c.previews != previews:
+            raise ValueError(f"the library's {name} looks ahead {c.previews}, the drive's task {previews}: "
+                             f"tune it with the run's own settings")
+    return ModelLibrary(controllers, track, speed, previews, config.dead_zone, window)
+
+
+def _recognised(library: ModelLibrary | None, own: list, config: AdaptConfig):
+    """The library's controller whose surrogate predicts the car within ``library_ratio`` of the
+    drive's own surrogate's miss, and the event's detail; ``(None, None)`` if none does."""
+    if library is None:
+        return None, None
+    name, best = library.best()
+    mine = score(own, config.dead_zone)
+    if not best < config.library_ratio * mine:
+        return None, None
+    return library.controllers[name], (f"the library's {name} predicts the car: miss {best:.3g} against the "
+                                       f"surrogate's {mine:.3g} (squared, in dead-zone widths, over the last "
+                                       f"{config.window:g} s); it drives on, frozen")
 
 
 def _measured(servo, plant: MuJoCoPlant, bank: str, previews: dict, switch_from: int):
