@@ -3,11 +3,12 @@
 
     python -m examples.told_dhp --run logs/<run-id> [--cases 200] [--out DIR]
 
-Tunes one U2 controller per dead time of 0-5 control periods (``dhpcar tune --set
-prestructure=lqr --set design_dead_time=D``, about 30 s each on two cores, kept in ``--out``),
-then drives each case with the one of its delay rounded to whole periods (the case's FIFO),
-and prints the pass rate per steering-delay bin beside the run's own controller. A reference,
-like ``dhpcar sweep --references``: the delay is told, not measured.
+Tunes one U2 controller per dead time of 0-5 control periods (``dhpcar bank --run RUN --out
+DIR``: the run's settings with ``prestructure=lqr`` and ``design_dead_time=D``, about 30 s each on
+two cores; skipped when ``--out`` already holds a bank), then drives each case with the one of
+its delay rounded to whole periods (the case's FIFO), and prints the pass rate per steering-delay
+bin beside the run's own controller. A reference, like ``dhpcar sweep --references``: the delay is
+told, not measured.
 """
 
 from __future__ import annotations
@@ -40,14 +41,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--cases", type=int, default=200)
     ap.add_argument("--out", type=Path, default=Path("logs/told_dhp"), help="where the tuned controllers go")
     args = ap.parse_args(argv)
-    for d in range(MAX_DEAD_TIME + 1):
-        out = args.out / f"dead_time_{d}"
-        if not (out / "controller.json").exists():
-            print(f"tuning through {d} periods of dead time -> {out}", flush=True)
-            subprocess.run([sys.executable, "-m", "dhp", "tune", "--surrogate", str(args.run / "surrogate.json"),
-                            "--cost", "U2", "--out", str(out), "--set", "prestructure=lqr",
-                            "--set", f"design_dead_time={d}"], check=True, stdin=subprocess.DEVNULL,
-                           stdout=subprocess.DEVNULL)
+    if not all((args.out / f"dead_time_{d}" / "controller.json").exists() for d in range(MAX_DEAD_TIME + 1)):
+        print(f"tuning through 0-{MAX_DEAD_TIME} periods of dead time -> {args.out}", flush=True)
+        subprocess.run([sys.executable, "-m", "dhp", "bank", "--run", str(args.run), "--out", str(args.out)],
+                       check=True, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
     ctrl = TSKController.load(args.run / "controller.json")
     cases = sweep.make_cases(args.cases)
     told = functools.partial(by_dead_time, folder=str(args.out))

@@ -93,6 +93,31 @@ def test_validate_runs_alone_from_an_earlier_controller_file(quick_run, tmp_path
     assert (tmp_path / "metrics.json").is_file() and (tmp_path / "run.rrd").is_file()
 
 
+def test_bank_tunes_one_controller_per_dead_time_with_the_runs_settings_and_adapt_takes_it(quick_run, tmp_path):
+    """dhpcar bank: a controller per dead time of 0-5 periods, each tuned from the LQR start on the run's
+    surrogate with that dead time (recorded as the surrogate it was tuned on) and the run's own look-aheads;
+    AdaptConfig accepts the folder; a second bank into the same folder is refused, the first left whole."""
+    from dhp.evaluate.adapt import AdaptConfig, bank_file
+    from dhp.learn.fuzzy import TSKController
+
+    out, _ = quick_run
+    run = TSKController.load(out / "controller.json")
+    bank = tmp_path / "bank"
+    proc = _cli("bank", "--run", str(out), "--out", str(bank), "--quick")
+    assert proc.returncode == 0, proc.stdout[-3000:]
+    for d in range(6):
+        ctrl = TSKController.load(bank_file(str(bank), d))
+        assert ctrl.metadata["config"]["design_dead_time"] == d and ctrl.metadata["config"]["prestructure"] == "lqr"
+        assert ctrl.surrogate_params().servo.dead_time == max(d, run.surrogate_params().servo.dead_time)
+        assert ctrl.previews == run.previews and np.all(np.isfinite(ctrl.gains))
+    assert AdaptConfig(bank=str(bank)).bank == str(bank)
+    assert f"--set bank={bank}" in " ".join(proc.stdout.split())
+    before = bank_file(str(bank), 3).read_bytes()
+    again = _cli("bank", "--run", str(out), "--out", str(bank), "--quick")
+    assert again.returncode == 2 and "not empty" in again.stdout
+    assert bank_file(str(bank), 3).read_bytes() == before and not list(tmp_path.glob(".bank.partial-*"))
+
+
 @pytest.mark.parametrize("content, message", [
     (None, "no such file"),
     ('{"params": {"mass": 650', "not valid JSON"),

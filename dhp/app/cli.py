@@ -576,6 +576,48 @@ def adapt(
 
 
 @app.command()
+def bank(
+    run_dir: Annotated[Path, typer.Option("--run", help="a run directory (controller.json, surrogate.json)")],
+    out: Annotated[Path | None, typer.Option("--out", help="the bank's folder [default: RUN/bank]")] = None,
+    overwrite: Annotated[bool, typer.Option(help="replace the contents of a non-empty --out")] = False,
+    quick: Quick = False,
+    setting: Settings = None,
+    workers: Annotated[int, typer.Option(min=1, max=64, help="candidate tunings at once, one process each")] = 2,
+):
+    """Controllers tuned through each steering dead time of 0-5 control periods on a run's surrogate
+    (the run's own U2 settings, from the LQR pre-structuring): the bank that adapt and sweep --adapt
+    switch to when they measure the car's dead time (--set bank=DIR, --adapt-set bank=DIR).
+
+    The bank is assembled in a temporary folder beside --out and put in place whole."""
+    import dataclasses
+
+    from dhp.app import config as config_lib
+    from dhp.evaluate.adapt import bank_file
+    from dhp.learn.fuzzy import TSKController
+    from dhp.surrogate.servo import MAX_DEAD_TIME
+
+    final = out or run_dir / "bank"
+    start = time.perf_counter()
+    with clear_errors():
+        ctrl = TSKController.load(run_dir / "controller.json")
+        try:
+            base = config_lib.from_dict(ctrl.metadata["config"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"{run_dir / 'controller.json'}: metadata.config: {e} (a controller tune wrote)") from None
+        configs = [tune_config(dataclasses.replace(base, prestructure="lqr", design_dead_time=d), setting, quick)
+                   for d in range(MAX_DEAD_TIME + 1)]
+        surrogate = run_dir / "surrogate.json"
+        with io.staged_directory(final, overwrite=overwrite) as work:
+            for d, config in enumerate(configs):
+                console.print(f"dead time {d} periods ({d * 20} ms):")
+                result = tune_command(bank_file(str(work), d).parent, surrogate, config, label=str(surrogate),
+                                      workers=workers)
+                print_tuning("U2", result)
+    console.print(f"bank finished in {time.perf_counter() - start:.0f} s; wrote {final} (use it with "
+                  f"dhpcar adapt --run {run_dir} --set bank={final}, or sweep --adapt --adapt-set bank={final})")
+
+
+@app.command()
 def view(recording: Annotated[Path, typer.Argument(help="a run.rrd")]):
     """Open a recording in the Rerun viewer."""
     import shutil
