@@ -35,7 +35,7 @@ above judge only a learning drive.
 
 Estimate and switch (``AdaptConfig.bank``): online DHP on the surrogate's derivatives cannot
 learn a steering dead time the surrogate does not have (README, Robustness). With a bank of
-controllers tuned offline through 0-5 periods of dead time (``examples/told_dhp.py`` writes
+controllers tuned offline through 0-5 periods of dead time (``dhpcar bank`` writes
 one), the drive logs its commands and the wheels' measured angle; after ``estimate_after``
 seconds the surrogate's servo fits the dead time to them (:meth:`Servo.fit_dead_time`) and,
 where it differs from the surrogate's own and is at least ``switch_from`` periods, the drive
@@ -288,7 +288,7 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
     plant = MuJoCoPlant(env, sur, applied, sensed, rls=config.rls if config.derivatives == "rls" else None,
                         log_steering=config.bank is not None, library=library)
     recorder = Recorder(env)
-    gains, events, recent, missed, own = [], [], [], [], []
+    gains, events, recent, missed = [], [], [], []
     adapting, updates, step = True, 0, 0
     learning_from = 0.0 if config.dead_zone is None else None
     estimate_at = int(round(config.estimate_after / dt)) if config.bank is not None else None
@@ -323,8 +323,7 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
             kind, chosen, detail = _measured(params.servo, plant, config.bank, controller.previews,
                                              config.switch_from)
             if kind == "switched":
-                ctrl = TSKController(chosen.gains.copy(), chosen.antecedents, dict(chosen.metadata))
-                offline, reference = chosen.gains.copy(), chosen
+                ctrl, offline, reference = _taken(chosen)
             elif kind == "frozen":  # the surrogate's derivatives lack this dead time: learning on them would mislead
                 ctrl.gains[:] = offline
             if kind is not None:
@@ -334,16 +333,13 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
         step += 1
         recent.append(env.task.cost)
         recent = recent[-window:]
-        if library is not None:
-            own = (own + [plant.prediction_error])[-window:]
         if learning_from is None:
             missed = (missed + [plant.prediction_error])[-window:]
             if len(missed) == window and np.any(np.abs(np.mean(missed, axis=0)) > config.dead_zone):
                 learning_from = step * dt
-                chosen, detail = _recognised(library, own, config) if adapting else (None, None)
+                chosen, detail = _recognised(library, missed, config) if adapting else (None, None)
                 if chosen is not None:
-                    ctrl = TSKController(chosen.gains.copy(), chosen.antecedents, dict(chosen.metadata))
-                    offline, reference, adapting = chosen.gains.copy(), chosen, False
+                    ctrl, offline, reference, adapting = *_taken(chosen), False
                     events.append({"time": step * dt, "kind": "switched", "detail": detail})
         y_e = float(plant.ts.observation["state"][3])
         limit = config.rollback_factor * (expected[min(step, len(expected) - 1)] + config.rollback_floor)
@@ -366,6 +362,12 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
     return AdaptResult(trace, np.asarray(gains), events, adapted, updates, critic, learning_from)
 
 
+def _taken(chosen: TSKController) -> tuple[TSKController, np.ndarray, TSKController]:
+    """A switch to ``chosen``: the drive's controller (a copy), its gains as the new offline ones
+    (what a rollback returns to) and the new reference."""
+    return TSKController(chosen.gains.copy(), chosen.antecedents, dict(chosen.metadata)), chosen.gains.copy(), chosen
+
+
 def _library(config: AdaptConfig, previews: dict, track, speed: float, window: int) -> ModelLibrary | None:
     """The drive's library of models (``AdaptConfig.library``), or None."""
     if config.library is None:
@@ -380,7 +382,8 @@ def _library(config: AdaptConfig, previews: dict, track, speed: float, window: i
 
 def _recognised(library: ModelLibrary | None, own: list, config: AdaptConfig):
     """The library's controller whose surrogate predicts the car within ``library_ratio`` of the
-    drive's own surrogate's miss, and the event's detail; ``(None, None)`` if none does."""
+    drive's own surrogate's miss (``own``: its one-step misses over the last window), and the
+    event's detail; ``(None, None)`` if none does."""
     if library is None:
         return None, None
     name, best = library.best()

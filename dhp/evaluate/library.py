@@ -89,11 +89,11 @@ class ModelLibrary:
     def measured(self, R_after: np.ndarray) -> None:
         """After the period: each model's miss of the measured next state ``R_after`` (M,)."""
         for name, predicted in self._predicted.items():
-            self.misses[name] = (self.misses[name] + [(predicted - R_after[PREDICTED]) / self.scale])[-self.window:]
+            self.misses[name] = (self.misses[name] + [predicted - R_after[PREDICTED]])[-self.window:]
 
     def scores(self) -> dict[str, float]:
-        """Each model's mean squared miss over the last window (in dead-zone widths)."""
-        return {name: float(np.mean(np.square(m))) if m else float("inf") for name, m in self.misses.items()}
+        """Each model's :func:`score` over the last window."""
+        return {name: score(m, self.scale) for name, m in self.misses.items()}
 
     def best(self) -> tuple[str, float]:
         """The model that predicts the car best now, and its score."""
@@ -103,5 +103,8 @@ class ModelLibrary:
 
 
 def score(misses: list[np.ndarray], scale) -> float:
-    """A list of one-step misses (each ``PREDICTED`` long) scored as :meth:`ModelLibrary.scores`."""
+    """One-step misses (each ``PREDICTED`` long) as one number: their mean square in units of
+    ``scale`` (the dead zone's widths); infinite for none."""
+    if not misses:
+        return float("inf")
     return float(np.mean(np.square(np.asarray(misses) / np.asarray(scale, dtype=float))))
