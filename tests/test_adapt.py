@@ -110,9 +110,18 @@ def test_adapt_stage_writes_both_drives_and_the_gains_over_time(tmp_path):
     assert set(row) >= {"frozen", "adapting", "updates", "events", "cost_ratio"}
     assert doc["config"]["dhp"]["actor_lr"] == 1e-3
     assert row["cost_ratio"] == pytest.approx(row["adapting"]["cost"] / row["frozen"]["cost"])
-    entities = {str(c.entity_path) for c in rc.RrdReader(str(tmp_path / "adapt.rrd")).stream().to_chunks()}
+    chunks = rc.RrdReader(str(tmp_path / "adapt.rrd")).stream().to_chunks()
+    entities = {str(c.entity_path) for c in chunks}
     assert {"/validation/hairpin/series/dKpsi", "/validation/hairpin/frozen/y_e",
             "/validation/hairpin/mujoco/y_e"} <= entities
+    # The road's summary panel says when learning started and what happened (the stage's own events)
+    summary = next(c for c in chunks if str(c.entity_path) == "/summary/hairpin").to_record_batch()
+    (text,) = summary.column("TextDocument:text").to_pylist()[0]
+    start = row["learning_from"]
+    said = "within the dead zone: nothing learned" if start is None else f"the dead zone opened at {start:.2f} s"
+    assert said in text
+    for e in row["events"]:
+        assert f"* {e['kind']} at {e['time']:.2f} s: {e['detail']}" in text
     bad = CliRunner().invoke(cli.app, ["adapt", "--run", str(tmp_path), "--set", "dhp.gama=1"])
     assert bad.exit_code == 2 and "unknown setting 'dhp.gama'" in bad.output
 

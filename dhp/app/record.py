@@ -186,7 +186,13 @@ def summary_markdown(r) -> str:
     lines += [f"| {title} | " + " | ".join(f"{pm[key]:{fmt}}" for _, pm in plants) + " |" for title, key, fmt in rows]
     lines.append(f"| status | {m['mujoco']['status']} |")
     criteria = m.get("criteria", PAPER_CRITERIA)
-    return "\n".join([*lines, "", f"**{'passes' if m['passed'] else 'fails'}** {criteria}"])
+    lines += ["", f"**{'passes' if m['passed'] else 'fails'}** {criteria}"]
+    if "learning_from" in m:  # an adapting drive (dhp.evaluate.adapt): first, when learning started and what happened
+        start = m["learning_from"]
+        lines = ["the surrogate predicts the car within the dead zone: nothing learned" if start is None
+                 else f"the dead zone opened at {start:.2f} s (the surrogate misses the car)",
+                 *[f"* {e['kind']} at {e['time']:.2f} s: {e['detail']}" for e in m.get("events", ())], "", *lines]
+    return "\n".join(lines)
 
 
 def _road_tab(r) -> rrb.Container:

@@ -401,7 +401,8 @@ def adapt_stage(controller: TSKController, out: Path, specs: list, tyres: str = 
         # What learning changed: the gains acting at the car's rules, adapted minus the frozen controller's
         effective = np.einsum("tr,trc->tc", w, res.gains - controller.gains[None])
         results.append(RoadResult(spec.name, spec.track, res.trace, None, {"mujoco": m_adapt,
-                                  "passed": m_adapt["passed"]}, beside={"frozen": frozen}, group="adapting",
+                                  "passed": m_adapt["passed"], "learning_from": res.learning_from,
+                                  "events": res.events}, beside={"frozen": frozen}, group="adapting",
                                   series={"dKy": (t, effective[:, 1]), "dKpsi": (t, effective[:, 2]),
                                           "dKv": (t, effective[:, 4])}))
         if progress is not None:

@@ -62,14 +62,14 @@ def print_comparison(console, doc: dict) -> None:
 
 def _learning_from(time: float | None) -> str:
     """When a drive's dead zone let learning start (``AdaptConfig.dead_zone``)."""
-    return "never (dead zone)" if time is None else f"{time:.1f} s"
+    return "never" if time is None else f"{time:.1f} s"
 
 
 def print_adapt(console, doc: dict) -> None:
     """Each road frozen beside adapting (``dhpcar adapt``), a worse adapting J in yellow."""
     s = doc["summary"]
     t = table(f"Online DHP in MuJoCo: {s['roads']} roads, {s['rolled_back']} rolled back, {s['diverged']} diverged",
-              ("road", "J frozen", "J adapting", "ratio", "max |y_e| frozen", "adapting", "learning from", "updates",
+              ("road", "J frozen", "J adapting", "ratio", "max |y_e| frozen", "adapting", "dead zone opened", "updates",
                "events"))
     for name, r in doc["roads"].items():
         ratio = f"{r['cost_ratio']:.2f}"
