@@ -109,6 +109,12 @@ def test_sweep_drives_each_case_frozen_and_adapting_side_by_side(tmp_path):
     again = run_case(make_cases(3, 5)[0], ctrl.to_dict())["metrics"]
     assert doc["cases"][0]["metrics"] == json.loads(json.dumps(again))
     assert any(a["metrics"]["cost"] != f["metrics"]["cost"] for a, f in zip(adapting["cases"], doc["cases"]))
+    # What each adapting drive did, case by case, and counted in the summary
+    opened = [c["adapted"]["learning_from"] is not None for c in adapting["cases"]]
+    assert adapting["summary"]["dead_zone_opened"] == sum(opened) > 0
+    kinds = [{e["kind"] for e in c["adapted"]["events"]} for c in adapting["cases"]]
+    assert adapting["summary"]["cases_with_event"] == {k: sum(k in ks for ks in kinds) for k in set().union(*kinds)}
+    assert all(c["adapted"]["updates"] == 0 for c, o in zip(adapting["cases"], opened) if not o)
 
 
 def test_a_fixed_perturbation_is_one_case_per_road_and_bad_ones_are_named():

@@ -481,7 +481,8 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
         change = [a["metrics"]["max_abs_ye"] - f["metrics"]["max_abs_ye"] for a, f in zip(adapted, results)]
         config = sweep_lib.adapt_config(adapt)
         doc["adapting"] = {"summary": {**sweep_lib.summarise(adapted), "worst_max_abs_ye_change": float(max(change)),
-                                       "cases_worse_by_over_0.1_m": int(sum(c > 0.1 for c in change))},
+                                       "cases_worse_by_over_0.1_m": int(sum(c > 0.1 for c in change)),
+                                       **sweep_lib.adapt_events(adapted)},
                            "config": config.to_dict(), "cases": adapted}
         summary["adapting"] = doc["adapting"]["summary"]
     if references:  # the same cases driven by the LQR and by the LQR told each car, side by side

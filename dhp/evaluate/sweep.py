@@ -140,7 +140,21 @@ def run_case(case: Case, controller: dict, record: bool = False, spec=None, vehi
         return run_frozen([case], controller, record, [spec], vehicle, driver)[0]
     ctrl = TSKController.from_dict(controller)
     env, applied, sensed = _case_env(case, ctrl, spec, vehicle)
-    return _result(case, adapt_drive(env, ctrl, applied=applied, sensed=sensed, config=config).trace, record)
+    res = adapt_drive(env, ctrl, applied=applied, sensed=sensed, config=config)
+    out = _result(case, res.trace, record)
+    out["adapted"] = {"learning_from": res.learning_from, "updates": res.updates, "events": res.events}
+    return out
+
+
+def adapt_events(results: list[dict]) -> dict:
+    """What the adapting drives did (``run_case``'s ``adapted``): the cases whose dead zone opened,
+    and the cases with each kind of event (switched, frozen, rollback, diverged, ...)."""
+    kinds: dict[str, int] = {}
+    for r in results:
+        for kind in {e["kind"] for e in r["adapted"]["events"]}:
+            kinds[kind] = kinds.get(kind, 0) + 1
+    return {"dead_zone_opened": sum(r["adapted"]["learning_from"] is not None for r in results),
+            "cases_with_event": dict(sorted(kinds.items()))}
 
 
 # Who drives a frozen case: the tuned controller, or a reference on the controller's surrogate.
