@@ -100,7 +100,7 @@ class AdaptConfig:
     switch_from: int = 4
     # the one-step prediction error (beta rad, y_e m, psi_e rad) the surrogate must miss by, averaged over
     # window, before learning starts (None: from the first step); about 3x the nominal car's worst over the
-    # 15 validation roads (0.09 mrad, 0.11 mm, 0.021 mrad; every case of the 200-case sweep misses by more)
+    # 15 validation roads (0.09 mrad, 0.11 mm, 0.021 mrad); 197 of the 200-case sweep miss by more (README)
     dead_zone: tuple[float, float, float] | None = (2.5e-4, 3.0e-4, 6.0e-5)
     # controller files, each with the surrogate it was tuned on: when the dead zone opens, the one whose
     # surrogate predicts the car best over the last window drives on, frozen, if it predicts within
