@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> None:
     if not all((args.out / f"dead_time_{d}" / "controller.json").exists() for d in range(MAX_DEAD_TIME + 1)):
         print(f"tuning through 0-{MAX_DEAD_TIME} periods of dead time -> {args.out}", flush=True)
         subprocess.run([sys.executable, "-m", "dhp", "bank", "--run", str(args.run), "--out", str(args.out)],
-                       check=True, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+                       check=True, stdin=subprocess.DEVNULL)
     ctrl = TSKController.load(args.run / "controller.json")
     cases = sweep.make_cases(args.cases)
     told = functools.partial(by_dead_time, folder=str(args.out))
