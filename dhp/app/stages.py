@@ -452,6 +452,12 @@ def compare_stage(run_dir: Path, quick: bool = False, optimal: bool = True, prog
     return result.doc
 
 
+def _adapting_label(config: dict) -> str:
+    """The adapting mode as the sweep's figure names it: with what it may switch to."""
+    extra = [what for what, key in (("a bank", "bank"), ("a library", "library")) if config.get(key)]
+    return "adapting" + (f" (with {' and '.join(extra)})" if extra else "")
+
+
 def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0, workers: int = 2,
                 ray_address: str | None = None, progress=None,
                 tags: tuple[str, ...] = DEFAULT_TAGS, specs: list | None = None,
@@ -507,8 +513,8 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
                                "cases": again}
         summary["reidentified"] = doc["reidentified"]["summary"]
     io.write_json(out / "sweep.json", doc)
-    modes = {"frozen": summary, **({"adapting": summary["adapting"]} if "adapting" in summary else {}),
-             **summary.get("references", {})}
+    modes = {"frozen": summary, **({_adapting_label(doc["adapting"]["config"]): summary["adapting"]}
+                                   if "adapting" in summary else {}), **summary.get("references", {})}
     figures.sweep_by_delay({name: mode["by_steering_delay"] for name, mode in modes.items()},
                            out / "figures" / "sweep_by_delay.png")
     by_name = {s.name: s for s in specs or ()}
