@@ -60,8 +60,8 @@ def print_comparison(console, doc: dict) -> None:
     console.print(t)
 
 
-def _learning_from(time: float | None) -> str:
-    """When a drive's dead zone let learning start (``AdaptConfig.dead_zone``)."""
+def _zone_opened(time: float | None) -> str:
+    """When a drive's dead zone opened (``AdaptConfig.dead_zone``): learning may start from then on."""
     return "never" if time is None else f"{time:.1f} s"
 
 
@@ -75,7 +75,7 @@ def print_adapt(console, doc: dict) -> None:
         ratio = f"{r['cost_ratio']:.2f}"
         t.add_row(name, f"{r['frozen']['cost']:.2f}", f"{r['adapting']['cost']:.2f}",
                   ratio if r["cost_ratio"] <= 1.05 else f"[yellow]{ratio}[/]", f"{r['frozen']['max_abs_ye']:.2f}",
-                  f"{r['adapting']['max_abs_ye']:.2f}", _learning_from(r.get("learning_from", 0.0)), str(r["updates"]),
+                  f"{r['adapting']['max_abs_ye']:.2f}", _zone_opened(r.get("learning_from", 0.0)), str(r["updates"]),
                   ", ".join(f"{e['kind']} at {e['time']:.1f} s" for e in r["events"]) or "-")
     console.print(t)
     if doc.get("drives", 1) > 1:
