@@ -103,7 +103,7 @@ def test_bank_tunes_one_controller_per_dead_time_with_the_runs_settings_and_adap
     out, _ = quick_run
     run = TSKController.load(out / "controller.json")
     bank = tmp_path / "bank"
-    proc = _cli("bank", "--run", str(out), "--out", str(bank), "--quick")
+    proc = _cli("bank", "--run", str(out), "--out", str(bank), "--quick", "--workers", "1")
     assert proc.returncode == 0, proc.stdout[-3000:]
     for d in range(6):
         ctrl = TSKController.load(bank_file(str(bank), d))
