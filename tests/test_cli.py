@@ -116,6 +116,16 @@ def test_bank_tunes_one_controller_per_dead_time_with_the_runs_settings_and_adap
     again = _cli("bank", "--run", str(out), "--out", str(bank), "--quick")
     assert again.returncode == 2 and "not empty" in again.stdout
     assert bank_file(str(bank), 3).read_bytes() == before and not list(tmp_path.glob(".bank.partial-*"))
+    # A run whose surrogate takes the command as the wheel angle (no servo) cannot hold a dead time: refused first
+    paper = tmp_path / "paper_model"
+    paper.mkdir()
+    shutil.copy(out / "controller.json", paper / "controller.json")
+    doc = json.loads((out / "surrogate.json").read_text())
+    doc["params"]["servo"] = None
+    (paper / "surrogate.json").write_text(json.dumps(doc))
+    refused = _cli("bank", "--run", str(paper), "--quick")
+    assert refused.returncode == 2 and "no steering servo to hold a dead time" in refused.stdout
+    assert sorted(p.name for p in paper.iterdir()) == ["controller.json", "surrogate.json"]
 
 
 @pytest.mark.parametrize("content, message", [

@@ -592,6 +592,7 @@ def bank(
     import dataclasses
 
     from dhp.app import config as config_lib
+    from dhp.app.stages import load_surrogate
     from dhp.evaluate.adapt import bank_file
     from dhp.learn.fuzzy import TSKController
     from dhp.surrogate.servo import MAX_DEAD_TIME
@@ -607,6 +608,9 @@ def bank(
         configs = [tune_config(dataclasses.replace(base, prestructure="lqr", design_dead_time=d), setting, quick)
                    for d in range(MAX_DEAD_TIME + 1)]
         surrogate = run_dir / "surrogate.json"
+        if load_surrogate(surrogate)[0].servo is None:  # refused before any tuning
+            raise ValueError(f"{surrogate}: the surrogate has no steering servo to hold a dead time (identified with "
+                             f"--steering command); a bank needs --steering compliant or servo")
         with io.staged_directory(final, overwrite=overwrite) as work:
             for d, config in enumerate(configs):
                 console.print(f"dead time {d} periods ({d * 20} ms):")
