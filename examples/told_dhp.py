@@ -20,19 +20,16 @@ import sys
 from pathlib import Path
 
 from dhp.evaluate import sweep
+from dhp.evaluate.adapt import bank_file, load_bank
 from dhp.learn.fuzzy import TSKController
 from dhp.surrogate.servo import MAX_DEAD_TIME
 from tasks.interface import CONTROL_TIMESTEP
 
 
-@functools.cache
-def _controller(folder: str, dead_time: int) -> TSKController:
-    return TSKController.load(Path(folder) / f"dead_time_{dead_time}" / "controller.json")
-
-
 def by_dead_time(ctrl, cases, folder: str):
     """A driver factory for ``sweep.run_cases``: each case's controller tuned through its dead time."""
-    return [_controller(folder, min(MAX_DEAD_TIME, int(round(c.steer_delay / CONTROL_TIMESTEP)))) for c in cases]
+    bank = load_bank(folder)
+    return [bank[min(MAX_DEAD_TIME, int(round(c.steer_delay / CONTROL_TIMESTEP)))] for c in cases]
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -41,7 +38,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--cases", type=int, default=200)
     ap.add_argument("--out", type=Path, default=Path("logs/told_dhp"), help="where the tuned controllers go")
     args = ap.parse_args(argv)
-    if not all((args.out / f"dead_time_{d}" / "controller.json").exists() for d in range(MAX_DEAD_TIME + 1)):
+    if not all(bank_file(str(args.out), d).is_file() for d in range(MAX_DEAD_TIME + 1)):
         print(f"tuning through 0-{MAX_DEAD_TIME} periods of dead time -> {args.out}", flush=True)
         subprocess.run([sys.executable, "-m", "dhp", "bank", "--run", str(args.run), "--out", str(args.out)],
                        check=True, stdin=subprocess.DEVNULL)
