@@ -109,7 +109,8 @@ def test_plant_jacobians_match_finite_differences():
     assert _rel_err(dU, fd_u) < 1e-6
 
 
-@pytest.mark.parametrize("params", [P, replace(P, cg_height=0.5)], ids=["paper", "load-transfer"])
+@pytest.mark.parametrize("params", [P, replace(P, cg_height=0.5), replace(P, cg_height=0.5, drive_give_speed=2.5)],
+                         ids=["paper", "load-transfer", "drive-give"])
 def test_road_jacobians_match_the_papers_perturbation_through_the_model(params):
     tracks = [s_curve(100.0), s_curve(300.0, -1), Track.from_segments([(500.0, 0.0)])]
     X, u = _random_states(60, 2)
@@ -190,10 +191,27 @@ def test_load_transfer_shifts_braking_to_the_front():
     assert transfer < plain < 0  # braking loads the front (braked) axle: more braking force
 
 
+def test_the_drive_servo_gives_way_more_at_low_speed():
+    """With ``drive_give_speed`` c the tyres see kappa v / (v + c): the speed's response to the slip
+    command shrinks by v / (v + c) at small slip (linear tyre), more at 20 m/s than at 40."""
+    ratios = []
+    for v in (20.0, 40.0):
+        J = [world_derivatives(p, _world(v=v), np.array([[0.0, 0.0]]), jac=True)[1][0, 1, 7]
+             for p in (P, replace(P, drive_give_speed=2.0))]
+        ratios.append(J[1] / J[0])
+        assert ratios[-1] == pytest.approx(v / (v + 2.0), rel=1e-9)
+    assert ratios[0] < ratios[1] < 1.0
+
+
 def test_json_round_trip_and_unknown_keys():
-    p = replace(P, front=MagicFormula(B=11.0, C=1.4, D=3000.0, E=-0.3), drag=0.35, cg_height=0.4)
+    p = replace(P, front=MagicFormula(B=11.0, C=1.4, D=3000.0, E=-0.3), drag=0.35, cg_height=0.4,
+                drive_give_speed=1.5)
     text = json.dumps(p.to_dict(), allow_nan=False)
     assert BicycleParams.from_dict(json.loads(text)) == p
+    old = {k: v for k, v in p.to_dict().items() if k != "drive_give_speed"}  # a file from before the field
+    assert BicycleParams.from_dict(old) == replace(p, drive_give_speed=0.0)
+    with pytest.raises(ValueError, match=r"drive_give_speed must be a number in \[0.0, 50.0\], got -1"):
+        BicycleParams.from_dict({**p.to_dict(), "drive_give_speed": -1.0})
     with pytest.raises(ValueError, match="unknown bicycle parameters"):
         BicycleParams.from_dict({"mass": 600.0, "wings": 2})
     assert math.isclose(BicycleParams().yaw_inertia, 650 * 1.25 * 1.25)

@@ -60,6 +60,25 @@ def test_fit_recovers_hidden_parameters_when_the_plant_is_the_surrogate():
     assert max(res.held_out_nrmse.values()) < 1e-3  # a perfect model predicts the unseen data
 
 
+def test_the_drive_servos_give_is_recovered_where_the_plant_has_one():
+    """``drive="give"`` fits ``drive_give_speed`` beside ``FITTED``: on a surrogate plant whose
+    tyres see kappa v / (v + 2 m/s) it comes back within 5 %, inside its interval; without it
+    (the paper's drive) the same data leave the speed predicted worse."""
+    hidden = replace(BicycleParams(), drag=0.33, rolling=90.0, cg_height=0.3, drive_give_speed=2.0)
+    records = [surrogate_record(hidden, m) for m in excitation_set(0, quick=True)]
+    held = [surrogate_record(hidden, m) for m in validation_set(5, 2)]
+    res = fit(records, held, max_nfev=30, drive="give")
+    est = res.estimates["drive_give_speed"]
+    assert est["identified"] and est["value"] == pytest.approx(2.0, rel=0.05)
+    assert est["ci95"][0] <= 2.0 <= est["ci95"][1] or abs(est["value"] / 2.0 - 1) < 1e-3
+    assert res.params.drive_give_speed == est["value"]
+    plain = fit(records, held, max_nfev=30)
+    assert plain.params.drive_give_speed == 0.0 and "drive_give_speed" not in plain.estimates
+    assert res.held_out_nrmse["v"] < plain.held_out_nrmse["v"]
+    with pytest.raises(ValueError, match=r"drive must be one of \('command', 'give'\), got 'slack'"):
+        fit(records, held, drive="slack")
+
+
 @pytest.mark.slow
 def test_mujoco_identification_end_to_end_meets_the_targets_and_beats_the_paper_nominal():
     result, doc = identify(seed=0, quick=False)

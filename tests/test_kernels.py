@@ -17,7 +17,8 @@ from dhp.surrogate.bicycle import (
 from tasks.track import Track, s_curve
 
 P = BicycleParams()
-CARS = {"paper": P, "load-transfer": replace(P, cg_height=0.5), "suv": nominal_params("suv")}
+CARS = {"paper": P, "load-transfer": replace(P, cg_height=0.5), "suv": nominal_params("suv"),
+        "drive-give": replace(P, cg_height=0.4, drive_give_speed=2.5)}
 
 
 def _states(n, seed):
@@ -138,9 +139,10 @@ def test_the_compiled_open_loop_simulation_is_the_step_by_step_reference():
     rng = np.random.default_rng(9)
     X0 = np.column_stack([rng.normal(0, 0.02, 30), rng.uniform(10, 40, 30), rng.normal(0, 0.1, 30)])
     U = np.stack([rng.normal(0, 0.03, (30, 50)), rng.uniform(-0.05, 0.05, (30, 50))], axis=2)
-    fast, ref = simulate(P, X0, U), simulate(P, X0, U, backend="numpy")
-    assert fast.shape == (30, 50, 4) and np.ptp(fast[:, :, 2]) > 0.05  # the cars turn
-    np.testing.assert_allclose(fast, ref, rtol=1e-9, atol=1e-9)
+    for p in (P, CARS["drive-give"]):
+        fast, ref = simulate(p, X0, U), simulate(p, X0, U, backend="numpy")
+        assert fast.shape == (30, 50, 4) and np.ptp(fast[:, :, 2]) > 0.05  # the cars turn
+        np.testing.assert_allclose(fast, ref, rtol=1e-9, atol=1e-9)
     with pytest.raises(ValueError, match="backend must be one of"):
         simulate(P, X0, U, backend="jax")
 

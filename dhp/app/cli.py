@@ -31,6 +31,9 @@ Steering = Annotated[str, typer.Option(
     help="the surrogate's steering: compliant (the identified servo, dead time, slew and lag, and the body's "
          "deflection of the wheels in the model), servo (the servo alone) or command (the paper's model: the "
          "command is the wheel angle)")]
+Drive = Annotated[str, typer.Option(
+    help="the surrogate's drive: command (the tyres see the commanded slip: the paper's model) or give (the "
+         "front wheels' speed servo gives way, more at low speed: its give speed fitted too)")]
 VehicleOption = Annotated[str, typer.Option(
     "--vehicle", help="the MuJoCo car: paper (650 kg), sedan (1500 kg), suv (2100 kg) or a .json file of its fields")]
 Video = Annotated[bool, typer.Option(help="frames of MuJoCo's chase camera in run.rrd (--no-video is faster)")]
@@ -86,14 +89,14 @@ def clear_errors():
 
 
 def identify_command(out: Path, seed: int, quick: bool, tyres: str, vehicle, steering: str = DEFAULT_STEERING,
-                     workers: int = 1) -> Path:
+                     workers: int = 1, drive: str = "command") -> Path:
     """``vehicle``: a ``tasks.vehicles.Vehicle``; ``workers``: processes driving the manoeuvres."""
     from dhp.app import figures
     from dhp.surrogate.identify import identify
 
     with progress_bar(f"identify (the {vehicle.name} car: MuJoCo manoeuvres, then the fit)") as update:
         result, doc = identify(seed=seed, quick=quick, tyres=tyres, progress=update, vehicle=vehicle,
-                               steering=steering, workers=workers)
+                               steering=steering, workers=workers, drive=drive)
     path = io.write_json(out / "surrogate.json", doc)
     figures.steering_servo(doc["report"]["steering"]["example"], out / "figures" / "steering_servo.png")
     table = tables.table("Identified surrogate (95 % intervals)",
@@ -145,18 +148,20 @@ def identify(
     vehicle: VehicleOption = "paper",
     steering: Steering = DEFAULT_STEERING,
     workers: Workers = 2,
+    drive: Drive = "command",
 ):
     """Identify the surrogate from MuJoCo manoeuvres; writes surrogate.json."""
-    from dhp.surrogate.identify import check_steering_model
+    from dhp.surrogate.identify import check_steering_model, fitted_parameters
     from tasks import vehicles
 
     out = out or default_run_dir()
     with clear_errors():
         check_tyres(tyres)
         check_steering_model(steering)
+        fitted_parameters(drive)
         car = vehicles.vehicle(vehicle)
         io.writable_dir(out)
-        path = identify_command(out, seed, quick, tyres, car, steering, workers)
+        path = identify_command(out, seed, quick, tyres, car, steering, workers, drive)
     console.print(f"wrote {path}")
 
 

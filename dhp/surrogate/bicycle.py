@@ -18,7 +18,12 @@ which is the paper's matrix product written out. Forces:
   resistance; ``F_roll = 0`` is the paper's model);
 * optional longitudinal load transfer on the drive force (``cg_height h > 0``; 0 is
   the paper's model): ``F_D`` scales by ``1 - h v_dot / (g l_b)``, with ``v_dot`` from
-  one fixed-point pass.
+  one fixed-point pass;
+* optional give of the drive wheels' speed servo (``drive_give_speed c > 0``; 0 is the
+  paper's model): the tyres see the slip ``kappa max(v, v_low) / (max(v, v_low) + c)``, not
+  the commanded ``kappa``. A velocity servo of gain ``k_v`` on a wheel of radius ``r`` whose
+  tyre pushes back with slip stiffness ``C`` holds the slip at ``kappa / (1 + r^2 C / (k_v v))``
+  in steady state, so the servo gives way more at low speed (``c = r^2 C / k_v``).
 
 Low speed: the ``1/v`` of the sideslip equation uses ``max(v, v_low)`` and the slip
 angles ``max(v cos(beta), v_low)`` (default ``v_low = 3 m/s``). Below ``v_low`` the
@@ -110,12 +115,15 @@ class BicycleParams:
     rolling: float = 0.012 * 650.0 * _G  # F_roll, N
     low_speed: float = 3.0  # m/s, v_low
     cg_height: float = 0.0  # m; > 0 adds longitudinal load transfer (0 is the paper's model)
+    drive_give_speed: float = 0.0  # m/s; > 0: the tyres see kappa v / (v + this) (0 is the paper's model)
     servo: Servo | None = None  # the steering path (dhp.surrogate.servo); None: the command is the angle (the paper's)
 
     RANGES = {  # allowed values of the scalar parameters (SI units)
         "mass": (50.0, 10000.0), "l_f": (0.1, 5.0), "l_b": (0.1, 5.0), "yaw_inertia": (1.0, 1e5),
         "drag": (0.0, 10.0), "rolling": (0.0, 5000.0), "low_speed": (0.1, 10.0), "cg_height": (0.0, 2.0),
+        "drive_give_speed": (0.0, 50.0),
     }
+    OPTIONAL = {"drive_give_speed": 0.0}  # what a file from before the field was added gets
 
     # What a file may give a tyre curve (D is the axle's peak force in N); MagicFormula itself
     # checks only the signs and C's range.
@@ -157,14 +165,15 @@ class BicycleParams:
     def from_dict(cls, d: dict) -> BicycleParams:
         """Parameters from ``to_dict``'s output: every field present (a file that lacks one is
         refused, not filled with a nominal value), each a number in its range, the tyre
-        curves objects of ``B, C, D, E``. ``servo`` alone may be absent or null: the paper's
-        model, whose steering is the command (files from before the servo was identified)."""
+        curves objects of ``B, C, D, E``. ``servo`` may be absent or null: the paper's
+        model, whose steering is the command (files from before the servo was identified);
+        an absent ``OPTIONAL`` field is the paper's value (files from before it was added)."""
         d = io.mapping(d, "parameters")
         known = [f.name for f in fields(cls)]
         unknown = set(d) - set(known)
         if unknown:
             raise ValueError(f"unknown bicycle parameters {sorted(unknown)}; known: {sorted(known)}")
-        missing = [name for name in known if name not in d and name != "servo"]
+        missing = [name for name in known if name not in d and name != "servo" and name not in cls.OPTIONAL]
         if missing:
             raise ValueError(f"missing bicycle parameters {missing}")
         values = {}
@@ -172,7 +181,7 @@ class BicycleParams:
             if name == "servo":
                 values[name] = None if d.get(name) is None else Servo.from_dict(d[name], "servo")
             elif name in cls.RANGES:
-                values[name] = io.number(d[name], name, *cls.RANGES[name])
+                values[name] = io.number(d.get(name, cls.OPTIONAL.get(name)), name, *cls.RANGES[name])
             else:
                 curve = io.mapping(d[name], name)
                 if set(curve) != {"B", "C", "D", "E"}:
@@ -208,6 +217,9 @@ def _vehicle(p: BicycleParams, beta, v, rho, delta, kappa):
     alpha_b = -dual.arctan((vs - p.l_b * rho) / ux)
     f_lf = dual.apply(p.front, p.front.derivative, alpha_f)
     f_lb = dual.apply(p.rear, p.rear.derivative, alpha_b)
+    if p.drive_give_speed > 0:  # the wheels' speed servo gives way (module docstring)
+        v_low = dual.floor_at(v, p.low_speed)
+        kappa = kappa * (v_low / (v_low + p.drive_give_speed))
     f_d = dual.apply(p.drive, p.drive.derivative, kappa)
     f_drag = p.drag * v * v + p.rolling * dual.tanh(v / 0.5)
     d_b = delta - beta

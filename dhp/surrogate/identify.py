@@ -68,6 +68,17 @@ FITTED = (
     ("drive.B", 3.0, 40.0), ("drive.C", 1.0, 1.9), ("drive.D", 1000.0, 6000.0), ("drive.E", -3.0, 0.9),
     ("drag", 0.05, 2.0), ("rolling", 0.0, 400.0), ("yaw_inertia", 300.0, 3000.0), ("cg_height", 0.0, 1.0),
 )
+# The drive: "command" (the tyres see the commanded slip: the paper's model) or "give" (the front
+# wheels' speed servo gives way, ``BicycleParams.drive_give_speed`` fitted beside ``FITTED``).
+DRIVE_MODELS = ("command", "give")
+DRIVE_GIVE = ("drive_give_speed", 0.0, 20.0)
+
+
+def fitted_parameters(drive: str = "command") -> tuple:
+    """``FITTED``, and with ``drive="give"`` the drive servo's give speed (m/s) too."""
+    if drive not in DRIVE_MODELS:
+        raise ValueError(f"drive must be one of {DRIVE_MODELS}, got {drive!r}")
+    return FITTED + ((DRIVE_GIVE,) if drive == "give" else ())
 
 
 @dataclass(frozen=True)
@@ -241,9 +252,9 @@ def _get(p: BicycleParams, name: str) -> float:
     return float(getattr(getattr(p, obj), attr) if obj else getattr(p, attr))
 
 
-def _with(p: BicycleParams, theta: np.ndarray) -> BicycleParams:
+def _with(p: BicycleParams, theta: np.ndarray, names=FITTED) -> BicycleParams:
     changes: dict = {}
-    for (name, _, _), value in zip(FITTED, theta):
+    for (name, _, _), value in zip(names, theta):
         obj, _, attr = name.rpartition(".")
         if obj:
             changes[obj] = replace(changes.get(obj, getattr(p, obj)), **{attr: float(value)})
@@ -337,22 +348,24 @@ class FitResult:
     wall_time: float
 
 
-def bounds(initial: BicycleParams) -> tuple[np.ndarray, np.ndarray]:
-    """``FITTED``'s bounds for a car like ``initial``: forces scale with its weight, the yaw
-    inertia with ``m l_f l_b`` (the paper's car: ``FITTED`` as written)."""
+def bounds(initial: BicycleParams, names=FITTED) -> tuple[np.ndarray, np.ndarray]:
+    """The bounds of ``names`` (default ``FITTED``) for a car like ``initial``: forces scale with
+    its weight, the yaw inertia with ``m l_f l_b`` (the paper's car: ``FITTED`` as written)."""
     ref = BicycleParams()
     weight = initial.mass / ref.mass
     inertia = initial.mass * initial.l_f * initial.l_b / (ref.mass * ref.l_f * ref.l_b)
     factor = np.array([weight if name.endswith(".D") or name == "rolling" else
-                       inertia if name == "yaw_inertia" else 1.0 for name, _, _ in FITTED])
-    lo = np.array([b[1] for b in FITTED]) * factor
-    hi = np.array([b[2] for b in FITTED]) * factor
+                       inertia if name == "yaw_inertia" else 1.0 for name, _, _ in names])
+    lo = np.array([b[1] for b in names]) * factor
+    hi = np.array([b[2] for b in names]) * factor
     return lo, hi
 
 
 def fit(records: list[Record], held_out: list[Record], initial: BicycleParams | None = None,
-        nominal: BicycleParams | None = None, max_nfev: int = FIT_EVALUATIONS, servo: Servo | None = None) -> FitResult:
-    """Fit ``FITTED`` parameters by multiple shooting from ``initial`` (default: the paper's
+        nominal: BicycleParams | None = None, max_nfev: int = FIT_EVALUATIONS, servo: Servo | None = None,
+        drive: str = "command") -> FitResult:
+    """Fit ``FITTED`` parameters (and the ``drive`` model's: :func:`fitted_parameters`) by
+    multiple shooting from ``initial`` (default: the paper's
     car); score on ``held_out``, beside ``nominal`` (default: :func:`paper_nominal`). With a
     ``servo`` (:func:`fit_steering`'s) the body is fitted on the angles it puts on the wheels
     and the parameters carry it; without, the command is the angle (the paper's model). A
@@ -365,24 +378,25 @@ def fit(records: list[Record], held_out: list[Record], initial: BicycleParams | 
         raise ValueError("no held-out records")
     for r in (*records, *held_out):
         r.check()
+    names = fitted_parameters(drive)
     start = time.perf_counter()
     initial = replace(initial or BicycleParams(), servo=None)
     steps = int(round(WINDOW / CONTROL_TIMESTEP))
     X0, U, Y = _windows(body_inputs(records, servo), steps)
-    lo, hi = bounds(initial)
-    theta0 = np.clip([_get(initial, n) for n, _, _ in FITTED], lo, hi)
-    theta0 = np.where(theta0 > lo, theta0, lo + 0.1 * (hi - lo))  # off the bound (cg_height starts at 0)
+    lo, hi = bounds(initial, names)
+    theta0 = np.clip([_get(initial, n) for n, _, _ in names], lo, hi)
+    theta0 = np.where(theta0 > lo, theta0, lo + 0.1 * (hi - lo))  # off the bound (cg_height, the give start at 0)
     scale = np.abs(theta0) + 1e-3  # optimise in relative units
 
     def residual(z):
-        pred = simulate(_with(initial, z * scale), X0, U)
+        pred = simulate(_with(initial, z * scale, names), X0, U)
         r = ((pred - Y) / SIGNAL_SCALE).ravel()
         return np.nan_to_num(r, nan=1e6, posinf=1e6, neginf=-1e6)
 
     sol = least_squares(residual, theta0 / scale, bounds=(lo / scale, hi / scale), x_scale="jac", method="trf",
                         max_nfev=max_nfev)
     theta = sol.x * scale
-    params = replace(_with(initial, theta), servo=servo)
+    params = replace(_with(initial, theta, names), servo=servo)
     # Intervals from the residual Jacobian (in relative units, then back).
     J = sol.jac
     dof = max(len(sol.fun) - len(theta), 1)
@@ -394,7 +408,7 @@ def fit(records: list[Record], held_out: list[Record], initial: BicycleParams | 
     half = 1.96 * np.sqrt(np.maximum(np.diag(cov), 0.0)) * scale
     in_weak = np.any(np.abs(vt[weak]) > 0.3, axis=0) if weak.any() else np.zeros(len(theta), bool)
     estimates = {}
-    for i, (name, _, _) in enumerate(FITTED):
+    for i, (name, _, _) in enumerate(names):
         ok = bool(half[i] <= 0.5 * abs(theta[i]) and not in_weak[i])
         estimates[name] = {"value": float(theta[i]), "ci95": [float(theta[i] - half[i]), float(theta[i] + half[i])],
                            "nominal": _get(initial, name), "identified": ok}
@@ -489,15 +503,19 @@ def check_steering_model(steering: str) -> str:
 
 
 def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", progress=None,
-             vehicle="paper", steering: str = DEFAULT_STEERING, workers: int = 1) -> tuple[FitResult, dict]:
+             vehicle="paper", steering: str = DEFAULT_STEERING, workers: int = 1,
+             drive: str = "command") -> tuple[FitResult, dict]:
     """Run the manoeuvres in MuJoCo on the car ``vehicle``, fit, validate; returns the fit and
     ``surrogate.json``'s content. ``steering`` (``STEERING_MODELS``): ``"compliant"`` identifies
     the steering path (the servo, then the body's deflection of the wheels) and fits the body
     behind it; ``"servo"`` the servo alone; ``"command"`` is the paper's model (the command is
-    the wheel angle). ``workers``: processes driving the manoeuvres (:func:`drive_manoeuvres`)."""
+    the wheel angle). ``drive`` (``DRIVE_MODELS``): ``"give"`` also fits the give of the front
+    wheels' speed servo (:func:`fitted_parameters`). ``workers``: processes driving the
+    manoeuvres (:func:`drive_manoeuvres`)."""
     import mujoco
 
     check_steering_model(steering)
+    fitted_parameters(drive)  # checked before any driving
     car = vehicles.vehicle(vehicle)
     records, held_records = drive_manoeuvres(seed, quick, tyres, car, progress=progress, share=0.95,
                                              workers=workers)  # then the fits
@@ -508,7 +526,7 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
 
     def fitted(model, max_nfev):
         return fit(records, held_records, initial=nominal_params(car), nominal=paper_nominal(car),
-                   max_nfev=max_nfev, servo=servos[model])
+                   max_nfev=max_nfev, servo=servos[model], drive=drive)
 
     result = fitted(steering, QUICK_FIT_EVALUATIONS if quick else FIT_EVALUATIONS)
     # The other steering models fitted on the same data (on --quick's budget): how much of the yaw
@@ -540,7 +558,7 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
         },
         "provenance": {
             "mujoco": mujoco.__version__, "car_model_hash": car_model_hash(car), "tyres": tyres, "seed": seed,
-            "steering": steering,
+            "steering": steering, "drive": drive,
             "vehicle": car.to_dict(),
             "manoeuvres": [r.name for r in records], "held_out": [r.name for r in held_records],
             "simulated_seconds": float(sum(len(r.R) for r in (*records, *held_records)) * CONTROL_TIMESTEP),

@@ -36,7 +36,8 @@ from tasks.road_kernels import curvature_at, mean_curvature_derivative_at
 
 # Parameter vector layout (pack): scalars, then B C D E of the front, rear and drive curves.
 MASS, L_F, L_B, INERTIA, DRAG, ROLLING, LOW_SPEED, CG_HEIGHT, FRONT, REAR, DRIVE = 0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16
-N_PARAMS = 20
+DRIVE_GIVE = 20
+N_PARAMS = 21
 _G = 9.81
 
 
@@ -47,6 +48,7 @@ def pack(p) -> np.ndarray:
     out[:8] = (p.mass, p.l_f, p.l_b, p.yaw_inertia, p.drag, p.rolling, p.low_speed, p.cg_height)
     for start, curve in ((FRONT, p.front), (REAR, p.rear), (DRIVE, p.drive)):
         out[start:start + 4] = (curve.B, curve.C, curve.D, curve.E)
+    out[DRIVE_GIVE] = p.drive_give_speed
     out.flags.writeable = False
     return out
 
@@ -143,16 +145,22 @@ def _magic(p, start, a):
 @njit(cache=True)
 def _held(p, u):
     """The action's terms, the same in every RK4 stage of a step (the action is held): the
-    steering angle, its sine and cosine and the drive force, as duals."""
-    delta = _seed(u[0], 3)
-    return delta, _sin(delta), _cos(delta), _magic(p, DRIVE, _seed(u[1], 4))
+    steering angle, its sine and cosine, the drive force at the commanded slip and that slip,
+    as duals."""
+    delta, kappa = _seed(u[0], 3), _seed(u[1], 4)
+    return delta, _sin(delta), _cos(delta), _magic(p, DRIVE, kappa), kappa
 
 
 @njit(cache=True)
 def _vehicle(p, beta, v, rho, held):
     """(beta_dot, v_dot, rho_dot) as duals: ``dhp.surrogate.bicycle._vehicle`` term by term,
     the action's terms from :func:`_held`."""
-    delta, sin_delta, cos_delta, f_d = held
+    delta, sin_delta, cos_delta, f_d, kappa = held
+    give = p[DRIVE_GIVE]
+    if give > 0:  # the wheels' speed servo gives way: the tyres see kappa v / (v + give)
+        v_low = _floor_at(v, p[LOW_SPEED])
+        share = _chain(v_low, v_low[0] / (v_low[0] + give), give / (v_low[0] + give) ** 2)
+        f_d = _magic(p, DRIVE, _mul(kappa, share))
     sb, cb = _sin(beta), _cos(beta)
     ux = _floor_at(_mul(v, cb), p[LOW_SPEED])
     vs = _mul(v, sb)
