@@ -216,21 +216,23 @@ def test_adapting_with_a_compliance_tracks_its_lag_from_measured_states(controll
     from dhp.surrogate.servo import Compliance, Servo
 
     servo = Servo(0.0243, compliance=Compliance((0.0,) * 3, (-0.1, 0.4, -0.12), 0.85), natural_frequency=80.0)
-    params = replace(controller.surrogate_params(), servo=servo)
+    params = replace(controller.surrogate_params(), servo=servo, drive_delay=0.002)  # the drive's last slip last
     env = _env(controller)
     sur = Surrogate(params, Roads([env.task.track]), v_hat=env.task.speed, **controller.previews)
     plant = MuJoCoPlant(env, sur)
-    rows, lags = [], []
+    rows, lags, slip = [], [], 0.0
     for _ in range(40):
         R, road = plant.observe(None, None)
+        assert R[0, -1] == slip  # the last slip command sent (none before the first)
         u = controller.policy(R[:, :7], road)
         # the servo's period from its measured states (MuJoCo's target and angle) under this command
         applied = Servo(0.0243, natural_frequency=80.0).step(R[:, 7:10], u[:, 0])[0][0]
         assert R[0, 9] == pytest.approx(float(np.mean(env.physics.steering_rates())))
         rows.append([R[0, 0], R[0, 2] / R[0, 1], applied])
-        lags.append(R[0, -3:])
+        lags.append(R[0, -4:-1])
         plant.step(plant.frenet(), u)
-    assert R.shape == (1, 13) and plant.frenet().shape == (1, 13)
+        slip = u[0, 1]
+    assert R.shape == (1, 14) and plant.frenet().shape == (1, 14) == (1, sur.width)
     rows, lags = np.array(rows), np.array(lags)
     np.testing.assert_allclose(lags[0], [rows[0, 0], rows[0, 1], 0.0], atol=1e-15)  # at rest, wheels straight
     np.testing.assert_allclose(lags[1:], 0.85 * lags[:-1] + 0.15 * rows[:-1], atol=1e-12)

@@ -202,6 +202,11 @@ def test_the_clis_default_steering_is_the_identifications_and_a_bad_one_is_refus
     refusal = "steering must be one of ('compliant', 'servo', 'command'), got 'servos'"
     assert bad.returncode == 2 and refusal in bad.stdout
     assert not (tmp_path / "i").exists()
+    for args, refusal in ((("--drive", "slack"), "drive must be one of ('command', 'give', 'lagged'), got 'slack'"),
+                          (("--drive", "lagged", "--steering", "command"), "drive 'lagged' needs a steering servo")):
+        bad = _cli("identify", *args, "--out", str(tmp_path / "i"))
+        assert bad.returncode == 2 and refusal in bad.stdout, bad.stdout
+        assert not (tmp_path / "i").exists()
 
 
 def test_tune_workers_train_the_candidates_on_the_pool_with_the_sequential_result(tmp_path):

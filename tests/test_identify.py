@@ -75,8 +75,25 @@ def test_the_drive_servos_give_is_recovered_where_the_plant_has_one():
     plain = fit(records, held, max_nfev=30)
     assert plain.params.drive_give_speed == 0.0 and "drive_give_speed" not in plain.estimates
     assert res.held_out_nrmse["v"] < plain.held_out_nrmse["v"]
-    with pytest.raises(ValueError, match=r"drive must be one of \('command', 'give'\), got 'slack'"):
+    with pytest.raises(ValueError, match=r"drive must be one of \('command', 'give', 'lagged'\), got 'slack'"):
         fit(records, held, drive="slack")
+
+
+def test_the_cars_drive_reaches_its_tyres_a_physics_step_into_each_period():
+    """MuJoCo's speed answers a slip step in its first period with 0.89 of the second period's
+    gain at 20 and at 40 m/s: the tyre forces come from each 2 ms step's measured wheel spin, so
+    a new slip reaches them one physics step late (and the servo's spin-up: 2.2 ms). What
+    ``drive="lagged"`` puts in the surrogate (the one-step ``dR'/du`` then within 3 % on a straight,
+    README)."""
+    from dhp.surrogate.identify import fit_drive_delay
+
+    measured = fit_drive_delay()
+    assert 0.0018 < measured["delay_s"] < 0.003
+    a, b = measured["delay_by_speed_s"]
+    assert abs(a - b) < 0.1 * measured["delay_s"]  # the same at both speeds: a delay, not a give
+    for r in measured["step_response"]:
+        g = r["mujoco"]
+        assert g[0] < 0.92 * g[1] and abs(g[2] / g[1] - 1) < 0.02  # only the first period is short
 
 
 @pytest.mark.slow

@@ -155,12 +155,15 @@ def test_the_compliance_deflects_the_servos_angle_by_its_features_and_their_lag(
     assert np.allclose(rest[0, :3], held)
 
 
-@pytest.mark.parametrize("dead, compliance, w", [(0, None, None), (2, None, None), (1, BENT, None), (1, BENT, 80.0)])
-def test_the_surrogate_with_a_servo_has_exact_jacobians_on_both_backends(dead, compliance, w):
-    p = replace(BicycleParams(), servo=Servo(0.0243, dead, compliance=compliance, natural_frequency=w))
+@pytest.mark.parametrize("dead, compliance, w, drive", [
+    (0, None, None, 0.0), (2, None, None, 0.0), (1, BENT, None, 0.0), (1, BENT, 80.0, 0.0), (1, BENT, 80.0, 0.002),
+    (0, None, None, 0.006)])
+def test_the_surrogate_with_a_servo_has_exact_jacobians_on_both_backends(dead, compliance, w, drive):
+    p = replace(BicycleParams(), servo=Servo(0.0243, dead, compliance=compliance, natural_frequency=w),
+                drive_delay=drive)
     roads = Roads([s_curve(150.0)] * 3, np.arange(3))
     fast, ref = (Surrogate(p, roads, v_hat=30.0, backend=b) for b in ("compiled", "numpy"))
-    extra = (0 if compliance is None else 3) + (0 if w is None else 1)
+    extra = (0 if compliance is None else 3) + (0 if w is None else 1) + (drive > 0)
     assert fast.width == 6 + 1 + 2 + dead + extra and fast.r_width == 7 + 2 + dead + extra
     X = fast.start(s=np.array([40.0, 80.0, 120.0]), y_e=0.1)
     X[:, APPLIED:] = np.random.default_rng(1).normal(0.0, 0.02, (3, fast.width - APPLIED))
@@ -176,6 +179,33 @@ def test_the_surrogate_with_a_servo_has_exact_jacobians_on_both_backends(dead, c
     assert np.all(np.abs(tr.dR_du[:, 2, 0]) < (0.5 if dead == 0 else 1e-12) * np.abs(plain.dR_du[:, 2, 0]))
     # R's first seven are the task's; the servo's states follow.
     np.testing.assert_allclose(tr.R[:, 7:], tr.X[:, APPLIED + 1:])
+
+
+def test_a_drive_delay_moves_its_share_of_each_slip_step_into_the_next_period():
+    """With ``drive_delay`` d the body sees ``(1 - d/dt)`` of a slip step in its first period and
+    the whole from the second (the last slip is state): the speed's first-period gain from the
+    slip is ``1 - d/dt`` of the undelayed model's, and from then on the delayed drive lags it by
+    exactly ``d`` (its speed after n periods is the undelayed one's ``d`` earlier, to first order)."""
+    servo = Servo(0.0223, natural_frequency=81.3)
+    base = replace(BicycleParams(), servo=servo)
+    roads = Roads([s_curve(400.0)])
+    gains = {}
+    for delay in (0.0, 0.005):
+        sur = Surrogate(replace(base, drive_delay=delay), roads, v_hat=30.0)
+        speeds = []
+        for du in (1e-3, -1e-3):
+            X = sur.start(s=10.0)
+            v = []
+            for _ in range(4):
+                X = sur.step(X, np.array([[0.0, 0.01 + du]])).X
+                v.append(X[0, 1])
+            speeds.append(np.array(v))
+        gains[delay] = np.diff(np.concatenate([[30.0], speeds[0]])) - np.diff(np.concatenate([[30.0], speeds[1]]))
+    assert sur.r_width == 7 + 3 + 1 and sur.extra_state_names[-1] == "drive_last_slip"
+    assert gains[0.005][0] / gains[0.0][0] == pytest.approx(0.75, rel=0.02)
+    np.testing.assert_allclose(gains[0.005][1:], gains[0.0][1:], rtol=0.02)
+    with pytest.raises(ValueError, match=r"a drive delay \(0.002 s\) needs a steering servo"):
+        Surrogate(replace(BicycleParams(), drive_delay=0.002), roads, v_hat=30.0)
 
 
 def test_dhp_trains_through_the_servos_states():
@@ -261,7 +291,7 @@ def test_the_steering_path_over_threads_is_the_serial_one_to_the_bit():
     from dhp.surrogate.kernels import PARALLEL_BATCH
 
     servo = Servo(0.0223, 2, compliance=BENT, natural_frequency=81.3)
-    p = replace(BicycleParams(), servo=servo)
+    p = replace(BicycleParams(), servo=servo, drive_delay=0.002)
     n = PARALLEL_BATCH + 7
     sur = Surrogate(p, Roads([s_curve(150.0)], np.zeros(n, dtype=int)), v_hat=30.0)
     rng = np.random.default_rng(5)
@@ -270,26 +300,28 @@ def test_the_steering_path_over_threads_is_the_serial_one_to_the_bit():
     u = np.column_stack([rng.normal(0.0, 0.03, n), rng.normal(0.02, 0.02, n)])
     threaded = sur.step(X, u, jac=True)
     follow, sys, slew = servo._constants
-    args = (follow, sys, slew, servo.dead_time, servo.compliance.vector(), np.ascontiguousarray(X[:, APPLIED + 1:]),
+    args = (follow, sys, slew, servo.dead_time, servo.compliance.vector(), np.ascontiguousarray(X[:, APPLIED + 1:-1]),
             u[:, 0].copy(), np.ascontiguousarray(X[:, :3]), True)
     for a, b in zip(servo_lib._step_serial(*args), servo_lib._step_parallel(*args, 8)):
         assert np.array_equal(a, b)
     applied, after, d_applied, d_after = servo_lib._step_serial(*args)
-    body = sur._body_step(np.ascontiguousarray(X[:, :6]), np.column_stack([applied, u[:, 1]]), True)
+    slip = servo_lib.drive_slip(u[:, 1].copy(), X[:, -1].copy(), sur.drive_share)
+    body = sur._body_step(np.ascontiguousarray(X[:, :6]), np.column_stack([applied, slip]), True)
     serial = servo_lib._compose_serial(body.X, body.R, body.dR_dR, body.dR_du, applied, after, d_applied, d_after,
-                                       True)
+                                       True, sur.drive_share, u[:, 1].copy())
     for a, b in zip(serial, (threaded.X, threaded.R, threaded.dR_dR, threaded.dR_du)):
         assert np.array_equal(a, b)
 
 
-@pytest.mark.parametrize("dead, compliance", [(0, None), (2, BENT)])
+@pytest.mark.parametrize("dead, compliance, drive", [(0, None, 0.0), (2, BENT, 0.0), (2, BENT, 0.002)])
 @pytest.mark.parametrize("jac", [True, False])
-def test_the_steering_path_in_one_call_is_its_three_parts_to_the_bit(dead, compliance, jac):
+def test_the_steering_path_in_one_call_is_its_three_parts_to_the_bit(dead, compliance, drive, jac):
     """Below PARALLEL_BATCH cars the compiled surrogate steps servo, body and their joining in one
     call (Servo.step_along_roads): the same numbers as the three called one after the other."""
     from dhp.surrogate import servo as servo_lib
 
-    p = replace(BicycleParams(), servo=Servo(0.0223, dead, compliance=compliance, natural_frequency=81.3))
+    p = replace(BicycleParams(), servo=Servo(0.0223, dead, compliance=compliance, natural_frequency=81.3),
+                drive_delay=drive)
     n = 10
     sur = Surrogate(p, Roads([s_curve(150.0), s_curve(90.0, -1)], np.arange(n) % 2), v_hat=np.linspace(20, 40, n))
     rng = np.random.default_rng(6)
@@ -297,13 +329,17 @@ def test_the_steering_path_in_one_call_is_its_three_parts_to_the_bit(dead, compl
     X[:, APPLIED:] = rng.normal(0.0, 0.02, (n, sur.width - APPLIED))
     u = np.column_stack([rng.normal(0.0, 0.03, n), rng.normal(0.02, 0.02, n)])
     fused = sur.step(X, u, jac=jac)
-    stepped = p.servo.step(X[:, APPLIED + 1:], u[:, 0], jac, body=X[:, :3])
-    body = sur._body_step(np.ascontiguousarray(X[:, :6]), np.column_stack([stepped[0], u[:, 1]]), jac)
+    stop = APPLIED + 1 + p.servo.n_states
+    stepped = p.servo.step(X[:, APPLIED + 1:stop], u[:, 0], jac, body=X[:, :3])
+    slip = servo_lib.drive_slip(u[:, 1].copy(), X[:, stop].copy(), sur.drive_share) if drive else u[:, 1]
+    body = sur._body_step(np.ascontiguousarray(X[:, :6]), np.column_stack([stepped[0], slip]), jac)
+    drive_args = (sur.drive_share, u[:, 1])
     if jac:
-        parts = servo_lib.compose(body.X, body.R, body.dR_dR, body.dR_du, *stepped, True)
+        parts = servo_lib.compose(body.X, body.R, body.dR_dR, body.dR_du, *stepped, True, *drive_args)
     else:
         no = np.zeros((0, 0, 0))
-        parts = servo_lib.compose(body.X, body.R, no, no, *stepped, np.zeros((0, 0)), no, False)[:2] + (None, None)
+        parts = servo_lib.compose(body.X, body.R, no, no, *stepped, np.zeros((0, 0)), no, False,
+                                  *drive_args)[:2] + (None, None)
     for a, b in zip((fused.X, fused.R, fused.dR_dR, fused.dR_du), parts):
         assert (a is None and b is None) or np.array_equal(a, b)
 

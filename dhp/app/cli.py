@@ -32,8 +32,9 @@ Steering = Annotated[str, typer.Option(
          "deflection of the wheels in the model), servo (the servo alone) or command (the paper's model: the "
          "command is the wheel angle)")]
 Drive = Annotated[str, typer.Option(
-    help="the surrogate's drive: command (the tyres see the commanded slip: the paper's model) or give (the "
-         "front wheels' speed servo gives way, more at low speed: its give speed fitted too)")]
+    help="the surrogate's drive: command (the tyres see the commanded slip: the paper's model), give (the "
+         "front wheels' speed servo gives way, more at low speed: its give speed fitted too) or lagged (the give, "
+         "and each slip command reaching the tyres a measured time into its period; needs a steering servo)")]
 VehicleOption = Annotated[str, typer.Option(
     "--vehicle", help="the MuJoCo car: paper (650 kg), sedan (1500 kg), suv (2100 kg) or a .json file of its fields")]
 Video = Annotated[bool, typer.Option(help="frames of MuJoCo's chase camera in run.rrd (--no-video is faster)")]
@@ -134,6 +135,11 @@ def identify_command(out: Path, seed: int, quick: bool, tyres: str, vehicle, ste
                   f"{comp['explained']:.0%} of the rest (NRMSE {comp['nrmse']:.1%}); yaw inertia "
                   f"{steer['yaw_inertia']:.0f} kg m^2 with the {steer['model']} model ({others}; the car's: "
                   f"{steer['car_yaw_inertia']:.0f})")
+    drive = rep["drive"]
+    delay = f", delay {1e3 * drive['delay_s']:.1f} ms" if "delay_s" in drive else ""
+    first = ", ".join(f"{r['speed']:.0f} m/s {r['surrogate'][0]:.2f} against {r['mujoco'][0]:.2f} (then "
+                      f"{r['surrogate'][1]:.2f} against {r['mujoco'][1]:.2f})" for r in drive["step_response"])
+    console.print(f"drive ({drive['model']}{delay}): the speed's gain from the slip in the first period {first}")
     console.print(f"identification time {result.wall_time:.1f} s for the fit, "
                   f"{doc['provenance']['simulated_seconds']:.0f} s of MuJoCo driving")
     return path
@@ -151,14 +157,13 @@ def identify(
     drive: Drive = "command",
 ):
     """Identify the surrogate from MuJoCo manoeuvres; writes surrogate.json."""
-    from dhp.surrogate.identify import check_steering_model, fitted_parameters
+    from dhp.surrogate.identify import check_drive_model
     from tasks import vehicles
 
     out = out or default_run_dir()
     with clear_errors():
         check_tyres(tyres)
-        check_steering_model(steering)
-        fitted_parameters(drive)
+        check_drive_model(drive, steering)
         car = vehicles.vehicle(vehicle)
         io.writable_dir(out)
         path = identify_command(out, seed, quick, tyres, car, steering, workers, drive)

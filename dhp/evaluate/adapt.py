@@ -193,7 +193,8 @@ class MuJoCoPlant:
         self.steps = 0
         self.prediction_error = np.zeros(len(PREDICTED))  # the surrogate's one-step miss of the last step
         self.commands, self.angles = ([], []) if log_steering else (None, None)
-        self.reading = ServoReading(surrogate.servo)  # the servo's states as MuJoCo has them
+        # the servo's (and a drive delay's) states as MuJoCo has them
+        self.reading = ServoReading(surrogate.servo, surrogate.params.drive_states)
         self.library = library  # other models predicting every period beside the surrogate (dhp.evaluate.library)
         self._reached(env.reset())
 
@@ -222,7 +223,7 @@ class MuJoCoPlant:
         model = self.sur.step(self.frenet(), u, jac=True)  # the derivatives only
         R_before = self._R()[0]
         self.last_applied = np.asarray(self.applied(u[0]), dtype=float)  # once per step: it may hold state
-        self.reading.sent(float(u[0, 0]), model.X)
+        self.reading.sent(u[0], model.X)
         if self.library is not None:
             self.library.predict(self.env.physics, self.measured, self._body(), u)
         self._reached(self.env.step(self.last_applied))

@@ -29,12 +29,14 @@ class ServoReading:
     """A surrogate's servo states as MuJoCo has them: the steering target, the wheels' mean angle
     (and rate, second order) and the commands still waiting in its dead time (empty without a
     servo); then a compliance's lag, a filter of measured features (the surrogate's own update of
-    it, fed the measured state, is exact)."""
+    it, fed the measured state, is exact); then, with ``drive_states`` (a drive delay,
+    ``BicycleParams.drive_states``), the last slip command sent (0 before the first)."""
 
-    def __init__(self, servo):
+    def __init__(self, servo, drive_states: int = 0):
         self.servo = servo
         self.waiting = np.zeros(0 if servo is None else servo.dead_time)  # the commands sent, newest first
         self.lag = None  # a compliance's lag: at rest at the first state, then the model's
+        self.slip = np.zeros(drive_states)  # the last slip command sent
 
     def read(self, physics, measured: np.ndarray) -> np.ndarray:
         """The servo's states now (``measured``: the task's state, for a compliance's first lag)."""
@@ -47,15 +49,19 @@ class ServoReading:
             if self.lag is None:
                 self.lag = servo.rest(1, state[0][1], body=measured[None, :3])[0, -COMPLIANCE_STATES:]
             state.append(self.lag)
-        return np.concatenate(state)
+        return np.concatenate([*state, self.slip])
 
-    def sent(self, command: float, model_X: np.ndarray) -> None:
-        """A period begins with ``command``: it joins the waiting ones, and the lag follows the
-        model's step (``model_X``, (1, width), the model's next state from this reading)."""
+    def sent(self, u: np.ndarray, model_X: np.ndarray) -> None:
+        """A period begins with the action ``u`` (2,): its steering command joins the waiting ones,
+        its slip is the drive's last, and the lag follows the model's step (``model_X``, (1, width),
+        the model's next state from this reading)."""
         if len(self.waiting):
-            self.waiting = np.concatenate([[command], self.waiting[:-1]])
+            self.waiting = np.concatenate([[u[0]], self.waiting[:-1]])
         if self.lag is not None:
-            self.lag = model_X[0, -COMPLIANCE_STATES:].copy()
+            end = model_X.shape[1] - len(self.slip)
+            self.lag = model_X[0, end - COMPLIANCE_STATES:end].copy()
+        if len(self.slip):
+            self.slip = np.array([float(u[1])])
 
 
 def frenet(body: list[float], servo_state: np.ndarray) -> np.ndarray:
@@ -73,7 +79,7 @@ class ModelLibrary:
         self.controllers = controllers
         self.models = {name: Surrogate(c.surrogate_params(), Roads([track]), v_hat=speed, **previews)
                        for name, c in controllers.items()}
-        self.readings = {name: ServoReading(m.servo) for name, m in self.models.items()}
+        self.readings = {name: ServoReading(m.servo, m.params.drive_states) for name, m in self.models.items()}
         self.scale, self.window = np.asarray(scale, dtype=float), window
         self.misses = {name: [] for name in controllers}
         self._predicted = {}
@@ -83,7 +89,7 @@ class ModelLibrary:
         for name, model in self.models.items():
             reading = self.readings[name]
             step = model.step(frenet(body, reading.read(physics, measured)), u)
-            reading.sent(float(u[0, 0]), step.X)
+            reading.sent(u[0], step.X)
             self._predicted[name] = step.R[0, PREDICTED]
 
     def measured(self, R_after: np.ndarray) -> None:

@@ -421,8 +421,7 @@ def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
         share = len(fixed) / len(curves)
         dhp = dataclasses.replace(dhp, actor_lr=dhp.actor_lr * share, critic_lr=dhp.critic_lr * share)
     controller = controller or initial_controller(params, config.prestructure)
-    steering_states = () if sur.servo is None else sur.servo.state_names
-    critic = TSKCritic(controller.antecedents, r_scale=critic_scales(steering_states))
+    critic = TSKCritic(controller.antecedents, r_scale=critic_scales(sur.extra_state_names))
     steps = int(round(config.passes * CURVE_TIME / CONTROL_TIMESTEP))
 
     history = History(sur, steps)

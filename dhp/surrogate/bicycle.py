@@ -69,7 +69,7 @@ import numpy as np
 from dhp import io
 from dhp.surrogate import dual, kernels
 from dhp.surrogate.dual import Dual
-from dhp.surrogate.servo import APPLIED, Servo
+from dhp.surrogate.servo import APPLIED, Servo, drive_slip
 from dhp.surrogate.servo import compose as servo_compose
 from tasks import road_kernels, vehicles
 from tasks.guidance import (
@@ -116,14 +116,15 @@ class BicycleParams:
     low_speed: float = 3.0  # m/s, v_low
     cg_height: float = 0.0  # m; > 0 adds longitudinal load transfer (0 is the paper's model)
     drive_give_speed: float = 0.0  # m/s; > 0: the tyres see kappa v / (v + this) (0 is the paper's model)
+    drive_delay: float = 0.0  # s; > 0: each slip command reaches the tyres this far into its period (needs a servo)
     servo: Servo | None = None  # the steering path (dhp.surrogate.servo); None: the command is the angle (the paper's)
 
     RANGES = {  # allowed values of the scalar parameters (SI units)
         "mass": (50.0, 10000.0), "l_f": (0.1, 5.0), "l_b": (0.1, 5.0), "yaw_inertia": (1.0, 1e5),
         "drag": (0.0, 10.0), "rolling": (0.0, 5000.0), "low_speed": (0.1, 10.0), "cg_height": (0.0, 2.0),
-        "drive_give_speed": (0.0, 50.0),
+        "drive_give_speed": (0.0, 50.0), "drive_delay": (0.0, 0.0199),
     }
-    OPTIONAL = {"drive_give_speed": 0.0}  # what a file from before the field was added gets
+    OPTIONAL = {"drive_give_speed": 0.0, "drive_delay": 0.0}  # what a file from before the fields were added gets
 
     # What a file may give a tyre curve (D is the axle's peak force in N); MagicFormula itself
     # checks only the signs and C's range.
@@ -152,9 +153,15 @@ class BicycleParams:
         return self.mass / self.wheelbase * (self.l_b / self.front.stiffness - self.l_f / self.rear.stiffness)
 
     @property
+    def drive_states(self) -> int:
+        """The drive's states: its last slip command with a ``drive_delay``, else none."""
+        return 1 if self.drive_delay > 0 else 0
+
+    @property
     def r_width(self) -> int:
-        """Components of DHP's ``R`` on this model: the task's seven, then the servo's states."""
-        return len(STATE_NAMES) + (0 if self.servo is None else self.servo.n_states)
+        """Components of DHP's ``R`` on this model: the task's seven, then the servo's states and the
+        drive's."""
+        return len(STATE_NAMES) + (0 if self.servo is None else self.servo.n_states) + self.drive_states
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -485,16 +492,27 @@ class Surrogate:
         self.servo = params.servo
         if self.servo is not None and abs(self.servo.dt - self.dt) > 1e-12:
             raise ValueError(f"the servo's control period ({self.servo.dt} s) must be the surrogate's ({self.dt} s)")
+        if params.drive_delay > 0 and (self.servo is None or params.drive_delay >= self.dt):
+            raise ValueError(f"a drive delay ({params.drive_delay} s) needs a steering servo (the surrogate's state "
+                             f"beyond the body) and must be shorter than the control period ({self.dt} s)")
+        self.drive_share = params.drive_delay / self.dt  # of a period, the last slip command still acting
 
     @property
     def width(self) -> int:
-        """Columns of ``X``: 6, or with a servo 7 plus its states."""
-        return 6 if self.servo is None else APPLIED + 1 + self.servo.n_states
+        """Columns of ``X``: 6, or with a servo 7 plus its states (and the drive's last slip command
+        with a drive delay)."""
+        return 6 if self.servo is None else APPLIED + 1 + self.servo.n_states + self.params.drive_states
 
     @property
     def r_width(self) -> int:
         """Columns of ``R``: 7, or with a servo 7 plus its states (``BicycleParams.r_width``)."""
         return self.params.r_width
+
+    @property
+    def extra_state_names(self) -> tuple[str, ...]:
+        """Names of ``R``'s states after the task's seven: the servo's, then the drive's."""
+        steering = () if self.servo is None else self.servo.state_names
+        return steering + (("drive_last_slip",) if self.params.drive_states else ())
 
     def _body_action(self, X, u):
         """The action the single-track body sees: ``u``, with a servo the applied angle instead of the command."""
@@ -590,18 +608,24 @@ class Surrogate:
     def _step_with_servo(self, X, u, jac: bool) -> Transition:
         """The servo's period, then the body's under the angle it applied; the Jacobians by the
         chain rule through both (exact; joined per car in :func:`dhp.surrogate.servo.compose`)."""
+        share = self.drive_share
         if self.backend == "compiled" and X.shape[0] < kernels.PARALLEL_BATCH:  # the three parts in one call
             X_next, R, dR_dR, dR_du = self.servo.step_along_roads(kernels.pack(self.params), self.roads.table, X, u,
-                                                                  self.v_hat, self.dt, jac)
+                                                                  self.v_hat, self.dt, jac, share)
             return Transition(X_next, R, dR_dR, dR_du) if jac else Transition(X_next, R, None, None)
-        stepped = self.servo.step(X[:, APPLIED + 1:], u[:, 0], jac, body=X[:, :3])
+        stop = APPLIED + 1 + self.servo.n_states  # the steering's states end here; the drive's follow
+        stepped = self.servo.step(X[:, APPLIED + 1:stop], u[:, 0], jac, body=X[:, :3])
         applied, after = stepped[0], stepped[1]
-        body = self._body_step(np.ascontiguousarray(X[:, :6]), np.column_stack([applied, u[:, 1]]), jac)
+        slip = np.ascontiguousarray(u[:, 1])
+        if share > 0:
+            slip = drive_slip(slip, np.ascontiguousarray(X[:, stop]), share)
+        body = self._body_step(np.ascontiguousarray(X[:, :6]), np.column_stack([applied, slip]), jac)
         if not jac:
-            X_next, R, _, _ = servo_compose(body.X, body.R, _NO_JAC, _NO_JAC, applied, after, _NO_U, _NO_JAC, False)
+            X_next, R, _, _ = servo_compose(body.X, body.R, _NO_JAC, _NO_JAC, applied, after, _NO_U, _NO_JAC, False,
+                                            share, u[:, 1])
             return Transition(X_next, R, None, None)
         X_next, R, dR_dR, dR_du = servo_compose(body.X, body.R, body.dR_dR, body.dR_du, applied, after,
-                                                stepped[2], stepped[3], True)
+                                                stepped[2], stepped[3], True, share, u[:, 1])
         return Transition(X_next, R, dR_dR, dR_du)
 
     def _body_step(self, X, u, jac: bool) -> Transition:

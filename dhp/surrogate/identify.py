@@ -45,7 +45,7 @@ from scipy.optimize import least_squares
 import tasks
 from dhp.surrogate import kernels
 from dhp.surrogate.bicycle import BicycleParams, nominal_params, step_world, world_derivatives
-from dhp.surrogate.servo import COMPLIANCE_FEATURES, MAX_DEAD_TIME, Compliance, Servo, compliance_features
+from dhp.surrogate.servo import COMPLIANCE_FEATURES, MAX_DEAD_TIME, Compliance, Servo, compliance_features, drive_slip
 from tasks import vehicles
 from tasks.car import CAR_XML
 from tasks.driver import SpeedHold
@@ -68,17 +68,19 @@ FITTED = (
     ("drive.B", 3.0, 40.0), ("drive.C", 1.0, 1.9), ("drive.D", 1000.0, 6000.0), ("drive.E", -3.0, 0.9),
     ("drag", 0.05, 2.0), ("rolling", 0.0, 400.0), ("yaw_inertia", 300.0, 3000.0), ("cg_height", 0.0, 1.0),
 )
-# The drive: "command" (the tyres see the commanded slip: the paper's model) or "give" (the front
-# wheels' speed servo gives way, ``BicycleParams.drive_give_speed`` fitted beside ``FITTED``).
-DRIVE_MODELS = ("command", "give")
+# The drive: "command" (the tyres see the commanded slip: the paper's model), "give" (the front
+# wheels' speed servo gives way, ``BicycleParams.drive_give_speed`` fitted beside ``FITTED``) or
+# "lagged" (the give, and each slip command reaching the tyres ``BicycleParams.drive_delay`` into
+# its period, measured from MuJoCo's step response: :func:`fit_drive_delay`; needs a steering servo).
+DRIVE_MODELS = ("command", "give", "lagged")
 DRIVE_GIVE = ("drive_give_speed", 0.0, 20.0)
 
 
 def fitted_parameters(drive: str = "command") -> tuple:
-    """``FITTED``, and with ``drive="give"`` the drive servo's give speed (m/s) too."""
+    """``FITTED``, and with ``drive`` "give" or "lagged" the drive servo's give speed (m/s) too."""
     if drive not in DRIVE_MODELS:
         raise ValueError(f"drive must be one of {DRIVE_MODELS}, got {drive!r}")
-    return FITTED + ((DRIVE_GIVE,) if drive == "give" else ())
+    return FITTED + ((DRIVE_GIVE,) if drive != "command" else ())
 
 
 @dataclass(frozen=True)
@@ -308,10 +310,11 @@ def nrmse(predicted: np.ndarray, measured: np.ndarray) -> np.ndarray:
 
 def predict(p: BicycleParams, record: Record) -> np.ndarray:
     """Open-loop prediction (T, 4) of ``record`` from its first state under its commands,
-    through ``p``'s steering path. A compliance deflects the wheels by the model's own body
-    state, so that model runs period by period (its servo and body stepped in turn); the others
-    turn the commands into angles first and run in one compiled call."""
+    through ``p``'s steering path (and its drive delay). A compliance deflects the wheels by the
+    model's own body state, so that model runs period by period (its servo and body stepped in
+    turn); the others turn the commands into angles first and run in one compiled call."""
     servo = p.servo
+    record = delayed_drive(record, p.drive_delay / CONTROL_TIMESTEP)
     if servo is None or servo.compliance is None:
         return simulate(p, record.R[:1, :3], body_inputs([record], servo)[0].u[None])[0]
     X = np.zeros((1, 6))
@@ -363,8 +366,9 @@ def bounds(initial: BicycleParams, names=FITTED) -> tuple[np.ndarray, np.ndarray
 
 def fit(records: list[Record], held_out: list[Record], initial: BicycleParams | None = None,
         nominal: BicycleParams | None = None, max_nfev: int = FIT_EVALUATIONS, servo: Servo | None = None,
-        drive: str = "command") -> FitResult:
-    """Fit ``FITTED`` parameters (and the ``drive`` model's: :func:`fitted_parameters`) by
+        drive: str = "command", drive_delay: float = 0.0) -> FitResult:
+    """Fit ``FITTED`` parameters (and the ``drive`` model's: :func:`fitted_parameters`; a
+    ``drive_delay`` in s, known, is put on the body's inputs and carried by the parameters) by
     multiple shooting from ``initial`` (default: the paper's
     car); score on ``held_out``, beside ``nominal`` (default: :func:`paper_nominal`). With a
     ``servo`` (:func:`fit_steering`'s) the body is fitted on the angles it puts on the wheels
@@ -382,7 +386,7 @@ def fit(records: list[Record], held_out: list[Record], initial: BicycleParams | 
     start = time.perf_counter()
     initial = replace(initial or BicycleParams(), servo=None)
     steps = int(round(WINDOW / CONTROL_TIMESTEP))
-    X0, U, Y = _windows(body_inputs(records, servo), steps)
+    X0, U, Y = _windows(body_inputs(records, servo, drive_delay / CONTROL_TIMESTEP), steps)
     lo, hi = bounds(initial, names)
     theta0 = np.clip([_get(initial, n) for n, _, _ in names], lo, hi)
     theta0 = np.where(theta0 > lo, theta0, lo + 0.1 * (hi - lo))  # off the bound (cg_height, the give start at 0)
@@ -396,7 +400,7 @@ def fit(records: list[Record], held_out: list[Record], initial: BicycleParams | 
     sol = least_squares(residual, theta0 / scale, bounds=(lo / scale, hi / scale), x_scale="jac", method="trf",
                         max_nfev=max_nfev)
     theta = sol.x * scale
-    params = replace(_with(initial, theta, names), servo=servo)
+    params = replace(_with(initial, theta, names), servo=servo, drive_delay=float(drive_delay))
     # Intervals from the residual Jacobian (in relative units, then back).
     J = sol.jac
     dof = max(len(sol.fun) - len(theta), 1)
@@ -502,6 +506,16 @@ def check_steering_model(steering: str) -> str:
     return steering
 
 
+def check_drive_model(drive: str, steering: str = DEFAULT_STEERING) -> str:
+    """``drive`` one of ``DRIVE_MODELS``; "lagged" needs a steering servo (its states carry the
+    drive's last slip)."""
+    fitted_parameters(drive)
+    if drive == "lagged" and check_steering_model(steering) == "command":
+        raise ValueError("drive 'lagged' needs a steering servo (steering 'compliant' or 'servo'): the drive's last "
+                         "slip is state beside the servo's, which steering 'command' has none of")
+    return drive
+
+
 def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", progress=None,
              vehicle="paper", steering: str = DEFAULT_STEERING, workers: int = 1,
              drive: str = "command") -> tuple[FitResult, dict]:
@@ -515,7 +529,7 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
     import mujoco
 
     check_steering_model(steering)
-    fitted_parameters(drive)  # checked before any driving
+    check_drive_model(drive, steering)
     car = vehicles.vehicle(vehicle)
     records, held_records = drive_manoeuvres(seed, quick, tyres, car, progress=progress, share=0.95,
                                              workers=workers)  # then the fits
@@ -524,9 +538,15 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
     servos = {"compliant": servo_of(steering_report), "servo": servo_of(steering_report).without_compliance(),
               "command": None}
 
+    drive_report = {"model": drive}
+    if drive == "lagged":
+        drive_report.update(fit_drive_delay(tyres, car))
+
     def fitted(model, max_nfev):
+        lagged = drive == "lagged" and servos[model] is not None  # the delay is state beyond the body's: a servo's
         return fit(records, held_records, initial=nominal_params(car), nominal=paper_nominal(car),
-                   max_nfev=max_nfev, servo=servos[model], drive=drive)
+                   max_nfev=max_nfev, servo=servos[model], drive="give" if drive == "lagged" else drive,
+                   drive_delay=drive_report["delay_s"] if lagged else 0.0)
 
     result = fitted(steering, QUICK_FIT_EVALUATIONS if quick else FIT_EVALUATIONS)
     # The other steering models fitted on the same data (on --quick's budget): how much of the yaw
@@ -540,6 +560,7 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
         example=steering_example(records[0], held_records[0], servos["compliant"],
                                  {steering: result.params, **{m: r.params for m, r in others.items()}}))
     jacobians = compare_jacobians(result.params, tyres, car)
+    drive_report["step_response"] = [drive_step_response(result.params, v, tyres, car) for v in DRIVE_DELAY_SPEEDS]
     if progress is not None:
         progress(1.0)
     doc = {
@@ -555,6 +576,7 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
             "nrmse": "RMSE / (max - min) of the MuJoCo signal, whole held-out records open-loop",
             "jacobian_comparison": jacobians,
             "steering": steering_report,
+            "drive": drive_report,
         },
         "provenance": {
             "mujoco": mujoco.__version__, "car_model_hash": car_model_hash(car), "tyres": tyres, "seed": seed,
@@ -689,9 +711,23 @@ def with_servo(record: Record, servo: Servo) -> Record:
     return replace(record, u=u)
 
 
-def body_inputs(records: list[Record], servo: Servo | None) -> list[Record]:
-    """The records as the single-track body sees them: through ``servo``, or as they are."""
-    return list(records) if servo is None else [with_servo(r, servo) for r in records]
+def body_inputs(records: list[Record], servo: Servo | None, drive_share: float = 0.0) -> list[Record]:
+    """The records as the single-track body sees them: through ``servo``, or as they are, and
+    with a drive acting ``drive_share`` of each period late (:func:`delayed_drive`)."""
+    records = [delayed_drive(r, drive_share) for r in records]
+    return records if servo is None else [with_servo(r, servo) for r in records]
+
+
+def delayed_drive(record: Record, share: float) -> Record:
+    """``record`` with the slip the body sees in each period when the drive acts ``share`` of it
+    late (``dhp.surrogate.servo.drive_slip``; before the first command, the first: the records
+    start settled); ``share`` 0: as it is."""
+    if share <= 0:
+        return record
+    u = record.u.copy()
+    before = np.concatenate([u[:1, 1], u[:-1, 1]])
+    u[:, 1] = drive_slip(np.ascontiguousarray(u[:, 1]), before, float(share))
+    return replace(record, u=u)
 
 
 # -- the wheels pushed off the servo's angle by the body: compliance ------------------------
@@ -831,6 +867,69 @@ def mujoco_transition_jacobians(speed: float, lat_acc: float, tyres: str = "magi
     return dR, du, R0, u0
 
 
+DRIVE_RESPONSE_PERIODS = 5  # control periods of the drive's step response (report.drive_response)
+
+
+def drive_step_response(params: BicycleParams | None, speed: float, tyres: str = "magic_formula", vehicle="paper",
+                        periods: int = DRIVE_RESPONSE_PERIODS, eps: float = 1e-3) -> dict:
+    """The speed's response to a held step of the slip command, period by period, in MuJoCo and
+    (unless ``params`` is None) on ``params``' body with its drive (give and delay), driving
+    straight at ``speed`` from MuJoCo's settled state: the gain of each period's speed change,
+    ``d(v_k - v_{k-1}) / d kappa`` (m/s), by central differences of ``eps``. Where the two agree
+    from the second period on but not in the first, the plant's drive acts later within a period
+    than the model's: what the one-step ``dR'/du`` sees of the slip."""
+    track = Track.from_segments([(3000.0, 0.0)])
+    env = tasks.load("drive", track=track, speed=speed, tyres=tyres, crash_lateral_error=None,
+                     environment_kwargs={"time_limit": 60.0}, vehicle=vehicle)
+    physics = env.physics
+    env.reset()
+    for _ in range(300):  # settle 6 s at the speed
+        env.step(np.array([0.0, SpeedHold()(speed, physics.speed())]))
+    u0 = np.array(physics.command())
+    base = physics.snapshot()
+    v0 = physics.speed()
+
+    def mujoco(du):
+        physics.restore(base)
+        physics.forward()
+        return [v0] + [env.step(u0 + np.array([0.0, du])).observation["state"][1] for _ in range(periods)]
+
+    def model(du):
+        X, out = np.array([[0.0, v0, 0.0, 0.0, 0.0, 0.0]]), [v0]
+        slips = np.full(periods, u0[1] + du)
+        slips[0] = drive_slip(slips[0], u0[1], params.drive_delay / CONTROL_TIMESTEP)
+        for slip in slips:
+            X = step_world(replace(params, servo=None), X, np.array([[u0[0], slip]]))
+            out.append(X[0, 1])
+        return out
+
+    def gains(drive):
+        return ((np.diff(drive(eps)) - np.diff(drive(-eps))) / (2 * eps)).tolist()
+
+    out = {"speed": speed, "slip": float(u0[1]), "mujoco": gains(mujoco)}
+    physics.restore(base)
+    if params is not None:
+        out["surrogate"] = gains(model)
+    return out
+
+
+DRIVE_DELAY_SPEEDS = (20.0, 40.0)  # m/s: where the drive's delay is measured (the report's straight points)
+
+
+def fit_drive_delay(tyres: str = "magic_formula", vehicle="paper") -> dict:
+    """How far into each period the slip command reaches MuJoCo's tyres, from the speed's step
+    response on a straight (:func:`drive_step_response`): a drive acting ``share`` of the period
+    late gives the first period ``1 - share`` of the second's gain (the speed's own dynamics are
+    slow beside one period), so ``delay = dt (1 - g_1 / g_2)``, the mean over
+    ``DRIVE_DELAY_SPEEDS``. The car's tyre forces come from each physics step's measured wheel
+    spin, so a new slip target reaches them one 2 ms step late (and the servo's spin-up)."""
+    responses = [drive_step_response(None, v, tyres, vehicle) for v in DRIVE_DELAY_SPEEDS]
+    shares = [1.0 - r["mujoco"][0] / r["mujoco"][1] for r in responses]
+    delay = float(np.clip(np.mean(shares), 0.0, 0.99) * CONTROL_TIMESTEP)
+    return {"delay_s": delay, "delay_by_speed_s": [float(x * CONTROL_TIMESTEP) for x in shares],
+            "step_response": [{"speed": r["speed"], "mujoco": r["mujoco"]} for r in responses]}
+
+
 def compare_jacobians(params: BicycleParams, tyres: str = "magic_formula", vehicle="paper") -> list[dict]:
     """The surrogate's exact Jacobians against MuJoCo's at ``OPERATING_POINTS``.
 
@@ -846,8 +945,10 @@ def compare_jacobians(params: BicycleParams, tyres: str = "magic_formula", vehic
         X = sur.start()
         X[0, :6] = R0[0], R0[1], R0[2], 100.0, R0[3], R0[4]
         if params.servo is not None:  # a servo holding the operating point's angle, as MuJoCo's has settled
-            X[0, 7:] = params.servo.rest(1, u0[0], body=R0[None, :3])
-            X[0, 6] = params.servo.step(X[:, 7:], u0[:1], body=R0[None, :3])[0][0]
+            stop = 7 + params.servo.n_states  # then the drive's last slip (a drive delay): the operating point's
+            X[0, 7:stop] = params.servo.rest(1, u0[0], body=R0[None, :3])
+            X[0, 6] = params.servo.step(X[:, 7:stop], u0[:1], body=R0[None, :3])[0][0]
+            X[0, stop:] = u0[1]
         tr = sur.step(X, u0[None], jac=True)
         idx = list(_R_COORDS)
         a, b = tr.dR_dR[0][np.ix_(idx, idx)], mj_R[np.ix_(idx, idx)]
