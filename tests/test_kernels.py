@@ -119,9 +119,11 @@ def test_the_fused_road_step_is_the_same_serial_threaded_and_against_the_referen
     X, u = _states(n, 8)
     roads = Roads(tracks, np.arange(n) % 3)
     fast, ref = (Surrogate(P, roads, v_hat=np.linspace(20.0, 40.0, n), backend=b) for b in ("compiled", "numpy"))
-    args = (kernels.pack(P), roads.table, X, u, fast.v_hat, fast.dt, True)
-    for serial, threaded in zip(kernels.transition_serial(*args), kernels._transition_parallel(*args, 7)):
-        np.testing.assert_array_equal(serial, threaded)
+    before = np.random.default_rng(3).uniform(-0.1, 0.1, n)  # with a drive delay: the slip before
+    for drive in ((0.0, np.zeros(0)), (0.11, before)):
+        args = (kernels.pack(P), roads.table, X, u, fast.v_hat, fast.dt, True, *drive)
+        for serial, threaded in zip(kernels.transition_serial(*args), kernels._transition_parallel(*args, 7)):
+            np.testing.assert_array_equal(serial, threaded)
     a, b = fast.step(X, u, jac=True), ref.step(X, u, jac=True)
     for name in ("X", "R", "dR_dR", "dR_du"):
         _close(getattr(a, name), getattr(b, name))

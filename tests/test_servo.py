@@ -305,10 +305,10 @@ def test_the_steering_path_over_threads_is_the_serial_one_to_the_bit():
     for a, b in zip(servo_lib._step_serial(*args), servo_lib._step_parallel(*args, 8)):
         assert np.array_equal(a, b)
     applied, after, d_applied, d_after = servo_lib._step_serial(*args)
-    slip = servo_lib.drive_slip(u[:, 1].copy(), X[:, -1].copy(), sur.drive_share)
-    body = sur._body_step(np.ascontiguousarray(X[:, :6]), np.column_stack([applied, slip]), True)
+    body, d_before = sur._delayed_body_step(np.ascontiguousarray(X[:, :6]), np.column_stack([applied, u[:, 1]]),
+                                            X[:, -1].copy(), True)
     serial = servo_lib._compose_serial(body.X, body.R, body.dR_dR, body.dR_du, applied, after, d_applied, d_after,
-                                       True, sur.drive_share, u[:, 1].copy())
+                                       True, True, u[:, 1].copy(), d_before)
     for a, b in zip(serial, (threaded.X, threaded.R, threaded.dR_dR, threaded.dR_du)):
         assert np.array_equal(a, b)
 
@@ -331,9 +331,12 @@ def test_the_steering_path_in_one_call_is_its_three_parts_to_the_bit(dead, compl
     fused = sur.step(X, u, jac=jac)
     stop = APPLIED + 1 + p.servo.n_states
     stepped = p.servo.step(X[:, APPLIED + 1:stop], u[:, 0], jac, body=X[:, :3])
-    slip = servo_lib.drive_slip(u[:, 1].copy(), X[:, stop].copy(), sur.drive_share) if drive else u[:, 1]
-    body = sur._body_step(np.ascontiguousarray(X[:, :6]), np.column_stack([stepped[0], slip]), jac)
-    drive_args = (sur.drive_share, u[:, 1])
+    body_X, body_u = np.ascontiguousarray(X[:, :6]), np.column_stack([stepped[0], u[:, 1]])
+    if drive:
+        body, d_before = sur._delayed_body_step(body_X, body_u, X[:, stop].copy(), jac)
+        drive_args = (u[:, 1], d_before)
+    else:
+        body, drive_args = sur._body_step(body_X, body_u, jac), ()
     if jac:
         parts = servo_lib.compose(body.X, body.R, body.dR_dR, body.dR_du, *stepped, True, *drive_args)
     else:

@@ -616,23 +616,50 @@ class Surrogate:
         stop = APPLIED + 1 + self.servo.n_states  # the steering's states end here; the drive's follow
         stepped = self.servo.step(X[:, APPLIED + 1:stop], u[:, 0], jac, body=X[:, :3])
         applied, after = stepped[0], stepped[1]
-        slip = np.ascontiguousarray(u[:, 1])
+        body_X, body_u = np.ascontiguousarray(X[:, :6]), np.column_stack([applied, u[:, 1]])
         if share > 0:
-            slip = drive_slip(slip, np.ascontiguousarray(X[:, stop]), share)
-        body = self._body_step(np.ascontiguousarray(X[:, :6]), np.column_stack([applied, slip]), jac)
+            body, d_before = self._delayed_body_step(body_X, body_u, X[:, stop], jac)
+            drive = {"slip": u[:, 1], "d_before": d_before}
+        else:
+            body, drive = self._body_step(body_X, body_u, jac), {}
         if not jac:
             X_next, R, _, _ = servo_compose(body.X, body.R, _NO_JAC, _NO_JAC, applied, after, _NO_U, _NO_JAC, False,
-                                            share, u[:, 1])
+                                            **drive)
             return Transition(X_next, R, None, None)
         X_next, R, dR_dR, dR_du = servo_compose(body.X, body.R, body.dR_dR, body.dR_du, applied, after,
-                                                stepped[2], stepped[3], True, share, u[:, 1])
+                                                stepped[2], stepped[3], True, **drive)
         return Transition(X_next, R, dR_dR, dR_du)
+
+    def _delayed_body_step(self, X, u, before, jac: bool):
+        """:meth:`_body_step` with a drive delay: the period driven under the slip
+        :func:`~dhp.surrogate.servo.drive_slip` mixes from ``u``'s and ``before`` (N,), ``v_dot`` at
+        its end under ``u``'s (the command's slip acting by then). Returns the transition (its
+        ``dR'/du`` the command's) and ``dR'`` by ``before`` (N, 7) (``kernels._augment_cars``)."""
+        share = self.drive_share
+        if self.backend == "compiled":
+            X_next, R, dR_dR, dR_du, d_before = kernels.transition(kernels.pack(self.params), self.roads.table, X, u,
+                                                                   self.v_hat, self.dt, jac, share, before)
+            return (Transition(X_next, R, dR_dR, dR_du) if jac else Transition(X_next, R, None, None)), d_before
+        mixed = np.column_stack([u[:, 0], drive_slip(u[:, 1], before, share)])
+        if not jac:
+            X_next = self.frenet_step(X, mixed)
+            xdot, _ = self._f(X_next, u, self.roads.curvature(X_next[:, 3]), False)
+            return Transition(X_next, self._R(X_next, xdot[:, 1]), None, None), None
+        X_next, dX, dU = self.frenet_step(X, mixed, jac=True)
+        xdot, J = self._f(X_next, u, self.roads.curvature(X_next[:, 3]), True)  # v_dot row of R, under u
+        H = np.broadcast_to(_R_OF_X, (X.shape[0], 7, 6)).copy()  # dR/dX_next
+        H[:, 6, :] = J[:, 1, :6]
+        through = H @ dU  # dR' by the mixed action, through the step's state
+        dR_du = through.copy()
+        dR_du[:, :, 1] *= 1.0 - share
+        dR_du[:, 6, :] += J[:, 1, 6:8]
+        return Transition(X_next, self._R(X_next, xdot[:, 1]), H @ dX @ _X_OF_R, dR_du), share * through[:, :, 1]
 
     def _body_step(self, X, u, jac: bool) -> Transition:
         """:meth:`step` of the single-track body: ``X`` (N, 6), ``u[:, 0]`` the wheel angle."""
         if self.backend == "compiled":  # the steps below, fused into one pass (kernels.transition)
-            X_next, R, dR_dR, dR_du = kernels.transition(kernels.pack(self.params), self.roads.table, X, u,
-                                                         self.v_hat, self.dt, jac)
+            X_next, R, dR_dR, dR_du, _ = kernels.transition(kernels.pack(self.params), self.roads.table, X, u,
+                                                            self.v_hat, self.dt, jac)
             return Transition(X_next, R, dR_dR, dR_du) if jac else Transition(X_next, R, None, None)
         if not jac:
             X_next = self.frenet_step(X, u)

@@ -404,12 +404,16 @@ R_COORDINATES_OF_X = (0, 1, 2, 4, 5)  # the X coordinate each of R's coordinates
 
 
 @njit(cache=True)
-def _augment_cars(p, X_next, u, k_next, dX, dU, jac, start, stop, v_dot, dR_dR, dR_du):
+def _augment_cars(p, X_next, u, k_next, dX, dU, jac, start, stop, v_dot, dR_dR, dR_du, share, d_before):
     """DHP's view of a step for cars ``start .. stop - 1`` (``dhp.surrogate.bicycle.Surrogate.step``):
     ``v_dot`` at ``X_next`` under the held ``u`` on curvature ``k_next``, and ``dR'/dR`` and
     ``dR'/du`` from the Frenet step's ``dX`` and ``dU``; ``v_dot``'s row is the model's gradient
     at ``X_next`` chained through the step. ``dR_dR``'s last two columns
-    (``v_e`` and ``v_dot`` are outputs, not coordinates) are zero."""
+    (``v_e`` and ``v_dot`` are outputs, not coordinates) are zero. With a drive delay (``share``
+    > 0) the step was driven under the slip :func:`dhp.surrogate.servo.drive_slip` mixes from ``u``'s
+    and the one before, ``dU``'s slip column is the step's derivative by that mix, and ``v_dot``
+    (the period's end, the command's slip acting) is under ``u``: the slip column is split
+    between ``dR_du`` (the command's) and ``d_before`` (N, 7: the slip before's)."""
     f = np.empty(6)
     J = np.empty((6, 9))
     for i in range(start, stop):
@@ -434,6 +438,11 @@ def _augment_cars(p, X_next, u, k_next, dX, dU, jac, start, stop, v_dot, dR_dR, 
             for q in range(6):
                 acc += J[1, q] * dU[i, q, j]
             dR_du[i, 6, j] = acc
+        if share > 0:
+            for r in range(7):
+                through = dR_du[i, r, 1] - (J[1, 7] if r == 6 else 0.0)  # through the step's state
+                dR_du[i, r, 1] = dR_du[i, r, 1] - share * through
+                d_before[i, r] = share * through
 
 
 # -- DHP's whole step along roads, fused --------------------------------------------------------
@@ -442,15 +451,18 @@ BLOCK = 64  # cars per pass of the fused step: its per-step Jacobians stay in ca
 
 
 @njit(cache=True)
-def _transition_cars(p, road, X, u, v_hat, dt, jac, start, stop, X_next, R, dR_dR, dR_du):
+def _transition_cars(p, road, X, u, v_hat, dt, jac, start, stop, X_next, R, dR_dR, dR_du, share, before, d_before):
     """Cars ``start .. stop - 1`` of :func:`transition`, ``BLOCK`` cars at a time: the held
     curvature and its tangent, the RK4 step with its Jacobians, the curvature at the new
-    state and :func:`_augment_cars`; the Frenet Jacobians of a block never leave it."""
+    state and :func:`_augment_cars`; the Frenet Jacobians of a block never leave it. With a
+    drive delay (``share`` > 0) the step is driven under the slip mixed from ``u``'s and
+    ``before``'s (N,), and ``d_before`` (N, 7) gets ``dR'`` by ``before``."""
     m = BLOCK
     mj = m if jac else 0
     k, k_next, v_dot = np.empty(m), np.empty(m), np.empty(m)
     k_tangent = np.zeros((m, 8))
     dX, dU, no_rows = np.empty((mj, 6, 6)), np.empty((mj, 6, 2)), np.empty((0, 6))
+    u_body = np.empty((m, 2))
     for a in range(start, stop, m):
         b = min(a + m, stop)
         for j in range(b - a):
@@ -458,10 +470,17 @@ def _transition_cars(p, road, X, u, v_hat, dt, jac, start, stop, X_next, R, dR_d
             k[j], d_s, d_ahead = mean_curvature_derivative_at(road, a + j, X[a + j, 3], abs(v) * dt)
             k_tangent[j, 3] = d_s
             k_tangent[j, 1] = d_ahead * dt * np.sign(v)
-        _rk4_cars(p, True, X[a:b], u[a:b], k, k_tangent, dt, jac, 0, b - a, X_next[a:b], dX, dU, no_rows)
+        if share > 0:
+            for j in range(b - a):
+                u_body[j, 0] = u[a + j, 0]
+                u_body[j, 1] = (1.0 - share) * u[a + j, 1] + share * before[a + j]  # servo.drive_slip
+            _rk4_cars(p, True, X[a:b], u_body[:b - a], k, k_tangent, dt, jac, 0, b - a, X_next[a:b], dX, dU, no_rows)
+        else:
+            _rk4_cars(p, True, X[a:b], u[a:b], k, k_tangent, dt, jac, 0, b - a, X_next[a:b], dX, dU, no_rows)
         for j in range(b - a):
             k_next[j] = curvature_at(road, a + j, X_next[a + j, 3])
-        _augment_cars(p, X_next[a:b], u[a:b], k_next, dX, dU, jac, 0, b - a, v_dot, dR_dR[a:b], dR_du[a:b])
+        _augment_cars(p, X_next[a:b], u[a:b], k_next, dX, dU, jac, 0, b - a, v_dot, dR_dR[a:b], dR_du[a:b], share,
+                      d_before[a:b])
         for j in range(b - a):
             i, x = a + j, X_next[a + j]
             R[i, 0], R[i, 1], R[i, 2], R[i, 3] = x[0], x[1], x[2], x[4]
@@ -470,32 +489,41 @@ def _transition_cars(p, road, X, u, v_hat, dt, jac, start, stop, X_next, R, dR_d
 
 
 @njit(cache=True)
-def transition_serial(p, road, X, u, v_hat, dt, jac):
+def _transition_outputs(n, jac, share):
+    m = n if jac else 0
+    return (np.empty((n, 6)), np.empty((n, 7)), np.empty((m, 7, 7)), np.empty((m, 7, 2)),
+            np.zeros((m if share > 0 else 0, 7)))
+
+
+@njit(cache=True)
+def transition_serial(p, road, X, u, v_hat, dt, jac, share, before):
     """:func:`transition` on one thread (what other kernels call)."""
     n = X.shape[0]
-    m = n if jac else 0
-    X_next, R, dR_dR, dR_du = np.empty((n, 6)), np.empty((n, 7)), np.empty((m, 7, 7)), np.empty((m, 7, 2))
-    _transition_cars(p, road, X, u, v_hat, dt, jac, 0, n, X_next, R, dR_dR, dR_du)
-    return X_next, R, dR_dR, dR_du
+    X_next, R, dR_dR, dR_du, d_before = _transition_outputs(n, jac, share)
+    _transition_cars(p, road, X, u, v_hat, dt, jac, 0, n, X_next, R, dR_dR, dR_du, share, before, d_before)
+    return X_next, R, dR_dR, dR_du, d_before
 
 
 @njit(cache=True, parallel=True)
-def _transition_parallel(p, road, X, u, v_hat, dt, jac, chunks):
+def _transition_parallel(p, road, X, u, v_hat, dt, jac, share, before, chunks):
     n = X.shape[0]
-    m = n if jac else 0
-    X_next, R, dR_dR, dR_du = np.empty((n, 6)), np.empty((n, 7)), np.empty((m, 7, 7)), np.empty((m, 7, 2))
+    X_next, R, dR_dR, dR_du, d_before = _transition_outputs(n, jac, share)
     size = (n + chunks - 1) // chunks
     for c in prange(chunks):
-        _transition_cars(p, road, X, u, v_hat, dt, jac, c * size, min(n, (c + 1) * size), X_next, R, dR_dR, dR_du)
-    return X_next, R, dR_dR, dR_du
+        _transition_cars(p, road, X, u, v_hat, dt, jac, c * size, min(n, (c + 1) * size), X_next, R, dR_dR, dR_du,
+                         share, before, d_before)
+    return X_next, R, dR_dR, dR_du, d_before
 
 
-def transition(p, road, X, u, v_hat, dt, jac):
+def transition(p, road, X, u, v_hat, dt, jac, share=0.0, before=None):
     """DHP's step along roads in one compiled pass: ``(X_next (N, 6), R (N, 7), dR'/dR (N, 7, 7),
-    dR'/du (N, 7, 2))`` for cars on the road table ``road`` (``tasks.track.Batch.table``), the
+    dR'/du (N, 7, 2), dR'/d before (N, 7))`` for cars on the road table ``road`` (``tasks.track.Batch.table``), the
     curvature held over the step as :meth:`dhp.surrogate.bicycle.Surrogate.frenet_step` holds
-    it (without ``jac`` the Jacobians are empty). The same numbers as the step's parts called
-    one by one (tested); over every thread from ``PARALLEL_BATCH`` cars, like :func:`step`."""
+    it (without ``jac`` the Jacobians are empty; the last is empty without a drive delay:
+    ``share`` of the period under the slip ``before`` (N,), :func:`_augment_cars`). The same
+    numbers as the step's parts called one by one (tested); over every thread from
+    ``PARALLEL_BATCH`` cars, like :func:`step`."""
+    before = np.zeros(0) if before is None else np.ascontiguousarray(before, dtype=float)
     if X.shape[0] >= PARALLEL_BATCH:
-        return _transition_parallel(p, road, X, u, v_hat, dt, jac, 4 * get_num_threads())
-    return transition_serial(p, road, X, u, v_hat, dt, jac)
+        return _transition_parallel(p, road, X, u, v_hat, dt, jac, float(share), before, 4 * get_num_threads())
+    return transition_serial(p, road, X, u, v_hat, dt, jac, float(share), before)

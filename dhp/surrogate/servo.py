@@ -231,17 +231,16 @@ def _step(follow, sys, slew, dead, comp, state, command, body, jac):
 
 @njit(cache=True)
 def _compose_cars(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac, lo, hi, X, R, dR, du,
-                  share, slip):
+                  drive, slip, d_before):
     """:func:`compose` for cars ``lo`` to ``hi``, into its outputs (the derivatives zeroed).
     The servo's period and the body's joined (``Surrogate.step`` with a servo), per car:
     ``X = [body X, applied, servo state]``, ``R = [body R, servo state]`` and, by the chain rule
     through the applied angle, ``dR'/dR`` (N, M, M) and ``dR'/du`` (N, M, 2), ``M = 7 + n``.
     ``d_applied`` and ``d_after`` are :meth:`Servo.step`'s (columns: state, command, then the
-    body's ``beta, v, rho``, which are ``R``'s first three). With a drive delay (``share`` > 0 of
-    the period) the period's slip command ``slip`` becomes the last state (the body saw ``(1 -
-    share) slip + share`` times the one before, the last state before the step: :func:`drive_slip`)."""
+    body's ``beta, v, rho``, which are ``R``'s first three). With a drive delay (``drive``) the
+    period's slip command ``slip`` becomes the last state, and ``d_before`` (N, 7) is the body's
+    ``dR'`` by the slip before it, the last state before the step (``kernels.transition``)."""
     n_s = after.shape[1]
-    drive = share > 0
     q = 7 + n_s  # the drive's state, if any
     for i in range(lo, hi):
         for j in range(6):
@@ -265,11 +264,9 @@ def _compose_cars(body_X, body_R, body_dR, body_du, applied, after, d_applied, d
             for k in range(n_s):
                 dR[i, r, 7 + k] = g * d_applied[i, k]
             du[i, r, 0] = g * d_applied[i, n_s]
-            if drive:  # d(body R')/d(the slip the body saw), split between the command and the one before
-                du[i, r, 1] = (1.0 - share) * body_du[i, r, 1]
-                dR[i, r, q] = share * body_du[i, r, 1]
-            else:
-                du[i, r, 1] = body_du[i, r, 1]
+            du[i, r, 1] = body_du[i, r, 1]
+            if drive:
+                dR[i, r, q] = d_before[i, r]
         for k in range(n_s):
             for c in range(n_s):
                 dR[i, 7 + k, 7 + c] = d_after[i, k, c]
@@ -280,10 +277,10 @@ def _compose_cars(body_X, body_R, body_dR, body_du, applied, after, d_applied, d
             du[i, q, 1] = 1.0
 
 
-@njit(cache=True)
-def drive_slip(slip, before, share):
+def drive_slip(slip, before, share: float):
     """The slip the body sees over a period whose drive acts ``share`` of it late: the command
-    ``slip`` after the one ``before`` it (the period's mean; ``share`` 0: the command itself)."""
+    ``slip`` after the one ``before`` it (the period's mean; ``share`` 0: the command itself).
+    ``kernels._transition_cars`` mixes so too."""
     return (1.0 - share) * slip + share * before if share > 0 else slip
 
 
@@ -294,58 +291,67 @@ def _compose_outputs(n, n_s, jac):
 
 
 @njit(cache=True)
-def _compose_serial(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac, share, slip):
-    X, R, dR, du = _compose_outputs(body_X.shape[0], after.shape[1] + (1 if share > 0 else 0), jac)
+def _compose_serial(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac, drive, slip, d_before):
+    X, R, dR, du = _compose_outputs(body_X.shape[0], after.shape[1] + (1 if drive else 0), jac)
     _compose_cars(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac, 0, body_X.shape[0],
-                  X, R, dR, du, share, slip)
+                  X, R, dR, du, drive, slip, d_before)
     return X, R, dR, du
 
 
 @njit(cache=True, parallel=True)
-def _compose_parallel(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac, share, slip,
-                      chunks):
+def _compose_parallel(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac, drive, slip,
+                      d_before, chunks):
     n = body_X.shape[0]
-    X, R, dR, du = _compose_outputs(n, after.shape[1] + (1 if share > 0 else 0), jac)
+    X, R, dR, du = _compose_outputs(n, after.shape[1] + (1 if drive else 0), jac)
     size = (n + chunks - 1) // chunks
     for c in prange(chunks):
         _compose_cars(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac, c * size,
-                      min(n, (c + 1) * size), X, R, dR, du, share, slip)
+                      min(n, (c + 1) * size), X, R, dR, du, drive, slip, d_before)
     return X, R, dR, du
 
 
-def compose(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac, share=0.0, slip=None):
+_NO_DRIVE = np.zeros((0, 7))
+
+
+def compose(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac, slip=None, d_before=None):
     """The servo's period and the body's joined (``Surrogate.step`` with a servo), per car:
     ``X = [body X, applied, servo state]``, ``R = [body R, servo state]`` and, by the chain rule
     through the applied angle, ``dR'/dR`` (N, M, M) and ``dR'/du`` (N, M, 2), ``M = 7 + n``
-    (:func:`_compose_cars`; with a drive delay ``share`` > 0 the slip commands ``slip`` (N,) are one
-    more state); over every thread from ``PARALLEL_BATCH`` cars."""
-    slip = np.zeros(len(body_X)) if slip is None else np.ascontiguousarray(slip, dtype=float)
+    (:func:`_compose_cars`; with a drive delay the slip commands ``slip`` (N,) are one more state,
+    and ``d_before`` (N, 7) the body's ``dR'`` by the slip before); over every thread from
+    ``PARALLEL_BATCH`` cars."""
+    drive = slip is not None
+    slip = np.ascontiguousarray(slip, dtype=float) if drive else np.zeros(0)
+    d_before = _NO_DRIVE if d_before is None else np.ascontiguousarray(d_before, dtype=float)
     if body_X.shape[0] >= PARALLEL_BATCH:
-        return _compose_parallel(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac,
-                                 float(share), slip, 4 * get_num_threads())
-    return _compose_serial(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac, float(share),
-                           slip)
+        return _compose_parallel(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac, drive,
+                                 slip, d_before, 4 * get_num_threads())
+    return _compose_serial(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac, drive, slip,
+                           d_before)
 
 
 @njit(cache=True)
 def _step_along_roads(follow, sys, slew, dead, comp, p, road, X, u, v_hat, dt, jac, share):
     """:meth:`Servo.step_along_roads`: the servo's period, the body's (``transition_serial``) under
-    the angle it applied (and, with a drive delay ``share`` > 0, the slip :func:`drive_slip` gives
-    from ``X``'s last column), and :func:`compose`, in one call (each part on the arrays it takes
+    the angle it applied (with a drive delay, ``share`` > 0, its slip mixed with ``X``'s last
+    column: the slip before), and :func:`compose`, in one call (each part on the arrays it takes
     when called alone, so the same numbers)."""
     n = X.shape[0]
-    stop = X.shape[1] - (1 if share > 0 else 0)  # the steering's states end here
+    drive = share > 0
+    stop = X.shape[1] - (1 if drive else 0)  # the steering's states end here
     body = np.ascontiguousarray(X[:, :BODY_COLUMNS]) if comp.shape[0] > 0 else np.zeros((0, BODY_COLUMNS))
     applied, after, d_applied, d_after = _step_serial(follow, sys, slew, dead, comp,
                                                       np.ascontiguousarray(X[:, APPLIED + 1:stop]),
                                                       np.ascontiguousarray(u[:, 0]), body, jac)
     body_u = np.empty((n, 2))
-    slip = np.empty(n)
+    slip, before = np.empty(n if drive else 0), np.empty(n if drive else 0)
     for i in range(n):
-        slip[i] = u[i, 1]
-        body_u[i, 0], body_u[i, 1] = applied[i], drive_slip(u[i, 1], X[i, stop] if share > 0 else 0.0, share)
-    X_next, R, dR_dR, dR_du = transition_serial(p, road, np.ascontiguousarray(X[:, :APPLIED]), body_u, v_hat, dt, jac)
-    return _compose_serial(X_next, R, dR_dR, dR_du, applied, after, d_applied, d_after, jac, share, slip)
+        body_u[i, 0], body_u[i, 1] = applied[i], u[i, 1]
+        if drive:
+            slip[i], before[i] = u[i, 1], X[i, stop]
+    X_next, R, dR_dR, dR_du, d_before = transition_serial(p, road, np.ascontiguousarray(X[:, :APPLIED]), body_u,
+                                                          v_hat, dt, jac, share, before)
+    return _compose_serial(X_next, R, dR_dR, dR_du, applied, after, d_applied, d_after, jac, drive, slip, d_before)
 
 
 @njit(cache=True)
