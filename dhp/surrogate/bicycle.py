@@ -23,7 +23,13 @@ which is the paper's matrix product written out. Forces:
   paper's model): the tyres see the slip ``kappa max(v, v_low) / (max(v, v_low) + c)``, not
   the commanded ``kappa``. A velocity servo of gain ``k_v`` on a wheel of radius ``r`` whose
   tyre pushes back with slip stiffness ``C`` holds the slip at ``kappa / (1 + r^2 C / (k_v v))``
-  in steady state, so the servo gives way more at low speed (``c = r^2 C / k_v``).
+  in steady state, so the servo gives way more at low speed (``c = r^2 C / k_v``);
+* optional drive delay (``drive_delay d > 0``, with a steering servo; 0 is the paper's model):
+  each slip command reaches the tyres ``d`` into its period, so the body sees ``(1 - d/dt)
+  kappa_k + (d/dt) kappa_{k-1}`` (``dhp.surrogate.servo.drive_slip``) and the last slip command
+  is state after the servo's (``R``'s ``drive_last_slip``); ``v_dot`` in ``R`` is the period's
+  end's, under ``kappa_k``. The MuJoCo car's tyres read each 2 ms physics step's wheel spin, so
+  its slip acts one physics step late (``dhp.surrogate.identify.fit_drive_delay``).
 
 Low speed: the ``1/v`` of the sideslip equation uses ``max(v, v_low)`` and the slip
 angles ``max(v cos(beta), v_low)`` (default ``v_low = 3 m/s``). Below ``v_low`` the
