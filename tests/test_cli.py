@@ -204,9 +204,10 @@ def test_the_clis_default_steering_is_the_identifications_and_a_bad_one_is_refus
     assert not (tmp_path / "i").exists()
     for args, refusal in ((("--drive", "slack"), "drive must be one of ('command', 'give', 'lagged'), got 'slack'"),
                           (("--drive", "lagged", "--steering", "command"), "drive 'lagged' needs a steering servo")):
-        bad = _cli("identify", *args, "--out", str(tmp_path / "i"))
-        assert bad.returncode == 2 and refusal in bad.stdout, bad.stdout
-        assert not (tmp_path / "i").exists()
+        for command in ("identify", "run"):
+            bad = _cli(command, *args, "--out", str(tmp_path / "i"))
+            assert bad.returncode == 2 and refusal in bad.stdout, bad.stdout
+            assert not (tmp_path / "i").exists()
 
 
 def test_tune_workers_train_the_candidates_on_the_pool_with_the_sequential_result(tmp_path):
@@ -253,6 +254,7 @@ def test_run_writes_its_full_configuration_and_replays_it(quick_run, tmp_path):
     assert replay.returncode == 0, replay.stdout[-2000:]
     again = json.loads((tmp_path / "again" / "config.json").read_text())
     assert again["tune"] == written["tune"] and again["quick"] is True
+    assert written["drive"] == again["drive"] == "command"  # the paper's drive, the default, replayed
     a = json.loads((out / "controller.json").read_text())["gains"]
     b = json.loads((tmp_path / "again" / "controller.json").read_text())["gains"]
     assert a == b  # the same configuration and seed: the same controller

@@ -325,6 +325,9 @@ def run(
         help="the surrogate's steering: compliant (the servo and the body's deflection of the wheels identified "
              "into the model), servo (the servo alone) or command (the paper's model) "
              f"[default: {DEFAULT_STEERING}, or the replayed run's]")] = None,
+    drive: Annotated[str | None, typer.Option(
+        help="the surrogate's drive: command (the paper's), give or lagged (dhpcar identify --help) "
+             "[default: command, or the replayed run's]")] = None,
 ):
     """The whole pipeline on embedded defaults: identify, tune (U2, and U1 for comparison),
     validate in MuJoCo, record for Rerun.
@@ -335,7 +338,7 @@ def run(
     from dhp.app import config as config_lib
     from dhp.app.stages import load_surrogate, tuning_figures, validate_stage
     from dhp.learn.tune import training_roads
-    from dhp.surrogate.identify import check_steering_model
+    from dhp.surrogate.identify import check_drive_model
     from tasks import vehicles
     from tasks.interface import CONTROL_TIMESTEP
 
@@ -349,9 +352,10 @@ def run(
             raise ValueError(f"{config}: {e}") from None
         tyres = tyres or replayed.get("tyres", "magic_formula")
         steering = steering or replayed.get("steering", DEFAULT_STEERING)
+        drive = drive or replayed.get("drive", "command")
         quick = quick or bool(replayed.get("quick", False))
         check_tyres(tyres)
-        check_steering_model(steering)
+        check_drive_model(drive, steering)
         car = vehicles.vehicle(vehicle) if vehicle is not None else (
             vehicles.Vehicle.from_dict(replayed["vehicle"], f"{config}: vehicle") if "vehicle" in replayed
             else vehicles.PAPER)
@@ -359,10 +363,11 @@ def run(
                    for cost in ("U2", "U1")}
         with io.staged_directory(final, overwrite=overwrite) as work:
             io.write_json(work / "config.json", {
-                "tyres": tyres, "steering": steering, "quick": quick, "video": video, "vehicle": car.to_dict(),
+                "tyres": tyres, "steering": steering, "drive": drive, "quick": quick, "video": video,
+                "vehicle": car.to_dict(),
                 "tune": {cost: c.to_dict() for cost, c in configs.items()},
                 "versions": versions(), "argv": sys.argv})
-            surrogate = identify_command(work, 0, quick, tyres, car, steering, workers)
+            surrogate = identify_command(work, 0, quick, tyres, car, steering, workers, drive)
             results = {}
             with tuning_pool(configs, workers) as pool:  # U1's tunings start while U2's last ones run
                 params = load_surrogate(surrogate)[0] if pool is not None else None
