@@ -26,7 +26,7 @@ which is the paper's matrix product written out. Forces:
   in steady state, so the servo gives way more at low speed (``c = r^2 C / k_v``);
 * optional drive delay (``drive_delay d > 0``, with a steering servo; 0 is the paper's model):
   each slip command reaches the tyres ``d`` into its period, so the body sees ``(1 - d/dt)
-  kappa_k + (d/dt) kappa_{k-1}`` (``dhp.surrogate.servo.drive_slip``) and the last slip command
+  kappa_k + (d/dt) kappa_{k-1}`` (``dhp.surrogate.kernels.drive_slip``) and the last slip command
   is state after the servo's (``R``'s ``drive_last_slip``); ``v_dot`` in ``R`` is the period's
   end's, under ``kappa_k``. The MuJoCo car's tyres read each 2 ms physics step's wheel spin, so
   its slip acts one physics step late (``dhp.surrogate.identify.fit_drive_delay``).
@@ -75,7 +75,7 @@ import numpy as np
 from dhp import io
 from dhp.surrogate import dual, kernels
 from dhp.surrogate.dual import Dual
-from dhp.surrogate.servo import APPLIED, Servo, drive_slip
+from dhp.surrogate.servo import APPLIED, Servo
 from dhp.surrogate.servo import compose as servo_compose
 from tasks import road_kernels, vehicles
 from tasks.guidance import (
@@ -638,7 +638,7 @@ class Surrogate:
 
     def _delayed_body_step(self, X, u, before, jac: bool):
         """:meth:`_body_step` with a drive delay: the period driven under the slip
-        :func:`~dhp.surrogate.servo.drive_slip` mixes from ``u``'s and ``before`` (N,), ``v_dot`` at
+        :func:`~dhp.surrogate.kernels.drive_slip` mixes from ``u``'s and ``before`` (N,), ``v_dot`` at
         its end under ``u``'s (the command's slip acting by then). Returns the transition (its
         ``dR'/du`` the command's) and ``dR'`` by ``before`` (N, 7) (``kernels._augment_cars``)."""
         share = self.drive_share
@@ -646,7 +646,8 @@ class Surrogate:
             X_next, R, dR_dR, dR_du, d_before = kernels.transition(kernels.pack(self.params), self.roads.table, X, u,
                                                                    self.v_hat, self.dt, jac, share, before)
             return (Transition(X_next, R, dR_dR, dR_du) if jac else Transition(X_next, R, None, None)), d_before
-        mixed = np.column_stack([u[:, 0], drive_slip(u[:, 1], before, share)])
+        slip = kernels.drive_slip(np.ascontiguousarray(u[:, 1]), np.ascontiguousarray(before), share)
+        mixed = np.column_stack([u[:, 0], slip])
         if not jac:
             X_next = self.frenet_step(X, mixed)
             xdot, _ = self._f(X_next, u, self.roads.curvature(X_next[:, 3]), False)

@@ -45,7 +45,7 @@ from scipy.optimize import least_squares
 import tasks
 from dhp.surrogate import kernels
 from dhp.surrogate.bicycle import BicycleParams, nominal_params, step_world, world_derivatives
-from dhp.surrogate.servo import COMPLIANCE_FEATURES, MAX_DEAD_TIME, Compliance, Servo, compliance_features, drive_slip
+from dhp.surrogate.servo import COMPLIANCE_FEATURES, MAX_DEAD_TIME, Compliance, Servo, compliance_features
 from tasks import vehicles
 from tasks.car import CAR_XML
 from tasks.driver import SpeedHold
@@ -524,8 +524,10 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
     the steering path (the servo, then the body's deflection of the wheels) and fits the body
     behind it; ``"servo"`` the servo alone; ``"command"`` is the paper's model (the command is
     the wheel angle). ``drive`` (``DRIVE_MODELS``): ``"give"`` also fits the give of the front
-    wheels' speed servo (:func:`fitted_parameters`). ``workers``: processes driving the
-    manoeuvres (:func:`drive_manoeuvres`)."""
+    wheels' speed servo (:func:`fitted_parameters`), ``"lagged"`` that and the drive's delay
+    within a period (measured: :func:`fit_drive_delay`; the models with a servo carry it). The
+    report holds the drive's step response, MuJoCo's against the model's. ``workers``: processes
+    driving the manoeuvres (:func:`drive_manoeuvres`)."""
     import mujoco
 
     check_steering_model(steering)
@@ -720,13 +722,13 @@ def body_inputs(records: list[Record], servo: Servo | None, drive_share: float =
 
 def delayed_drive(record: Record, share: float) -> Record:
     """``record`` with the slip the body sees in each period when the drive acts ``share`` of it
-    late (``dhp.surrogate.servo.drive_slip``; before the first command, the first: the records
+    late (``dhp.surrogate.kernels.drive_slip``; before the first command, the first: the records
     start settled); ``share`` 0: as it is."""
     if share <= 0:
         return record
     u = record.u.copy()
     before = np.concatenate([u[:1, 1], u[:-1, 1]])
-    u[:, 1] = drive_slip(np.ascontiguousarray(u[:, 1]), before, float(share))
+    u[:, 1] = kernels.drive_slip(np.ascontiguousarray(u[:, 1]), before, float(share))
     return replace(record, u=u)
 
 
@@ -867,7 +869,7 @@ def mujoco_transition_jacobians(speed: float, lat_acc: float, tyres: str = "magi
     return dR, du, R0, u0
 
 
-DRIVE_RESPONSE_PERIODS = 5  # control periods of the drive's step response (report.drive_response)
+DRIVE_RESPONSE_PERIODS = 5  # control periods of the drive's step response (report.drive.step_response)
 
 
 def drive_step_response(params: BicycleParams | None, speed: float, tyres: str = "magic_formula", vehicle="paper",
@@ -897,7 +899,7 @@ def drive_step_response(params: BicycleParams | None, speed: float, tyres: str =
     def model(du):
         X, out = np.array([[0.0, v0, 0.0, 0.0, 0.0, 0.0]]), [v0]
         slips = np.full(periods, u0[1] + du)
-        slips[0] = drive_slip(slips[0], u0[1], params.drive_delay / CONTROL_TIMESTEP)
+        slips[0] = kernels.drive_slip(slips[0], u0[1], params.drive_delay / CONTROL_TIMESTEP)
         for slip in slips:
             X = step_world(replace(params, servo=None), X, np.array([[u0[0], slip]]))
             out.append(X[0, 1])

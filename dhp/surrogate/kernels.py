@@ -410,7 +410,7 @@ def _augment_cars(p, X_next, u, k_next, dX, dU, jac, start, stop, v_dot, dR_dR, 
     ``dR'/du`` from the Frenet step's ``dX`` and ``dU``; ``v_dot``'s row is the model's gradient
     at ``X_next`` chained through the step. ``dR_dR``'s last two columns
     (``v_e`` and ``v_dot`` are outputs, not coordinates) are zero. With a drive delay (``share``
-    > 0) the step was driven under the slip :func:`dhp.surrogate.servo.drive_slip` mixes from ``u``'s
+    > 0) the step was driven under the slip :func:`drive_slip` mixes from ``u``'s
     and the one before, ``dU``'s slip column is the step's derivative by that mix, and ``v_dot``
     (the period's end, the command's slip acting) is under ``u``: the slip column is split
     between ``dR_du`` (the command's) and ``d_before`` (N, 7: the slip before's)."""
@@ -451,6 +451,13 @@ BLOCK = 64  # cars per pass of the fused step: its per-step Jacobians stay in ca
 
 
 @njit(cache=True)
+def drive_slip(slip, before, share):
+    """The slip the body sees over a period whose drive acts ``share`` of it late: the command
+    ``slip`` after the one ``before`` it (the period's mean: ``BicycleParams.drive_delay``)."""
+    return (1.0 - share) * slip + share * before
+
+
+@njit(cache=True)
 def _transition_cars(p, road, X, u, v_hat, dt, jac, start, stop, X_next, R, dR_dR, dR_du, share, before, d_before):
     """Cars ``start .. stop - 1`` of :func:`transition`, ``BLOCK`` cars at a time: the held
     curvature and its tangent, the RK4 step with its Jacobians, the curvature at the new
@@ -473,7 +480,7 @@ def _transition_cars(p, road, X, u, v_hat, dt, jac, start, stop, X_next, R, dR_d
         if share > 0:
             for j in range(b - a):
                 u_body[j, 0] = u[a + j, 0]
-                u_body[j, 1] = (1.0 - share) * u[a + j, 1] + share * before[a + j]  # servo.drive_slip
+                u_body[j, 1] = drive_slip(u[a + j, 1], before[a + j], share)
             _rk4_cars(p, True, X[a:b], u_body[:b - a], k, k_tangent, dt, jac, 0, b - a, X_next[a:b], dX, dU, no_rows)
         else:
             _rk4_cars(p, True, X[a:b], u[a:b], k, k_tangent, dt, jac, 0, b - a, X_next[a:b], dX, dU, no_rows)

@@ -38,6 +38,11 @@ period's start and by the same features lagged::
 so the body sees ``wheel`` and ``L`` (three states) joins the servo's. Without it the fit
 makes the yaw inertia 21-24 % too large to stand in for the deflection; with it, 6 %.
 
+**The drive's delay** (``BicycleParams.drive_delay``, optional) is not the servo's but its state
+sits after the servo's in a surrogate's ``X`` and ``R``: the last slip command, which the body
+still sees for ``drive_delay`` of each period (``kernels.drive_slip``); :func:`compose` carries it
+and its Jacobians.
+
 Every map here is piecewise linear (the slew limit switches between the command and a
 fixed step) or smooth (``rho / v``), so the Jacobians are exact away from the switching
 points. Compiled (numba): identification drives thousands of periods per residual evaluation.
@@ -275,13 +280,6 @@ def _compose_cars(body_X, body_R, body_dR, body_du, applied, after, d_applied, d
             du[i, 7 + k, 0] = d_after[i, k, n_s]
         if drive:
             du[i, q, 1] = 1.0
-
-
-def drive_slip(slip, before, share: float):
-    """The slip the body sees over a period whose drive acts ``share`` of it late: the command
-    ``slip`` after the one ``before`` it (the period's mean; ``share`` 0: the command itself).
-    ``kernels._transition_cars`` mixes so too."""
-    return (1.0 - share) * slip + share * before if share > 0 else slip
 
 
 @njit(cache=True)
