@@ -31,6 +31,8 @@ class Transition:
 
 
 class LinearModel:
+    memory_states = ()
+
     def _R(self, X):
         R = np.zeros((len(X), 7))
         R[:, 1] = V

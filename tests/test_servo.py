@@ -208,6 +208,28 @@ def test_a_drive_delay_moves_its_share_of_each_slip_step_into_the_next_period():
         Surrogate(replace(BicycleParams(), drive_delay=0.002), roads, v_hat=30.0)
 
 
+def test_a_drive_delays_costate_is_computed_not_the_critics():
+    """DHP on a surrogate with a drive delay: the last slip is a pure one-period memory of the
+    action (``Surrogate.memory_states``), and its costate comes from the model, not the critic:
+    critics differing only in that output move the controller the same; without the delay the
+    same change to a servo state's output moves it otherwise."""
+    servo = Servo(0.0243, 1)
+    for delay, same in ((0.002, True), (0.0, False)):
+        sur = Surrogate(replace(BicycleParams(), servo=servo, drive_delay=delay),
+                        Roads([s_curve(150.0)] * 2, np.arange(2)), v_hat=30.0)
+        assert sur.memory_states == ((sur.r_width - 1,) if delay else ())
+        moved = []
+        for bump in (0.0, 5.0):
+            ctrl = initial_controller(BicycleParams())
+            critic = TSKCritic(ctrl.antecedents, r_scale=scales(sur.extra_state_names))
+            critic.weights[:] = np.random.default_rng(0).normal(0.0, 0.1, critic.weights.shape)
+            critic.weights[:, -1, :] += bump  # the last output: the drive's memory (or the servo's last state)
+            dhp_step(ctrl, critic, PaperCost("U2"), sur, sur.start(s=60.0, y_e=0.2), np.full((2, 2), 0.01),
+                     DHPConfig())
+            moved.append(ctrl.gains.copy())
+        assert np.array_equal(moved[0], moved[1]) == same
+
+
 def test_dhp_trains_through_the_servos_states():
     """One DHP step on a surrogate with a servo: the critic and the targets have R's width, the
     controller's signal is finite and comes through the servo's states."""

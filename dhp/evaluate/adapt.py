@@ -248,6 +248,11 @@ class MuJoCoPlant:
     def road(self, X) -> np.ndarray:
         return self.ts.observation["road"][None].copy()
 
+    @property
+    def memory_states(self) -> tuple[int, ...]:
+        """The surrogate's (``dhp.learn.train``): its ``R`` is this plant's."""
+        return self.sur.memory_states
+
 
 @dataclass
 class AdaptResult:

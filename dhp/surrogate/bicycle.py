@@ -515,6 +515,12 @@ class Surrogate:
         return self.params.r_width
 
     @property
+    def memory_states(self) -> tuple[int, ...]:
+        """``R``'s pure one-period memories of the action (``dhp.learn.train``: their costate is
+        computed): a drive delay's last slip, ``R``'s last component."""
+        return (self.r_width - 1,) if self.params.drive_states else ()
+
+    @property
     def extra_state_names(self) -> tuple[str, ...]:
         """Names of ``R``'s states after the task's seven: the servo's, then the drive's."""
         steering = () if self.servo is None else self.servo.state_names
