@@ -36,7 +36,8 @@ def test_run_quick_writes_every_file_of_the_run_directory(quick_run):
     out, stdout = quick_run
     for name in ("config.json", "surrogate.json", "controller.json", "metrics.json", "run.rrd",
                  "figures/training_lateral_error.png", "figures/kpsi_by_velocity.png",
-                 "figures/lateral_acceleration.png", "figures/steering_servo.png", "U1/controller.json"):
+                 "figures/lateral_acceleration.png", "figures/steering_servo.png", "figures/drive_response.png",
+                 "U1/controller.json"):
         assert (out / name).is_file() and (out / name).stat().st_size > 100, name
     assert not list(out.rglob("*.tmp"))
     assert "Validation" in stdout and "run finished" in stdout

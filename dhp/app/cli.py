@@ -100,6 +100,8 @@ def identify_command(out: Path, seed: int, quick: bool, tyres: str, vehicle, ste
                                steering=steering, workers=workers, drive=drive)
     path = io.write_json(out / "surrogate.json", doc)
     figures.steering_servo(doc["report"]["steering"]["example"], out / "figures" / "steering_servo.png")
+    figures.drive_response(doc["report"]["drive"]["step_response"], doc["report"]["drive"]["model"],
+                           out / "figures" / "drive_response.png")
     table = tables.table("Identified surrogate (95 % intervals)",
                          ("parameter", "value", "ci95", "nominal", "identified"))
     for name, e in result.estimates.items():

@@ -224,3 +224,23 @@ def sweep_by_delay(modes: dict[str, list[dict]], path: Path) -> Path:
     ax.set_title("Robustness sweep by steering delay (dotted: 90 %)")
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="passed, all delays", title_fontsize=8)
     return _save(fig, path)
+
+
+def drive_response(responses: list[dict], model: str, path: Path) -> Path:
+    """The speed's gain from a slip step, period by period (``surrogate.json``'s
+    ``report.drive.step_response``): MuJoCo's against the surrogate's, one panel per speed. A
+    first period short of the next ones is the drive acting late within a period."""
+    fig, axes = plt.subplots(1, len(responses), figsize=(4.2 * len(responses), 3.2), layout="constrained",
+                             squeeze=False)
+    for ax, r in zip(axes[0], responses):
+        k = np.arange(1, len(r["mujoco"]) + 1)
+        ax.bar(k - 0.2, r["mujoco"], width=0.4, color="k", label="MuJoCo")
+        ax.bar(k + 0.2, r["surrogate"], width=0.4, color="C0", label=f"surrogate (drive: {model})")
+        ax.set_xlabel("control period after the step")
+        ax.set_ylabel("speed gain per period, (m/s) per unit slip")
+        ax.set_title(f"slip step at {r['speed']:.0f} m/s")
+        low = 0.8 * min(min(r["mujoco"]), min(r["surrogate"]))
+        ax.set_ylim(low, 1.05 * max(max(r["mujoco"]), max(r["surrogate"])))
+        ax.legend(fontsize=8, loc="lower right")
+        ax.grid(alpha=0.3, axis="y")
+    return _save(fig, path)
