@@ -63,12 +63,14 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{n:>7} {plain:>14,.0f} {with_jac:>14,.0f} {plain / with_jac:>8.1f}x {reference:>17,.0f} "
               f"{with_jac / reference:>8.1f}x")
     print("\nAlong roads with the steering path (the servo's period, then the body's, Jacobians by the chain"
-          "\nrule): the default's (a second-order servo and the compliance, 6 more states), a first-order servo"
-          "\n(2 more), beside the same batch without either, this run:")
-    print(f"{'batch':>7} {'default path':>14} {'first order':>14} {'without':>14} {'path cost':>10}")
-    paths = (replace(p, servo=Servo(0.0223, natural_frequency=81.3,
-                                    compliance=Compliance((0.0,) * 3, (-0.106, 0.449, -0.137), 0.8))),
-             replace(p, servo=Servo(0.0243)))
+          "\nrule): the default's (a second-order servo and the compliance, 6 more states), the same with the"
+          "\ndrive's delay (--drive lagged: 1 more), a first-order servo (2 more), beside the same batch without"
+          "\nany, this run:")
+    columns = ("default path", "drive delay", "first order", "without")
+    print(f"{'batch':>7} " + " ".join(f"{c:>14}" for c in columns) + f" {'path cost':>10}")
+    default = replace(p, servo=Servo(0.0223, natural_frequency=81.3,
+                                     compliance=Compliance((0.0,) * 3, (-0.106, 0.449, -0.137), 0.8)))
+    paths = (default, replace(default, drive_delay=0.0022), replace(p, servo=Servo(0.0243)))
     for n in (1, 10, 1000, 10000):
         roads = Roads([s_curve(150.0)], np.zeros(n, dtype=int))
         rates = []
@@ -78,7 +80,8 @@ def main(argv: list[str] | None = None) -> None:
             u = np.column_stack([np.full(n, 0.01), np.full(n, 0.02)])
             rates.append(rate(sur.step, X, u, True, args.seconds))
         body_rate = rate(Surrogate(p, roads, v_hat=30.0).step, np.ascontiguousarray(X[:, :6]), u, True, args.seconds)
-        print(f"{n:>7} {rates[0]:>14,.0f} {rates[1]:>14,.0f} {body_rate:>14,.0f} {body_rate / rates[0]:>9.2f}x")
+        print(f"{n:>7} {rates[0]:>14,.0f} {rates[1]:>14,.0f} {rates[2]:>14,.0f} {body_rate:>14,.0f} "
+              f"{body_rate / rates[0]:>9.2f}x")
     print("\nThe plant alone (step_world: what CommonRoad's model is):")
     print(f"{'batch':>7} {'steps/s':>14} {'steps+jac/s':>14}")
     for n in (1, 10000):
