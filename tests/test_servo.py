@@ -208,11 +208,11 @@ def test_a_drive_delay_moves_its_share_of_each_slip_step_into_the_next_period():
         Surrogate(replace(BicycleParams(), drive_delay=0.002), roads, v_hat=30.0)
 
 
-def test_a_drive_delays_costate_is_computed_not_the_critics():
+def test_dhp_takes_a_drive_delays_memory_as_exogenous():
     """DHP on a surrogate with a drive delay: the last slip is a pure one-period memory of the
-    action (``Surrogate.memory_states``), and its costate comes from the model, not the critic:
-    critics differing only in that output move the controller the same; without the delay the
-    same change to a servo state's output moves it otherwise."""
+    action (``Surrogate.memory_states``), exogenous to DHP (its Jacobian path zeroed, so its
+    costate is not used): critics differing only in that output move the controller the same;
+    without the delay the same change to a servo state's output moves it otherwise."""
     servo = Servo(0.0243, 1)
     for delay, same in ((0.002, True), (0.0, False)):
         sur = Surrogate(replace(BicycleParams(), servo=servo, drive_delay=delay),

@@ -19,11 +19,13 @@ normalised inputs: ``y_e`` 1 m, ``psi_e`` 0.1 rad, ``v_e`` 5 m/s, ``v_dot`` 2 m/
 
 A model's ``memory_states`` (indices of ``R``) are pure one-period memories of the action (a
 drive delay's last slip: ``dhp.surrogate.bicycle.BicycleParams.drive_delay``): ``R'_q = u``,
-and nothing but the next step reads them. Their costate is computed, not the critic's:
-``lambda'_q = gamma sum_r lambda'_r dR'_r/dR_q``, the next step's Bellman line taken with this
-step's column (the dynamics change little in one period). Learned, it enters the slip's
-``dJ/du`` with unit weight and unsettled the tuning (README, Identification: seeds 0-10 on the
-drive-delay surrogate gave no tuning that drives every training road; computed, 2 of 8).
+and nothing but the next step reads them. DHP takes them as exogenous, as ``v_e`` and
+``v_dot``: their columns of ``dR'/dR`` and rows of ``dR'/du`` are zeroed here (the model's own
+Jacobians stay exact), so the action's effect through them (the drive delay's 11 % of a slip
+step, a period late) is not propagated and their costate is zero. Measured on the drive-delay
+surrogate (README, Identification): through them, learned or computed
+(``gamma sum_r lambda'_r dR'_r/dR_q``), 2 of 15 tuning seeds drive every training road; taken
+as exogenous, 11 of 15 (the default surrogate: 6 of 10).
 
 Faults: a non-finite value anywhere, or a gain update larger than
 ``max_gain_step``, stops training at once with :class:`TrainingDiverged` naming the
@@ -58,7 +60,7 @@ class Model(Protocol):
     starts from it: :func:`train_loop` reuses it; ``tests/test_dhp_parts.py`` holds the surrogate
     to it, bit for bit on its compiled backend, to the last bit of v_dot on its numpy one)."""
 
-    memory_states: tuple[int, ...]  # R's pure one-period memories of the action (module docstring)
+    memory_states: tuple[int, ...]  # R's pure one-period memories of the action: exogenous to DHP (module docstring)
 
     def observe(self, X: np.ndarray, u_prev: np.ndarray): ...
     def step(self, X: np.ndarray, u: np.ndarray, jac: bool = False): ...
@@ -139,13 +141,13 @@ def dhp_step(controller: TSKController, critic: TSKCritic, cost, model: Model, X
         return StepResult(tr, u, value, firing=firing)
     road_next = model.road(tr.X)
     lam_next = critic(tr.R, road_next)
-    memory = model.memory_states
-    if memory:  # their costate computed, not learned (module docstring)
-        others = [r for r in range(lam_next.shape[1]) if r not in memory]
-        for q in memory:
-            lam_next[:, q] = config.gamma * np.einsum("nr,nr->n", lam_next[:, others], tr.dR_dR[:, others, q])
-    total = tr.dR_dR + tr.dR_du @ du_dR  # dR'/dR along the policy
-    target, dJ_du, grad = kernels.dhp_signals(total, tr.dR_du, du_dR, dU_dR, dU_du, lam_next, phi, config.gamma)
+    dR_dR, dR_du = tr.dR_dR, tr.dR_du
+    memory = list(model.memory_states)
+    if memory:  # exogenous to DHP (module docstring)
+        dR_dR, dR_du = dR_dR.copy(), dR_du.copy()
+        dR_dR[:, :, memory], dR_du[:, memory, :] = 0.0, 0.0
+    total = dR_dR + dR_du @ du_dR  # dR'/dR along the policy
+    target, dJ_du, grad = kernels.dhp_signals(total, dR_du, du_dR, dU_dR, dU_du, lam_next, phi, config.gamma)
     delta = -config.actor_rate(step) * PRECONDITION * grad
     _check_finite(step, state=tr.R, critic_target=target, controller_gradient=grad)
     worst = float(np.max(np.abs(delta)))

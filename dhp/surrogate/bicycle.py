@@ -516,8 +516,8 @@ class Surrogate:
 
     @property
     def memory_states(self) -> tuple[int, ...]:
-        """``R``'s pure one-period memories of the action (``dhp.learn.train``: their costate is
-        computed): a drive delay's last slip, ``R``'s last component."""
+        """``R``'s pure one-period memories of the action (``dhp.learn.train`` takes them as
+        exogenous): a drive delay's last slip, ``R``'s last component."""
         return (self.r_width - 1,) if self.params.drive_states else ()
 
     @property
