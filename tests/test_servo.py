@@ -327,8 +327,8 @@ def test_the_steering_path_over_threads_is_the_serial_one_to_the_bit():
     for a, b in zip(servo_lib._step_serial(*args), servo_lib._step_parallel(*args, 8)):
         assert np.array_equal(a, b)
     applied, after, d_applied, d_after = servo_lib._step_serial(*args)
-    body, d_before = sur._delayed_body_step(np.ascontiguousarray(X[:, :6]), np.column_stack([applied, u[:, 1]]),
-                                            X[:, -1].copy(), True)
+    body, d_before = sur._body_parts(np.ascontiguousarray(X[:, :6]), np.column_stack([applied, u[:, 1]]), True,
+                                     X[:, -1].copy())
     serial = servo_lib._compose_serial(body.X, body.R, body.dR_dR, body.dR_du, applied, after, d_applied, d_after,
                                        True, True, u[:, 1].copy(), d_before)
     for a, b in zip(serial, (threaded.X, threaded.R, threaded.dR_dR, threaded.dR_du)):
@@ -355,7 +355,7 @@ def test_the_steering_path_in_one_call_is_its_three_parts_to_the_bit(dead, compl
     stepped = p.servo.step(X[:, APPLIED + 1:stop], u[:, 0], jac, body=X[:, :3])
     body_X, body_u = np.ascontiguousarray(X[:, :6]), np.column_stack([stepped[0], u[:, 1]])
     if drive:
-        body, d_before = sur._delayed_body_step(body_X, body_u, X[:, stop].copy(), jac)
+        body, d_before = sur._body_parts(body_X, body_u, jac, X[:, stop].copy())
         drive_args = (u[:, 1], d_before)
     else:
         body, drive_args = sur._body_step(body_X, body_u, jac), ()

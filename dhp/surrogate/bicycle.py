@@ -630,7 +630,7 @@ class Surrogate:
         applied, after = stepped[0], stepped[1]
         body_X, body_u = np.ascontiguousarray(X[:, :6]), np.column_stack([applied, u[:, 1]])
         if share > 0:
-            body, d_before = self._delayed_body_step(body_X, body_u, X[:, stop], jac)
+            body, d_before = self._body_parts(body_X, body_u, jac, X[:, stop])
             drive = {"slip": u[:, 1], "d_before": d_before}
         else:
             body, drive = self._body_step(body_X, body_u, jac), {}
@@ -642,50 +642,42 @@ class Surrogate:
                                                 stepped[2], stepped[3], True, **drive)
         return Transition(X_next, R, dR_dR, dR_du)
 
-    def _delayed_body_step(self, X, u, before, jac: bool):
-        """:meth:`_body_step` with a drive delay: the period driven under the slip
-        :func:`~dhp.surrogate.kernels.drive_slip` mixes from ``u``'s and ``before`` (N,), ``v_dot`` at
-        its end under ``u``'s (the command's slip acting by then). Returns the transition (its
-        ``dR'/du`` the command's) and ``dR'`` by ``before`` (N, 7) (``kernels._augment_cars``)."""
-        share = self.drive_share
-        if self.backend == "compiled":
+    def _body_step(self, X, u, jac: bool) -> Transition:
+        """:meth:`step` of the single-track body: ``X`` (N, 6), ``u[:, 0]`` the wheel angle."""
+        return self._body_parts(X, u, jac)[0]
+
+    def _body_parts(self, X, u, jac: bool, before=None):
+        """:meth:`_body_step`, and with a drive delay (``before`` (N,): the slip command before
+        ``u``'s) the period driven under the slip :func:`~dhp.surrogate.kernels.drive_slip` mixes,
+        ``v_dot`` at its end under ``u``'s (the command's slip acting by then). Returns the
+        transition (its ``dR'/du`` the command's) and ``dR'`` by ``before`` (N, 7), None without
+        one (``kernels._augment_cars``)."""
+        share = 0.0 if before is None else self.drive_share
+        if self.backend == "compiled":  # the steps below, fused into one pass (kernels.transition)
             X_next, R, dR_dR, dR_du, d_before = kernels.transition(kernels.pack(self.params), self.roads.table, X, u,
                                                                    self.v_hat, self.dt, jac, share, before)
-            return (Transition(X_next, R, dR_dR, dR_du) if jac else Transition(X_next, R, None, None)), d_before
-        slip = kernels.drive_slip(np.ascontiguousarray(u[:, 1]), np.ascontiguousarray(before), share)
-        mixed = np.column_stack([u[:, 0], slip])
+            step = Transition(X_next, R, dR_dR, dR_du) if jac else Transition(X_next, R, None, None)
+            return step, (d_before if before is not None else None)
+        driven = u
+        if before is not None:
+            slip = kernels.drive_slip(np.ascontiguousarray(u[:, 1]), np.ascontiguousarray(before), share)
+            driven = np.column_stack([u[:, 0], slip])
         if not jac:
-            X_next = self.frenet_step(X, mixed)
+            X_next = self.frenet_step(X, driven)
             xdot, _ = self._f(X_next, u, self.roads.curvature(X_next[:, 3]), False)
             return Transition(X_next, self._R(X_next, xdot[:, 1]), None, None), None
-        X_next, dX, dU = self.frenet_step(X, mixed, jac=True)
+        X_next, dX, dU = self.frenet_step(X, driven, jac=True)
         xdot, J = self._f(X_next, u, self.roads.curvature(X_next[:, 3]), True)  # v_dot row of R, under u
         H = np.broadcast_to(_R_OF_X, (X.shape[0], 7, 6)).copy()  # dR/dX_next
         H[:, 6, :] = J[:, 1, :6]
-        through = H @ dU  # dR' by the mixed action, through the step's state
-        dR_du = through.copy()
-        dR_du[:, :, 1] *= 1.0 - share
-        dR_du[:, 6, :] += J[:, 1, 6:8]
-        return Transition(X_next, self._R(X_next, xdot[:, 1]), H @ dX @ _X_OF_R, dR_du), share * through[:, :, 1]
-
-    def _body_step(self, X, u, jac: bool) -> Transition:
-        """:meth:`step` of the single-track body: ``X`` (N, 6), ``u[:, 0]`` the wheel angle."""
-        if self.backend == "compiled":  # the steps below, fused into one pass (kernels.transition)
-            X_next, R, dR_dR, dR_du, _ = kernels.transition(kernels.pack(self.params), self.roads.table, X, u,
-                                                            self.v_hat, self.dt, jac)
-            return Transition(X_next, R, dR_dR, dR_du) if jac else Transition(X_next, R, None, None)
-        if not jac:
-            X_next = self.frenet_step(X, u)
-            xdot, _ = self._f(X_next, u, self.roads.curvature(X_next[:, 3]), False)
-            return Transition(X_next, self._R(X_next, xdot[:, 1]), None, None)
-        X_next, dX, dU = self.frenet_step(X, u, jac=True)
-        xdot, J = self._f(X_next, u, self.roads.curvature(X_next[:, 3]), True)  # v_dot row of R
-        H = np.broadcast_to(_R_OF_X, (X.shape[0], 7, 6)).copy()  # dR/dX_next
-        H[:, 6, :] = J[:, 1, :6]
         dR_dR = H @ dX @ _X_OF_R
-        dR_du = H @ dU
+        dR_du = H @ dU  # through the step's state, by the action the body was driven under
+        d_before = None
+        if before is not None:
+            d_before = share * dR_du[:, :, 1]
+            dR_du[:, :, 1] *= 1.0 - share
         dR_du[:, 6, :] += J[:, 1, 6:8]
-        return Transition(X_next, self._R(X_next, xdot[:, 1]), dR_dR, dR_du)
+        return Transition(X_next, self._R(X_next, xdot[:, 1]), dR_dR, dR_du), d_before
 
     def finite_difference_jacobians(self, X, u, eps: float = 1e-6):
         """The paper's "perturbation through the plant model": central differences of
