@@ -85,13 +85,14 @@ def test_the_cars_drive_reaches_its_tyres_a_physics_step_into_each_period():
     a new slip reaches them one physics step late (and the servo's spin-up: 2.2 ms). What
     ``drive="lagged"`` puts in the surrogate (the one-step ``dR'/du`` then within 3 % on a straight,
     README)."""
-    from dhp.surrogate.identify import fit_drive_delay
+    from dhp.surrogate.identify import DRIVE_DELAY_SPEEDS, fit_drive_delay, mujoco_drive_response
 
-    measured = fit_drive_delay()
+    responses = [mujoco_drive_response(v) for v in DRIVE_DELAY_SPEEDS]
+    measured = fit_drive_delay(responses)
     assert 0.0018 < measured["delay_s"] < 0.003
     a, b = measured["delay_by_speed_s"]
     assert abs(a - b) < 0.1 * measured["delay_s"]  # the same at both speeds: a delay, not a give
-    for r in measured["step_response"]:
+    for r in responses:
         g = r["mujoco"]
         assert g[0] < 0.92 * g[1] and abs(g[2] / g[1] - 1) < 0.02  # only the first period is short
 

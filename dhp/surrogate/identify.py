@@ -507,10 +507,10 @@ def check_steering_model(steering: str) -> str:
 
 
 def check_drive_model(drive: str, steering: str = DEFAULT_STEERING) -> str:
-    """``drive`` one of ``DRIVE_MODELS``; "lagged" needs a steering servo (its states carry the
-    drive's last slip)."""
+    """``drive`` one of ``DRIVE_MODELS`` and ``steering`` one of ``STEERING_MODELS``; "lagged" needs
+    a steering servo (its states carry the drive's last slip)."""
     fitted_parameters(drive)
-    if drive == "lagged" and check_steering_model(steering) == "command":
+    if check_steering_model(steering) == "command" and drive == "lagged":
         raise ValueError("drive 'lagged' needs a steering servo (steering 'compliant' or 'servo'): the drive's last "
                          "slip is state beside the servo's, which steering 'command' has none of")
     return drive
@@ -530,8 +530,7 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
     driving the manoeuvres (:func:`drive_manoeuvres`)."""
     import mujoco
 
-    check_steering_model(steering)
-    check_drive_model(drive, steering)
+    check_drive_model(drive, steering)  # and the steering model
     car = vehicles.vehicle(vehicle)
     records, held_records = drive_manoeuvres(seed, quick, tyres, car, progress=progress, share=0.95,
                                              workers=workers)  # then the fits
@@ -540,14 +539,13 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
     servos = {"compliant": servo_of(steering_report), "servo": servo_of(steering_report).without_compliance(),
               "command": None}
 
-    drive_report = {"model": drive}
-    if drive == "lagged":
-        drive_report.update(fit_drive_delay(tyres, car))
+    responses = [mujoco_drive_response(v, tyres, car) for v in DRIVE_DELAY_SPEEDS]  # the report's, and the delay's
+    drive_report = {"model": drive, **(fit_drive_delay(responses) if drive == "lagged" else {})}
 
     def fitted(model, max_nfev):
         lagged = drive == "lagged" and servos[model] is not None  # the delay is state beyond the body's: a servo's
         return fit(records, held_records, initial=nominal_params(car), nominal=paper_nominal(car),
-                   max_nfev=max_nfev, servo=servos[model], drive="give" if drive == "lagged" else drive,
+                   max_nfev=max_nfev, servo=servos[model], drive=drive,
                    drive_delay=drive_report["delay_s"] if lagged else 0.0)
 
     result = fitted(steering, QUICK_FIT_EVALUATIONS if quick else FIT_EVALUATIONS)
@@ -562,7 +560,8 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
         example=steering_example(records[0], held_records[0], servos["compliant"],
                                  {steering: result.params, **{m: r.params for m, r in others.items()}}))
     jacobians = compare_jacobians(result.params, tyres, car)
-    drive_report["step_response"] = [drive_step_response(result.params, v, tyres, car) for v in DRIVE_DELAY_SPEEDS]
+    drive_report["step_response"] = [{"speed": r["speed"], "slip": r["slip"], "mujoco": r["mujoco"],
+                                      "surrogate": model_drive_response(result.params, r)} for r in responses]
     if progress is not None:
         progress(1.0)
     doc = {
@@ -817,6 +816,20 @@ OPERATING_POINTS = (("straight", 20.0, 0.0), ("straight", 40.0, 0.0), ("cornerin
 _R_COORDS = (0, 1, 2, 3, 4)  # beta, v, rho, y_e, psi_e: the coordinates a perturbation can move
 
 
+def _settled(speed: float, lat_acc: float, tyres: str, vehicle):
+    """The MuJoCo task on a long straight, settled 6 s at ``speed`` under the steady steer that asks
+    ``lat_acc``: ``(env, its last time step, the command held, the physics' snapshot)``."""
+    track = Track.from_segments([(3000.0, 0.0)])
+    env = tasks.load("drive", track=track, speed=speed, tyres=tyres, crash_lateral_error=None,
+                     environment_kwargs={"time_limit": 60.0}, vehicle=vehicle)
+    physics = env.physics
+    env.reset()
+    delta = 1.3 * physics.wheelbase * lat_acc / speed ** 2
+    for _ in range(300):
+        ts = env.step(np.array([delta, SpeedHold()(speed, physics.speed())]))
+    return env, ts, np.array(physics.command()), physics.snapshot()
+
+
 def mujoco_transition_jacobians(speed: float, lat_acc: float, tyres: str = "magic_formula", eps: float = 1e-4,
                                 vehicle="paper"):
     """``dR'/dR`` (7, 7) and ``dR'/du`` (7, 2) of one 20 ms control period of the MuJoCo task,
@@ -831,16 +844,8 @@ def mujoco_transition_jacobians(speed: float, lat_acc: float, tyres: str = "magi
     heading with the velocity) and stepping the real plant gives the derivative DHP's
     model is meant to stand in for.
     """
-    track = Track.from_segments([(3000.0, 0.0)])
-    env = tasks.load("drive", track=track, speed=speed, tyres=tyres, crash_lateral_error=None,
-                     environment_kwargs={"time_limit": 60.0}, vehicle=vehicle)
+    env, ts, u0, base = _settled(speed, lat_acc, tyres, vehicle)
     physics = env.physics
-    env.reset()
-    delta = 1.3 * env.physics.wheelbase * lat_acc / speed ** 2
-    for _ in range(300):  # settle 6 s at the operating point
-        ts = env.step(np.array([delta, SpeedHold()(speed, physics.speed())]))
-    u0 = np.array(physics.command())
-    base = physics.snapshot()
 
     def step_from(perturb, u):
         physics.restore(base)
@@ -872,64 +877,63 @@ def mujoco_transition_jacobians(speed: float, lat_acc: float, tyres: str = "magi
 DRIVE_RESPONSE_PERIODS = 5  # control periods of the drive's step response (report.drive.step_response)
 
 
-def drive_step_response(params: BicycleParams | None, speed: float, tyres: str = "magic_formula", vehicle="paper",
-                        periods: int = DRIVE_RESPONSE_PERIODS, eps: float = 1e-3) -> dict:
-    """The speed's response to a held step of the slip command, period by period, in MuJoCo and
-    (unless ``params`` is None) on ``params``' body with its drive (give and delay), driving
-    straight at ``speed`` from MuJoCo's settled state: the gain of each period's speed change,
-    ``d(v_k - v_{k-1}) / d kappa`` (m/s), by central differences of ``eps``. Where the two agree
-    from the second period on but not in the first, the plant's drive acts later within a period
-    than the model's: what the one-step ``dR'/du`` sees of the slip."""
-    track = Track.from_segments([(3000.0, 0.0)])
-    env = tasks.load("drive", track=track, speed=speed, tyres=tyres, crash_lateral_error=None,
-                     environment_kwargs={"time_limit": 60.0}, vehicle=vehicle)
+def mujoco_drive_response(speed: float, tyres: str = "magic_formula", vehicle="paper",
+                          periods: int = DRIVE_RESPONSE_PERIODS, eps: float = 1e-3) -> dict:
+    """The speed's response to a held step of the slip command, period by period, in MuJoCo,
+    driving straight at ``speed`` from its settled state: the gain of each period's speed change,
+    ``d(v_k - v_{k-1}) / d kappa`` (m/s), by central differences of ``eps`` (``mujoco``), with the
+    command held before the step (``steer``, ``slip``) and the speed it starts from. A first
+    period short of the next ones is the drive acting late within a period: what the one-step
+    ``dR'/du`` sees of the slip (:func:`fit_drive_delay`, :func:`model_drive_response`)."""
+    env, _, u0, base = _settled(speed, 0.0, tyres, vehicle)
     physics = env.physics
-    env.reset()
-    for _ in range(300):  # settle 6 s at the speed
-        env.step(np.array([0.0, SpeedHold()(speed, physics.speed())]))
-    u0 = np.array(physics.command())
-    base = physics.snapshot()
     v0 = physics.speed()
 
-    def mujoco(du):
+    def drive(du):
         physics.restore(base)
         physics.forward()
         return [v0] + [env.step(u0 + np.array([0.0, du])).observation["state"][1] for _ in range(periods)]
 
-    def model(du):
+    return {"speed": speed, "steer": float(u0[0]), "slip": float(u0[1]), "start_speed": float(v0),
+            "periods": periods, "eps": eps, "mujoco": _gains(drive, eps)}
+
+
+def model_drive_response(params: BicycleParams, measured: dict) -> list[float]:
+    """:func:`mujoco_drive_response`'s gains on ``params``' body with its drive (give and delay),
+    from the same start under the same step (``measured``: that function's result)."""
+    body, share = replace(params, servo=None), params.drive_delay / CONTROL_TIMESTEP
+    v0, steer, slip0 = measured["start_speed"], measured["steer"], measured["slip"]
+
+    def drive(du):
         X, out = np.array([[0.0, v0, 0.0, 0.0, 0.0, 0.0]]), [v0]
-        slips = np.full(periods, u0[1] + du)
-        slips[0] = kernels.drive_slip(slips[0], u0[1], params.drive_delay / CONTROL_TIMESTEP)
+        slips = np.full(measured["periods"], slip0 + du)
+        slips[0] = kernels.drive_slip(slips[0], slip0, share)
         for slip in slips:
-            X = step_world(replace(params, servo=None), X, np.array([[u0[0], slip]]))
+            X = step_world(body, X, np.array([[steer, slip]]))
             out.append(X[0, 1])
         return out
 
-    def gains(drive):
-        return ((np.diff(drive(eps)) - np.diff(drive(-eps))) / (2 * eps)).tolist()
+    return _gains(drive, measured["eps"])
 
-    out = {"speed": speed, "slip": float(u0[1]), "mujoco": gains(mujoco)}
-    physics.restore(base)
-    if params is not None:
-        out["surrogate"] = gains(model)
-    return out
+
+def _gains(drive, eps: float) -> list[float]:
+    """Each period's speed change by the slip step, from ``drive(du)``'s speeds (the start first)."""
+    return ((np.diff(drive(eps)) - np.diff(drive(-eps))) / (2 * eps)).tolist()
 
 
 DRIVE_DELAY_SPEEDS = (20.0, 40.0)  # m/s: where the drive's delay is measured (the report's straight points)
 
 
-def fit_drive_delay(tyres: str = "magic_formula", vehicle="paper") -> dict:
+def fit_drive_delay(responses: list[dict]) -> dict:
     """How far into each period the slip command reaches MuJoCo's tyres, from the speed's step
-    response on a straight (:func:`drive_step_response`): a drive acting ``share`` of the period
-    late gives the first period ``1 - share`` of the second's gain (the speed's own dynamics are
-    slow beside one period), so ``delay = dt (1 - g_1 / g_2)``, the mean over
-    ``DRIVE_DELAY_SPEEDS``. The car's tyre forces come from each physics step's measured wheel
+    responses on a straight (:func:`mujoco_drive_response`, at ``DRIVE_DELAY_SPEEDS``): a drive
+    acting ``share`` of the period late gives the first period ``1 - share`` of the second's gain
+    (the speed's own dynamics are slow beside one period), so ``delay = dt (1 - g_1 / g_2)``, the
+    mean over the speeds. The car's tyre forces come from each physics step's measured wheel
     spin, so a new slip target reaches them one 2 ms step late (and the servo's spin-up)."""
-    responses = [drive_step_response(None, v, tyres, vehicle) for v in DRIVE_DELAY_SPEEDS]
     shares = [1.0 - r["mujoco"][0] / r["mujoco"][1] for r in responses]
     delay = float(np.clip(np.mean(shares), 0.0, 0.99) * CONTROL_TIMESTEP)
-    return {"delay_s": delay, "delay_by_speed_s": [float(x * CONTROL_TIMESTEP) for x in shares],
-            "step_response": [{"speed": r["speed"], "mujoco": r["mujoco"]} for r in responses]}
+    return {"delay_s": delay, "delay_by_speed_s": [float(x * CONTROL_TIMESTEP) for x in shares]}
 
 
 def compare_jacobians(params: BicycleParams, tyres: str = "magic_formula", vehicle="paper") -> list[dict]:
