@@ -97,12 +97,13 @@ def test_an_unknown_backend_is_refused():
 def test_a_large_batch_split_over_threads_is_the_serial_step_exactly():
     from dhp.surrogate import kernels
 
-    n = kernels.PARALLEL_BATCH + 37  # not a multiple of the chunks
+    n = kernels.PARALLEL_BATCH + 37  # not a multiple of the shares
     X, u = _states(n, 5)
     k, k_tangent = np.random.default_rng(6).normal(0, 0.01, n), np.random.default_rng(7).normal(0, 1e-3, (n, 8))
-    args = (kernels.pack(P), True, X, u, k, k_tangent, 0.02, True)
-    for serial, threaded in zip(kernels.rk4(*args), kernels.rk4_parallel(*args, 7)):
-        np.testing.assert_array_equal(serial, threaded)
+    for jac in (True, False):
+        args = (kernels.pack(P), True, X, u, k, k_tangent, 0.02, jac)
+        for serial, threaded in zip(kernels.rk4(*args), kernels.step(*args)):  # step: on threads at this size
+            np.testing.assert_array_equal(serial, threaded)
     fast = step_world(P, X, u, jac=True)  # takes the threaded path at this size
     for a, b in zip(fast, step_world(P, X, u, jac=True, backend="numpy")):
         _close(a, b)
@@ -122,7 +123,7 @@ def test_the_fused_road_step_is_the_same_serial_threaded_and_against_the_referen
     before = np.random.default_rng(3).uniform(-0.1, 0.1, n)  # with a drive delay: the slip before
     for drive in ((0.0, np.zeros(0)), (0.11, before)):
         args = (kernels.pack(P), roads.table, X, u, fast.v_hat, fast.dt, True, *drive)
-        for serial, threaded in zip(kernels.transition_serial(*args), kernels._transition_parallel(*args, 7)):
+        for serial, threaded in zip(kernels.transition_serial(*args), kernels.transition(*args)):
             np.testing.assert_array_equal(serial, threaded)
     a, b = fast.step(X, u, jac=True), ref.step(X, u, jac=True)
     for name in ("X", "R", "dR_dR", "dR_du"):
@@ -131,6 +132,29 @@ def test_the_fused_road_step_is_the_same_serial_threaded_and_against_the_referen
     assert plain.dR_dR is None and plain.dR_du is None
     np.testing.assert_array_equal(plain.R, a.R)
     np.testing.assert_array_equal(plain.X, a.X)
+
+
+@pytest.mark.parametrize("n, threads, shares", [(2037, 2, 8), (10, 3, 7), (5, 4, 16), (1, 2, None), (0, 2, None),
+                                                (9, 1, 3)])
+def test_work_on_threads_covers_every_item_once_in_order(n, threads, shares):
+    """``kernels.on_threads``: consecutive shares, each item in exactly one, the results in order,
+    and an error in a share raised to the caller (not lost on a thread)."""
+    from dhp.surrogate import kernels
+
+    seen = np.zeros(n, dtype=int)
+
+    def run(lo, hi):
+        seen[lo:hi] += 1
+        return lo, hi
+
+    parts = kernels.on_threads(n, run, threads, shares)
+    assert np.all(seen == 1)
+    assert [lo for lo, _ in parts] == sorted(lo for lo, _ in parts) and all(lo < hi for lo, hi in parts)
+    if n:
+        assert parts[0][0] == 0 and parts[-1][1] == n
+    if n > 1:
+        with pytest.raises(ZeroDivisionError):
+            kernels.on_threads(n, lambda lo, hi: 1 / 0 if hi == n else None, threads, shares)
 
 
 def test_the_compiled_open_loop_simulation_is_the_step_by_step_reference():
@@ -150,7 +174,7 @@ def test_the_compiled_open_loop_simulation_is_the_step_by_step_reference():
 
 
 def test_the_open_loop_windows_on_every_thread_are_the_serial_drives_to_the_bit():
-    """A fit's hundreds of windows run split over numba's threads (``simulate_windows``): every
+    """A fit's hundreds of windows run split over threads (``simulate_windows``): every
     window's drive is its own, so the numbers are the serial kernel's exactly, whatever the split."""
     from dhp.surrogate import kernels
     from dhp.surrogate.identify import CONTROL_TIMESTEP

@@ -307,7 +307,7 @@ def test_the_critic_scales_each_steering_state_to_its_size_in_a_drive():
 
 def test_the_steering_path_over_threads_is_the_serial_one_to_the_bit():
     """From kernels.PARALLEL_BATCH cars the servo's step and its joining to the body's split the
-    cars over numba's threads: the same numbers, bit for bit, as the serial pass (each car's step
+    cars over threads (``kernels.on_threads``): the same numbers, bit for bit, as the serial pass (each car's step
     is its own)."""
     from dhp.surrogate import servo as servo_lib
     from dhp.surrogate.kernels import PARALLEL_BATCH
@@ -324,7 +324,7 @@ def test_the_steering_path_over_threads_is_the_serial_one_to_the_bit():
     follow, sys, slew = servo._constants
     args = (follow, sys, slew, servo.dead_time, servo.compliance.vector(), np.ascontiguousarray(X[:, APPLIED + 1:-1]),
             u[:, 0].copy(), np.ascontiguousarray(X[:, :3]), True)
-    for a, b in zip(servo_lib._step_serial(*args), servo_lib._step_parallel(*args, 8)):
+    for a, b in zip(servo_lib._step_serial(*args), servo_lib._step(*args)):  # _step: on threads at this size
         assert np.array_equal(a, b)
     applied, after, d_applied, d_after = servo_lib._step_serial(*args)
     body, d_before = sur._body_parts(np.ascontiguousarray(X[:, :6]), np.column_stack([applied, u[:, 1]]), True,

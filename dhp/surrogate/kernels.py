@@ -30,7 +30,7 @@ import os
 from functools import lru_cache
 
 import numpy as np
-from numba import get_num_threads, njit, prange
+from numba import get_num_threads, njit
 
 from tasks.road_kernels import curvature_at, mean_curvature_derivative_at
 
@@ -241,11 +241,13 @@ def derivatives(p, frenet, X, u, k, jac):
     for i in range(n):
         _derivatives(p, frenet, X[i], _held(p, u[i]), k[i], xdot[i], J)
         if jac:
-            J_all[i] = J
+            for r in range(6):
+                for c in range(9):
+                    J_all[i, r, c] = J[r, c]
     return xdot, J_all
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _rk4_cars(p, frenet, X, u, k, k_tangent, dt, jac, start, stop, X_next, dX, dU, f_start):
     """Cars ``start .. stop - 1`` of :func:`rk4`, written into ``X_next``, ``dX``, ``dU`` and, if it
     has rows, ``f_start`` (the derivatives at the start: the first stage's)."""
@@ -260,7 +262,8 @@ def _rk4_cars(p, frenet, X, u, k, k_tangent, dt, jac, start, stop, X_next, dX, d
     offsets = (0.5, 0.5, 1.0, 0.0)
     for i in range(start, stop):
         held = _held(p, u[i])
-        x_stage[:] = X[i]
+        for r in range(6):
+            x_stage[r] = X[i, r]
         total[:] = 0.0
         if jac:
             T[:, :] = 0.0
@@ -271,7 +274,8 @@ def _rk4_cars(p, frenet, X, u, k, k_tangent, dt, jac, start, stop, X_next, dX, d
             w = weights[stage]
             _derivatives(p, frenet, x_stage, held, k[i], f, J)
             if stage == 0 and f_start.shape[0] > 0:
-                f_start[i] = f
+                for r in range(6):
+                    f_start[i, r] = f[r]
             for r in range(6):
                 total[r] += w * f[r]
             if jac:
@@ -330,7 +334,8 @@ def simulate(p, X0, U, dt):
     W, H = U.shape[0], U.shape[1]
     out = np.empty((W, H, 4))
     X, X_next, f_start = np.zeros((W, 6)), np.empty((W, 6)), np.empty((W, 6))
-    X[:, :3] = X0
+    for w in range(W):
+        X[w, 0], X[w, 1], X[w, 2] = X0[w, 0], X0[w, 1], X0[w, 2]
     k, k_tangent, dX, dU = np.zeros(W), np.zeros((W, 8)), np.empty((0, 6, 6)), np.empty((0, 6, 2))
     for h in range(H):
         u = np.ascontiguousarray(U[:, h])
@@ -343,13 +348,14 @@ def simulate(p, X0, U, dt):
 
 
 SIMULATE_PARALLEL = 64  # starts: from here on :func:`simulate_windows` splits them over threads
+PARALLEL_BATCH = 2000  # cars: from here on :func:`step` and :func:`transition` split the batch over threads
 
 
 @lru_cache(maxsize=1)
 def _threads(n: int):
     from concurrent.futures import ThreadPoolExecutor
 
-    return ThreadPoolExecutor(n, thread_name_prefix="simulate")
+    return ThreadPoolExecutor(n, thread_name_prefix="kernels")
 
 
 # A forked child (the sweep's and validation's process pools fork) has none of its parent's threads:
@@ -357,43 +363,54 @@ def _threads(n: int):
 os.register_at_fork(after_in_child=_threads.cache_clear)
 
 
+def on_threads(n: int, run, threads: int | None = None, shares: int | None = None) -> list:
+    """``run(lo, hi)`` for ``shares`` consecutive shares of ``n`` items (default: one per thread)
+    on ``threads`` threads (default: numba's thread count; the calling thread takes the first
+    share, a pool the others); their results, in order. ``run`` calls a ``nogil`` kernel on its
+    share: every car's (or window's) numbers are its own, so the result is the serial kernel's
+    to the bit, whatever the split. (These were ``parallel=True`` kernels: each compiled for 3-7 s
+    on first use, on top of the serial kernel it repeats; threads over the serial kernel compile
+    nothing more, and run as fast: ``benchmarks/surrogate.py``.)"""
+    threads = get_num_threads() if threads is None else threads
+    shares = threads if shares is None else shares
+    size = max(1, -(-n // shares))
+    parts = [(lo, min(n, lo + size)) for lo in range(0, n, size)]
+    if threads <= 1 or len(parts) <= 1:
+        return [run(lo, hi) for lo, hi in parts]
+    rest = [_threads(threads - 1).submit(run, *part) for part in parts[1:]]
+    try:
+        first = run(*parts[0])
+    finally:
+        others = [future.result() for future in rest]  # every share done before the outputs are read
+    return [first, *others]
+
+
 def simulate_windows(p, X0, U, dt, threads: int | None = None):
     """:func:`simulate`, from ``SIMULATE_PARALLEL`` starts split over ``threads`` (default:
-    numba's thread count) Python threads, each running the compiled drive of its share without
-    the GIL (an identification fit's hundreds of 1 s windows). The same numbers: every start's
-    drive is its own. (A ``parallel=True`` kernel would compile for 14 s on first use.)"""
+    numba's thread count) threads (:func:`on_threads`), each
+    running the compiled drive of its share without the GIL (an identification fit's hundreds
+    of 1 s windows). The same numbers: every start's drive is its own."""
     W = X0.shape[0]
     threads = get_num_threads() if threads is None else threads
     if W < SIMULATE_PARALLEL or threads <= 1:
         return simulate(p, X0, U, dt)
-    size = (W + threads - 1) // threads
-    parts = [slice(a, min(W, a + size)) for a in range(0, W, size)]
-    return np.concatenate(list(_threads(threads).map(lambda sl: simulate(p, X0[sl], U[sl], dt), parts)))
+    return np.concatenate(on_threads(W, lambda lo, hi: simulate(p, X0[lo:hi], U[lo:hi], dt), threads))
 
 
-PARALLEL_BATCH = 2000  # cars: from here on :func:`step` splits the batch over numba's threads
-
-
-@njit(cache=True, parallel=True)
-def rk4_parallel(p, frenet, X, u, k, k_tangent, dt, jac, chunks):
-    """:func:`rk4` with the cars split into ``chunks`` run on numba's threads (the same numbers:
-    every car's step is its own)."""
-    n = X.shape[0]
-    m = n if jac else 0
-    X_next, dX, dU = np.empty((n, 6)), np.empty((m, 6, 6)), np.empty((m, 6, 2))
-    size = (n + chunks - 1) // chunks
-    for c in prange(chunks):
-        _rk4_cars(p, frenet, X, u, k, k_tangent, dt, jac, c * size, min(n, (c + 1) * size), X_next, dX, dU,
-                  np.empty((0, 6)))
-    return X_next, dX, dU
+_NO_ROWS = np.empty((0, 6))
 
 
 def step(p, frenet, X, u, k, k_tangent, dt, jac):
-    """:func:`rk4`, or :func:`rk4_parallel` over every thread for batches of ``PARALLEL_BATCH``
-    cars or more (small batches would pay more to start the threads than they save)."""
-    if X.shape[0] >= PARALLEL_BATCH:
-        return rk4_parallel(p, frenet, X, u, k, k_tangent, dt, jac, 4 * get_num_threads())
-    return rk4(p, frenet, X, u, k, k_tangent, dt, jac)
+    """:func:`rk4`, or for batches of ``PARALLEL_BATCH`` cars or more its cars split over
+    threads (:func:`on_threads`; small batches would pay more to start the threads than they save)."""
+    n = X.shape[0]
+    if n < PARALLEL_BATCH:
+        return rk4(p, frenet, X, u, k, k_tangent, dt, jac)
+    m = n if jac else 0
+    X_next, dX, dU = np.empty((n, 6)), np.empty((m, 6, 6)), np.empty((m, 6, 2))
+    on_threads(n, lambda lo, hi: _rk4_cars(p, frenet, X, u, k, k_tangent, dt, jac, lo, hi, X_next, dX, dU,
+                                           _NO_ROWS))
+    return X_next, dX, dU
 
 
 # R = [beta, v, rho, y_e, psi_e, v_e, v_dot] from X = [beta, v, rho, s, y_e, psi_e]: the X
@@ -457,7 +474,7 @@ def drive_slip(slip, before, share):
     return (1.0 - share) * slip + share * before
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _transition_cars(p, road, X, u, v_hat, dt, jac, start, stop, X_next, R, dR_dR, dR_du, share, before, d_before):
     """Cars ``start .. stop - 1`` of :func:`transition`, ``BLOCK`` cars at a time: the held
     curvature and its tangent, the RK4 step with its Jacobians, the curvature at the new
@@ -511,17 +528,6 @@ def transition_serial(p, road, X, u, v_hat, dt, jac, share, before):
     return X_next, R, dR_dR, dR_du, d_before
 
 
-@njit(cache=True, parallel=True)
-def _transition_parallel(p, road, X, u, v_hat, dt, jac, share, before, chunks):
-    n = X.shape[0]
-    X_next, R, dR_dR, dR_du, d_before = _transition_outputs(n, jac, share)
-    size = (n + chunks - 1) // chunks
-    for c in prange(chunks):
-        _transition_cars(p, road, X, u, v_hat, dt, jac, c * size, min(n, (c + 1) * size), X_next, R, dR_dR, dR_du,
-                         share, before, d_before)
-    return X_next, R, dR_dR, dR_du, d_before
-
-
 def transition(p, road, X, u, v_hat, dt, jac, share=0.0, before=None):
     """DHP's step along roads in one compiled pass: ``(X_next (N, 6), R (N, 7), dR'/dR (N, 7, 7),
     dR'/du (N, 7, 2), dR'/d before (N, 7))`` for cars on the road table ``road`` (``tasks.track.Batch.table``), the
@@ -531,6 +537,10 @@ def transition(p, road, X, u, v_hat, dt, jac, share=0.0, before=None):
     numbers as the step's parts called one by one (tested); over every thread from
     ``PARALLEL_BATCH`` cars, like :func:`step`."""
     before = np.zeros(0) if before is None else np.ascontiguousarray(before, dtype=float)
-    if X.shape[0] >= PARALLEL_BATCH:
-        return _transition_parallel(p, road, X, u, v_hat, dt, jac, float(share), before, 4 * get_num_threads())
-    return transition_serial(p, road, X, u, v_hat, dt, jac, float(share), before)
+    share, n = float(share), X.shape[0]
+    if n < PARALLEL_BATCH:
+        return transition_serial(p, road, X, u, v_hat, dt, jac, share, before)
+    out = _transition_outputs(n, jac, share)
+    on_threads(n, lambda lo, hi: _transition_cars(p, road, X, u, v_hat, dt, jac, lo, hi, *out[:4], share, before,
+                                                  out[4]))
+    return out

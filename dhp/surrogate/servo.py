@@ -55,11 +55,11 @@ from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
-from numba import get_num_threads, njit, prange
+from numba import njit
 from scipy.linalg import expm
 
 from dhp import io
-from dhp.surrogate.kernels import PARALLEL_BATCH, transition_serial
+from dhp.surrogate.kernels import PARALLEL_BATCH, on_threads, transition_serial
 from tasks.interface import CONTROL_TIMESTEP, STEER_RATE
 
 SUBSTEPS = 10  # physics steps per control period: the car's 2 ms timestep (mjcf/car.xml) in 20 ms
@@ -131,7 +131,7 @@ def _period2(sys, slew, c, target, angle, rate, d):
     return total / SUBSTEPS, target, angle, rate
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _step_cars(follow, sys, slew, dead, comp, state, command, body, jac, lo, hi, applied, after, d_applied,
                d_after):
     """:meth:`Servo.step` for cars ``lo`` to ``hi``, into the outputs (the derivatives zeroed):
@@ -215,26 +215,18 @@ def _step_serial(follow, sys, slew, dead, comp, state, command, body, jac):
     return applied, after, d_applied, d_after
 
 
-@njit(cache=True, parallel=True)
-def _step_parallel(follow, sys, slew, dead, comp, state, command, body, jac, chunks):
-    """:func:`_step_serial` with the cars split into ``chunks`` on numba's threads (the same numbers)."""
-    n = state.shape[0]
-    applied, after, d_applied, d_after = _step_outputs(state, jac)
-    size = (n + chunks - 1) // chunks
-    for c in prange(chunks):
-        _step_cars(follow, sys, slew, dead, comp, state, command, body, jac, c * size, min(n, (c + 1) * size),
-                   applied, after, d_applied, d_after)
-    return applied, after, d_applied, d_after
-
-
 def _step(follow, sys, slew, dead, comp, state, command, body, jac):
-    """:meth:`Servo.step` for N cars; over every thread from ``PARALLEL_BATCH`` cars (as the body's step)."""
-    if state.shape[0] >= PARALLEL_BATCH:
-        return _step_parallel(follow, sys, slew, dead, comp, state, command, body, jac, 4 * get_num_threads())
-    return _step_serial(follow, sys, slew, dead, comp, state, command, body, jac)
+    """:meth:`Servo.step` for N cars; split over threads from ``PARALLEL_BATCH`` cars (as the body's
+    step: ``kernels.on_threads``)."""
+    if state.shape[0] < PARALLEL_BATCH:
+        return _step_serial(follow, sys, slew, dead, comp, state, command, body, jac)
+    out = _step_outputs(state, jac)
+    on_threads(state.shape[0], lambda lo, hi: _step_cars(follow, sys, slew, dead, comp, state, command, body, jac,
+                                                         lo, hi, *out))
+    return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _compose_cars(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac, lo, hi, X, R, dR, du,
                   drive, slip, d_before):
     """:func:`compose` for cars ``lo`` to ``hi``, into its outputs (the derivatives zeroed).
@@ -296,18 +288,6 @@ def _compose_serial(body_X, body_R, body_dR, body_du, applied, after, d_applied,
     return X, R, dR, du
 
 
-@njit(cache=True, parallel=True)
-def _compose_parallel(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac, drive, slip,
-                      d_before, chunks):
-    n = body_X.shape[0]
-    X, R, dR, du = _compose_outputs(n, after.shape[1] + (1 if drive else 0), jac)
-    size = (n + chunks - 1) // chunks
-    for c in prange(chunks):
-        _compose_cars(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac, c * size,
-                      min(n, (c + 1) * size), X, R, dR, du, drive, slip, d_before)
-    return X, R, dR, du
-
-
 _NO_DRIVE = np.zeros((0, 7))
 
 
@@ -321,11 +301,14 @@ def compose(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after
     drive = slip is not None
     slip = np.ascontiguousarray(slip, dtype=float) if drive else np.zeros(0)
     d_before = _NO_DRIVE if d_before is None else np.ascontiguousarray(d_before, dtype=float)
-    if body_X.shape[0] >= PARALLEL_BATCH:
-        return _compose_parallel(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac, drive,
-                                 slip, d_before, 4 * get_num_threads())
-    return _compose_serial(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac, drive, slip,
-                           d_before)
+    n = body_X.shape[0]
+    if n < PARALLEL_BATCH:
+        return _compose_serial(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after, jac, drive, slip,
+                               d_before)
+    out = _compose_outputs(n, after.shape[1] + (1 if drive else 0), jac)
+    on_threads(n, lambda lo, hi: _compose_cars(body_X, body_R, body_dR, body_du, applied, after, d_applied, d_after,
+                                               jac, lo, hi, *out, drive, slip, d_before))
+    return out
 
 
 @njit(cache=True)
