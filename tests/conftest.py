@@ -10,6 +10,20 @@ from tasks.car import TYRE_MODES, Physics  # noqa: E402
 from tasks.driver import SpeedHold  # noqa: E402
 from tasks.track import Track  # noqa: E402
 
+
+
+def pytest_sessionstart(session):
+    """Every numba kernel compiled once, in two processes, before the workers start
+    (``dhp.app.warm``): from an empty cache (a fresh clone) each worker, and each process a test
+    spawns, would otherwise compile the same kernels at once on the machine's two cores. With a
+    full cache this only loads it (2 s)."""
+    if hasattr(session.config, "workerinput"):  # an xdist worker: the controller has warmed the cache
+        return
+    from dhp.app.warm import warm
+
+    warm()
+
+
 LONG_STRAIGHT = Track.from_segments([(6000.0, 0.0)])
 _HOLD = SpeedHold(bias=0.0)
 

@@ -746,6 +746,17 @@ def roads(
 
 
 @app.command()
+def warm():
+    """Compile every numba kernel into numba's cache now (two processes), so that no later run,
+    pool worker or test process waits for it: for a fresh install or a cluster image."""
+    from dhp.app.warm import warm as warm_kernels
+
+    with console.status("compiling the kernels (about 20 s from an empty cache)"):
+        seconds = warm_kernels()
+    console.print("kernels ready: " + ", ".join(f"{side} {t:.1f} s" for side, t in seconds.items()))
+
+
+@app.command()
 def version():
     """Print the versions of the simulation stack."""
     for k, v in versions().items():
