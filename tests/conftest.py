@@ -11,7 +11,6 @@ from tasks.driver import SpeedHold  # noqa: E402
 from tasks.track import Track  # noqa: E402
 
 
-
 def pytest_sessionstart(session):
     """Every numba kernel compiled once, in two processes, before the workers start
     (``dhp.app.warm``): from an empty cache (a fresh clone) each worker, and each process a test
