@@ -387,9 +387,9 @@ def on_threads(n: int, run, threads: int | None = None, shares: int | None = Non
 
 def simulate_windows(p, X0, U, dt, threads: int | None = None):
     """:func:`simulate`, from ``SIMULATE_PARALLEL`` starts split over ``threads`` (default:
-    numba's thread count) threads (:func:`on_threads`), each
-    running the compiled drive of its share without the GIL (an identification fit's hundreds
-    of 1 s windows). The same numbers: every start's drive is its own."""
+    numba's thread count) threads (:func:`on_threads`), each running the compiled drive of its
+    share without the GIL (an identification fit's hundreds of 1 s windows). The same numbers:
+    every start's drive is its own."""
     W = X0.shape[0]
     threads = get_num_threads() if threads is None else threads
     if W < SIMULATE_PARALLEL or threads <= 1:
