@@ -35,3 +35,31 @@ def test_warm_takes_one_or_two_processes():
     assert SIDES == ("model", "plant")
     with pytest.raises(ValueError, match="workers must be 1 or 2 \\(one process per side\\), got 3"):
         warm(workers=3)
+
+
+def test_ctrl_c_during_warm_ends_its_workers_and_says_so(tmp_path):
+    """Ctrl-C (SIGINT to the whole process group, as a terminal sends it) while the kernels compile
+    from an empty cache: one line, exit 130, no worker left behind, no half-written cache entry."""
+    import os
+    import signal
+    import time
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"), "CI": "true"}
+    proc = subprocess.Popen([sys.executable, "-m", "dhp", "warm"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL, text=True, env=env, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    time.sleep(6.0)  # the workers are compiling (about 20 s from an empty cache)
+    assert proc.poll() is None, proc.stdout.read()
+    os.killpg(proc.pid, signal.SIGINT)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130, out[-2000:]
+    assert "interrupted" in out and "Traceback" not in out
+    for _ in range(100):  # the group is gone: the workers (and multiprocessing's tracker) ended with their parent
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.1)
+    else:
+        raise AssertionError("a process of dhpcar warm outlived it by 10 s")
+    assert not list((tmp_path / "cache").rglob("*.tmp.*"))

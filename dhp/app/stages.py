@@ -122,7 +122,7 @@ def _attempt(params: BicycleParams, config: TuneConfig, seed: int, curves, selec
     return {"record": record, "result": result, "evaluation": evaluation, "score": score, "good": good}
 
 
-def _ignore_interrupts() -> None:
+def ignore_interrupts() -> None:
     """A pool worker's start: Ctrl-C is the parent's to handle (it ends the pool), not each worker's
     to print a traceback for."""
     import signal
@@ -167,7 +167,7 @@ class TuningPool:
         import multiprocessing
 
         self.workers = workers
-        self._pool = multiprocessing.get_context("spawn").Pool(workers, initializer=_ignore_interrupts)
+        self._pool = multiprocessing.get_context("spawn").Pool(workers, initializer=ignore_interrupts)
         self._waiting: list = []  # (key, arguments of _attempt), in the order queued
         self._started: dict = {}  # key -> its AsyncResult
         self._stages = 0

@@ -17,7 +17,6 @@ Nothing is written but numba's cache (``NUMBA_CACHE_DIR`` or the package's ``__p
 from __future__ import annotations
 
 import time
-from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 
 SIDES = ("model", "plant")
@@ -107,5 +106,13 @@ def warm(workers: int = 2) -> dict[str, float]:
         raise ValueError(f"workers must be 1 or 2 (one process per side), got {workers!r}")
     if workers == 1:
         return {side: _warm(side) for side in SIDES}
-    with ProcessPoolExecutor(max_workers=2, mp_context=get_context("spawn")) as pool:
+    from dhp.app.stages import ignore_interrupts
+
+    # Ctrl-C is this process's to handle (as the tuning pool's): it ends the workers, whose numba
+    # writes each cache entry whole (a temp file renamed): an interrupted warm-up leaves no half-written entry
+    pool = get_context("spawn").Pool(2, initializer=ignore_interrupts)
+    try:
         return dict(zip(SIDES, pool.map(_warm, SIDES)))
+    finally:
+        pool.terminate()
+        pool.join()
