@@ -7,7 +7,8 @@
 3. simulated seconds to converge and wall time of a DHP tuning (U2 and U1);
 4. the validation wall time (the tuned controller on all 15 roads, MuJoCo + surrogate);
 5. the MuJoCo drives one by one, as a batch and as batches on a process pool (``batch.py``);
-6. the chase camera's CPU time per frame by the ground's rendering grid (``camera.py``).
+6. the chase camera's CPU time per frame by the ground's rendering grid (``camera.py``);
+7. the numba kernels' first compile, ``dhpcar warm`` on one process and on two (``compile.py``).
 
 Figures that vary from run to run are medians of repeats or ratios measured side
 by side in this one run.
@@ -27,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import batch as batch_bench  # noqa: E402
 import camera as camera_bench  # noqa: E402
+import compile as compile_bench  # noqa: E402
 import surrogate as surrogate_bench  # noqa: E402
 import task_loop  # noqa: E402
 
@@ -78,6 +80,8 @@ def main(argv: list[str] | None = None) -> None:
     batch_bench.main(["--quick"] if args.quick else [])
     print()
     camera_bench.main(["--frames", "10", "--repeats", "1"] if args.quick else [])
+    print()
+    compile_bench.main([])
 
 
 if __name__ == "__main__":

@@ -751,7 +751,7 @@ def warm():
     pool worker or test process waits for it: for a fresh install or a cluster image."""
     from dhp.app.warm import warm as warm_kernels
 
-    with clear_errors(), console.status("compiling the kernels (about 20 s from an empty cache)"):
+    with clear_errors(), console.status("compiling the kernels (20-30 s from an empty cache)"):
         seconds = warm_kernels()
     console.print("kernels ready: " + ", ".join(f"{side} {t:.1f} s" for side, t in seconds.items()))
 
