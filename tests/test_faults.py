@@ -52,7 +52,8 @@ def test_ctrl_c_stops_a_run_cleanly_and_a_rerun_completes(tmp_path, monkeypatch,
     left = sorted(p.name for p in out.rglob("*")) if out.exists() else []
     assert left == []  # nothing written, not even a temp file
     monkeypatch.setattr(cli, "progress_bar", real_bar)
-    again = CliRunner().invoke(cli.app, ["tune", "--quick", "--out", str(out)])
+    again = CliRunner().invoke(cli.app, ["tune", "--out", str(out), "--passes", "0.5", "--set", "attempts=1",
+                                         "--set", "candidates=1"])  # a short tuning: that it completes is the point
     assert again.exit_code == 0, again.output
     assert (out / "controller.json").is_file()
 
