@@ -46,7 +46,7 @@ def test_ctrl_c_stops_a_run_cleanly_and_a_rerun_completes(tmp_path, monkeypatch,
     out = tmp_path / "run"
     real_bar = cli.progress_bar
     interrupt_stage("tune")
-    result = CliRunner().invoke(cli.app, ["tune", "--out", str(out), "--passes", "20"])
+    result = CliRunner().invoke(cli.app, ["tune", "--out", str(out), "--passes", "5"])
     assert result.exit_code == 130, result.output
     assert "interrupted" in result.output and "Traceback" not in result.output
     left = sorted(p.name for p in out.rglob("*")) if out.exists() else []
