@@ -64,3 +64,44 @@ def test_the_dhp_signals_equal_the_einsums_to_the_bit(n, m):
         target, dU_dR + np.einsum("nj,nji->ni", dU_du, du_dR) + 0.98 * np.einsum("nk,nki->ni", lam, total))
     np.testing.assert_array_equal(dJ_du, dU_du + 0.98 * np.einsum("nk,nkj->nj", lam, dR_du))
     np.testing.assert_array_equal(grad, np.einsum("nj,njrc->rjc", dJ_du, phi).reshape(25, 6))
+
+
+def test_a_preview_critic_reads_rho_ahead_and_equals_its_reference():
+    """``TSKCritic(preview=True)`` (``TuneConfig.critic_preview``): each consequent also reads the
+    speed rules' look-ahead, so lambda on a straight tells a turn ahead from none (the paper's
+    critic cannot); compiled equal to the numpy reference; saved and loaded with its flag, and a
+    file without one is the paper's critic."""
+    from tasks.guidance import RHO_AHEAD
+
+    rng = np.random.default_rng(6)
+    critic = TSKCritic(preview=True)
+    assert critic.weights.shape == (25, 7, 8)
+    critic.weights = rng.normal(0, 1, critic.weights.shape)
+    twin = copy.deepcopy(critic)
+    R, road = _batch(200, 2)
+    np.testing.assert_allclose(critic(R, road), critic.value_reference(R, road), rtol=1e-12, atol=1e-12)
+    target = rng.normal(0, 1, (200, 7))
+    fast, ref = critic.update(R, road, target, 0.05), twin.update_reference(R, road, target, 0.05)
+    assert np.max(np.abs(ref[:, :, 7])) > 1e-3  # the preview's weights learn too
+    np.testing.assert_allclose(fast, ref, rtol=1e-10, atol=1e-13)
+    ahead = road.copy()
+    ahead[:, RHO_AHEAD] += 0.1
+    assert np.min(np.abs(critic(R, ahead) - critic(R, road))) > 0  # it reads the preview...
+    plain = TSKCritic()
+    plain.weights = critic.weights[:, :, :7].copy()
+    np.testing.assert_array_equal(plain(R, ahead), plain(R, road))  # ...the paper's critic does not
+    again = TSKCritic.from_dict(critic.to_dict())
+    assert again.preview and np.array_equal(again.weights, critic.weights)
+    assert "preview" not in plain.to_dict() and not TSKCritic.from_dict(plain.to_dict()).preview
+    with pytest.raises(ValueError, match="critic.preview must be true or false, got 'yes'"):
+        TSKCritic.from_dict({**critic.to_dict(), "preview": "yes"})
+    with pytest.raises(ValueError, match=r"critic.weights"):  # a paper critic's weights under the flag
+        TSKCritic.from_dict({**plain.to_dict(), "preview": True})
+
+
+def test_critic_preview_must_be_a_boolean():
+    from dhp.learn.tune import TuneConfig
+
+    assert TuneConfig(critic_preview=True).critic_preview is True
+    with pytest.raises(ValueError, match="critic_preview must be true or false, got 1"):
+        TuneConfig(critic_preview=1)

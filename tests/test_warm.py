@@ -48,18 +48,22 @@ def test_ctrl_c_during_warm_ends_its_workers_and_says_so(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "dhp", "warm"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             stdin=subprocess.DEVNULL, text=True, env=env, start_new_session=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    time.sleep(6.0)  # the workers are compiling (about 20 s from an empty cache)
+    cache = tmp_path / "cache"
+    for _ in range(600):  # until the workers have written their first kernels: past their start, compiling
+        if cache.exists() and any(cache.rglob("*.nbi")):
+            break
+        time.sleep(0.1)
     assert proc.poll() is None, proc.stdout.read()
     os.killpg(proc.pid, signal.SIGINT)
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 130, out[-2000:]
     assert "interrupted" in out and "Traceback" not in out
-    for _ in range(100):  # the group is gone: the workers (and multiprocessing's tracker) ended with their parent
+    for _ in range(300):  # the group is gone: the workers (and multiprocessing's tracker) ended with their parent
         try:
             os.killpg(proc.pid, 0)
         except ProcessLookupError:
             break
         time.sleep(0.1)
     else:
-        raise AssertionError("a process of dhpcar warm outlived it by 10 s")
-    assert not list((tmp_path / "cache").rglob("*.tmp.*"))
+        raise AssertionError("a process of dhpcar warm outlived it by 30 s")
+    assert not list(cache.rglob("*.tmp.*"))

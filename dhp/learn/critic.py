@@ -1,7 +1,8 @@
 """The TSK critic (section 6): ``lambda = dJ/dR`` with the controller's antecedents.
 
 Its rules fire on ``(rho_hat, v)``, as the controller's steering rules (why not on
-``rho_ahead``: ``docs/NOTES.md``).
+``rho_ahead``: ``docs/NOTES.md``); with ``preview`` (not the paper's critic) each consequent also
+reads ``rho_ahead``.
 
 Each of the 25 rules has a linear consequent without bias, ``lambda_r = W_r (R / R_scale)``
 (``W_r`` is M x M for ``R``'s M components, zero at start: 7, or more where the model has
@@ -24,9 +25,10 @@ from dhp import io
 from dhp.learn import kernels
 from dhp.learn.antecedents import N_RULES, Antecedents
 from dhp.surrogate.servo import MAX_STATES
-from tasks.guidance import RHO_HAT
+from tasks.guidance import RHO_AHEAD, RHO_HAT
 
 R_SCALE = np.array([0.05, 30.0, 0.2, 1.0, 0.1, 5.0, 2.0])  # beta, v, rho, y_e, psi_e, v_e, v_dot
+PREVIEW_SCALE = 0.1  # rad/s: rho_ahead's typical size (the speed rules' preview), as an input with ``preview``
 SERVO_SCALE = 0.05  # rad: each steering servo state (a wheel angle, a waiting command, a compliance's lag)
 # Steering states of other units, by name (dhp.surrogate.servo.Servo.state_names), at their typical size in
 # a drive (the tuned controller on s_curve_03/05/10: the rate's peaks 0.14-0.32 rad/s, the lag of rho / v 0.003-0.006)
@@ -41,20 +43,33 @@ def scales(extra_states: int | tuple[str, ...] = 0) -> np.ndarray:
 
 
 class TSKCritic:
-    def __init__(self, antecedents: Antecedents | None = None, r_scale: np.ndarray = R_SCALE):
+    def __init__(self, antecedents: Antecedents | None = None, r_scale: np.ndarray = R_SCALE, preview: bool = False):
         self.antecedents = antecedents or Antecedents()
         self.r_scale = np.array(r_scale, dtype=float)  # a copy: never the module's R_SCALE itself
+        # preview: each consequent also reads the speed rules' look-ahead rho_ahead (W_r is M x M+1), so
+        # that lambda on a straight can tell a turn ahead from none (not the paper's critic; off by default)
+        self.preview = bool(preview)
         m = len(self.r_scale)
-        self.weights = np.zeros((N_RULES, m, m))
+        self.weights = np.zeros((N_RULES, m, m + int(self.preview)))
+
+    def _inputs(self, R: np.ndarray, road: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The consequents' input (N, M_in) and its scales: ``R``, and with ``preview`` rho_ahead."""
+        R = np.asarray(R, dtype=float)
+        if not self.preview:
+            return R, self.r_scale
+        return (np.column_stack([R, np.asarray(road, dtype=float)[:, RHO_AHEAD]]),
+                np.append(self.r_scale, PREVIEW_SCALE))
 
     def features(self, R: np.ndarray, road: np.ndarray) -> np.ndarray:
-        """``phi`` (N, 25, M): firing strength times scaled state."""
+        """``phi`` (N, 25, M_in): firing strength times the scaled input."""
         w, _ = self.antecedents(road[:, RHO_HAT], R[:, 1])
-        return w[:, :, None] * (R / self.r_scale)[:, None, :]
+        x, scale = self._inputs(R, road)
+        return w[:, :, None] * (x / scale)[:, None, :]
 
     def _args(self, R, road):
         a = self.antecedents
-        return (self.r_scale, a.rho_c, a.v_c, a.sigma_rho, a.sigma_v, np.ascontiguousarray(R, dtype=float),
+        x, scale = self._inputs(R, road)
+        return (scale, a.rho_c, a.v_c, a.sigma_rho, a.sigma_v, np.ascontiguousarray(x),
                 np.ascontiguousarray(np.asarray(road, dtype=float)[:, RHO_HAT]))
 
     def _check_width(self, R: np.ndarray) -> None:
@@ -94,7 +109,8 @@ class TSKCritic:
         return delta
 
     def to_dict(self) -> dict:
-        return {"r_scale": self.r_scale.tolist(), "weights": self.weights.tolist()}
+        d = {"r_scale": self.r_scale.tolist(), "weights": self.weights.tolist()}
+        return {**d, "preview": True} if self.preview else d  # files without it: the paper's critic
 
     @classmethod
     def from_dict(cls, d, name: str = "critic", antecedents: Antecedents | None = None) -> TSKCritic:
@@ -111,6 +127,9 @@ class TSKCritic:
         r_scale = io.array(d["r_scale"], f"{name}.r_scale", (len(d["r_scale"]),))
         if not np.all(r_scale > 0):
             raise ValueError(f"{name}.r_scale must be > 0 in every component, got {r_scale.tolist()}")
-        critic = cls(antecedents, r_scale=r_scale)
+        preview = d.get("preview", False)
+        if not isinstance(preview, bool):
+            raise ValueError(f"{name}.preview must be true or false, got {io.shown(preview)}")
+        critic = cls(antecedents, r_scale=r_scale, preview=preview)
         critic.weights = io.array(d["weights"], f"{name}.weights", critic.weights.shape)
         return critic

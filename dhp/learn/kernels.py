@@ -74,25 +74,26 @@ def controller_forward(gains, rho_c, v_c, sigma_rho, sigma_v, R, rho_hat, rho_ah
 
 @njit(cache=True)
 def critic_value(weights, r_scale, rho_c, v_c, sigma_rho, sigma_v, R, rho_hat):
-    """``lambda`` (N, M) = sum_r w_r W_r (R / R_scale): ``TSKCritic.__call__``. Each ``W_r x`` is
+    """``lambda`` (N, M) = sum_r w_r W_r (R / R_scale): ``TSKCritic.__call__``; ``R`` (N, M_in) may
+    carry inputs beyond the M outputs (``TSKCritic.preview``: W_r is M x M_in). Each ``W_r x`` is
     summed over ``q`` in order, as a plain loop would, but all ``p`` at once from the weights
     transposed (``W_r^T`` rows contiguous): the compiler vectorises over ``p`` with the same sums."""
-    n, rules, m = R.shape[0], weights.shape[0], R.shape[1]
+    n, rules, m, m_in = R.shape[0], weights.shape[0], weights.shape[1], R.shape[1]
     out = np.zeros((n, m))
     w, dw = np.empty(rules), np.empty(rules)
-    x, acc = np.empty(m), np.empty(m)
-    wt = np.empty((rules, m, m))
+    x, acc = np.empty(m_in), np.empty(m)
+    wt = np.empty((rules, m_in, m))
     for r in range(rules):
         for p in range(m):
-            for q in range(m):
+            for q in range(m_in):
                 wt[r, q, p] = weights[r, p, q]
     for i in range(n):
         _fire(rho_c, v_c, sigma_rho, sigma_v, rho_hat[i], R[i, 1], w, dw)
-        for q in range(m):
+        for q in range(m_in):
             x[q] = R[i, q] / r_scale[q]
         for r in range(rules):
             acc[:] = 0.0
-            for q in range(m):
+            for q in range(m_in):
                 xq = x[q]
                 for p in range(m):
                     acc[p] += wt[r, q, p] * xq
@@ -105,15 +106,16 @@ def critic_value(weights, r_scale, rho_c, v_c, sigma_rho, sigma_v, R, rho_hat):
 @njit(cache=True)
 def critic_update(weights, r_scale, rho_c, v_c, sigma_rho, sigma_v, R, rho_hat, target, lam, lr, eps):
     """One normalised LMS step of ``weights`` (in place) from their output ``lam`` (N, M) towards
-    ``target`` (N, M), summed over the batch; returns the change: ``TSKCritic.update``."""
-    n, rules, m = R.shape[0], weights.shape[0], R.shape[1]
+    ``target`` (N, M), summed over the batch; returns the change: ``TSKCritic.update`` (``R``
+    (N, M_in) as in :func:`critic_value`)."""
+    n, rules, m, m_in = R.shape[0], weights.shape[0], weights.shape[1], R.shape[1]
     delta = np.zeros(weights.shape)
     w, dw = np.empty(rules), np.empty(rules)
-    x = np.empty(m)
+    x = np.empty(m_in)
     for i in range(n):
         _fire(rho_c, v_c, sigma_rho, sigma_v, rho_hat[i], R[i, 1], w, dw)
         xx = 0.0
-        for q in range(m):
+        for q in range(m_in):
             x[q] = R[i, q] / r_scale[q]
             xx += x[q] * x[q]
         ww = 0.0
@@ -123,7 +125,7 @@ def critic_update(weights, r_scale, rho_c, v_c, sigma_rho, sigma_v, R, rho_hat, 
         for r in range(rules):
             for p in range(m):
                 scale = lr * (target[i, p] - lam[i, p]) / norm * w[r]
-                for q in range(m):
+                for q in range(m_in):
                     delta[r, p, q] += scale * x[q]
     weights += delta
     return delta

@@ -89,6 +89,9 @@ class TuneConfig:
     # at speed and their rules see them (U2 brakes a car out of them from the road's start); 0: never (the
     # default until it won on the evaluation set, README "Exploring starts"; files without it replay with 0)
     exploring_starts: float = 0.3
+    # the critic's consequents also read the speed rules' look-ahead rho_ahead (``TSKCritic.preview``): without
+    # it lambda_v on a straight cannot tell a turn ahead from none (README, the envelope's droop); off: the paper's
+    critic_preview: bool = False
     dhp: DHPConfig = field(default_factory=DHPConfig)
 
     def __post_init__(self):
@@ -118,6 +121,8 @@ class TuneConfig:
             raise ValueError(f"passes must be in ({lo}, {hi}] (curve durations per car), got {self.passes!r}")
         if not (isinstance(self.exploring_starts, (int, float)) and 0.0 <= self.exploring_starts <= 1.0):
             raise ValueError(f"exploring_starts must be a probability in [0, 1], got {self.exploring_starts!r}")
+        if not isinstance(self.critic_preview, bool):
+            raise ValueError(f"critic_preview must be true or false, got {self.critic_preview!r}")
         if not 0.0 <= self.average_from <= 1.0:
             raise ValueError(f"average_from must be in [0, 1] (fraction of training), got {self.average_from}")
 
@@ -421,7 +426,8 @@ def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
         share = len(fixed) / len(curves)
         dhp = dataclasses.replace(dhp, actor_lr=dhp.actor_lr * share, critic_lr=dhp.critic_lr * share)
     controller = controller or initial_controller(params, config.prestructure)
-    critic = TSKCritic(controller.antecedents, r_scale=critic_scales(sur.extra_state_names))
+    critic = TSKCritic(controller.antecedents, r_scale=critic_scales(sur.extra_state_names),
+                       preview=config.critic_preview)
     steps = int(round(config.passes * CURVE_TIME / CONTROL_TIMESTEP))
 
     history = History(sur, steps)
