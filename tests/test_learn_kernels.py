@@ -30,9 +30,10 @@ def test_the_controller_equals_its_reference(sigmas):
         np.testing.assert_allclose(fast, ref, rtol=1e-12, atol=1e-14)
 
 
-def test_the_critic_equals_its_reference_in_value_and_update():
+@pytest.mark.parametrize("preview", [False, True])
+def test_the_critic_equals_its_reference_in_value_and_update(preview):
     rng = np.random.default_rng(4)
-    critic = TSKCritic()
+    critic = TSKCritic(preview=preview)
     critic.weights = rng.normal(0, 1, critic.weights.shape)
     twin = copy.deepcopy(critic)
     R, road = _batch(200, 1)
@@ -40,6 +41,7 @@ def test_the_critic_equals_its_reference_in_value_and_update():
     target = rng.normal(0, 1, (200, 7))
     fast, ref = critic.update(R, road, target, 0.05), twin.update_reference(R, road, target, 0.05)
     assert np.max(np.abs(ref)) > 1e-3  # a real step
+    assert ref.shape[2] == 7 + preview and (not preview or np.max(np.abs(ref[:, :, 7])) > 1e-3)  # the preview's learn
     np.testing.assert_allclose(fast, ref, rtol=1e-10, atol=1e-13)
     np.testing.assert_allclose(critic.weights, twin.weights, rtol=1e-12, atol=1e-13)
     # The value a caller already has (dhp_step's critic output before the update) gives the same step.
@@ -66,24 +68,17 @@ def test_the_dhp_signals_equal_the_einsums_to_the_bit(n, m):
     np.testing.assert_array_equal(grad, np.einsum("nj,njrc->rjc", dJ_du, phi).reshape(25, 6))
 
 
-def test_a_preview_critic_reads_rho_ahead_and_equals_its_reference():
+def test_a_preview_critic_reads_rho_ahead_and_is_saved_with_its_flag():
     """``TSKCritic(preview=True)`` (``TuneConfig.critic_preview``): each consequent also reads the
     speed rules' look-ahead, so lambda on a straight tells a turn ahead from none (the paper's
-    critic cannot); compiled equal to the numpy reference; saved and loaded with its flag, and a
-    file without one is the paper's critic."""
+    critic cannot; compiled against the reference: the test above); saved and loaded with its
+    flag, and a file without one is the paper's critic."""
     from tasks.guidance import RHO_AHEAD
 
-    rng = np.random.default_rng(6)
     critic = TSKCritic(preview=True)
     assert critic.weights.shape == (25, 7, 8)
-    critic.weights = rng.normal(0, 1, critic.weights.shape)
-    twin = copy.deepcopy(critic)
+    critic.weights = np.random.default_rng(6).normal(0, 1, critic.weights.shape)
     R, road = _batch(200, 2)
-    np.testing.assert_allclose(critic(R, road), critic.value_reference(R, road), rtol=1e-12, atol=1e-12)
-    target = rng.normal(0, 1, (200, 7))
-    fast, ref = critic.update(R, road, target, 0.05), twin.update_reference(R, road, target, 0.05)
-    assert np.max(np.abs(ref[:, :, 7])) > 1e-3  # the preview's weights learn too
-    np.testing.assert_allclose(fast, ref, rtol=1e-10, atol=1e-13)
     ahead = road.copy()
     ahead[:, RHO_AHEAD] += 0.1
     assert np.min(np.abs(critic(R, ahead) - critic(R, road))) > 0  # it reads the preview...
