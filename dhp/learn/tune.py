@@ -90,7 +90,8 @@ class TuneConfig:
     # default until it won on the evaluation set, README "Exploring starts"; files without it replay with 0)
     exploring_starts: float = 0.3
     # the critic's consequents also read the speed rules' look-ahead rho_ahead (``TSKCritic.preview``): without
-    # it lambda_v on a straight cannot tell a turn ahead from none (README, the envelope's droop); off: the paper's
+    # it lambda_v on a straight cannot tell a turn ahead from none; off: the paper's (on, it tells them apart but
+    # leaves the evaluation roads slowed for nothing as many: README, the envelope's droop)
     critic_preview: bool = False
     dhp: DHPConfig = field(default_factory=DHPConfig)
 
