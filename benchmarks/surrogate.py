@@ -26,7 +26,7 @@ from dataclasses import replace
 import numpy as np
 
 from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, step_world
-from dhp.surrogate.servo import Compliance, Servo
+from dhp.surrogate.servo import Servo, identified_example
 from tasks.track import s_curve
 
 
@@ -68,8 +68,7 @@ def main(argv: list[str] | None = None) -> None:
           "\nany, this run:")
     columns = ("default path", "drive delay", "first order", "without")
     print(f"{'batch':>7} " + " ".join(f"{c:>14}" for c in columns) + f" {'path cost':>10}")
-    default = replace(p, servo=Servo(0.0223, natural_frequency=81.3,
-                                     compliance=Compliance((0.0,) * 3, (-0.106, 0.449, -0.137), 0.8)))
+    default = replace(p, servo=identified_example())
     paths = (default, replace(default, drive_delay=0.0022), replace(p, servo=Servo(0.0243)))
     for n in (1, 10, 1000, 10000):
         roads = Roads([s_curve(150.0)], np.zeros(n, dtype=int))

@@ -328,11 +328,10 @@ def test_with_a_bank_the_drive_measures_the_steering_dead_time_and_switches_to_i
 
     from dhp.evaluate import sweep
     from dhp.learn.critic import TSKCritic, scales
-    from dhp.surrogate.servo import Compliance, Servo
+    from dhp.surrogate.servo import identified_example
 
     bank = _bank(tmp_path / "bank", controller)
-    params = replace(controller.surrogate_params(), servo=Servo(
-        0.0223, natural_frequency=81.3, compliance=Compliance((0.0,) * 3, (-0.106, 0.449, -0.137), 0.8)))
+    params = replace(controller.surrogate_params(), servo=identified_example())
     config = AdaptConfig(bank=bank, dead_zone=None)
     for delay, switched in ((0.08, True), (0.0, False)):
         (case,) = sweep.fixed_cases({"steer_delay": delay, "sensor_noise": 1.0}, specs=[tasks.road("s_curve_04")])

@@ -13,7 +13,7 @@ from dhp.learn.critic import TSKCritic, scales
 from dhp.learn.train import DHPConfig, dhp_step
 from dhp.learn.tune import initial_controller
 from dhp.surrogate.bicycle import APPLIED, BicycleParams, Roads, Surrogate
-from dhp.surrogate.servo import MAX_DEAD_TIME, SUBSTEPS, Compliance, Servo
+from dhp.surrogate.servo import MAX_DEAD_TIME, SUBSTEPS, Compliance, Servo, identified_example
 from tasks import s_curve
 from tasks.interface import CONTROL_TIMESTEP, STEER_RATE
 
@@ -290,7 +290,7 @@ def test_the_critic_scales_each_steering_state_to_its_size_in_a_drive():
     from tasks import load
 
     ctrl = TSKController.load("tests/data/controller.json")
-    servo = Servo(0.0223, compliance=Compliance((0.0,) * 3, (-0.106, 0.449, -0.137), 0.8), natural_frequency=81.3)
+    servo = identified_example()
     env = load("s_curve_10")
     sur = Surrogate(replace(ctrl.surrogate_params(), servo=servo), Roads([env.task.track]), v_hat=env.task.speed,
                     **ctrl.previews)

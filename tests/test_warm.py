@@ -8,7 +8,6 @@ import pytest
 # A new process that drives what the warm-up drove, counting numba's compiles (a kernel loaded
 # from the cache is not one); the suite's session start has warmed this cache (conftest).
 COUNT = """
-import time
 from numba.core import event
 compiled = []
 class Count(event.Listener):

@@ -19,14 +19,6 @@ from __future__ import annotations
 import time
 from multiprocessing import get_context
 
-SIDES = ("model", "plant")
-
-
-def _servo():
-    from dhp.surrogate.servo import Compliance, Servo
-
-    return Servo(0.0223, natural_frequency=81.3, compliance=Compliance((0.0,) * 3, (-0.106, 0.449, -0.137), 0.8))
-
 
 def _steps(params, n: int) -> None:
     """``n`` cars of ``params``' surrogate along a road, one step with the Jacobians and one without."""
@@ -71,6 +63,7 @@ def _warm_plant() -> None:
     from dhp.learn.tune import TuneConfig, tune
     from dhp.surrogate.bicycle import BicycleParams
     from dhp.surrogate.kernels import PARALLEL_BATCH
+    from dhp.surrogate.servo import identified_example
     from tasks.car import TYRE_MODES
     from tasks.track import s_curve
 
@@ -79,7 +72,7 @@ def _warm_plant() -> None:
         env.reset()
         for _ in range(3):
             env.step([0.0, 0.01])
-    servo = _servo()
+    servo = identified_example()
     servo.without_compliance().response(np.full((1, 5), 0.01))
     servo.step(servo.rest(2, body=np.tile([0.0, 20.0, 0.0], (2, 1))), np.full(2, 0.01), True,
                body=np.tile([0.0, 20.0, 0.0], (2, 1)))
@@ -91,6 +84,7 @@ def _warm_plant() -> None:
 
 
 _WORK = {"model": _warm_model, "plant": _warm_plant}
+SIDES = tuple(_WORK)
 
 
 def _warm(side: str) -> float:

@@ -612,3 +612,10 @@ class Servo:
         w = None if w is None else io.number(w, f"{name}.natural_frequency", *cls.FREQUENCY_RANGE)
         return cls(**{k: io.number(d[k], f"{name}.{k}", *cls.RANGES[k]) for k in cls.RANGES}, dead_time=dead,
                    compliance=comp, natural_frequency=w)
+
+
+def identified_example() -> Servo:
+    """The steering path the default identification gives the paper's car, rounded: a second-order
+    servo (22.3 ms lag, 81.3 rad/s) with its compliance (README, Identification). A realistic servo
+    where one is needed without identifying (``dhpcar warm``, ``benchmarks/surrogate.py``)."""
+    return Servo(0.0223, natural_frequency=81.3, compliance=Compliance((0.0,) * 3, (-0.106, 0.449, -0.137), 0.8))
