@@ -237,10 +237,11 @@ def drive_response(responses: list[dict], model: str, path: Path) -> Path:
         ax.bar(k - 0.2, r["mujoco"], width=0.4, color="k", label="MuJoCo")
         ax.bar(k + 0.2, r["surrogate"], width=0.4, color="C0", label=f"surrogate (drive: {model})")
         ax.set_xlabel("control period after the step")
-        ax.set_ylabel("speed gain per period, (m/s) per unit slip")
         ax.set_title(f"slip step at {r['speed']:.0f} m/s")
         low = 0.8 * min(min(r["mujoco"]), min(r["surrogate"]))
         ax.set_ylim(low, 1.05 * max(max(r["mujoco"]), max(r["surrogate"])))
-        ax.legend(fontsize=8, loc="lower right")
         ax.grid(alpha=0.3, axis="y")
+    axes[0, 0].set_ylabel("speed gain per period, (m/s) per unit slip")  # the same quantity in every panel
+    # one legend above the panels: inside one it covered the bars
+    fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="outside upper center", ncol=2, fontsize=8)
     return _save(fig, path)
