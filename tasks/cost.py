@@ -87,6 +87,39 @@ def u2_steady_speed(curvature: float, v_hat: float) -> float:
     return float(brentq(slope, math.sqrt(LAT_ACC_LIMIT / k), v_hat, xtol=1e-10))
 
 
+def u2_steady_speeds(curvature: np.ndarray, v_hat: np.ndarray) -> np.ndarray:
+    """:func:`u2_steady_speed` elementwise, for arrays (the ``"u2"`` speed law's reference, every
+    control step): Newton from ``v_hat`` on the same derivative, which is convex and rising on
+    ``[sqrt(4.5 / |k|), v_hat]``, so the iterates fall monotonically onto its root; ``v_hat``
+    where the turn asks at most 4.5 m/s² at it."""
+    k = np.abs(np.asarray(curvature, dtype=float))
+    v_hat = np.broadcast_to(np.asarray(v_hat, dtype=float), k.shape)
+    slows = v_hat * v_hat * k > LAT_ACC_LIMIT
+    v = v_hat.copy()
+    if not slows.any():
+        return v
+    kk, vh, x = k[slows], v_hat[slows], v_hat[slows].copy()
+    w_v = U1_WEIGHTS[5]
+    for _ in range(60):
+        slope = -2.0 * w_v * (vh - x) + 4.0 * LAT_ACC_WEIGHT * kk * x * (x * x * kk - LAT_ACC_LIMIT)
+        curve = 2.0 * w_v + 4.0 * LAT_ACC_WEIGHT * kk * (3.0 * x * x * kk - LAT_ACC_LIMIT)
+        step = slope / curve
+        x = x - step
+        if np.max(np.abs(step)) < 1e-12:
+            break
+    v[slows] = x
+    return v
+
+
+def limit_speed(k_sharp: np.ndarray, v_hat: np.ndarray, limit: float = LAT_ACC_LIMIT) -> np.ndarray:
+    """``min(v_hat, sqrt(limit / |k_sharp|))``, elementwise: the fastest speed at most ``v_hat`` at
+    which a turn of curvature ``k_sharp`` asks at most ``limit`` m/s² (U2's threshold by default),
+    ``v_hat`` on a straight. The speed U2 keeps below its threshold and the scheduled LQR's speed
+    law's reference; a little below U2's own optimum above it (:func:`u2_steady_speed`)."""
+    k = np.abs(np.asarray(k_sharp, dtype=float))
+    return np.minimum(v_hat, np.sqrt(limit / np.maximum(k, 1e-9)))
+
+
 def reward_from_cost(cost: np.ndarray) -> np.ndarray:
     """dm_control-style reward in (0, 1]: ``1 / (1 + U)``, 1 at zero cost, monotone."""
     return 1.0 / (1.0 + np.asarray(cost, dtype=float))

@@ -41,7 +41,7 @@ SPEED_PREVIEW_TIME = 2.0  # s, rho_ahead's look-ahead
 PREVIEW_DEFAULTS = {"preview_time": STEER_PREVIEW_TIME, "speed_preview_time": SPEED_PREVIEW_TIME}  # task keywords
 SPEED_HOLD_TIME = 0.5  # s, rho_ahead's look-back (keeps a turn's sharpness until the car is out of it)
 ROAD_NAMES = ("rho_hat", "psi_hat", "v_hat", "curvature", "rho_ahead")  # the task's ``road`` observation
-RHO_HAT, RHO_AHEAD = ROAD_NAMES.index("rho_hat"), ROAD_NAMES.index("rho_ahead")
+RHO_HAT, V_HAT, RHO_AHEAD = (ROAD_NAMES.index(name) for name in ("rho_hat", "v_hat", "rho_ahead"))
 
 
 class Guidance(NamedTuple):

@@ -46,14 +46,17 @@ def test_the_steady_prestructure_holds_each_rules_speed_where_the_papers_droops(
         TuneConfig(prestructure="ramp")
 
 
-def test_a_short_tuning_learns_to_stop_crashing():
-    # the learner's last iterate
-    res = tune(BicycleParams(), TuneConfig(curriculum="paper", passes=2.0, average_from=1.0))
+@pytest.mark.parametrize("speed_law", ["paper", "u2"])
+def test_a_short_tuning_learns_to_stop_crashing(speed_law):
+    # the learner's last iterate, on the paper's ten curves, with either speed law
+    res = tune(BicycleParams(), TuneConfig(curriculum="paper", passes=2.0, average_from=1.0, speed_law=speed_law))
     first = sum(e.crashed for e in res.episodes if e.start < 14.0)
     second = sum(e.crashed for e in res.episodes if e.start >= 14.0)
     assert first > 5 and second < first / 2
     assert np.all(np.isfinite(res.controller.gains))
-    assert np.mean(res.controller.gains[:, 2] < 0) > 0.8  # heading damping learned in most rules
+    # heading damping learned in most rules (after two passes the u2 law's leaves 5 of 25 at or above 0,
+    # two of them visited: (0.1, 30) and (0.2, 30); the paper law's 2)
+    assert np.mean(res.controller.gains[:, 2] < 0) >= (0.9 if speed_law == "paper" else 0.75)
 
 
 def test_the_controller_is_the_mean_of_its_second_half_iterates():
@@ -459,6 +462,16 @@ def test_a_configuration_written_before_exploring_starts_existed_replays_without
     del old["exploring_starts"]
     assert config_lib.from_dict(old) == TuneConfig(seed=4, exploring_starts=0.0)
     assert config_lib.from_dict(TuneConfig(seed=4).to_dict()) == TuneConfig(seed=4)
+
+
+def test_a_configuration_written_before_the_speed_law_existed_replays_with_the_papers():
+    from dhp.app import config as config_lib
+
+    assert TuneConfig().speed_law == "u2"
+    old = TuneConfig(seed=4).to_dict()
+    del old["speed_law"]
+    assert config_lib.from_dict(old) == TuneConfig(seed=4, speed_law="paper")
+    assert config_lib.from_dict(TuneConfig(seed=4, speed_law="u2").to_dict()).speed_law == "u2"
 
 
 def _servo_surrogate(dead_time: int) -> BicycleParams:

@@ -96,8 +96,10 @@ class AdaptConfig:
     # after estimate_after seconds, switch to the one of the dead time measured (module docstring)
     bank: str | None = None
     estimate_after: float = 1.0  # s of driving the dead time is fitted over
-    # periods: from here the bank's controller drives; a shorter measured one (not the surrogate's) freezes
-    switch_from: int = 4
+    # periods: from here the bank's controller drives; a shorter measured one (not the surrogate's) freezes.
+    # 3 since the "u2" speed law became the default (2026-12-18; 4 before): its frozen controller holds
+    # 50-75 ms of delay less well, and from 3 the 200-case sweep passes 185 against 166 (README, Robustness)
+    switch_from: int = 3
     # the one-step prediction error (beta rad, y_e m, psi_e rad) the surrogate must miss by, averaged over
     # window, before learning starts (None: from the first step); about 3x the nominal car's worst over the
     # 15 validation roads (0.09 mrad, 0.11 mm, 0.021 mrad); 197 of the 200-case sweep miss by more (README)

@@ -30,7 +30,7 @@ from dhp.learn.fuzzy import TSKController
 from dhp.learn.lq import STEER_WEIGHT, check_dead_time, lateral_gain, linearise, riccati_gain
 from dhp.learn.tune import initial_controller
 from dhp.surrogate.bicycle import BicycleParams
-from tasks.cost import LAT_ACC_LIMIT
+from tasks.cost import LAT_ACC_LIMIT, limit_speed
 from tasks.guidance import PREVIEW_DEFAULTS
 from tasks.interface import clip_action
 
@@ -90,8 +90,7 @@ class ScheduledLQR:
             x = np.column_stack([x, self._queue(R.shape[0])])
         feedforward = (self.params.wheelbase + self.k_us * v * v) * k
         delta = feedforward - np.sum(lat * x, axis=1)
-        k_ahead = rho_ahead / np.maximum(v, 1.0)
-        v_target = np.minimum(v_hat, np.sqrt(self.lat_acc_limit / np.maximum(k_ahead, 1e-9)))
+        v_target = limit_speed(rho_ahead / np.maximum(v, 1.0), v_hat, self.lat_acc_limit)
         kappa = kappa0 - k_v * (v - v_target)
         return np.column_stack([delta, kappa]), feedforward
 

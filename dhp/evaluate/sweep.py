@@ -317,6 +317,7 @@ def reidentify_case(case: Case, controller: dict, spec=None, vehicle=None, quick
     identified = {"params": fitted.params.to_dict(), "held_out_nrmse": fitted.held_out_nrmse, "steering": steering}
     keys = ("cost", "curriculum", "passes", "preview_time", "speed_preview_time")
     base = {k: v for k, v in ctrl.metadata.get("config", {}).items() if k in keys}
+    base["speed_law"] = ctrl.speed_law  # the law it was tuned with ("paper" in a file from before the field)
     best = None  # (score, controller, config, seed)
     for seed in range(REIDENTIFY_SEEDS):
         config = TuneConfig(**base, seed=seed)

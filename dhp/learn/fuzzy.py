@@ -17,6 +17,20 @@ the paper's input with left and right turns folded together (its rules at negati
     delta_f_i = K0_i   + Ky_i * y_e + Kpsi_i * psi_e
     kappa_i   = Kkap_i + Kv_i  * v_e + Kvdot_i * v_dot
 
+**The speed law's structure** (``metadata["speed_law"]``, a choice where the paper's speed rules
+droop: README, "the envelope"): ``"paper"`` is the consequent above (a controller file without
+``speed_law`` has it; U1's tunings keep it). ``"u2"`` (the U2 tunings' default since 2026-12-18)
+measures the speed error from U2's own speed for the road ahead instead of the target,
+``v - v_ref`` with ``v_ref`` U2's steady optimum in a turn of the preview's sharpest curvature
+``k_sharp = rho_ahead / v`` (``tasks.cost.u2_steady_speeds``: ``v_hat`` where that turn asks at
+most 4.5 m/s², a little above ``sqrt(4.5 / k_sharp)`` where it asks more), and the rows of
+rules whose turn U2 never slows for (``rho_hat_i * 40 m/s <= 4.5 m/s²``: ``rho_hat_i <= 0.1``)
+hold their slip bias at the surrogate's steady slip for their centre, not learned
+(``fixed_gains``; DHP tunes every other gain; :meth:`TSKController.constrain` keeps each ``Kv``
+at most 0). Braking for a sharp turn is then the feedback gains' work on ``v - v_ref``, and no
+bias learns it where gentle roads would pay for it. ``v_ref`` is constant in ``v`` with the
+previewed curvature held (the convention of ``du/dR`` below), so the derivatives keep their form.
+
 Output ``u = sum_i w_i u_i``. Parameters are stored in the paper's units (rad per m,
 rad per rad, slip per m/s, ...) as ``gains`` of shape (25, 6) in the column order
 ``K0, Ky, Kpsi, Kkap, Kv, Kvdot``.
@@ -39,13 +53,15 @@ from dhp.learn import kernels
 from dhp.learn.antecedents import N_RULES, RHO_CENTRES, SIGMA_RANGES, V_CENTRES, Antecedents
 from dhp.learn.critic import TSKCritic
 from dhp.surrogate.bicycle import BicycleParams
-from tasks.guidance import MAX_PREVIEW_TIME, PREVIEW_DEFAULTS, RHO_AHEAD, RHO_HAT
+from tasks.cost import u2_steady_speeds
+from tasks.guidance import MAX_PREVIEW_TIME, PREVIEW_DEFAULTS, RHO_AHEAD, RHO_HAT, V_HAT
 from tasks.interface import clip_action
 from tasks.vehicles import PAPER, Vehicle
 
 GAIN_NAMES = ("K0", "Ky", "Kpsi", "Kkap", "Kv", "Kvdot")
 INPUTS = {"steering": "rho_hat", "speed": "rho_ahead"}  # what each consequent's rules fire on
 GAIN_LIMIT = 1e6  # a file's gains beyond this are refused: the outputs could overflow, no tuning gets there
+SPEED_LAWS = ("paper", "u2")  # the speed consequents' structure (module docstring)
 
 
 class TSKController:
@@ -69,8 +85,8 @@ class TSKController:
         ``R``'s first seven components are the task's; the rules read nothing after them (a
         model's servo states), so their columns of ``du/dR`` are zero. Compiled
         (``dhp.learn.kernels``); :meth:`forward_reference` is the numpy original."""
-        R = np.ascontiguousarray(R, dtype=float)
         road = np.asarray(road, dtype=float)
+        R = self._speed_regressor(np.ascontiguousarray(R, dtype=float), road)
         a = self.antecedents
         return kernels.controller_forward(np.ascontiguousarray(self.gains, dtype=float), a.rho_c, a.v_c,
                                           a.sigma_rho, a.sigma_v, R, np.ascontiguousarray(road[:, RHO_HAT]),
@@ -78,8 +94,8 @@ class TSKController:
 
     def forward_reference(self, R: np.ndarray, road: np.ndarray):
         """:meth:`forward` in numpy (the reference the compiled one is tested against)."""
-        R = np.asarray(R, dtype=float)
         road = np.asarray(road, dtype=float)
+        R = self._speed_regressor(np.asarray(R, dtype=float), road)
         w, dw_dv = self.firing_both(road, R[:, 1])  # (N, 2, 25): steering rules, speed rules
         ones = np.ones(len(R))
         reg = np.stack([np.stack([ones, R[:, 3], R[:, 4]], axis=1),
@@ -94,6 +110,47 @@ class TSKController:
         du_dR[:, :, 1] = np.einsum("njr,nrj->nj", dw_dv, rule_u)
         phi = w[:, :, :, None] * reg[:, :, None, :]  # (N, 2, 25, 3)
         return u, du_dR, phi
+
+    @property
+    def speed_law(self) -> str:
+        """The speed consequents' structure, ``"paper"`` or ``"u2"`` (module docstring)."""
+        return self.metadata.get("speed_law", {}).get("kind", "paper")
+
+    @property
+    def fixed_gains(self) -> np.ndarray:
+        """(25, 6) bool: the gains DHP leaves as they are (``"u2"``'s steady slip biases)."""
+        mask = np.zeros((N_RULES, 6), dtype=bool)
+        for rule in self.metadata.get("speed_law", {}).get("fixed_slip_rules", ()):
+            mask[rule, GAIN_NAMES.index("Kkap")] = True
+        return mask
+
+    def constrain(self) -> None:
+        """Hold the gains (in place) to what the speed law allows after a learning step: with
+        ``"u2"`` each speed rule's error gain ``Kv`` at most 0 (a car slower than U2's speed for the
+        turn ahead is never braked harder for it: tunings that learned ``Kv > 0`` in the sharp rules
+        braked cars to a standstill), each slip bias at least -0.05 and each ``Kvdot`` at most 0.03
+        (the runaways' biases reached -0.37 and their ``Kvdot`` 0.24, a positive feedback of the
+        car's deceleration; the tunings that drive keep well inside: README, the envelope). The
+        paper's law constrains nothing."""
+        if self.speed_law == "u2":
+            np.minimum(self.gains[:, 4], 0.0, out=self.gains[:, 4])
+            np.maximum(self.gains[:, 3], -0.05, out=self.gains[:, 3])
+            np.minimum(self.gains[:, 5], 0.03, out=self.gains[:, 5])
+
+    def speed_reference(self, v_hat: np.ndarray, k_sharp: np.ndarray) -> np.ndarray:
+        """The speed the speed consequents' error is measured from: the target ``v_hat``
+        (``"paper"``), or U2's speed for the sharpest turn ahead (``"u2"``)."""
+        v_hat = np.asarray(v_hat, dtype=float)
+        return u2_steady_speeds(k_sharp, v_hat) if self.speed_law == "u2" else v_hat
+
+    def _speed_regressor(self, R: np.ndarray, road: np.ndarray) -> np.ndarray:
+        """``R`` with its ``v_e`` column replaced by the speed consequents' error (a copy where it differs)."""
+        if self.speed_law == "paper":
+            return R
+        v_hat = road[:, V_HAT]
+        R = R.copy()
+        R[:, 5] += v_hat - self.speed_reference(v_hat, road[:, RHO_AHEAD] / np.maximum(np.abs(R[:, 1]), 1.0))
+        return R
 
     def firing_both(self, road: np.ndarray, v: np.ndarray):
         """Firing strengths (N, 2, 25) of the steering and the speed consequents, and
@@ -216,6 +273,14 @@ class TSKController:
             except ValueError as e:
                 raise ValueError(f"metadata.trained_on.params: {e}") from None
         self.vehicle  # noqa: B018  (a bad car is refused here, with its field named)
+        law = io.mapping(m.get("speed_law", {}), "metadata.speed_law")
+        if law.get("kind", "paper") not in SPEED_LAWS:
+            raise ValueError(f"metadata.speed_law.kind must be one of {SPEED_LAWS}, got {io.shown(law.get('kind'))}")
+        rules = law.get("fixed_slip_rules", [])
+        if not (isinstance(rules, list) and all(isinstance(r, int) and not isinstance(r, bool) and 0 <= r < N_RULES
+                                                for r in rules)):
+            raise ValueError(f"metadata.speed_law.fixed_slip_rules must be a list of rule indices 0-{N_RULES - 1}, "
+                             f"got {io.shown(rules)}")
         critic = self.critic()
         width = self.surrogate_params().r_width
         if critic is not None and len(critic.r_scale) != width:

@@ -2,7 +2,8 @@
 
 In a long turn of curvature ``k`` (0 on a straight) with target speed ``v_hat`` and no tracking
 error, the speed consequents' output is ``kappa(v) = sum_i w_i(k v, v) (Kkap_i + Kv_i (v -
-v_hat))`` (``v_dot = 0``; the speed rules fire on ``rho_ahead = v k``). The car settles where that
+v_hat))`` (``v_dot = 0``; the speed rules fire on ``rho_ahead = v k``; with the ``"u2"`` speed law the error
+is measured from ``min(v_hat, sqrt(4.5 / k))`` instead). The car settles where that
 equals the slip the surrogate needs to hold ``v`` in the turn (drag, rolling resistance and the
 turn's own slip): :func:`steady_slip`, batched Newton on the surrogate's exact Jacobian. U2's own
 steady optimum is ``tasks.cost.u2_steady_speed(k, v_hat)``: the target where the road asks at
@@ -20,7 +21,7 @@ import numpy as np
 
 from dhp.learn.fuzzy import TSKController
 from dhp.surrogate.bicycle import BicycleParams, world_derivatives
-from tasks.cost import LAT_ACC_LIMIT, u2_steady_speed
+from tasks.cost import LAT_ACC_LIMIT, u2_steady_speeds
 
 RHO_HATS = np.linspace(0.0, 0.2, 21)  # rad/s, the road's asked yaw rate at the target speed
 TARGET_SPEEDS = np.linspace(20.0, 40.0, 21)  # m/s: the paper's envelope
@@ -62,7 +63,7 @@ def _grid(rho_hats, target_speeds):
     """The grid's points: curvature, target speed, U2's optimum, and whether U2 keeps the target."""
     rt, vt = np.meshgrid(np.asarray(rho_hats, float), np.asarray(target_speeds, float), indexing="ij")
     k = rt / vt
-    v_opt = np.vectorize(lambda kk, vv: u2_steady_speed(kk, vv) if kk > 0 else vv)(k, vt)
+    v_opt = u2_steady_speeds(k, vt)
     return k, vt, v_opt, k * vt * vt <= LAT_ACC_LIMIT
 
 
@@ -71,7 +72,8 @@ def _speed_law(controller: TSKController, k, v_hat, v, biases=None):
     g = controller.gains
     biases = g[:, 3] if biases is None else biases
     w, _ = controller.antecedents(np.ravel(k * v), np.ravel(v))
-    return (w @ biases + (w @ g[:, 4]) * (np.ravel(v) - np.ravel(v_hat))).reshape(np.shape(v))
+    v_ref = controller.speed_reference(np.ravel(v_hat), np.ravel(k))  # the target, or U2's speed for the turn
+    return (w @ biases + (w @ g[:, 4]) * (np.ravel(v) - v_ref)).reshape(np.shape(v))
 
 
 def steady_speed_error(controller: TSKController, params: BicycleParams | None = None, rho_hats=RHO_HATS,
@@ -116,7 +118,7 @@ def fit_speed_biases(controller: TSKController, params: BicycleParams | None = N
     w, _ = controller.antecedents(k * v_opt, v_opt)
     own = controller.gains[:, 3]
     needed = steady_slip(params, k * v_opt, v_opt)
-    target = needed - (w @ controller.gains[:, 4]) * (v_opt - vt)
+    target = needed - (w @ controller.gains[:, 4]) * (v_opt - controller.speed_reference(vt, k))
     h = 0.05  # m/s, the slope's central difference
     up, down = v_opt + h, v_opt - h
     needed_slope = (steady_slip(params, k * up, up) - steady_slip(params, k * down, down)) / (2 * h)

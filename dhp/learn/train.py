@@ -13,7 +13,8 @@ One step for a batch of cars (all ten training curves at once; gradients summed)
 ``R``'s seven components are taken as independent coordinates of ``J``: the model's
 ``dR'/dR`` has zero columns for ``v_e`` and ``v_dot`` (outputs of the state), while
 ``U`` and the controller still depend on them. Only consequent parameters are
-trained (antecedents fixed), as in the paper. ``precond`` divides each gain's
+trained (antecedents fixed), as in the paper; a controller's ``fixed_gains`` (the ``"u2"`` speed
+law's steady slip biases) are left as they are. ``precond`` divides each gain's
 gradient by the square of its input's typical magnitude (gradient descent in
 normalised inputs: ``y_e`` 1 m, ``psi_e`` 0.1 rad, ``v_e`` 5 m/s, ``v_dot`` 2 m/s^2).
 
@@ -149,6 +150,9 @@ def dhp_step(controller: TSKController, critic: TSKCritic, cost, model: Model, X
     total = dR_dR + dR_du @ du_dR  # dR'/dR along the policy
     target, dJ_du, grad = kernels.dhp_signals(total, dR_du, du_dR, dU_dR, dU_du, lam_next, phi, config.gamma)
     delta = -config.actor_rate(step) * PRECONDITION * grad
+    fixed = controller.fixed_gains
+    if fixed.any():  # a speed law's steady slip biases (dhp.learn.fuzzy): not learned
+        delta[fixed] = 0.0
     _check_finite(step, state=tr.R, critic_target=target, controller_gradient=grad)
     worst = float(np.max(np.abs(delta)))
     if worst > config.max_gain_step:
@@ -161,6 +165,7 @@ def dhp_step(controller: TSKController, critic: TSKCritic, cost, model: Model, X
     critic.update(R, road, target, config.critic_lr, value=before)
     _check_finite(step, critic_weights=critic.weights)
     controller.gains += delta
+    controller.constrain()
     return StepResult(tr, u, value, critic_error=target - before, firing=firing, road_next=road_next)
 
 

@@ -34,12 +34,12 @@ from dhp.learn.antecedents import RHO_CENTRES, V_CENTRES
 from dhp.learn.cost import PaperCost
 from dhp.learn.critic import TSKCritic
 from dhp.learn.critic import scales as critic_scales
-from dhp.learn.fuzzy import TSKController, prestructure
+from dhp.learn.fuzzy import SPEED_LAWS, TSKController, prestructure
 from dhp.learn.lq import steering_gains
 from dhp.learn.train import DHPConfig, train_loop
 from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, steady_turn
 from dhp.surrogate.servo import MAX_DEAD_TIME
-from tasks.cost import check_cost
+from tasks.cost import LAT_ACC_LIMIT, check_cost
 from tasks.criteria import sustained_lat_acc
 from tasks.curves import CURVE_TIME, TRAINING_CURVES
 from tasks.generator import SELECTION_SEED, Envelope, generate
@@ -93,6 +93,10 @@ class TuneConfig:
     # it lambda_v on a straight cannot tell a turn ahead from none; off: the paper's (on, it tells them apart but
     # leaves the evaluation roads slowed for nothing as many: README, the envelope's droop)
     critic_preview: bool = False
+    # the speed rules' structure (dhp.learn.fuzzy): "u2" (the default since 2026-12-18: the speed error measured
+    # from U2's speed for the turn ahead, the gentle rule rows' slip biases held at the steady slip; it removes the
+    # envelope's droop, README) or "paper"; U2's tunings only (a U1 tuning keeps the paper's)
+    speed_law: str = "u2"
     dhp: DHPConfig = field(default_factory=DHPConfig)
 
     def __post_init__(self):
@@ -122,6 +126,8 @@ class TuneConfig:
             raise ValueError(f"passes must be in ({lo}, {hi}] (curve durations per car), got {self.passes!r}")
         if not (isinstance(self.exploring_starts, (int, float)) and 0.0 <= self.exploring_starts <= 1.0):
             raise ValueError(f"exploring_starts must be a probability in [0, 1], got {self.exploring_starts!r}")
+        if self.speed_law not in SPEED_LAWS:
+            raise ValueError(f"speed_law must be one of {SPEED_LAWS}, got {self.speed_law!r}")
         if not isinstance(self.critic_preview, bool):
             raise ValueError(f"critic_preview must be true or false, got {self.critic_preview!r}")
         if not 0.0 <= self.average_from <= 1.0:
@@ -250,7 +256,7 @@ def check_prestructure(how: str) -> None:
         raise ValueError(f"prestructure must be one of {PRESTRUCTURES}, got {how!r}")
 
 
-def initial_controller(params: BicycleParams, how: str = "paper") -> TSKController:
+def initial_controller(params: BicycleParams, how: str = "paper", speed_law: str = "paper") -> TSKController:
     """Pre-structuring on the surrogate: hold 0.1 rad/s at 30 m/s, scale by rule centres
     (``"paper"``); ``"steady"``: the same steering biases, and each rule's slip bias the slip
     that holds its speed on a straight (drag grows with v^2: the paper's linear scaling asks
@@ -258,7 +264,8 @@ def initial_controller(params: BicycleParams, how: str = "paper") -> TSKControll
     biases, and each steering rule's ``Ky`` and ``Kpsi`` the best feedback on ``y_e`` and
     ``psi_e`` at its speed through the surrogate's steering dead time (``dhp.learn.lq.steering_gains``,
     on the linearised body, U1's weights): a start that holds the road where zero gains
-    do not, so that DHP tunes through a dead time it cannot learn from zero."""
+    do not, so that DHP tunes through a dead time it cannot learn from zero. ``speed_law``: the speed
+    rules' structure (:func:`with_speed_law`)."""
     check_prestructure(how)
     delta, kappa, _ = steady_turn(params, 0.1, 30.0)
     slip = (lambda v: steady_turn(params, 0.0, v)[1]) if how == "steady" else None
@@ -270,6 +277,24 @@ def initial_controller(params: BicycleParams, how: str = "paper") -> TSKControll
         k = dict(zip(speeds.tolist(), steering_gains(params, speeds, dead_time)))
         ctrl.gains[:, 1:3] = [-k[v] for v in ctrl.antecedents.v_c.tolist()]
         ctrl.metadata["prestructure"]["dead_time"] = dead_time
+    return with_speed_law(ctrl, params, speed_law)
+
+
+def with_speed_law(ctrl: TSKController, params: BicycleParams, kind: str) -> TSKController:
+    """``ctrl`` (changed in place) with the speed law ``kind`` (``dhp.learn.fuzzy``'s docstring):
+    for ``"u2"`` the rule rows whose turn U2 never slows for, ``rho_hat_i * max(v_i) <= 4.5 m/s²``,
+    hold their slip bias at the slip that keeps their centre speed ``v_i`` in a steady turn of
+    ``max(rho_hat_i, 0)`` on ``params`` (the speed rules fire on ``rho_ahead >= 0``: the rows at
+    negative ``rho_hat_i`` fire only near a straight), recorded as fixed."""
+    if kind not in SPEED_LAWS:
+        raise ValueError(f"speed_law must be one of {SPEED_LAWS}, got {kind!r}")
+    if kind == "paper":
+        return ctrl
+    a = ctrl.antecedents
+    rows = a.rho_c * np.max(a.v_c) <= LAT_ACC_LIMIT
+    rules = np.flatnonzero(rows)
+    ctrl.gains[rules, 3] = [steady_turn(params, max(float(a.rho_c[r]), 0.0), float(a.v_c[r]))[1] for r in rules]
+    ctrl.metadata["speed_law"] = {"kind": kind, "fixed_slip_rules": rules.tolist()}
     return ctrl
 
 
@@ -426,7 +451,9 @@ def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
         # each rate is scaled so that a step moves the gains as far as the ten curves' alone would
         share = len(fixed) / len(curves)
         dhp = dataclasses.replace(dhp, actor_lr=dhp.actor_lr * share, critic_lr=dhp.critic_lr * share)
-    controller = controller or initial_controller(params, config.prestructure)
+    # the "u2" speed law measures speed from U2's optimum: a U1 tuning (no such optimum) keeps the paper's
+    speed_law = config.speed_law if config.cost == "U2" else "paper"
+    controller = controller or initial_controller(params, config.prestructure, speed_law)
     critic = TSKCritic(controller.antecedents, r_scale=critic_scales(sur.extra_state_names),
                        preview=config.critic_preview)
     steps = int(round(config.passes * CURVE_TIME / CONTROL_TIMESTEP))
