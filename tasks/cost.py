@@ -79,12 +79,15 @@ def u2_steady_speed(curvature: float, v_hat: float) -> float:
         raise ValueError(f"curvature must be finite and v_hat > 0 m/s, got {curvature}, {v_hat}")
     if v_hat * v_hat * k <= LAT_ACC_LIMIT:
         return v_hat
+    return float(brentq(lambda v: _steady_u2_slope(v, k, v_hat)[0], math.sqrt(LAT_ACC_LIMIT / k), v_hat,
+                        xtol=1e-10))
+
+
+def _steady_u2_slope(v, k, v_hat):
+    """d/dv of the steady U2 above its threshold (:func:`u2_steady_speed`), and its own derivative."""
     w_v = U1_WEIGHTS[5]
-
-    def slope(v):  # d/dv of the steady U2
-        return -2.0 * w_v * (v_hat - v) + 4.0 * LAT_ACC_WEIGHT * k * v * (v * v * k - LAT_ACC_LIMIT)
-
-    return float(brentq(slope, math.sqrt(LAT_ACC_LIMIT / k), v_hat, xtol=1e-10))
+    slope = -2.0 * w_v * (v_hat - v) + 4.0 * LAT_ACC_WEIGHT * k * v * (v * v * k - LAT_ACC_LIMIT)
+    return slope, 2.0 * w_v + 4.0 * LAT_ACC_WEIGHT * k * (3.0 * v * v * k - LAT_ACC_LIMIT)
 
 
 def u2_steady_speeds(curvature: np.ndarray, v_hat: np.ndarray) -> np.ndarray:
@@ -92,17 +95,14 @@ def u2_steady_speeds(curvature: np.ndarray, v_hat: np.ndarray) -> np.ndarray:
     control step): Newton from ``v_hat`` on the same derivative, which is convex and rising on
     ``[sqrt(4.5 / |k|), v_hat]``, so the iterates fall monotonically onto its root; ``v_hat``
     where the turn asks at most 4.5 m/s² at it."""
-    k = np.abs(np.asarray(curvature, dtype=float))
-    v_hat = np.broadcast_to(np.asarray(v_hat, dtype=float), k.shape)
+    k, v_hat = np.broadcast_arrays(np.abs(np.asarray(curvature, dtype=float)), np.asarray(v_hat, dtype=float))
     slows = v_hat * v_hat * k > LAT_ACC_LIMIT
     v = v_hat.copy()
     if not slows.any():
         return v
     kk, vh, x = k[slows], v_hat[slows], v_hat[slows].copy()
-    w_v = U1_WEIGHTS[5]
     for _ in range(60):
-        slope = -2.0 * w_v * (vh - x) + 4.0 * LAT_ACC_WEIGHT * kk * x * (x * x * kk - LAT_ACC_LIMIT)
-        curve = 2.0 * w_v + 4.0 * LAT_ACC_WEIGHT * kk * (3.0 * x * x * kk - LAT_ACC_LIMIT)
+        slope, curve = _steady_u2_slope(x, kk, vh)
         step = slope / curve
         x = x - step
         if np.max(np.abs(step)) < 1e-12:

@@ -27,9 +27,10 @@ most 4.5 m/s², a little above ``sqrt(4.5 / k_sharp)`` where it asks more), and 
 rules whose turn U2 never slows for (``rho_hat_i * 40 m/s <= 4.5 m/s²``: ``rho_hat_i <= 0.1``)
 hold their slip bias at the surrogate's steady slip for their centre, not learned
 (``fixed_gains``; DHP tunes every other gain; :meth:`TSKController.constrain` keeps each ``Kv``
-at most 0). Braking for a sharp turn is then the feedback gains' work on ``v - v_ref``, and no
-bias learns it where gentle roads would pay for it. ``v_ref`` is constant in ``v`` with the
-previewed curvature held (the convention of ``du/dR`` below), so the derivatives keep their form.
+at most 0, each slip bias at least -0.05 and each ``Kvdot`` at most 0.03). Braking for a sharp
+turn is then the feedback gains' work on ``v - v_ref``, and no bias learns it where gentle
+roads would pay for it. ``v_ref`` is constant in ``v`` with the previewed curvature held (the
+convention of ``du/dR`` below), so the derivatives keep their form.
 
 Output ``u = sum_i w_i u_i``. Parameters are stored in the paper's units (rad per m,
 rad per rad, slip per m/s, ...) as ``gains`` of shape (25, 6) in the column order

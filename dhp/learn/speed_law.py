@@ -3,7 +3,8 @@
 In a long turn of curvature ``k`` (0 on a straight) with target speed ``v_hat`` and no tracking
 error, the speed consequents' output is ``kappa(v) = sum_i w_i(k v, v) (Kkap_i + Kv_i (v -
 v_hat))`` (``v_dot = 0``; the speed rules fire on ``rho_ahead = v k``; with the ``"u2"`` speed law the error
-is measured from ``min(v_hat, sqrt(4.5 / k))`` instead). The car settles where that
+is measured from U2's own steady speed in the turn instead, :meth:`TSKController.speed_reference`). The car
+settles where that
 equals the slip the surrogate needs to hold ``v`` in the turn (drag, rolling resistance and the
 turn's own slip): :func:`steady_slip`, batched Newton on the surrogate's exact Jacobian. U2's own
 steady optimum is ``tasks.cost.u2_steady_speed(k, v_hat)``: the target where the road asks at
