@@ -2,7 +2,8 @@
 
     python benchmarks/tuning.py [--repeats 3] [--surrogate surrogate.json] [--curriculum paper]
 
-Runs the default tuning (``dhp.learn.tune.TuneConfig``; the paper curriculum unless asked)
+Runs the default tuning (``dhp.learn.tune.TuneConfig``; the paper curriculum unless asked; U2 with
+each speed law)
 on a surrogate (the nominal one, or a
 ``surrogate.json`` as ``dhpcar identify`` writes it) with seeds 0..repeats-1 and prints,
 per cost, the median simulated driving time until every later episode stays within
@@ -35,13 +36,15 @@ def main(argv: list[str] | None = None) -> None:
     params, provenance = load_surrogate(args.surrogate)
     print(f"surrogate: {provenance['source']}")
     print(f"machine: {platform.machine()}, {os.cpu_count()} cpus, python {platform.python_version()}\n")
-    print(f"{'cost':>5} {'converged runs':>15} {'diverged':>9} {'sim s to converge (median)':>27} "
+    print(f"{'cost':>5} {'speed law':>10} {'converged runs':>15} {'diverged':>9} {'sim s to converge (median)':>27} "
           f"{'wall s (median)':>16} {'car-s per wall s':>17}")
-    for cost in ("U2", "U1"):
+    # U2 with its default speed law and with the paper's side by side (the "u2" law's reference and bounds cost
+    # numpy work every step); U1 always has the paper's
+    for cost, law in (("U2", "u2"), ("U2", "paper"), ("U1", "paper")):
         conv, wall, rate, diverged = [], [], [], 0
         for seed in range(args.repeats):
             try:
-                res = tune(params, TuneConfig(cost=cost, seed=seed, curriculum=args.curriculum))
+                res = tune(params, TuneConfig(cost=cost, seed=seed, curriculum=args.curriculum, speed_law=law))
             except TrainingDiverged:  # a seed the tuning itself would drop: counted, not timed
                 diverged += 1
                 continue
@@ -53,7 +56,7 @@ def main(argv: list[str] | None = None) -> None:
         med = f"{statistics.median(conv):.0f}" if conv else "-"
         timed = (f"{statistics.median(wall):>16.1f} {statistics.median(rate):>16.0f}x" if wall else
                  f"{'-':>16} {'-':>17}")
-        print(f"{cost:>5} {len(conv):>7}/{args.repeats:<7} {diverged:>9} {med:>27} {timed}")
+        print(f"{cost:>5} {law:>10} {len(conv):>7}/{args.repeats:<7} {diverged:>9} {med:>27} {timed}")
 
 
 if __name__ == "__main__":
