@@ -121,8 +121,7 @@ class TSKController:
     def fixed_gains(self) -> np.ndarray:
         """(25, 6) bool: the gains DHP leaves as they are (``"u2"``'s steady slip biases)."""
         mask = np.zeros((N_RULES, 6), dtype=bool)
-        for rule in self.metadata.get("speed_law", {}).get("fixed_slip_rules", ()):
-            mask[rule, GAIN_NAMES.index("Kkap")] = True
+        mask[self.metadata.get("speed_law", {}).get("fixed_slip_rules", []), GAIN_NAMES.index("Kkap")] = True
         return mask
 
     def constrain(self) -> None:

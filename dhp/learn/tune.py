@@ -126,8 +126,7 @@ class TuneConfig:
             raise ValueError(f"passes must be in ({lo}, {hi}] (curve durations per car), got {self.passes!r}")
         if not (isinstance(self.exploring_starts, (int, float)) and 0.0 <= self.exploring_starts <= 1.0):
             raise ValueError(f"exploring_starts must be a probability in [0, 1], got {self.exploring_starts!r}")
-        if self.speed_law not in SPEED_LAWS:
-            raise ValueError(f"speed_law must be one of {SPEED_LAWS}, got {self.speed_law!r}")
+        check_speed_law(self.speed_law)
         if not isinstance(self.critic_preview, bool):
             raise ValueError(f"critic_preview must be true or false, got {self.critic_preview!r}")
         if not 0.0 <= self.average_from <= 1.0:
@@ -256,6 +255,11 @@ def check_prestructure(how: str) -> None:
         raise ValueError(f"prestructure must be one of {PRESTRUCTURES}, got {how!r}")
 
 
+def check_speed_law(kind: str) -> None:
+    if kind not in SPEED_LAWS:
+        raise ValueError(f"speed_law must be one of {SPEED_LAWS}, got {kind!r}")
+
+
 def initial_controller(params: BicycleParams, how: str = "paper", speed_law: str = "paper") -> TSKController:
     """Pre-structuring on the surrogate: hold 0.1 rad/s at 30 m/s, scale by rule centres
     (``"paper"``); ``"steady"``: the same steering biases, and each rule's slip bias the slip
@@ -286,8 +290,7 @@ def with_speed_law(ctrl: TSKController, params: BicycleParams, kind: str) -> TSK
     hold their slip bias at the slip that keeps their centre speed ``v_i`` in a steady turn of
     ``max(rho_hat_i, 0)`` on ``params`` (the speed rules fire on ``rho_ahead >= 0``: the rows at
     negative ``rho_hat_i`` fire only near a straight), recorded as fixed."""
-    if kind not in SPEED_LAWS:
-        raise ValueError(f"speed_law must be one of {SPEED_LAWS}, got {kind!r}")
+    check_speed_law(kind)
     if kind == "paper":
         return ctrl
     a = ctrl.antecedents
