@@ -2,7 +2,9 @@
 the stage writes its files whole or not at all."""
 
 import json
+import re
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -310,11 +312,10 @@ def test_the_action_trust_region_holds_the_adapted_action_near_the_offline_one(c
 
 def _bank(folder, controller):
     """A stand-in bank: the controller for every dead time, its heading gains 0.8x for 4 periods
-    (so that which one drives can be told apart)."""
+    and 0.9x for 3 (so that which one drives can be told apart)."""
     for d in range(6):
         ctrl = TSKController(controller.gains.copy(), controller.antecedents, dict(controller.metadata))
-        if d == 4:
-            ctrl.gains[:, 2] *= 0.8
+        ctrl.gains[:, 2] *= {4: 0.8, 3: 0.9}.get(d, 1.0)
         (folder / f"dead_time_{d}").mkdir(parents=True)
         ctrl.save(folder / f"dead_time_{d}" / "controller.json")
     return str(folder)
@@ -355,8 +356,20 @@ def test_with_a_bank_the_drive_measures_the_steering_dead_time_and_switches_to_i
     (event,) = [e for e in late.events if e["kind"] in ("switched", "frozen")]  # 4 periods, below switch_from 5
     assert event["kind"] == "frozen" and "dead time 4 periods measured" in event["detail"]
     np.testing.assert_array_equal(late.controller.gains, controller.gains)  # the offline gains, learning stopped
+    env, applied, sensed = sweep._case_env(case, controller, None, None)
+    short = adapt_drive(env, controller, params=params, config=replace(config, bank_choice=(0, 1, 2, 3, 3, 5)),
+                        applied=applied, sensed=sensed,
+                        critic=TSKCritic(controller.antecedents, r_scale=scales(params.servo.n_states)))
+    (event,) = [e for e in short.events if e["kind"] == "switched"]  # 4 periods measured, the 3-period one named
+    assert "dead time 4 periods measured" in event["detail"] and event["detail"].endswith(
+        str(Path(bank) / "dead_time_3" / "controller.json"))
+    np.testing.assert_array_equal(short.controller.gains[:, 2], 0.9 * controller.gains[:, 2])
     with pytest.raises(ValueError, match=r"switch_from must be an integer number of periods in \[1, 5\], got 0"):
         AdaptConfig(switch_from=0)
+    for wrong in ((0, 1, 2, 3, 4), (0, 1, 2, 3, 4, 6), (0, 1, 2, -1, 4, 5)):
+        with pytest.raises(ValueError, match=r"bank_choice must be 6 dead times in \[0, 5\] periods, one per "
+                                             r"measured dead time 0-5, got " + re.escape(repr(wrong))):
+            AdaptConfig(bank_choice=wrong)
     shutil.rmtree(tmp_path / "bank" / "dead_time_2")
     with pytest.raises(ValueError, match="a controller per dead time 0-5 is needed; missing .*dead_time_2"):
         AdaptConfig(bank=bank)

@@ -39,7 +39,8 @@ controllers tuned offline through 0-5 periods of dead time (``dhpcar bank`` writ
 one), the drive logs its commands and the wheels' measured angle; after ``estimate_after``
 seconds the surrogate's servo fits the dead time to them (:meth:`Servo.fit_dead_time`) and,
 where it differs from the surrogate's own and is at least ``switch_from`` periods, the drive
-goes on with the bank's controller of that dead time, frozen (event ``switched``):
+goes on with the bank's controller ``bank_choice`` names for that dead time (the one tuned through
+it, but one period short at 3), frozen (event ``switched``):
 multiple-model adaptation, not a DHP update. A dead time that differs but is shorter goes back
 to the offline gains and stops learning (event ``frozen``): the surrogate's derivatives do not
 hold that delay.
@@ -100,6 +101,12 @@ class AdaptConfig:
     # 3 since the "u2" speed law became the default (2026-12-18; 4 before): its frozen controller holds
     # 50-75 ms of delay less well, and from 3 the 200-case sweep passes 185 against 166 (README, Robustness)
     switch_from: int = 3
+    # the bank's controller each measured dead time of 0-5 periods switches to (by the dead time it was tuned
+    # through): one period short at 3 since 2026-12-18. Through 3 periods DHP trains only at the discount 0.8
+    # (tune.DEAD_TIME_DISCOUNT) and tunes a softer loop than the 2-period one (0.85), which holds 3 periods on
+    # every sweep case and tracks low-grip cars better: 200 cases at seeds 0 and 1, 184 and 190 pass, none
+    # more than 0.1 m worse than frozen, against 185 and 189 with 3 and 1 case (README, Robustness)
+    bank_choice: tuple[int, ...] = (0, 1, 2, 2, 4, 5)
     # the one-step prediction error (beta rad, y_e m, psi_e rad) the surrogate must miss by, averaged over
     # window, before learning starts (None: from the first step); about 3x the nominal car's worst over the
     # 15 validation roads (0.09 mrad, 0.11 mm, 0.021 mrad); 197 of the 200-case sweep miss by more (README)
@@ -132,6 +139,10 @@ class AdaptConfig:
         if not (isinstance(self.switch_from, int) and 1 <= self.switch_from <= MAX_DEAD_TIME):
             raise ValueError(f"switch_from must be an integer number of periods in [1, {MAX_DEAD_TIME}], "
                              f"got {self.switch_from!r}")
+        if not (len(self.bank_choice) == MAX_DEAD_TIME + 1 and all(
+                isinstance(d, int) and 0 <= d <= MAX_DEAD_TIME for d in self.bank_choice)):
+            raise ValueError(f"bank_choice must be {MAX_DEAD_TIME + 1} dead times in [0, {MAX_DEAD_TIME}] periods, one "
+                             f"per measured dead time 0-{MAX_DEAD_TIME}, got {self.bank_choice!r}")
         if self.dead_zone is not None and not (len(self.dead_zone) == 3 and all(
                 np.isfinite(z) and z > 0 for z in self.dead_zone)):
             raise ValueError(f"dead_zone must be None or three positive errors (beta rad, y_e m, psi_e rad), "
@@ -328,8 +339,7 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
         recorder.applied(plant.last_applied)
         recorder.observed(plant.ts.observation, env.task.cost)
         if plant.steps == estimate_at and not any(e["kind"] == "switched" for e in events):
-            kind, chosen, detail = _measured(params.servo, plant, config.bank, controller.previews,
-                                             config.switch_from)
+            kind, chosen, detail = _measured(params.servo, plant, config, controller.previews)
             if kind == "switched":
                 ctrl, offline, reference = _taken(chosen)
             elif kind == "frozen":  # the surrogate's derivatives lack this dead time: learning on them would mislead
@@ -403,23 +413,26 @@ def _recognised(library: ModelLibrary | None, own: list, config: AdaptConfig):
                                        f"{config.window:g} s); it drives on, frozen")
 
 
-def _measured(servo, plant: MuJoCoPlant, bank: str, previews: dict, switch_from: int):
+def _measured(servo, plant: MuJoCoPlant, config: AdaptConfig, previews: dict):
     """What the dead time the drive so far measures asks for: ``(kind, controller, detail)`` with
     ``kind`` None (the surrogate's own dead time: the drive goes on as it was), ``"switched"``
-    (at least ``switch_from`` periods: the bank's controller of it) or ``"frozen"`` (another dead
-    time below ``switch_from``: the offline gains, learning stopped)."""
+    (at least ``config.switch_from`` periods: the bank's controller ``config.bank_choice`` names
+    for it) or ``"frozen"`` (another dead time below ``switch_from``: the offline gains, learning
+    stopped)."""
     dead, errors = servo.fit_dead_time(np.array(plant.commands), np.array(plant.angles))
     detail = (f"dead time {dead} periods measured ({errors[dead] * 1e3:.2f} mrad rms; "
               f"{errors[servo.dead_time] * 1e3:.2f} at the surrogate's {servo.dead_time})")
     if dead == servo.dead_time:
         return None, None, detail
-    if dead < switch_from:
-        return "frozen", None, detail + f": below switch_from {switch_from}, the offline gains, learning stopped"
-    chosen = load_bank(bank)[dead]
+    if dead < config.switch_from:
+        return "frozen", None, detail + (f": below switch_from {config.switch_from}, the offline gains, "
+                                         f"learning stopped")
+    tuned_through = config.bank_choice[dead]
+    chosen = load_bank(config.bank)[tuned_through]
     if chosen.previews != previews:
-        raise ValueError(f"the bank's controller for {dead} periods looks ahead {chosen.previews}, the drive's "
-                         f"task {previews}: tune the bank with the run's own settings")
-    return "switched", chosen, detail + f": {bank_file(bank, dead)}"
+        raise ValueError(f"the bank's controller for {tuned_through} periods looks ahead {chosen.previews}, the "
+                         f"drive's task {previews}: tune the bank with the run's own settings")
+    return "switched", chosen, detail + f": {bank_file(config.bank, tuned_through)}"
 
 
 _HALF_RANGE = (np.asarray(ACTION_SPEC.maximum) - np.asarray(ACTION_SPEC.minimum)) / 2.0
