@@ -64,9 +64,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--optimal", nargs="*", default=[], help="evaluation roads (name prefixes) to find J* on")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args(argv)
-    ctrl = TSKController.load(args.run / "controller.json")
     for t in args.transition_time:
-        Envelope(transition_time=t)  # refused with the allowed range before any driving
+        try:
+            Envelope(transition_time=t)  # refused with the allowed range before any driving
+        except ValueError as e:
+            ap.error(str(e))
+    if not (args.run / "controller.json").is_file():
+        ap.error(f"{args.run / 'controller.json'}: no such file (a run directory: dhpcar run writes one)")
+    ctrl = TSKController.load(args.run / "controller.json")
     for t in args.transition_time:
         print(f"transition {t:g} s: {summary(drive(ctrl, t, args.workers))}", flush=True)
         params = ctrl.surrogate_params()

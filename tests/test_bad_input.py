@@ -7,6 +7,7 @@ is the main job's tuned controller; ``identified_params.json`` its surrogate.
 
 import copy
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -325,3 +326,26 @@ def test_fuzzed_surrogate_files_load_with_finite_outputs_or_stop_with_one_line(t
     sur = Surrogate(params, Roads([tasks.s_curve(150.0)]), v_hat=30.0)
     tr = sur.step(sur.start(), np.array([[0.01, 0.02]]), jac=True)
     assert np.all(np.isfinite(tr.R)) and np.all(np.isfinite(tr.dR_dR)) and np.all(np.isfinite(tr.dR_du))
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--transition-time", "9"], r"transition_time must be in \[0.0, 5.0\], got 9.0"),
+    (["--transition-time", "-1"], r"transition_time must be in \[0.0, 5.0\], got -1.0"),
+])
+def test_the_ramped_evaluation_refuses_a_ramp_outside_the_generators_range(args, message, capsys):
+    """examples.ramped_evaluation: a ramp the generator refuses stops it before any driving, in one
+    usage line naming the value and the range (argparse's exit 2, no traceback)."""
+    from examples import ramped_evaluation
+
+    with pytest.raises(SystemExit) as stop:
+        ramped_evaluation.main(["--run", str(DATA), *args])
+    assert stop.value.code == 2
+    assert re.search(message, capsys.readouterr().err)
+
+
+def test_the_ramped_evaluation_refuses_a_folder_without_a_controller(tmp_path, capsys):
+    from examples import ramped_evaluation
+
+    with pytest.raises(SystemExit) as stop:
+        ramped_evaluation.main(["--run", str(tmp_path)])
+    assert stop.value.code == 2 and f"{tmp_path / 'controller.json'}: no such file" in capsys.readouterr().err
