@@ -62,7 +62,7 @@ BAD_CONTROLLERS = [  # (edit, words the message must hold)
     ((("metadata", "critic"), [1]), "metadata.critic must be an object"),
     ((("metadata", "critic", "r_scale"), ...), "metadata.critic has no 'r_scale'"),
     ((("metadata", "critic", "r_scale"), [0.0] * 7), "metadata.critic.r_scale must be > 0"),
-    ((("metadata", "critic", "r_scale"), [1.0] * 6), "metadata.critic.r_scale must be a list of 7 to 18 numbers"),
+    ((("metadata", "critic", "r_scale"), [1.0] * 6), "metadata.critic.r_scale must be a list of 7 to 19 numbers"),
     ((("metadata", "trained_on", "params", "servo"), {"time_constant": 0.02, "dead_time": 0, "slew_rate": 1.0,
                                                       "dt": 0.02}),
      "metadata.critic takes R of 7 components, but the surrogate it was tuned on (metadata.trained_on.params) "

@@ -230,6 +230,22 @@ def test_dhp_takes_a_drive_delays_memory_as_exogenous():
         assert np.array_equal(moved[0], moved[1]) == same
 
 
+def test_a_critic_of_the_widest_model_loads_back():
+    """The widest R there is (a second-order servo with its compliance, the longest dead time, and
+    a drive delay's memory): its critic's r_scale, saved, loads back; one component more is
+    refused (``dhpcar bank`` on a ``--drive lagged`` run writes such a critic for 5 periods)."""
+    servo = replace(identified_example(), dead_time=MAX_DEAD_TIME)
+    sur = Surrogate(replace(BicycleParams(), servo=servo, drive_delay=0.0022),
+                    Roads([s_curve(150.0)], np.arange(1)), v_hat=30.0)
+    critic = TSKCritic(r_scale=scales(sur.extra_state_names))
+    assert len(critic.r_scale) == sur.r_width
+    again = TSKCritic.from_dict(critic.to_dict())
+    np.testing.assert_array_equal(again.r_scale, critic.r_scale)
+    wider = {**critic.to_dict(), "r_scale": critic.r_scale.tolist() + [0.05]}
+    with pytest.raises(ValueError, match=rf"r_scale must be a list of 7 to {sur.r_width} numbers"):
+        TSKCritic.from_dict(wider)
+
+
 def test_dhp_trains_through_the_servos_states():
     """One DHP step on a surrogate with a servo: the critic and the targets have R's width, the
     controller's signal is finite and comes through the servo's states."""

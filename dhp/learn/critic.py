@@ -24,6 +24,7 @@ import numpy as np
 from dhp import io
 from dhp.learn import kernels
 from dhp.learn.antecedents import N_RULES, Antecedents
+from dhp.surrogate.bicycle import MAX_DRIVE_STATES
 from dhp.surrogate.servo import MAX_STATES
 from tasks.guidance import RHO_AHEAD, RHO_HAT
 
@@ -120,7 +121,7 @@ class TSKCritic:
         for key in ("r_scale", "weights"):
             if key not in d:
                 raise ValueError(f"{name} has no {key!r}")
-        widest = len(R_SCALE) + MAX_STATES  # R with the widest steering path
+        widest = len(R_SCALE) + MAX_STATES + MAX_DRIVE_STATES  # R with the widest steering path and drive
         if not (isinstance(d["r_scale"], list) and len(R_SCALE) <= len(d["r_scale"]) <= widest):
             raise ValueError(f"{name}.r_scale must be a list of {len(R_SCALE)} to {widest} numbers (one per "
                              f"component of R), got {io.shown(d['r_scale'])}")

@@ -94,6 +94,7 @@ from tasks.vehicles import Vehicle
 STATE_FRENET = ("beta", "v", "rho", "s", "y_e", "psi_e")
 STATE_WORLD = ("beta", "v", "rho", "psi", "x0", "y0")
 ACTION = ("delta_f", "kappa")
+MAX_DRIVE_STATES = 1  # the drive's states at most (BicycleParams.drive_states): its last slip command
 _G = 9.81
 _STATIC_AXLE_LOAD = 650.0 * _G / 2  # N: what the default peaks are scaled by
 
@@ -160,7 +161,8 @@ class BicycleParams:
 
     @property
     def drive_states(self) -> int:
-        """The drive's states: its last slip command with a ``drive_delay``, else none."""
+        """The drive's states: its last slip command with a ``drive_delay``, else none (at most
+        ``MAX_DRIVE_STATES``)."""
         return 1 if self.drive_delay > 0 else 0
 
     @property
