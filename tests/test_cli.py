@@ -203,7 +203,8 @@ def test_the_clis_default_steering_is_the_identifications_and_a_bad_one_is_refus
     refusal = "steering must be one of ('compliant', 'servo', 'command'), got 'servos'"
     assert bad.returncode == 2 and refusal in bad.stdout
     assert not (tmp_path / "i").exists()
-    for args, refusal in ((("--drive", "slack"), "drive must be one of ('command', 'give', 'lagged'), got 'slack'"),
+    slack = "drive must be one of ('command', 'give', 'lagged', 'delayed'), got 'slack'"
+    for args, refusal in ((("--drive", "slack"), slack),
                           (("--drive", "lagged", "--steering", "command"), "drive 'lagged' needs a steering servo")):
         for command in ("identify", "run"):
             bad = _cli(command, *args, "--out", str(tmp_path / "i"))

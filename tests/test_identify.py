@@ -75,7 +75,8 @@ def test_the_drive_servos_give_is_recovered_where_the_plant_has_one():
     plain = fit(records, held, max_nfev=30)
     assert plain.params.drive_give_speed == 0.0 and "drive_give_speed" not in plain.estimates
     assert res.held_out_nrmse["v"] < plain.held_out_nrmse["v"]
-    with pytest.raises(ValueError, match=r"drive must be one of \('command', 'give', 'lagged'\), got 'slack'"):
+    with pytest.raises(ValueError, match=r"drive must be one of \('command', 'give', 'lagged', 'delayed'\), "
+                                         r"got 'slack'"):
         fit(records, held, drive="slack")
 
 
@@ -95,6 +96,24 @@ def test_the_cars_drive_reaches_its_tyres_a_physics_step_into_each_period():
     for r in responses:
         g = r["mujoco"]
         assert g[0] < 0.92 * g[1] and abs(g[2] / g[1] - 1) < 0.02  # only the first period is short
+
+
+def test_the_delayed_drive_brings_every_one_step_dr_du_within_15_percent():
+    """``drive="delayed"`` (the drive's measured delay without the give, README's Identification):
+    the quick identification carries the measured 2.2 ms and fits no give, and its one-step
+    ``dR'/du`` is within 15 % of MuJoCo's at every operating point of the report; the same
+    parameters with the delay taken out miss by more somewhere (the first period's slip)."""
+    from dhp.surrogate.identify import check_drive_model, compare_jacobians, fitted_parameters
+
+    result, doc = identify(seed=0, quick=True, drive="delayed", workers=2)
+    assert 0.0018 < result.params.drive_delay < 0.003 and result.params.drive_give_speed == 0.0
+    assert "drive_give_speed" not in result.estimates and fitted_parameters("delayed") == fitted_parameters()
+    errors = [r["rel_error_dR_du"] for r in doc["report"]["jacobian_comparison"]]
+    assert len(errors) == 4 and max(errors) < 0.15
+    undelayed = [r["rel_error_dR_du"] for r in compare_jacobians(replace(result.params, drive_delay=0.0))]
+    assert max(undelayed) > 0.15 and all(u > e for u, e in zip(undelayed[:2], errors[:2]))  # the straights most
+    with pytest.raises(ValueError, match="drive 'delayed' needs a steering servo"):
+        check_drive_model("delayed", "command")
 
 
 @pytest.mark.slow

@@ -33,8 +33,9 @@ Steering = Annotated[str, typer.Option(
          "command is the wheel angle)")]
 Drive = Annotated[str, typer.Option(
     help="the surrogate's drive: command (the tyres see the commanded slip: the paper's model), give (the "
-         "front wheels' speed servo gives way, more at low speed: its give speed fitted too) or lagged (the give, "
-         "and each slip command reaching the tyres a measured time into its period; needs a steering servo)")]
+         "front wheels' speed servo gives way, more at low speed: its give speed fitted too) lagged (the give, "
+         "and each slip command reaching the tyres a measured time into its period; needs a steering servo) or "
+         "delayed (the delay without the give)")]
 VehicleOption = Annotated[str, typer.Option(
     "--vehicle", help="the MuJoCo car: paper (650 kg), sedan (1500 kg), suv (2100 kg) or a .json file of its fields")]
 Video = Annotated[bool, typer.Option(help="frames of MuJoCo's chase camera in run.rrd (--no-video is faster)")]
@@ -328,7 +329,7 @@ def run(
              "into the model), servo (the servo alone) or command (the paper's model) "
              f"[default: {DEFAULT_STEERING}, or the replayed run's]")] = None,
     drive: Annotated[str | None, typer.Option(
-        help="the surrogate's drive: command (the paper's), give or lagged (dhpcar identify --help) "
+        help="the surrogate's drive: command (the paper's), give, lagged or delayed (dhpcar identify --help) "
              "[default: command, or the replayed run's]")] = None,
 ):
     """The whole pipeline on embedded defaults: identify, tune (U2, and U1 for comparison),

@@ -69,18 +69,21 @@ FITTED = (
     ("drag", 0.05, 2.0), ("rolling", 0.0, 400.0), ("yaw_inertia", 300.0, 3000.0), ("cg_height", 0.0, 1.0),
 )
 # The drive: "command" (the tyres see the commanded slip: the paper's model), "give" (the front
-# wheels' speed servo gives way, ``BicycleParams.drive_give_speed`` fitted beside ``FITTED``) or
+# wheels' speed servo gives way, ``BicycleParams.drive_give_speed`` fitted beside ``FITTED``),
 # "lagged" (the give, and each slip command reaching the tyres ``BicycleParams.drive_delay`` into
-# its period, measured from MuJoCo's step response: :func:`fit_drive_delay`; needs a steering servo).
-DRIVE_MODELS = ("command", "give", "lagged")
+# its period, measured from MuJoCo's step response: :func:`fit_drive_delay`; needs a steering servo)
+# or "delayed" (the delay without the give: every identification target met, README).
+DRIVE_MODELS = ("command", "give", "lagged", "delayed")
+GIVE_DRIVES = ("give", "lagged")  # the drive models that fit the give
+DELAYED_DRIVES = ("lagged", "delayed")  # the drive models that carry the measured delay (a state beside a servo's)
 DRIVE_GIVE = ("drive_give_speed", 0.0, 20.0)
 
 
 def fitted_parameters(drive: str = "command") -> tuple:
-    """``FITTED``, and with ``drive`` "give" or "lagged" the drive servo's give speed (m/s) too."""
+    """``FITTED``, and with ``drive`` in ``GIVE_DRIVES`` the drive servo's give speed (m/s) too."""
     if drive not in DRIVE_MODELS:
         raise ValueError(f"drive must be one of {DRIVE_MODELS}, got {drive!r}")
-    return FITTED + ((DRIVE_GIVE,) if drive != "command" else ())
+    return FITTED + ((DRIVE_GIVE,) if drive in GIVE_DRIVES else ())
 
 
 @dataclass(frozen=True)
@@ -507,11 +510,11 @@ def check_steering_model(steering: str) -> str:
 
 
 def check_drive_model(drive: str, steering: str = DEFAULT_STEERING) -> str:
-    """``drive`` one of ``DRIVE_MODELS`` and ``steering`` one of ``STEERING_MODELS``; "lagged" needs
-    a steering servo (its states carry the drive's last slip)."""
+    """``drive`` one of ``DRIVE_MODELS`` and ``steering`` one of ``STEERING_MODELS``; the
+    ``DELAYED_DRIVES`` need a steering servo (its states carry the drive's last slip)."""
     fitted_parameters(drive)
-    if check_steering_model(steering) == "command" and drive == "lagged":
-        raise ValueError("drive 'lagged' needs a steering servo (steering 'compliant' or 'servo'): the drive's last "
+    if check_steering_model(steering) == "command" and drive in DELAYED_DRIVES:
+        raise ValueError(f"drive {drive!r} needs a steering servo (steering 'compliant' or 'servo'): the drive's last "
                          "slip is state beside the servo's, which steering 'command' has none of")
     return drive
 
@@ -525,7 +528,8 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
     behind it; ``"servo"`` the servo alone; ``"command"`` is the paper's model (the command is
     the wheel angle). ``drive`` (``DRIVE_MODELS``): ``"give"`` also fits the give of the front
     wheels' speed servo (:func:`fitted_parameters`), ``"lagged"`` that and the drive's delay
-    within a period (measured: :func:`fit_drive_delay`; the models with a servo carry it). The
+    within a period (measured: :func:`fit_drive_delay`; the models with a servo carry it),
+    ``"delayed"`` the delay alone. The
     report holds the drive's step response, MuJoCo's against the model's. ``workers``: processes
     driving the manoeuvres (:func:`drive_manoeuvres`)."""
     import mujoco
@@ -540,13 +544,13 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
               "command": None}
 
     responses = [mujoco_drive_response(v, tyres, car) for v in DRIVE_DELAY_SPEEDS]  # the report's, and the delay's
-    drive_report = {"model": drive, **(fit_drive_delay(responses) if drive == "lagged" else {})}
+    drive_report = {"model": drive, **(fit_drive_delay(responses) if drive in DELAYED_DRIVES else {})}
 
     def fitted(model, max_nfev):
-        lagged = drive == "lagged" and servos[model] is not None  # the delay is state beyond the body's: a servo's
+        delayed = drive in DELAYED_DRIVES and servos[model] is not None  # the delay is state beyond the body's
         return fit(records, held_records, initial=nominal_params(car), nominal=paper_nominal(car),
                    max_nfev=max_nfev, servo=servos[model], drive=drive,
-                   drive_delay=drive_report["delay_s"] if lagged else 0.0)
+                   drive_delay=drive_report["delay_s"] if delayed else 0.0)
 
     result = fitted(steering, QUICK_FIT_EVALUATIONS if quick else FIT_EVALUATIONS)
     # The other steering models fitted on the same data (on --quick's budget): how much of the yaw
