@@ -33,7 +33,7 @@ Steering = Annotated[str, typer.Option(
          "command is the wheel angle)")]
 Drive = Annotated[str, typer.Option(
     help="the surrogate's drive: command (the tyres see the commanded slip: the paper's model), give (the "
-         "front wheels' speed servo gives way, more at low speed: its give speed fitted too) lagged (the give, "
+         "front wheels' speed servo gives way, more at low speed: its give speed fitted too), lagged (the give, "
          "and each slip command reaching the tyres a measured time into its period; needs a steering servo) or "
          "delayed (the delay without the give)")]
 VehicleOption = Annotated[str, typer.Option(

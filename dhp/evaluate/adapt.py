@@ -105,7 +105,8 @@ class AdaptConfig:
     # through): one period short at 3 since 2026-12-18. Through 3 periods DHP trains only at the discount 0.8
     # (tune.DEAD_TIME_DISCOUNT) and tunes a softer loop than the 2-period one (0.85), which holds 3 periods on
     # every sweep case and tracks low-grip cars better: 200 cases at seeds 0 and 1, 184 and 190 pass, none
-    # more than 0.1 m worse than frozen, against 185 and 189 with 3 and 1 case (README, Robustness)
+    # more than 0.1 m worse than frozen, against 185 and 189 with 3 and 1 case (README, Robustness). Measured
+    # on the main job's bank: another bank's tunings may want another choice (a --drive delayed run's did)
     bank_choice: tuple[int, ...] = (0, 1, 2, 2, 4, 5)
     # the one-step prediction error (beta rad, y_e m, psi_e rad) the surrogate must miss by, averaged over
     # window, before learning starts (None: from the first step); about 3x the nominal car's worst over the
