@@ -349,3 +349,19 @@ def test_the_ramped_evaluation_refuses_a_folder_without_a_controller(tmp_path, c
     with pytest.raises(SystemExit) as stop:
         ramped_evaluation.main(["--run", str(tmp_path)])
     assert stop.value.code == 2 and f"{tmp_path / 'controller.json'}: no such file" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("config, setting, message", [
+    ("tune", "seed=abc", "seed must be an integer, got 'abc'"),
+    ("tune", "dhp.gamma=fast", "dhp.gamma must be a number, got 'fast'"),
+    ("adapt", "bank_choice=0,1,2,3,x,5", "bank_choice must be an integer, got 'x'"),
+])
+def test_a_setting_of_the_wrong_kind_is_refused_naming_the_kind(config, setting, message):
+    """--set KEY=VALUE: a value that is not of the field's kind is one error naming the key, the kind
+    in words and the value."""
+    from dhp.app.config import apply
+    from dhp.evaluate.adapt import AdaptConfig
+    from dhp.learn.tune import TuneConfig
+
+    with pytest.raises(ValueError, match="^" + re.escape(message) + "$"):
+        apply({"tune": TuneConfig, "adapt": AdaptConfig}[config](), [setting])

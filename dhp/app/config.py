@@ -34,6 +34,9 @@ def keys(cls=TuneConfig, prefix: str = "") -> list[str]:
     return out
 
 
+_KINDS = {int: "an integer", float: "a number", bool: "true or false", str: "a text"}
+
+
 def _parse(text: str, kind, key: str):
     origin = typing.get_origin(kind)
     if origin is types.UnionType:  # X | None: "none" is None, anything else an X
@@ -56,7 +59,7 @@ def _parse(text: str, kind, key: str):
             return text.lower() in ("true", "1")
         return kind(text)
     except (TypeError, ValueError):
-        raise ValueError(f"{key} must be a {kind.__name__}, got {text!r}") from None
+        raise ValueError(f"{key} must be {_KINDS.get(kind, 'a ' + kind.__name__)}, got {text!r}") from None
 
 
 def apply(config, settings: list[str] | None):
