@@ -26,12 +26,9 @@ from tasks.criteria import LAT_ACC_TOLERANCE
 from tasks.generator import Envelope, evaluation_roads
 
 
-def drive(ctrl: TSKController, transition_time: float, workers: int = 2) -> dict:
-    """MuJoCo metrics per road of the ramped evaluation set: ``{"dhp": {road: metrics}, "lqr": ...}``."""
-    specs = evaluation_roads(Envelope(transition_time=transition_time))
-    params = ctrl.surrogate_params()
-    drivers = {"dhp": ctrl, "lqr": ScheduledLQR(params)}
-    return {name: {r.name: r.metrics["mujoco"] for r in validate(c, specs, previews=ctrl.previews, params=params,
+def drive(drivers: dict, specs, previews: dict, params, workers: int = 2) -> dict:
+    """MuJoCo metrics per road: ``{name: {road: metrics}}`` for each of ``drivers``."""
+    return {name: {r.name: r.metrics["mujoco"] for r in validate(c, specs, previews=previews, params=params,
                                                                  workers=workers)}
             for name, c in drivers.items()}
 
@@ -72,14 +69,16 @@ def main(argv: list[str] | None = None) -> None:
     if not (args.run / "controller.json").is_file():
         ap.error(f"{args.run / 'controller.json'}: no such file (a run directory: dhpcar run writes one)")
     ctrl = TSKController.load(args.run / "controller.json")
+    params = ctrl.surrogate_params()
+    drivers = {"dhp": ctrl, "lqr": ScheduledLQR(params)}
     for t in args.transition_time:
-        print(f"transition {t:g} s: {summary(drive(ctrl, t, args.workers))}", flush=True)
-        params = ctrl.surrogate_params()
-        for spec in evaluation_roads(Envelope(transition_time=t)):
+        specs = evaluation_roads(Envelope(transition_time=t))
+        print(f"transition {t:g} s: {summary(drive(drivers, specs, ctrl.previews, params, args.workers))}",
+              flush=True)
+        for spec in specs:
             if not any(spec.name.startswith(p) for p in args.optimal):
                 continue
-            o = optimal_cost(params, spec.track, spec.speed,
-                             {"dhp": ctrl.policy, "lqr": ScheduledLQR(params).policy},
+            o = optimal_cost(params, spec.track, spec.speed, {name: c.policy for name, c in drivers.items()},
                              previews=ctrl.previews, knot_time=1.0, max_iter=10)
             print(f"  J* on {spec.name}: {o.cost:.2f}, its sustained a_y {o.metrics['max_sustained_lat_acc']:.2f} "
                   f"({o.metrics['lat_acc_over_u2_steady']:+.2f} over U2's steady level)", flush=True)

@@ -91,6 +91,13 @@ def preview_curvature(track: Track, s, v, preview_time: float) -> np.ndarray:
     return track.mean_curvature(s, preview_time * np.abs(v))
 
 
+def sharpness_from(rho_ahead, v) -> np.ndarray:
+    """``k_sharp`` back from the road observation: ``rho_ahead / |v|``, the speed floored at
+    1 m/s (a standing car's ``rho_ahead`` is 0). What the speed laws that work on the turn
+    ahead's curvature (the ``"u2"`` speed rules, the scheduled LQR's) read."""
+    return np.asarray(rho_ahead, dtype=float) / np.maximum(np.abs(np.asarray(v, dtype=float)), 1.0)
+
+
 def sharpness_ahead(track: Track, s, v, speed_preview_time: float) -> np.ndarray:
     """``k_sharp``: the mean of ``|k|`` ahead of cars at ``s`` moving at ``v``, or, where
     larger, the mean of ``|k|`` over the ``SPEED_HOLD_TIME`` behind them (>= 0).

@@ -31,7 +31,7 @@ from dhp.learn.lq import STEER_WEIGHT, check_dead_time, lateral_gain, linearise,
 from dhp.learn.tune import initial_controller
 from dhp.surrogate.bicycle import BicycleParams
 from tasks.cost import LAT_ACC_LIMIT, limit_speed
-from tasks.guidance import PREVIEW_DEFAULTS
+from tasks.guidance import PREVIEW_DEFAULTS, sharpness_from
 from tasks.interface import clip_action
 
 
@@ -90,7 +90,7 @@ class ScheduledLQR:
             x = np.column_stack([x, self._queue(R.shape[0])])
         feedforward = (self.params.wheelbase + self.k_us * v * v) * k
         delta = feedforward - np.sum(lat * x, axis=1)
-        v_target = limit_speed(rho_ahead / np.maximum(v, 1.0), v_hat, self.lat_acc_limit)
+        v_target = limit_speed(sharpness_from(rho_ahead, v), v_hat, self.lat_acc_limit)
         kappa = kappa0 - k_v * (v - v_target)
         return np.column_stack([delta, kappa]), feedforward
 

@@ -55,7 +55,7 @@ from dhp.learn.antecedents import N_RULES, RHO_CENTRES, SIGMA_RANGES, V_CENTRES,
 from dhp.learn.critic import TSKCritic
 from dhp.surrogate.bicycle import BicycleParams
 from tasks.cost import u2_steady_speeds
-from tasks.guidance import MAX_PREVIEW_TIME, PREVIEW_DEFAULTS, RHO_AHEAD, RHO_HAT, V_HAT
+from tasks.guidance import MAX_PREVIEW_TIME, PREVIEW_DEFAULTS, RHO_AHEAD, RHO_HAT, V_HAT, sharpness_from
 from tasks.interface import clip_action
 from tasks.vehicles import PAPER, Vehicle
 
@@ -149,7 +149,7 @@ class TSKController:
             return R
         v_hat = road[:, V_HAT]
         R = R.copy()
-        R[:, 5] += v_hat - self.speed_reference(v_hat, road[:, RHO_AHEAD] / np.maximum(np.abs(R[:, 1]), 1.0))
+        R[:, 5] += v_hat - self.speed_reference(v_hat, sharpness_from(road[:, RHO_AHEAD], R[:, 1]))
         return R
 
     def firing_both(self, road: np.ndarray, v: np.ndarray):
