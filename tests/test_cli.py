@@ -280,6 +280,26 @@ def test_sweep_fixed_drives_one_perturbed_case_per_road_and_refuses_a_bad_pair(q
     assert fixed_perturbation(["mass_scale=1.2", " friction = 0.8"]) == {"mass_scale": 1.2, "friction": 0.8}
 
 
+def test_sweep_out_writes_beside_the_run_and_leaves_its_own_results(quick_run, tmp_path):
+    """``--out``: two settings of one run side by side; the run's own sweep.json is not touched,
+    and a file as the folder is refused (sweep and adapt) before anything is driven."""
+    out, _ = quick_run
+    own = out / "sweep.json"
+    before = own.read_bytes() if own.exists() else None
+    there = tmp_path / "a" / "b"
+    proc = _cli("sweep", "--run", str(out), "--cases", "1", "--workers", "1", "--out", str(there))
+    assert proc.returncode == 0, proc.stdout[-2000:]
+    doc = json.loads((there / "sweep.json").read_text())
+    assert len(doc["cases"]) == 1 and (there / "sweep.rrd").is_file()
+    assert (own.read_bytes() if own.exists() else None) == before
+    afile = tmp_path / "file.txt"
+    afile.write_text("x")
+    for stage in ("sweep", "adapt"):
+        bad = _cli(stage, "--run", str(out), "--out", str(afile))
+        assert bad.returncode == 2 and f"--out {afile} is a file, not a folder" in bad.stdout, bad.stdout[-1000:]
+    assert afile.read_text() == "x"
+
+
 def test_sweep_reidentify_drives_the_first_cases_a_third_way(quick_run):
     out, _ = quick_run
     proc = _cli("sweep", "--run", str(out), "--cases", "2", "--reidentify", "1", "--workers", "1")

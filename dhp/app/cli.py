@@ -26,6 +26,9 @@ console = Console(width=None if sys.stdout.isatty() else 140)
 
 Out = Annotated[Path, typer.Option("--out", help="Run directory (created if missing).")]
 Quick = Annotated[bool, typer.Option(help="Smoke run: a short version of the stage.")]
+ResultsOut = Annotated[Path | None, typer.Option(
+    "--out", help="folder for what the stage writes, created if missing [default: the --run directory]: "
+                  "several settings on one run side by side")]
 Tyres = Annotated[str, typer.Option(help="MuJoCo tyre mode: magic_formula or contact.")]
 Steering = Annotated[str, typer.Option(
     help="the surrogate's steering: compliant (the identified servo, dead time, slew and lag, and the body's "
@@ -512,6 +515,7 @@ def sweep(
         "--fixed", help="KEY=VALUE (repeatable): one case per road, all with this perturbation, instead of random "
                         "cases; keys mass_scale, cg_shift, friction, steer_delay, drive_delay, sensor_noise, gust "
                         "(e.g. --fixed mass_scale=1.2 --fixed friction=0.8)")] = None,
+    out: ResultsOut = None,
 ):
     """Robustness sweep over perturbed MuJoCo cars and roads; writes sweep.json and sweep.rrd."""
     from dhp.app import config as config_lib
@@ -530,14 +534,25 @@ def sweep(
             raise ValueError("--adapt-set configures --adapt's online learning: give --adapt too")
         adapting = config_lib.apply(AdaptConfig(), adapt_set) if adapt else False
         ctrl = TSKController.load(run_dir / "controller.json")
+        out = results_folder(out, run_dir)
         with progress_bar("sweep (one case per road)" if perturbation else f"sweep ({cases} cases)") as update:
-            results, summary = sweep_stage(ctrl, run_dir, cases, seed, workers=workers, ray_address=ray_address,
+            results, summary = sweep_stage(ctrl, out, cases, seed, workers=workers, ray_address=ray_address,
                                            progress=update, tags=tuple(roads or DEFAULT_TAGS), specs=specs,
                                            vehicle=car, adapt=adapting, fixed=perturbation, reidentify=reidentify,
                                            references=references)
     tables.print_sweep(console, results, summary)
     console.print(f"pass rate {summary['pass_rate']:.0%}; worst max |y_e| {summary['worst_max_abs_ye']:.2f} m, "
-                  f"worst sustained a_y {summary['worst_sustained_lat_acc']:.1f} m/s^2; wrote {run_dir / 'sweep.json'}")
+                  f"worst sustained a_y {summary['worst_sustained_lat_acc']:.1f} m/s^2; wrote {out / 'sweep.json'}")
+
+
+def results_folder(out: Path | None, run_dir: Path) -> Path:
+    """Where a stage that reads a run writes its results (``--out``, default the run itself), created;
+    refused where it is a file."""
+    out = run_dir if out is None else out
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    return out
 
 
 def fixed_perturbation(pairs: list[str] | None) -> dict[str, float]:
@@ -567,6 +582,7 @@ def adapt(
         "--set", help="KEY=VALUE on AdaptConfig's fields, its DHPConfig's as dhp.KEY (e.g. dhp.actor_lr=1e-3)")] = None,
     drives: Annotated[int, typer.Option(min=1, max=100, help="adapting drives per road, learning carried from "
                                                              "one to the next")] = 1,
+    out: ResultsOut = None,
 ):
     """Online DHP in MuJoCo: each road driven frozen, then learning while it drives; writes adapt.json and adapt.rrd."""
     from dhp.app import config as config_lib
@@ -586,11 +602,12 @@ def adapt(
         ctrl = TSKController.load(run_dir / "controller.json")
         if ctrl.critic() is None:
             raise ValueError(f"{run_dir / 'controller.json'} has no critic to adapt with (tune writes one)")
+        out = results_folder(out, run_dir)
         with progress_bar(f"adapt ({len(specs)} roads, frozen and learning, MuJoCo)") as update:
-            doc = adapt_stage(ctrl, run_dir, specs, tyres=tyres, vehicle=car, config=settings, progress=update,
+            doc = adapt_stage(ctrl, out, specs, tyres=tyres, vehicle=car, config=settings, progress=update,
                               drives=drives)
     tables.print_adapt(console, doc)
-    console.print(f"wrote {run_dir / 'adapt.json'} and {run_dir / 'adapt.rrd'}")
+    console.print(f"wrote {out / 'adapt.json'} and {out / 'adapt.rrd'}")
 
 
 @app.command()
@@ -638,7 +655,7 @@ def bank(
     console.print(f"bank finished in {time.perf_counter() - start:.0f} s; wrote {final} (use it with "
                   f"dhpcar adapt --run {run_dir} --set bank={final}, or sweep --adapt --adapt-set bank={final}; "
                   f"which controller each measured dead time takes, AdaptConfig.bank_choice, was chosen on the "
-                  f"main job's bank: compare yours with --adapt-set bank_choice=0,1,2,3,4,5)")
+                  f"main job's bank: compare yours with --adapt-set bank_choice=0,1,2,3,4,5 --out DIR)")
 
 
 @app.command()
