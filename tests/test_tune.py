@@ -513,3 +513,51 @@ def test_from_the_lqr_prestructure_dhp_tunes_through_a_dead_time_it_cannot_tune_
         good[how] = drives_every_road(evaluate_on_surrogate(tuned, p, config.previews, config.cost))
     start = drives_every_road(evaluate_on_surrogate(initial_controller(p, "lqr"), p, config.previews, config.cost))
     assert good["lqr"][0] and not good["paper"][0] and not start[0], (good, start)
+
+
+def _identified_compliant() -> BicycleParams:
+    """The default's surrogate (``--steering compliant``: the servo and the compliance), stored."""
+    import json
+    from pathlib import Path
+
+    d = json.loads((Path(__file__).parent / "data" / "identified_compliant_params.json").read_text())
+    return BicycleParams.from_dict(d["params"])
+
+
+def test_steering_signs_hold_every_heading_and_lateral_gain_at_its_stabilising_sign():
+    """On the paper's ten curves on the default surrogate DHP drives the heading gain of the right-turn rules
+    at 20 m/s positive (the heading error's offset in the turn used as a feedforward) and the tuning crashes a
+    curve; with ``steering_signs`` no Ky or Kpsi is ever positive and the tuning drives every curve."""
+    from dhp.app.stages import drives_every_road
+
+    p = _identified_compliant()
+    runs = {signs: tune(p, TuneConfig(curriculum="paper", seed=1, steering_signs=signs)) for signs in (False, True)}
+    free, held = runs[False], runs[True]
+    assert free.controller.metadata["steering_signs"] is False and held.controller.metadata["steering_signs"] is True
+    assert free.kpsi_history[:, 0].max() > 1.0  # rule 0: rho_hat -0.2 rad/s at 20 m/s
+    assert held.kpsi_history.max() <= 0.0 and np.all(held.controller.gains[:, 1:3] <= 0.0)
+    good = {s: drives_every_road(evaluate_on_surrogate(r.controller, p, TuneConfig().previews, "U2"))[0]
+            for s, r in runs.items()}
+    assert good == {False: False, True: True}
+
+
+def test_steering_signs_is_a_controllers_own_and_checked():
+    """The bound is the controller's (its metadata): a file without it is not held (as tuned before it
+    existed), a configuration without it replays without, and a bad value is refused by name."""
+    from dhp.app import config as config_lib
+
+    ctrl = initial_controller(BicycleParams())
+    ctrl.gains[:, 1:3] = 0.5
+    ctrl.constrain()
+    assert np.all(ctrl.gains[:, 1:3] == 0.5)  # not held: the field is absent
+    ctrl.metadata["steering_signs"] = True
+    ctrl.gains[3, 2] = -1.0
+    ctrl.constrain()
+    assert np.all(ctrl.gains[:, 1:3] <= 0.0) and ctrl.gains[3, 2] == -1.0  # only the wrong sign is cut
+    assert config_lib.from_dict({"cost": "U2"}).steering_signs is False
+    doc = ctrl.to_dict()
+    doc["metadata"]["steering_signs"] = "yes"
+    with pytest.raises(ValueError, match="metadata.steering_signs must be true or false, got 'yes'"):
+        TSKController.from_dict(doc)
+    with pytest.raises(ValueError, match="steering_signs must be true or false, got 1"):
+        TuneConfig(steering_signs=1)

@@ -124,14 +124,26 @@ class TSKController:
         mask[self.metadata.get("speed_law", {}).get("fixed_slip_rules", []), GAIN_NAMES.index("Kkap")] = True
         return mask
 
+    @property
+    def steering_signs(self) -> bool:
+        """Whether the steering feedback gains are held at their stabilising sign (``metadata``;
+        a controller file without the field: not held)."""
+        return bool(self.metadata.get("steering_signs", False))
+
     def constrain(self) -> None:
-        """Hold the gains (in place) to what the speed law allows after a learning step: with
-        ``"u2"`` each speed rule's error gain ``Kv`` at most 0 (a car slower than U2's speed for the
+        """Hold the gains (in place) to what the controller allows after a learning step. With
+        ``steering_signs`` every steering rule's ``Ky`` and ``Kpsi`` at most 0: the car is steered
+        back towards the road, never away from it (a tuning that learned ``Kpsi`` of +2 to +4 in the
+        rules of right turns at 20-25 m/s used the heading error's offset in the turn as a
+        feedforward, and crashed: README, "The steering gains' sign"). With the ``"u2"`` speed law
+        each speed rule's error gain ``Kv`` at most 0 (a car slower than U2's speed for the
         turn ahead is never braked harder for it: tunings that learned ``Kv > 0`` in the sharp rules
         braked cars to a standstill), each slip bias at least -0.05 and each ``Kvdot`` at most 0.03
         (the runaways' biases reached -0.37 and their ``Kvdot`` 0.24, a positive feedback of the
         car's deceleration; the tunings that drive keep well inside: README, the envelope). The
-        paper's law constrains nothing."""
+        paper's law constrains no speed gain."""
+        if self.steering_signs:
+            np.minimum(self.gains[:, 1:3], 0.0, out=self.gains[:, 1:3])
         if self.speed_law == "u2":
             np.minimum(self.gains[:, 4], 0.0, out=self.gains[:, 4])
             np.maximum(self.gains[:, 3], -0.05, out=self.gains[:, 3])
@@ -276,6 +288,8 @@ class TSKController:
         law = io.mapping(m.get("speed_law", {}), "metadata.speed_law")
         if law.get("kind", "paper") not in SPEED_LAWS:
             raise ValueError(f"metadata.speed_law.kind must be one of {SPEED_LAWS}, got {io.shown(law.get('kind'))}")
+        if not isinstance(m.get("steering_signs", False), bool):
+            raise ValueError(f"metadata.steering_signs must be true or false, got {io.shown(m['steering_signs'])}")
         rules = law.get("fixed_slip_rules", [])
         if not (isinstance(rules, list) and all(isinstance(r, int) and not isinstance(r, bool) and 0 <= r < N_RULES
                                                 for r in rules)):

@@ -97,6 +97,11 @@ class TuneConfig:
     # from U2's speed for the turn ahead, the gentle rule rows' slip biases held at the steady slip; it removes the
     # envelope's droop, README) or "paper"; U2's tunings only (a U1 tuning keeps the paper's)
     speed_law: str = "u2"
+    # every steering rule's Ky and Kpsi held at most 0 after each step (TSKController.constrain): steered towards
+    # the road, never away. Off by default: on the paper's ten curves (--curriculum paper) on the default surrogate
+    # 4 of 4 U2 seeds drive every curve with it against 2 of 4, but the mixed default's evaluation set is no better
+    # with it (README, "The steering gains' sign")
+    steering_signs: bool = False
     dhp: DHPConfig = field(default_factory=DHPConfig)
 
     def __post_init__(self):
@@ -127,6 +132,8 @@ class TuneConfig:
         if not (isinstance(self.exploring_starts, (int, float)) and 0.0 <= self.exploring_starts <= 1.0):
             raise ValueError(f"exploring_starts must be a probability in [0, 1], got {self.exploring_starts!r}")
         check_speed_law(self.speed_law)
+        if not isinstance(self.steering_signs, bool):
+            raise ValueError(f"steering_signs must be true or false, got {self.steering_signs!r}")
         if not isinstance(self.critic_preview, bool):
             raise ValueError(f"critic_preview must be true or false, got {self.critic_preview!r}")
         if not 0.0 <= self.average_from <= 1.0:
@@ -457,6 +464,7 @@ def tune(params: BicycleParams, config: TuneConfig = TuneConfig(),
     # the "u2" speed law measures speed from U2's optimum: a U1 tuning (no such optimum) keeps the paper's
     speed_law = config.speed_law if config.cost == "U2" else "paper"
     controller = controller or initial_controller(params, config.prestructure, speed_law)
+    controller.metadata["steering_signs"] = config.steering_signs
     critic = TSKCritic(controller.antecedents, r_scale=critic_scales(sur.extra_state_names),
                        preview=config.critic_preview)
     steps = int(round(config.passes * CURVE_TIME / CONTROL_TIMESTEP))
