@@ -325,6 +325,10 @@ def test_the_tuning_report_warns_when_no_tuning_drives_every_training_road(capsy
     print_tuning("U2", (ctrl, None, {}))
     out = capsys.readouterr().out
     assert "none of the 3 tunings drives every training road" in " ".join(out.split())
+    assert "steering_signs" not in out  # the hint is the ten curves' alone
+    ctrl.metadata["config"] = {"curriculum": "paper"}
+    print_tuning("U2", (ctrl, None, {}))
+    assert "--set steering_signs=true --set prestructure=steady" in " ".join(capsys.readouterr().out.split())
     tried[1].update(crashed=False, worst_max_abs_ye=0.2, drives_every_road=True)
     print_tuning("U2", (ctrl, None, {}))
     assert "none of the" not in capsys.readouterr().out

@@ -277,6 +277,10 @@ def print_tuning(cost: str, result) -> None:
         console.print(f"[bold red]warning:[/] none of the {len(tried)} tunings drives every training road on the "
                       f"surrogate (seeds {', '.join(str(a['seed']) for a in tried)}); the least bad is kept, and it "
                       "crashes or leaves 0.5 m: try other seeds (--set seed=N) or more (--set attempts=N)")
+        config = ctrl.metadata.get("config", {})
+        if config.get("curriculum") == "paper" and not config.get("steering_signs", False):
+            console.print("on the ten curves alone, --set steering_signs=true --set prestructure=steady keeps every "
+                          "heading gain at its stabilising sign (README, \"The steering gains' sign\")")
 
 
 @app.command()
