@@ -164,6 +164,28 @@ def test_compare_writes_the_side_by_side_table(quick_run):
         assert row["ratio_dhp_lqr_mujoco"] == pytest.approx(ratio)
     assert (out / "comparison.rrd").is_file()
     assert "J_dhp/J_lqr" in proc.stdout
+    # The summary over the roads is the rows', counted again here; DHP's roads over the LQR's line too.
+    summary = doc["summary"]
+    for name in doc["controllers"]:
+        ms = [row[name]["mujoco"] for row in doc["roads"].values()]
+        s = summary["controllers"][name]
+        assert s["total_cost"] == pytest.approx(sum(m["cost"] for m in ms))
+        assert s["meet_envelope_goal"] == sum(m["meets_envelope_goal"] for m in ms)
+        assert s["crashes"] == sum(m["crashed"] for m in ms) and s["roads"] == len(ms)
+        assert s["worst_lat_acc_over_u2_steady"] == max(m["lat_acc_over_u2_steady"] for m in ms)
+    over = [r for r, row in doc["roads"].items()
+            if row["dhp"]["mujoco"]["cost"] > 2 * row["lqr"]["mujoco"]["cost"] + 0.1]
+    assert summary["dhp_over_lqr_line"] == over
+    assert f"J_dhp > 2 J_lqr + 0.1 on {len(over)} road" in proc.stdout
+    from rich.console import Console
+
+    from dhp.app.tables import print_comparison
+
+    del doc["summary"]  # a comparison.json from before the summary: its table alone
+    console = Console(record=True, width=200)
+    print_comparison(console, doc)
+    text = console.export_text()
+    assert "J_dhp/J_lqr" in text and "Over the roads" not in text
 
 
 def test_compare_on_one_road_with_j_star_reports_its_trajectory(quick_run):

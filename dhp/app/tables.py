@@ -58,6 +58,21 @@ def print_comparison(console, doc: dict) -> None:
             cells.append(f"{row['ratio_dhp_optimal_surrogate']:.2f}")
         t.add_row(road, *cells)
     console.print(t)
+    if "summary" in doc:  # written before the summary existed: the table alone
+        print_comparison_summary(console, doc["summary"])
+
+
+def print_comparison_summary(console, summary: dict) -> None:
+    """Every controller over the comparison's roads in MuJoCo, and DHP's roads over the LQR's line."""
+    t = table("Over the roads, in MuJoCo", ("controller", "roads", "crashes", "on the envelope goal",
+                                             "worst max |y_e| m", "worst a_y above U2's level", "ΣJ"))
+    for name, s in summary["controllers"].items():
+        t.add_row(name, str(s["roads"]), str(s["crashes"]), str(s["meet_envelope_goal"]),
+                  f"{s['worst_max_abs_ye']:.2f}", f"{s['worst_lat_acc_over_u2_steady']:+.2f}", f"{s['total_cost']:.1f}")
+    console.print(t)
+    line, over = summary["lqr_line"], summary["dhp_over_lqr_line"]
+    console.print(f"J_dhp > {line['factor']:g} J_lqr + {line['margin']:g} on {len(over)} road" + ("" if len(over) == 1
+                  else "s") + (f": {', '.join(over)}" if over else ""))
 
 
 def _zone_opened(time: float | None) -> str:

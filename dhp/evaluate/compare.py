@@ -23,6 +23,29 @@ from tasks import vehicles
 from tasks.road_files import load_road
 
 METRICS = ("cost", "max_abs_ye", "max_sustained_lat_acc", "min_speed")
+GOAL_METRICS = ("lat_acc_over_u2_steady", "meets_envelope_goal")  # the envelope goal's, MuJoCo and surrogate
+# Issue 16's line on every road: J_DHP <= LQR_J_FACTOR J_LQR + LQR_J_MARGIN in MuJoCo (no road where DHP
+# slows for nothing)
+LQR_J_FACTOR, LQR_J_MARGIN = 2.0, 0.1
+
+
+def summarise(table: dict, names: list[str]) -> dict:
+    """Per controller over the roads of a comparison (MuJoCo): roads, crashes, roads on the
+    envelope goal, the worst max |y_e| and the worst sustained a_y above U2's steady level, and
+    the summed J; and the roads where DHP's J is over the LQR's line
+    (``LQR_J_FACTOR J_LQR + LQR_J_MARGIN``)."""
+    out = {}
+    for name in names:
+        ms = [row[name]["mujoco"] for row in table.values()]
+        out[name] = {"roads": len(ms), "crashes": int(sum(m["crashed"] for m in ms)),
+                     "meet_envelope_goal": int(sum(m["meets_envelope_goal"] for m in ms)),
+                     "worst_max_abs_ye": max(m["max_abs_ye"] for m in ms),
+                     "worst_lat_acc_over_u2_steady": max(m["lat_acc_over_u2_steady"] for m in ms),
+                     "total_cost": float(sum(m["cost"] for m in ms))}
+    over = [road for road, row in table.items()
+            if row["dhp"]["mujoco"]["cost"] > LQR_J_FACTOR * row["lqr"]["mujoco"]["cost"] + LQR_J_MARGIN]
+    return {"controllers": out, "dhp_over_lqr_line": over,
+            "lqr_line": {"factor": LQR_J_FACTOR, "margin": LQR_J_MARGIN}}
 
 
 def select_roads(quick: bool = False, names: list[str] | None = None, tags: tuple[str, ...] = DEFAULT_TAGS) -> list:
@@ -82,7 +105,7 @@ def compare(ctrl: TSKController, params: BicycleParams, quick: bool = False, opt
             progress(done / steps)
     table, optimal_traces = {}, {}
     for i, spec in enumerate(specs):
-        row = {name: {plant: {k: res[i].metrics[plant][k] for k in (*METRICS, "crashed")}
+        row = {name: {plant: {k: res[i].metrics[plant][k] for k in (*METRICS, "crashed", *GOAL_METRICS)}
                       for plant in ("mujoco", "surrogate")} for name, res in results.items()}
         if optimal:
             # Warm starts from the two closed-loop designs; the untuned controller's own
@@ -106,6 +129,6 @@ def compare(ctrl: TSKController, params: BicycleParams, quick: bool = False, opt
             row["ratio_dhp_optimal_surrogate"] = row["dhp"]["surrogate"]["cost"] / max(row["optimal"]["surrogate"]
                                                                                         ["cost"], 1e-12)
         table[spec.name] = row
-    doc = {"roads": table, "controllers": list(ctrls), "quick": quick, "vehicle": vehicles.vehicle(car).to_dict(),
-           "wall_time_s": time.perf_counter() - start}
+    doc = {"roads": table, "controllers": list(ctrls), "summary": summarise(table, list(ctrls)), "quick": quick,
+           "vehicle": vehicles.vehicle(car).to_dict(), "wall_time_s": time.perf_counter() - start}
     return Comparison(doc, results, optimal_traces)
