@@ -101,6 +101,10 @@ def test_sweep_drives_each_case_frozen_and_adapting_side_by_side(tmp_path):
     adapting = doc["adapting"]
     assert [c["case"] for c in adapting["cases"]] == [c["case"] for c in doc["cases"]]  # the same cases
     assert summary["adapting"]["cases"] == 3 and "worst_max_abs_ye_change" in summary["adapting"]
+    worse = [f["case"]["index"] for f, a in zip(doc["cases"], adapting["cases"])
+             if a["metrics"]["max_abs_ye"] - f["metrics"]["max_abs_ye"] > 0.1]
+    assert adapting["summary"]["cases_worse"] == worse
+    assert len(worse) == adapting["summary"]["cases_worse_by_over_0.1_m"]
     for mode in (doc["summary"], adapting["summary"]):
         bins = mode["by_steering_delay"]
         assert [b["steer_delay_ms"] for b in bins] == [[0, 25], [25, 50], [50, 75], [75, 100]]

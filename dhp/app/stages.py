@@ -488,6 +488,7 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
         config = sweep_lib.adapt_config(adapt)
         doc["adapting"] = {"summary": {**sweep_lib.summarise(adapted), "worst_max_abs_ye_change": float(max(change)),
                                        "cases_worse_by_over_0.1_m": int(sum(c > 0.1 for c in change)),
+                                       "cases_worse": [f["case"]["index"] for f, c in zip(results, change) if c > 0.1],
                                        **sweep_lib.adapt_events(adapted)},
                            "config": config.to_dict(), "cases": adapted}
         summary["adapting"] = doc["adapting"]["summary"]

@@ -130,9 +130,11 @@ def print_sweep(console, results: list[dict], summary: dict) -> None:
     adapting = summary.get("adapting")
     if adapting and "dead_zone_opened" in adapting:
         events = ", ".join(f"{kind} {n}" for kind, n in adapting["cases_with_event"].items()) or "no events"
+        worse = adapting.get("cases_worse")  # a sweep.json from before the list: the count alone
+        which = f"; cases {', '.join(map(str, worse))}" if worse else ""
         console.print(f"adapting: the dead zone opened on {adapting['dead_zone_opened']} of {adapting['cases']} "
                       f"cases; cases with each event: {events}; {adapting['cases_worse_by_over_0.1_m']} more than "
-                      f"0.1 m worse than frozen (worst {adapting['worst_max_abs_ye_change']:+.2f} m)")
+                      f"0.1 m worse than frozen (worst {adapting['worst_max_abs_ye_change']:+.2f} m{which})")
     again = summary.get("reidentified")
     if again:
         console.print(f"re-identified (the first {again['cases'] + again['failed']} cases, each car identified and a "
