@@ -263,3 +263,30 @@ def test_a_sweep_with_references_writes_and_prints_each_drivers_pass_rate_per_de
                                                                                        "lqr_told_static"))]
     row = next(line for line in text.splitlines() if line.strip("│ ").startswith("all"))
     assert [int(x) for x in row.replace("│", " ").split()[1:]] == [3, *passed]
+
+
+def test_a_case_adapting_made_worse_is_recorded_with_its_frozen_drive_beside(tmp_path):
+    """The sweep's recording shows each case adapting made worse (``stages.side_by_side``): the adapting
+    drive as the car and its frozen drive beside it, each the drive the sweep measured."""
+    import rerun.chunk as rc
+
+    from dhp.app.record import record_run
+    from dhp.app.stages import side_by_side
+    from dhp.learn.fuzzy import TSKController
+    from tests.conftest import recorded_series
+
+    ctrl = TSKController.load("tests/data/controller.json")
+    case = make_cases(3, 5)[1]
+    (result,) = side_by_side([case], ctrl, True, tasks.road)
+    assert result.group == "adapting worse than frozen" and "learning_from" in result.metrics
+    frozen = run_case(case, ctrl.to_dict())["metrics"]
+    adapted = run_case(case, ctrl.to_dict(), adapt=True)["metrics"]
+    assert abs(adapted["max_abs_ye"] - frozen["max_abs_ye"]) > 1e-3  # two drives to tell apart
+    assert result.metrics["mujoco"]["max_abs_ye"] == pytest.approx(adapted["max_abs_ye"])
+    path = record_run(tmp_path / "sweep.rrd", [result], ctrl)
+    chunks = rc.RrdReader(str(path)).stream().to_chunks()
+    name = f"case_{case.index:03d}_{case.road}_adapting"
+    _, y_adapting = recorded_series(chunks, f"/validation/{name}/mujoco/y_e")
+    _, y_frozen = recorded_series(chunks, f"/validation/{name}/frozen/y_e")
+    assert np.max(np.abs(y_adapting)) == pytest.approx(adapted["max_abs_ye"])
+    assert np.max(np.abs(y_frozen)) == pytest.approx(frozen["max_abs_ye"])

@@ -458,6 +458,9 @@ def _adapting_label(config: dict) -> str:
     return "adapting" + (f" (with {' and '.join(extra)})" if extra else "")
 
 
+WORSE_RECORDED = 3  # the cases adapting made worse than frozen that a sweep's recording shows, both drives
+
+
 def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0, workers: int = 2,
                 ray_address: str | None = None, progress=None,
                 tags: tuple[str, ...] = DEFAULT_TAGS, specs: list | None = None,
@@ -465,7 +468,9 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
                 reidentify: int = 0, references: bool = False) -> tuple[list[dict], dict]:
     """Run ``cases`` seeded cases on the roads of ``tags`` (or on ``specs``, e.g. road files') with
     ``vehicle`` (default: the controller's own car), write ``sweep.json`` and record the
-    worst three again, with their traces, in ``sweep.rrd``; returns the per-case results and the summary.
+    worst three again, with their traces, in ``sweep.rrd`` (adapting, also the cases adapting made more than
+    0.1 m worse than frozen, up to ``WORSE_RECORDED``, both drives: :func:`side_by_side`); returns the per-case
+    results and the summary.
     ``adapt``: every case is driven again with the controller learning online
     (``dhp.evaluate.adapt``; ``True`` or an ``AdaptConfig``), and ``sweep.json`` holds both modes
     side by side (``adapting``, with its configuration).
@@ -522,10 +527,29 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
     spec_of = lambda name: by_name.get(name) or tasks.road(name)  # noqa: E731
     worst = [sweep_lib.run_case(case_list[i], controller.to_dict(), record=True, spec=spec_of(case_list[i].road),
                                 vehicle=vehicle) for i in summary["worst_cases"]]
-    record_run(out / "sweep.rrd", [RoadResult(f"case_{w['case']['index']:03d}_{w['case']['road']}",
-                                              spec_of(w["case"]["road"]).track, w["trace"], None,
-                                              {"mujoco": w["metrics"], "passed": w["metrics"]["passed"],
-                                               "criteria": SWEEP_CRITERION},
-                                              group="worst cases")
-                                   for w in worst], controller)
+    recorded = [RoadResult(f"case_{w['case']['index']:03d}_{w['case']['road']}", spec_of(w["case"]["road"]).track,
+                           w["trace"], None, {"mujoco": w["metrics"], "passed": w["metrics"]["passed"],
+                                              "criteria": SWEEP_CRITERION}, group="worst cases")
+                for w in worst]
+    if adapt:  # the cases adapting made worse than frozen (at most three, the worst first), both drives
+        change = {f["case"]["index"]: a["metrics"]["max_abs_ye"] - f["metrics"]["max_abs_ye"]
+                  for f, a in zip(results, doc["adapting"]["cases"])}
+        worse = sorted(summary["adapting"]["cases_worse"], key=lambda i: -change[i])[:WORSE_RECORDED]
+        recorded += side_by_side([case_list[i] for i in worse], controller, adapt, spec_of, vehicle)
+    record_run(out / "sweep.rrd", recorded, controller)
     return results, summary
+
+
+def side_by_side(cases: list, controller: TSKController, adapt, spec_of, vehicle=None) -> list[RoadResult]:
+    """Each case driven again adapting (``adapt``: True or an ``AdaptConfig``) with its frozen drive beside
+    it (orange), as the sweep's recording shows the cases adapting made worse."""
+    out = []
+    for case in cases:
+        spec = spec_of(case.road)
+        frozen = sweep_lib.run_case(case, controller.to_dict(), record=True, spec=spec, vehicle=vehicle)
+        adapted = sweep_lib.run_case(case, controller.to_dict(), record=True, spec=spec, vehicle=vehicle, adapt=adapt)
+        m = adapted["metrics"]
+        out.append(RoadResult(f"case_{case.index:03d}_{case.road}_adapting", spec.track, adapted["trace"], None,
+                              {"mujoco": m, "passed": m["passed"], "criteria": SWEEP_CRITERION, **adapted["adapted"]},
+                              beside={"frozen": frozen["trace"]}, group="adapting worse than frozen"))
+    return out
