@@ -290,3 +290,9 @@ def test_a_case_adapting_made_worse_is_recorded_with_its_frozen_drive_beside(tmp
     _, y_frozen = recorded_series(chunks, f"/validation/{name}/frozen/y_e")
     assert np.max(np.abs(y_adapting)) == pytest.approx(adapted["max_abs_ye"])
     assert np.max(np.abs(y_frozen)) == pytest.approx(frozen["max_abs_ye"])
+    from dhp.app.record import summary_markdown
+
+    header = summary_markdown(result).splitlines()
+    table = next(i for i, line in enumerate(header) if line.startswith("| |"))
+    assert header[table] == "| | MuJoCo | frozen controller, MuJoCo |"  # both drives' figures in its text panel
+    assert f"{adapted['max_abs_ye']:.2f} | {frozen['max_abs_ye']:.2f} |" in header[table + 2]

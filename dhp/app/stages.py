@@ -400,7 +400,7 @@ def adapt_stage(controller: TSKController, out: Path, specs: list, tyres: str = 
         w = controller.firing(res.trace.road[:len(res.gains)], res.trace.state[:len(res.gains), 1])
         # What learning changed: the gains acting at the car's rules, adapted minus the frozen controller's
         effective = np.einsum("tr,trc->tc", w, res.gains - controller.gains[None])
-        results.append(RoadResult(spec.name, spec.track, res.trace, None, {"mujoco": m_adapt,
+        results.append(RoadResult(spec.name, spec.track, res.trace, None, {"mujoco": m_adapt, "frozen": m_frozen,
                                   "passed": m_adapt["passed"], "learning_from": res.learning_from,
                                   "events": res.events}, beside={"frozen": frozen}, group="adapting",
                                   series={"dKy": (t, effective[:, 1]), "dKpsi": (t, effective[:, 2]),
@@ -550,6 +550,7 @@ def side_by_side(cases: list, controller: TSKController, adapt, spec_of, vehicle
         adapted = sweep_lib.run_case(case, controller.to_dict(), record=True, spec=spec, vehicle=vehicle, adapt=adapt)
         m = adapted["metrics"]
         out.append(RoadResult(f"case_{case.index:03d}_{case.road}_adapting", spec.track, adapted["trace"], None,
-                              {"mujoco": m, "passed": m["passed"], "criteria": SWEEP_CRITERION, **adapted["adapted"]},
+                              {"mujoco": m, "frozen": frozen["metrics"], "passed": m["passed"],
+                               "criteria": SWEEP_CRITERION, **adapted["adapted"]},
                               beside={"frozen": frozen["trace"]}, group="adapting worse than frozen"))
     return out
