@@ -294,5 +294,5 @@ def test_a_case_adapting_made_worse_is_recorded_with_its_frozen_drive_beside(tmp
 
     header = summary_markdown(result).splitlines()
     table = next(i for i, line in enumerate(header) if line.startswith("| |"))
-    assert header[table] == "| | MuJoCo | frozen controller, MuJoCo |"  # both drives' figures in its text panel
+    assert header[table] == "| | adapting, MuJoCo | frozen controller, MuJoCo |"  # both drives, one panel
     assert f"{adapted['max_abs_ye']:.2f} | {frozen['max_abs_ye']:.2f} |" in header[table + 2]

@@ -178,7 +178,8 @@ SWEEP_CRITERION = "the sweep's criterion in MuJoCo (no crash, \\|y_e\\| ≤ 1 m)
 def summary_markdown(r) -> str:
     """The road's figures, as the tab's text panel shows them."""
     m = r.metrics
-    plants = [(label, m[key]) for key, label in (("mujoco", "MuJoCo"), ("surrogate", "surrogate"),
+    own = "adapting, MuJoCo" if m.get("frozen") else "MuJoCo"  # beside its frozen drive, the drive is the adapting one
+    plants = [(label, m[key]) for key, label in (("mujoco", own), ("surrogate", "surrogate"),
                                                  ("frozen", "frozen controller, MuJoCo")) if m.get(key)]
     rows = [("max \\|y_e\\| (m)", "max_abs_ye", ".2f"), ("sustained a_y (m/s²)", "max_sustained_lat_acc", ".2f"),
             ("U2's steady a_y (m/s²)", "u2_steady_lat_acc", ".2f"), ("J (U2, integrated)", "cost", ".2f"),
