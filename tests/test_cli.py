@@ -318,7 +318,7 @@ def test_sweep_out_writes_beside_the_run_and_leaves_its_own_results(quick_run, t
     afile.write_text("x")
     for stage in ("sweep", "adapt"):
         bad = _cli(stage, "--run", str(out), "--out", str(afile))
-        assert bad.returncode == 2 and f"--out {afile} is a file, not a folder" in bad.stdout, bad.stdout[-1000:]
+        assert bad.returncode == 2 and f"{afile}: exists and is not a folder" in bad.stdout, bad.stdout[-1000:]
     assert afile.read_text() == "x"
 
 

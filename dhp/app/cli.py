@@ -550,11 +550,9 @@ def sweep(
 
 
 def results_folder(out: Path | None, run_dir: Path) -> Path:
-    """Where a stage that reads a run writes its results (``--out``, default the run itself), created;
-    refused where it is a file."""
-    out = run_dir if out is None else out
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out} is a file, not a folder")
+    """Where a stage that reads a run writes its results (``--out``, default the run itself), checked
+    (``io.writable_dir``) and created."""
+    out = io.writable_dir(run_dir if out is None else out)
     out.mkdir(parents=True, exist_ok=True)
     return out
 
