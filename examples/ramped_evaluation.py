@@ -19,6 +19,7 @@ import argparse
 from pathlib import Path
 
 from dhp.evaluate.baselines import ScheduledLQR
+from dhp.evaluate.compare import over_lqr_line
 from dhp.evaluate.optimal import optimal_cost
 from dhp.evaluate.validate import validate
 from dhp.learn.fuzzy import TSKController
@@ -47,7 +48,7 @@ def summary(drives: dict) -> str:
         crashes, total = sum(m["crashed"] for m in roads.values()), sum(m["cost"] for m in roads.values())
         parts.append(f"{name.upper()} {on} of {len(roads)} on the a_y goal (worst {worst:+.2f}), {crashes} crashes, "
                      f"ΣJ {total:.1f}")
-    line = [k for k in dhp if dhp[k]["cost"] > 2 * lqr[k]["cost"] + 0.1]
+    line = [k for k in dhp if over_lqr_line(dhp[k]["cost"], lqr[k]["cost"])]
     off = ", ".join(f"{k} {dhp[k]['lat_acc_over_u2_steady']:+.2f} (LQR {lqr[k]['lat_acc_over_u2_steady']:+.2f})"
                     for k in dhp if not on_goal(dhp[k]))
     return "; ".join(parts) + f"; over the J line: {', '.join(line) or 'none'}\n  DHP off the goal: {off or 'none'}"

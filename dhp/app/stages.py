@@ -491,9 +491,9 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
                                       progress=progress, specs=specs, vehicle=vehicle, adapt=adapt)
         change = [a["metrics"]["max_abs_ye"] - f["metrics"]["max_abs_ye"] for a, f in zip(adapted, results)]
         config = sweep_lib.adapt_config(adapt)
+        worse = [f["case"]["index"] for f, c in zip(results, change) if c > 0.1]
         doc["adapting"] = {"summary": {**sweep_lib.summarise(adapted), "worst_max_abs_ye_change": float(max(change)),
-                                       "cases_worse_by_over_0.1_m": int(sum(c > 0.1 for c in change)),
-                                       "cases_worse": [f["case"]["index"] for f, c in zip(results, change) if c > 0.1],
+                                       "cases_worse_by_over_0.1_m": len(worse), "cases_worse": worse,
                                        **sweep_lib.adapt_events(adapted)},
                            "config": config.to_dict(), "cases": adapted}
         summary["adapting"] = doc["adapting"]["summary"]
@@ -532,10 +532,8 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
                                               "criteria": SWEEP_CRITERION}, group="worst cases")
                 for w in worst]
     if adapt:  # the cases adapting made worse than frozen (at most three, the worst first), both drives
-        change = {f["case"]["index"]: a["metrics"]["max_abs_ye"] - f["metrics"]["max_abs_ye"]
-                  for f, a in zip(results, doc["adapting"]["cases"])}
-        worse = sorted(summary["adapting"]["cases_worse"], key=lambda i: -change[i])[:WORSE_RECORDED]
-        recorded += side_by_side([case_list[i] for i in worse], controller, adapt, spec_of, vehicle)
+        shown = sorted(worse, key=lambda i: -change[i])[:WORSE_RECORDED]  # a case's index is its place in case_list
+        recorded += side_by_side([case_list[i] for i in shown], controller, adapt, spec_of, vehicle)
     record_run(out / "sweep.rrd", recorded, controller)
     return results, summary
 

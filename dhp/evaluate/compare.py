@@ -29,6 +29,11 @@ GOAL_METRICS = ("lat_acc_over_u2_steady", "meets_envelope_goal")  # the envelope
 LQR_J_FACTOR, LQR_J_MARGIN = 2.0, 0.1
 
 
+def over_lqr_line(j_dhp: float, j_lqr: float) -> bool:
+    """Whether DHP's J on a road is over the LQR's line, ``LQR_J_FACTOR J_LQR + LQR_J_MARGIN``."""
+    return j_dhp > LQR_J_FACTOR * j_lqr + LQR_J_MARGIN
+
+
 def summarise(table: dict, names: list[str]) -> dict:
     """Per controller over the roads of a comparison (MuJoCo): roads, crashes, roads on the
     envelope goal, the worst max |y_e| and the worst sustained a_y above U2's steady level, and
@@ -43,7 +48,7 @@ def summarise(table: dict, names: list[str]) -> dict:
                      "worst_lat_acc_over_u2_steady": max(m["lat_acc_over_u2_steady"] for m in ms),
                      "total_cost": float(sum(m["cost"] for m in ms))}
     over = [road for road, row in table.items()
-            if row["dhp"]["mujoco"]["cost"] > LQR_J_FACTOR * row["lqr"]["mujoco"]["cost"] + LQR_J_MARGIN]
+            if over_lqr_line(row["dhp"]["mujoco"]["cost"], row["lqr"]["mujoco"]["cost"])]
     return {"controllers": out, "dhp_over_lqr_line": over,
             "lqr_line": {"factor": LQR_J_FACTOR, "margin": LQR_J_MARGIN}}
 
