@@ -204,7 +204,8 @@ def sweep_by_delay(modes: dict[str, list[dict]], path: Path) -> Path:
     the references: ``dhp.evaluate.sweep.by_steering_delay`` rows each), its count on top."""
     names = list(modes)
     bins = modes[names[0]]
-    fig, ax = plt.subplots(figsize=(2.2 + 1.4 * len(bins) * max(1, len(names)) / 3, 3.6), layout="constrained")
+    per_bin = max(1.3, 1.4 * len(names) / 3)  # inches: room for the bars, and for the two-line tick labels
+    fig, ax = plt.subplots(figsize=(2.2 + per_bin * len(bins), 3.6), layout="constrained")
     width = 0.8 / len(names)
     x = np.arange(len(bins))
     for j, name in enumerate(names):
