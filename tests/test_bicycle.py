@@ -109,8 +109,9 @@ def test_plant_jacobians_match_finite_differences():
     assert _rel_err(dU, fd_u) < 1e-6
 
 
-@pytest.mark.parametrize("params", [P, replace(P, cg_height=0.5), replace(P, cg_height=0.5, drive_give_speed=2.5)],
-                         ids=["paper", "load-transfer", "drive-give"])
+@pytest.mark.parametrize("params", [P, replace(P, cg_height=0.5), replace(P, cg_height=0.5, drive_give_speed=2.5),
+                                    replace(P, cg_height=0.5, drive_steer=0.4)],
+                         ids=["paper", "load-transfer", "drive-give", "drive-steer"])
 def test_road_jacobians_match_the_papers_perturbation_through_the_model(params):
     tracks = [s_curve(100.0), s_curve(300.0, -1), Track.from_segments([(500.0, 0.0)])]
     X, u = _random_states(60, 2)
@@ -203,13 +204,36 @@ def test_the_drive_servo_gives_way_more_at_low_speed():
     assert ratios[0] < ratios[1] < 1.0
 
 
+def test_the_drive_steers_the_wheels_by_slip_times_yaw_rate_and_not_on_a_straight():
+    """With ``drive_steer`` s the body sees the wheels at ``delta + s kappa rho``: in a left turn
+    driving (kappa > 0) the car yaws in harder, as with that much more steer; braking the other
+    way; on a straight (rho = 0) nothing changes, so the paper's straight-line drive is kept."""
+    s, kappa, rho = 0.4, 0.05, 0.2
+    X = _world(v=25.0)
+    X[0, 2] = rho
+    steered = replace(P, drive_steer=s)
+    for k in (kappa, -kappa):
+        with_steer = world_derivatives(steered, X, np.array([[0.02, k]]))[0]
+        as_angle = world_derivatives(P, X, np.array([[0.02 + s * k * rho, k]]))[0]
+        np.testing.assert_allclose(with_steer, as_angle, rtol=1e-12)
+        plain = world_derivatives(P, X, np.array([[0.02, k]]))[0]
+        assert (with_steer[0, 2] > plain[0, 2]) == (k > 0)  # driving turns it in, braking out
+    straight = _world(v=25.0)
+    np.testing.assert_array_equal(world_derivatives(steered, straight, np.array([[0.0, 0.1]]))[0],
+                                  world_derivatives(P, straight, np.array([[0.0, 0.1]]))[0])
+    with pytest.raises(ValueError, match=r"drive_steer must be in \[-5.0, 5.0\], got 9"):
+        replace(P, drive_steer=9.0)
+
+
 def test_json_round_trip_and_unknown_keys():
     p = replace(P, front=MagicFormula(B=11.0, C=1.4, D=3000.0, E=-0.3), drag=0.35, cg_height=0.4,
-                drive_give_speed=1.5)
+                drive_give_speed=1.5, drive_steer=0.4)
     text = json.dumps(p.to_dict(), allow_nan=False)
     assert BicycleParams.from_dict(json.loads(text)) == p
     old = {k: v for k, v in p.to_dict().items() if k != "drive_give_speed"}  # a file from before the field
     assert BicycleParams.from_dict(old) == replace(p, drive_give_speed=0.0)
+    older = {k: v for k, v in p.to_dict().items() if k != "drive_steer"}
+    assert BicycleParams.from_dict(older) == replace(p, drive_steer=0.0)
     with pytest.raises(ValueError, match=r"drive_give_speed must be a number in \[0.0, 50.0\], got -1"):
         BicycleParams.from_dict({**p.to_dict(), "drive_give_speed": -1.0})
     with pytest.raises(ValueError, match="unknown bicycle parameters"):

@@ -98,11 +98,51 @@ def test_the_cars_drive_reaches_its_tyres_a_physics_step_into_each_period():
         assert g[0] < 0.92 * g[1] and abs(g[2] / g[1] - 1) < 0.02  # only the first period is short
 
 
+def test_the_cars_drive_steers_its_wheels_into_a_turn_by_slip_times_yaw_rate():
+    """MuJoCo's front wheels answer a held slip step in a steady turn by turning into it (both
+    directions, the same size), in proportion to the yaw rate at a speed (a turn three times as
+    tight: three times the turn); per unit of yaw rate the turn grows with the speed (0.31 / 0.41 /
+    0.46 s at 20 / 30 / 40 m/s), and ``drive_steer``, measured at 30 m/s, is within 35 % of it at
+    the report's two speeds; on a straight the wheels do not turn. What ``drive_steer`` puts in the
+    surrogate (README's Identification)."""
+    from dhp.surrogate.identify import fit_drive_steer, mujoco_drive_steer
+
+    measured = fit_drive_steer()
+    left, right = measured["by_point"]
+    assert left["angle_per_slip"] > 0.02 and right["angle_per_slip"] == pytest.approx(-left["angle_per_slip"], rel=0.02)
+    assert 0.2 < measured["drive_steer_s"] < 0.6
+    gentle, tight = (mujoco_drive_steer(20.0, a) for a in (2.0, 6.0))
+    assert tight["yaw_rate"] > 2.5 * gentle["yaw_rate"]
+    assert tight["drive_steer_s"] == pytest.approx(gentle["drive_steer_s"], rel=0.1)  # linear in the yaw rate
+    slow, fast = (mujoco_drive_steer(v, 4.0)["drive_steer_s"] for v in (20.0, 40.0))
+    assert slow < measured["drive_steer_s"] < fast
+    assert 0.65 * measured["drive_steer_s"] < slow and fast < 1.35 * measured["drive_steer_s"]
+    assert abs(mujoco_drive_steer(30.0, 0.0, periods=3)["angle_per_slip"]) < 1e-6
+
+
+def test_the_default_identification_brings_every_one_step_dr_du_within_15_percent():
+    """The default (the paper's drive, the drive's measured steer of the wheels): the quick
+    identification's one-step ``dR'/du`` is within 15 % of MuJoCo's at every operating point of the
+    report, its yaw inertia within 10 % of the car's; the same parameters without the steer miss at
+    the cornering points (the slip's yaw-rate answer there)."""
+    from dhp.surrogate.identify import compare_jacobians
+
+    result, doc = identify(seed=0, quick=True, workers=2)
+    assert doc["provenance"]["drive_steer"]
+    assert result.params.drive_steer == doc["report"]["drive"]["steer"]["drive_steer_s"]
+    assert abs(result.params.yaw_inertia / 1016.0 - 1) < 0.10
+    errors = [r["rel_error_dR_du"] for r in doc["report"]["jacobian_comparison"]]
+    assert len(errors) == 4 and max(errors) < 0.15
+    without = [r["rel_error_dR_du"] for r in compare_jacobians(replace(result.params, drive_steer=0.0))]
+    assert max(without) > 0.15 and all(w > e for w, e in zip(without[2:], errors[2:]))  # the cornering points
+
+
 def test_the_delayed_drive_brings_every_one_step_dr_du_within_15_percent():
     """``drive="delayed"`` (the drive's measured delay without the give, README's Identification):
     the quick identification carries the measured 2.2 ms and fits no give, and its one-step
     ``dR'/du`` is within 15 % of MuJoCo's at every operating point of the report; the same
-    parameters with the delay taken out miss by more somewhere (the first period's slip)."""
+    parameters with the delay taken out miss by 5 points more on the straights (the first
+    period's slip; without the drive's steer too, by more than 15 %)."""
     from dhp.surrogate.identify import check_drive_model, compare_jacobians, fitted_parameters
 
     result, doc = identify(seed=0, quick=True, drive="delayed", workers=2)
@@ -111,7 +151,9 @@ def test_the_delayed_drive_brings_every_one_step_dr_du_within_15_percent():
     errors = [r["rel_error_dR_du"] for r in doc["report"]["jacobian_comparison"]]
     assert len(errors) == 4 and max(errors) < 0.15
     undelayed = [r["rel_error_dR_du"] for r in compare_jacobians(replace(result.params, drive_delay=0.0))]
-    assert max(undelayed) > 0.15 and all(u > e for u, e in zip(undelayed[:2], errors[:2]))  # the straights most
+    assert all(u > e + 0.05 for u, e in zip(undelayed[:2], errors[:2]))
+    plain = [r["rel_error_dR_du"] for r in compare_jacobians(replace(result.params, drive_delay=0.0, drive_steer=0.0))]
+    assert max(plain) > 0.15
     with pytest.raises(ValueError, match="drive 'delayed' needs a steering servo"):
         check_drive_model("delayed", "command")
 

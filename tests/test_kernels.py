@@ -18,7 +18,8 @@ from tasks.track import Track, s_curve
 
 P = BicycleParams()
 CARS = {"paper": P, "load-transfer": replace(P, cg_height=0.5), "suv": nominal_params("suv"),
-        "drive-give": replace(P, cg_height=0.4, drive_give_speed=2.5)}
+        "drive-give": replace(P, cg_height=0.4, drive_give_speed=2.5),
+        "drive-steer": replace(P, cg_height=0.4, drive_steer=0.4)}
 
 
 def _states(n, seed):

@@ -157,10 +157,11 @@ def test_the_compliance_deflects_the_servos_angle_by_its_features_and_their_lag(
 
 @pytest.mark.parametrize("dead, compliance, w, drive", [
     (0, None, None, 0.0), (2, None, None, 0.0), (1, BENT, None, 0.0), (1, BENT, 80.0, 0.0), (1, BENT, 80.0, 0.002),
-    (0, None, None, 0.006)])
+    (0, None, None, 0.006), (1, BENT, 80.0, -0.002)])
 def test_the_surrogate_with_a_servo_has_exact_jacobians_on_both_backends(dead, compliance, w, drive):
+    """(A negative ``drive``: no delay, the drive's steer of the wheels instead, the default's body.)"""
     p = replace(BicycleParams(), servo=Servo(0.0243, dead, compliance=compliance, natural_frequency=w),
-                drive_delay=drive)
+                drive_delay=max(drive, 0.0), drive_steer=0.4 if drive < 0 else 0.0)
     roads = Roads([s_curve(150.0)] * 3, np.arange(3))
     fast, ref = (Surrogate(p, roads, v_hat=30.0, backend=b) for b in ("compiled", "numpy"))
     extra = (0 if compliance is None else 3) + (0 if w is None else 1) + (drive > 0)

@@ -17,9 +17,10 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from dhp import io
 from dhp.app import tables
 
-# dhp.surrogate.identify.DEFAULT_STEERING, written out: the CLI starts without importing the models
-# (tests/test_cli.py holds the two equal)
+# dhp.surrogate.identify.DEFAULT_STEERING and DEFAULT_DRIVE_STEER, written out: the CLI starts without
+# importing the models (tests/test_cli.py holds them equal)
 DEFAULT_STEERING = "compliant"
+DEFAULT_DRIVE_STEER = True
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
 console = Console(width=None if sys.stdout.isatty() else 140)
@@ -39,6 +40,10 @@ Drive = Annotated[str, typer.Option(
          "front wheels' speed servo gives way, more at low speed: its give speed fitted too), lagged (the give, "
          "and each slip command reaching the tyres a measured time into its period; needs a steering servo) or "
          "delayed (the delay without the give)")]
+DriveSteer = Annotated[bool, typer.Option(
+    help="the drive's steer of the front wheels in a turn in the surrogate (the slip times the yaw rate, "
+         "measured from MuJoCo's wheels' answer to a slip step in a steady turn); --no-drive-steer is the "
+         "paper's single-track model")]
 VehicleOption = Annotated[str, typer.Option(
     "--vehicle", help="the MuJoCo car: paper (650 kg), sedan (1500 kg), suv (2100 kg) or a .json file of its fields")]
 Video = Annotated[bool, typer.Option(help="frames of MuJoCo's chase camera in run.rrd (--no-video is faster)")]
@@ -94,14 +99,14 @@ def clear_errors():
 
 
 def identify_command(out: Path, seed: int, quick: bool, tyres: str, vehicle, steering: str = DEFAULT_STEERING,
-                     workers: int = 1, drive: str = "command") -> Path:
+                     workers: int = 1, drive: str = "command", drive_steer: bool = DEFAULT_DRIVE_STEER) -> Path:
     """``vehicle``: a ``tasks.vehicles.Vehicle``; ``workers``: processes driving the manoeuvres."""
     from dhp.app import figures
     from dhp.surrogate.identify import identify
 
     with progress_bar(f"identify (the {vehicle.name} car: MuJoCo manoeuvres, then the fit)") as update:
         result, doc = identify(seed=seed, quick=quick, tyres=tyres, progress=update, vehicle=vehicle,
-                               steering=steering, workers=workers, drive=drive)
+                               steering=steering, workers=workers, drive=drive, drive_steer=drive_steer)
     path = io.write_json(out / "surrogate.json", doc)
     figures.steering_servo(doc["report"]["steering"]["example"], out / "figures" / "steering_servo.png")
     figures.drive_response(doc["report"]["drive"]["step_response"], doc["report"]["drive"]["model"],
@@ -124,7 +129,8 @@ def identify_command(out: Path, seed: int, quick: bool, tyres: str, vehicle, ste
     jac = tables.table("One-step Jacobians: surrogate vs MuJoCo (relative Frobenius error)",
                        ("operating point", "dR'/dR", "dR'/du"))
     for row in rep["jacobian_comparison"]:
-        jac.add_row(row["point"] + f", {row['lat_acc']:.0f} m/s^2", f"{row['rel_error_dR_dR']:.1%}",
+        reached = row.get("lat_acc_reached", row["lat_acc"])  # v rho (older files: the one asked)
+        jac.add_row(row["point"] + f", {reached:.1f} m/s^2", f"{row['rel_error_dR_dR']:.1%}",
                     f"{row['rel_error_dR_du']:.1%}")
     console.print(jac)
     steer = rep["steering"]
@@ -146,6 +152,12 @@ def identify_command(out: Path, seed: int, quick: bool, tyres: str, vehicle, ste
     first = ", ".join(f"{r['speed']:.0f} m/s {r['surrogate'][0]:.2f} against {r['mujoco'][0]:.2f} (then "
                       f"{r['surrogate'][1]:.2f} against {r['mujoco'][1]:.2f})" for r in drive["step_response"])
     console.print(f"drive ({drive['model']}{delay}): the speed's gain from the slip in the first period {first}")
+    if "steer" in drive:
+        points = ", ".join(f"{p['lat_acc']:+.0f} m/s^2 {p['angle_per_slip']:+.4f} rad"
+                           for p in drive["steer"]["by_point"])
+        console.print(f"drive's steer: {drive['steer']['drive_steer_s']:.3f} s (the wheels' turn per unit slip over "
+                      f"the yaw rate; MuJoCo's wheels at {drive['steer']['by_point'][0]['speed']:.0f} m/s, "
+                      f"{points} per unit slip)")
     console.print(f"identification time {result.wall_time:.1f} s for the fit, "
                   f"{doc['provenance']['simulated_seconds']:.0f} s of MuJoCo driving")
     return path
@@ -161,6 +173,7 @@ def identify(
     steering: Steering = DEFAULT_STEERING,
     workers: Workers = 2,
     drive: Drive = "command",
+    drive_steer: DriveSteer = DEFAULT_DRIVE_STEER,
 ):
     """Identify the surrogate from MuJoCo manoeuvres; writes surrogate.json."""
     from dhp.surrogate.identify import check_drive_model
@@ -172,7 +185,7 @@ def identify(
         check_drive_model(drive, steering)
         car = vehicles.vehicle(vehicle)
         io.writable_dir(out)
-        path = identify_command(out, seed, quick, tyres, car, steering, workers, drive)
+        path = identify_command(out, seed, quick, tyres, car, steering, workers, drive, drive_steer)
     console.print(f"wrote {path}")
 
 
@@ -338,6 +351,9 @@ def run(
     drive: Annotated[str | None, typer.Option(
         help="the surrogate's drive: command (the paper's), give, lagged or delayed (dhpcar identify --help) "
              "[default: command, or the replayed run's]")] = None,
+    drive_steer: Annotated[bool | None, typer.Option(
+        help="the drive's steer of the wheels in a turn in the surrogate (dhpcar identify --help) [default: on, or the "
+             "replayed run's: off in a config.json from before the option]")] = None,
 ):
     """The whole pipeline on embedded defaults: identify, tune (U2, and U1 for comparison),
     validate in MuJoCo, record for Rerun.
@@ -363,6 +379,8 @@ def run(
         tyres = tyres or replayed.get("tyres", "magic_formula")
         steering = steering or replayed.get("steering", DEFAULT_STEERING)
         drive = drive or replayed.get("drive", "command")
+        if drive_steer is None:  # a config.json from before the option: without it, as its run was
+            drive_steer = replayed.get("drive_steer", False if replayed else DEFAULT_DRIVE_STEER)
         quick = quick or bool(replayed.get("quick", False))
         check_tyres(tyres)
         check_drive_model(drive, steering)
@@ -373,11 +391,12 @@ def run(
                    for cost in ("U2", "U1")}
         with io.staged_directory(final, overwrite=overwrite) as work:
             io.write_json(work / "config.json", {
-                "tyres": tyres, "steering": steering, "drive": drive, "quick": quick, "video": video,
+                "tyres": tyres, "steering": steering, "drive": drive, "drive_steer": drive_steer, "quick": quick,
+                "video": video,
                 "vehicle": car.to_dict(),
                 "tune": {cost: c.to_dict() for cost, c in configs.items()},
                 "versions": versions(), "argv": sys.argv})
-            surrogate = identify_command(work, 0, quick, tyres, car, steering, workers, drive)
+            surrogate = identify_command(work, 0, quick, tyres, car, steering, workers, drive, drive_steer)
             results = {}
             with tuning_pool(configs, workers) as pool:  # U1's tunings start while U2's last ones run
                 params = load_surrogate(surrogate)[0] if pool is not None else None

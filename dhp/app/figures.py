@@ -130,8 +130,11 @@ def lateral_acceleration(traces: dict[str, dict[str, object]], path: Path) -> Pa
         for name, tr in by_cost.items():
             dt = tr.time[1] - tr.time[0]
             window = int(round(1.0 / dt))
-            avg = np.abs(moving_average(tr.lateral_acceleration, window))  # as tasks.criteria.sustained_lat_acc
-            row[0].plot(tr.time[window - 1:], avg, label=name)
+            if len(tr.time) >= window:  # a drive that crashed within its first second has no 1 s mean
+                avg = np.abs(moving_average(tr.lateral_acceleration, window))  # as tasks.criteria.sustained_lat_acc
+                row[0].plot(tr.time[window - 1:], avg, label=name)
+            else:
+                row[0].plot([], [], label=f"{name} (crashed within 1 s)")
             row[1].plot(tr.time, tr.state[:, 1], label=name)
         row[0].axhline(4.5, color="k", ls="--", lw=0.8)  # the paper's limit
         row[0].axhline(4.7, color="k", ls=":", lw=0.8)  # with the issues' tolerance

@@ -312,7 +312,9 @@ def reidentify_case(case: Case, controller: dict, spec=None, vehicle=None, quick
     if given is not None and given.compliance is not None:
         steering["compliance"] = ident.fit_compliance(records, ident.servo_of(steering))
     servo = ident.servo_of(steering) if given is not None else None
-    fitted = ident.fit(records, held, initial=nominal_params(car), nominal=ident.paper_nominal(car),
+    # the given surrogate's drive steer (measured on its car in a steady turn, not re-measured per case)
+    initial = replace(nominal_params(car), drive_steer=ctrl.surrogate_params().drive_steer)
+    fitted = ident.fit(records, held, initial=initial, nominal=ident.paper_nominal(car),
                        max_nfev=ident.QUICK_FIT_EVALUATIONS if quick else ident.FIT_EVALUATIONS, servo=servo)
     identified = {"params": fitted.params.to_dict(), "held_out_nrmse": fitted.held_out_nrmse, "steering": steering}
     keys = ("cost", "curriculum", "passes", "preview_time", "speed_preview_time")

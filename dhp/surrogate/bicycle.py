@@ -29,7 +29,14 @@ which is the paper's matrix product written out. Forces:
   kappa_k + (d/dt) kappa_{k-1}`` (``dhp.surrogate.kernels.drive_slip``) and the last slip command
   is state after the servo's (``R``'s ``drive_last_slip``); ``v_dot`` in ``R`` is the period's
   end's, under ``kappa_k``. The MuJoCo car's tyres read each 2 ms physics step's wheel spin, so
-  its slip acts one physics step late (``dhp.surrogate.identify.fit_drive_delay``).
+  its slip acts one physics step late (``dhp.surrogate.identify.fit_drive_delay``);
+* optional drive steer (``drive_steer s``, in s; 0 is the paper's model): the front wheels turn
+  by ``s kappa rho`` beside the angle the steering puts on them, ``kappa`` the slip command and
+  ``rho`` the yaw rate. In a turn the MuJoCo car's drive steers its wheels into the turn: a held
+  slip step turns them by 0.062 rad per unit slip at 20 m/s and 4 m/s^2, 0.029 at 40 m/s (the
+  yaw rate halved), none on a straight; the drive's torques act on wheels whose loads differ
+  left and right, on steering joints held only so stiffly. Measured, not fitted
+  (``dhp.surrogate.identify.fit_drive_steer``).
 
 Low speed: the ``1/v`` of the sideslip equation uses ``max(v, v_low)`` and the slip
 angles ``max(v cos(beta), v_low)`` (default ``v_low = 3 m/s``). Below ``v_low`` the
@@ -124,14 +131,17 @@ class BicycleParams:
     cg_height: float = 0.0  # m; > 0 adds longitudinal load transfer (0 is the paper's model)
     drive_give_speed: float = 0.0  # m/s; > 0: the tyres see kappa v / (v + this) (0 is the paper's model)
     drive_delay: float = 0.0  # s; > 0: each slip command reaches the tyres this far into its period (needs a servo)
+    drive_steer: float = 0.0  # s; the drive steers the wheels by this x slip x yaw rate (0 is the paper's model)
     servo: Servo | None = None  # the steering path (dhp.surrogate.servo); None: the command is the angle (the paper's)
 
     RANGES = {  # allowed values of the scalar parameters (SI units)
         "mass": (50.0, 10000.0), "l_f": (0.1, 5.0), "l_b": (0.1, 5.0), "yaw_inertia": (1.0, 1e5),
         "drag": (0.0, 10.0), "rolling": (0.0, 5000.0), "low_speed": (0.1, 10.0), "cg_height": (0.0, 2.0),
         "drive_give_speed": (0.0, 50.0), "drive_delay": (0.0, 0.0199),
+        "drive_steer": (-5.0, 5.0),
     }
-    OPTIONAL = {"drive_give_speed": 0.0, "drive_delay": 0.0}  # what a file from before the fields were added gets
+    # what a file from before the fields were added gets
+    OPTIONAL = {"drive_give_speed": 0.0, "drive_delay": 0.0, "drive_steer": 0.0}
 
     # What a file may give a tyre curve (D is the axle's peak force in N); MagicFormula itself
     # checks only the signs and C's range.
@@ -225,6 +235,8 @@ def nominal_params(vehicle: Vehicle | str = "paper") -> BicycleParams:
 
 def _vehicle(p: BicycleParams, beta, v, rho, delta, kappa):
     """(beta_dot, v_dot, rho_dot) from Duals (or arrays, via the same code path)."""
+    if p.drive_steer != 0:  # the drive steers the wheels in a turn (module docstring)
+        delta = delta + kappa * rho * p.drive_steer
     sb, cb = dual.sin(beta), dual.cos(beta)
     ux = dual.floor_at(v * cb, p.low_speed)
     vs = v * sb

@@ -8,6 +8,9 @@
    the lateral acceleration, the road wheels' angle.
 1b. The steering path (``fit_steering``, ``fit_compliance``): the servo (dead time, lag,
    order) and the body's deflection of the wheels, from the commanded and measured angles.
+1c. The drive, measured in MuJoCo from steady states: its delay within a period (a slip step's
+   speed response on a straight, ``fit_drive_delay``; the ``DELAYED_DRIVES`` carry it) and its steer
+   of the front wheels in a turn (a slip step's wheel angle, ``fit_drive_steer``; the default).
 2. Fit (``scipy.optimize.least_squares``, bounded, trust-region reflective) of the
    axle Magic Formula coefficients (B, C, D front and rear; B, D drive), drag,
    rolling resistance and yaw inertia. Residual: *multiple shooting*: every record
@@ -501,6 +504,9 @@ def _drive_share(seed: int, quick: bool, indices: list[int], tyres: str, vehicle
 # compliance) in the model; the servo alone; the command as the wheel angle (the paper's model).
 STEERING_MODELS = ("compliant", "servo", "command")
 DEFAULT_STEERING = "compliant"
+# The drive's steer of the wheels in a turn (BicycleParams.drive_steer, measured: fit_drive_steer) in the
+# model; False is the paper's single-track model.
+DEFAULT_DRIVE_STEER = True
 
 
 def check_steering_model(steering: str) -> str:
@@ -521,7 +527,7 @@ def check_drive_model(drive: str, steering: str = DEFAULT_STEERING) -> str:
 
 def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", progress=None,
              vehicle="paper", steering: str = DEFAULT_STEERING, workers: int = 1,
-             drive: str = "command") -> tuple[FitResult, dict]:
+             drive: str = "command", drive_steer: bool = DEFAULT_DRIVE_STEER) -> tuple[FitResult, dict]:
     """Run the manoeuvres in MuJoCo on the car ``vehicle``, fit, validate; returns the fit and
     ``surrogate.json``'s content. ``steering`` (``STEERING_MODELS``): ``"compliant"`` identifies
     the steering path (the servo, then the body's deflection of the wheels) and fits the body
@@ -530,8 +536,10 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
     wheels' speed servo (:func:`fitted_parameters`), ``"lagged"`` that and the drive's delay
     within a period (measured: :func:`fit_drive_delay`; the models with a servo carry it),
     ``"delayed"`` the delay alone. The
-    report holds the drive's step response, MuJoCo's against the model's. ``workers``: processes
-    driving the manoeuvres (:func:`drive_manoeuvres`)."""
+    report holds the drive's step response, MuJoCo's against the model's. ``drive_steer``: the
+    drive's steer of the wheels in a turn in the model (every steering model), measured
+    (:func:`fit_drive_steer`) before the body is fitted with it; False is the paper's model.
+    ``workers``: processes driving the manoeuvres (:func:`drive_manoeuvres`)."""
     import mujoco
 
     check_drive_model(drive, steering)  # and the steering model
@@ -545,10 +553,13 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
 
     responses = [mujoco_drive_response(v, tyres, car) for v in DRIVE_DELAY_SPEEDS]  # the report's, and the delay's
     drive_report = {"model": drive, **(fit_drive_delay(responses) if drive in DELAYED_DRIVES else {})}
+    if drive_steer:
+        drive_report["steer"] = fit_drive_steer(tyres, car)
+    initial = replace(nominal_params(car), drive_steer=drive_report["steer"]["drive_steer_s"] if drive_steer else 0.0)
 
     def fitted(model, max_nfev):
         delayed = drive in DELAYED_DRIVES and servos[model] is not None  # the delay is state beyond the body's
-        return fit(records, held_records, initial=nominal_params(car), nominal=paper_nominal(car),
+        return fit(records, held_records, initial=initial, nominal=paper_nominal(car),
                    max_nfev=max_nfev, servo=servos[model], drive=drive,
                    drive_delay=drive_report["delay_s"] if delayed else 0.0)
 
@@ -585,7 +596,7 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
         },
         "provenance": {
             "mujoco": mujoco.__version__, "car_model_hash": car_model_hash(car), "tyres": tyres, "seed": seed,
-            "steering": steering, "drive": drive,
+            "steering": steering, "drive": drive, "drive_steer": drive_steer,
             "vehicle": car.to_dict(),
             "manoeuvres": [r.name for r in records], "held_out": [r.name for r in held_records],
             "simulated_seconds": float(sum(len(r.R) for r in (*records, *held_records)) * CONTROL_TIMESTEP),
@@ -816,7 +827,9 @@ def compliance_deflection(record: Record, servo: Servo) -> np.ndarray:
 # -- the surrogate's Jacobians against MuJoCo's ------------------------------------------
 
 OPERATING_POINTS = (("straight", 20.0, 0.0), ("straight", 40.0, 0.0), ("cornering", 20.0, 4.0),
-                    ("cornering", 40.0, 4.0))  # (kind, speed m/s, lateral acceleration m/s^2)
+                    ("cornering", 40.0, 4.0))  # (kind, speed m/s, lateral acceleration m/s^2 asked)
+# The settling steer (_settled) asks the lateral acceleration of a neutral car, so the understeering car
+# reaches less at speed: 4.0 m/s^2 at 20 m/s, 3.2 at 30, 2.5 at 40 (reported: lat_acc_reached).
 _R_COORDS = (0, 1, 2, 3, 4)  # beta, v, rho, y_e, psi_e: the coordinates a perturbation can move
 
 
@@ -940,6 +953,45 @@ def fit_drive_delay(responses: list[dict]) -> dict:
     return {"delay_s": delay, "delay_by_speed_s": [float(x * CONTROL_TIMESTEP) for x in shares]}
 
 
+# Where the drive's steer is measured: a steady turn each way at 30 m/s and 4 m/s^2 asked, between the
+# report's operating points (20 and 40 m/s), which check it; the wheels' answer read this many periods
+# after the slip step (they overshoot for about 0.1 s, then settle).
+DRIVE_STEER_POINTS = ((30.0, 4.0), (30.0, -4.0))  # (speed m/s, lateral acceleration m/s^2)
+DRIVE_STEER_PERIODS = 10
+
+
+def mujoco_drive_steer(speed: float, lat_acc: float, tyres: str = "magic_formula", vehicle="paper",
+                       periods: int = DRIVE_STEER_PERIODS, eps: float = 1e-3) -> dict:
+    """How far MuJoCo's front wheels turn (their mean angle) ``periods`` after a held step of the
+    slip command in a steady turn (``lat_acc``) at ``speed``, per unit slip (central differences of
+    ``eps``), with the yaw rate the turn starts from and their ratio, ``drive_steer_s`` (s)."""
+    env, ts, u0, base = _settled(speed, lat_acc, tyres, vehicle)
+    physics = env.physics
+    rho = float(ts.observation["state"][2])
+
+    def angle(du):
+        physics.restore(base)
+        physics.forward()
+        for _ in range(periods):
+            env.step(u0 + np.array([0.0, du]))
+        return float(np.mean(physics.steering_angles()))
+
+    gain = (angle(eps) - angle(-eps)) / (2 * eps)
+    physics.restore(base)
+    return {"speed": speed, "lat_acc": lat_acc, "yaw_rate": rho, "periods": periods,
+            "angle_per_slip": gain, "drive_steer_s": gain / rho}
+
+
+def fit_drive_steer(tyres: str = "magic_formula", vehicle="paper") -> dict:
+    """``BicycleParams.drive_steer`` (s), measured: the wheels' turn per unit slip over the yaw
+    rate (:func:`mujoco_drive_steer`), the mean over ``DRIVE_STEER_POINTS`` (both directions), in
+    its range; reported per point."""
+    points = [mujoco_drive_steer(speed, lat, tyres, vehicle) for speed, lat in DRIVE_STEER_POINTS]
+    lo, hi = BicycleParams.RANGES["drive_steer"]
+    return {"drive_steer_s": float(np.clip(np.mean([p["drive_steer_s"] for p in points]), lo, hi)),
+            "by_point": points}
+
+
 def compare_jacobians(params: BicycleParams, tyres: str = "magic_formula", vehicle="paper") -> list[dict]:
     """The surrogate's exact Jacobians against MuJoCo's at ``OPERATING_POINTS``.
 
@@ -965,6 +1017,7 @@ def compare_jacobians(params: BicycleParams, tyres: str = "magic_formula", vehic
         c, d = tr.dR_du[0][idx], mj_u[idx]
         rows.append({
             "point": f"{kind} {speed:.0f} m/s", "speed": speed, "lat_acc": lat,
+            "lat_acc_reached": float(R0[1] * R0[2]),  # v rho: the settling steer asks lat_acc neglecting understeer
             "rel_error_dR_dR": float(np.linalg.norm(a - b) / np.linalg.norm(b)),
             "rel_error_dR_du": float(np.linalg.norm(c - d) / np.linalg.norm(d)),
             "surrogate_dR_dR": a.tolist(), "mujoco_dR_dR": b.tolist(),

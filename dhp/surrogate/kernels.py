@@ -36,8 +36,8 @@ from tasks.road_kernels import curvature_at, mean_curvature_derivative_at
 
 # Parameter vector layout (pack): scalars, then B C D E of the front, rear and drive curves.
 MASS, L_F, L_B, INERTIA, DRAG, ROLLING, LOW_SPEED, CG_HEIGHT, FRONT, REAR, DRIVE = 0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16
-DRIVE_GIVE = 20
-N_PARAMS = 21
+DRIVE_GIVE, DRIVE_STEER = 20, 21
+N_PARAMS = 22
 _G = 9.81
 
 
@@ -49,6 +49,7 @@ def pack(p) -> np.ndarray:
     for start, curve in ((FRONT, p.front), (REAR, p.rear), (DRIVE, p.drive)):
         out[start:start + 4] = (curve.B, curve.C, curve.D, curve.E)
     out[DRIVE_GIVE] = p.drive_give_speed
+    out[DRIVE_STEER] = p.drive_steer
     out.flags.writeable = False
     return out
 
@@ -156,6 +157,9 @@ def _vehicle(p, beta, v, rho, held):
     """(beta_dot, v_dot, rho_dot) as duals: ``dhp.surrogate.bicycle._vehicle`` term by term,
     the action's terms from :func:`_held`."""
     delta, sin_delta, cos_delta, f_d, kappa = held
+    if p[DRIVE_STEER] != 0:  # the drive steers the wheels in a turn: by drive_steer kappa rho
+        delta = _add(delta, _scale(_mul(kappa, rho), p[DRIVE_STEER]))
+        sin_delta, cos_delta = _sin(delta), _cos(delta)
     give = p[DRIVE_GIVE]
     if give > 0:  # the wheels' speed servo gives way: the tyres see kappa v / (v + give)
         v_low = _floor_at(v, p[LOW_SPEED])
