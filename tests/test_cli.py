@@ -281,19 +281,21 @@ def test_run_writes_its_full_configuration_and_replays_it(quick_run, tmp_path):
     again = json.loads((tmp_path / "again" / "config.json").read_text())
     assert again["tune"] == written["tune"] and again["quick"] is True
     assert written["drive"] == again["drive"] == "command"  # the paper's drive, the default, replayed
-    assert written["drive_steer"] is True and again["drive_steer"] is True  # the drive's steer, the default
+    assert written["drive_steer"] is False and again["drive_steer"] is False  # the paper's body, the default
     a = json.loads((out / "controller.json").read_text())["gains"]
     b = json.loads((tmp_path / "again" / "controller.json").read_text())["gains"]
     assert a == b  # the same configuration and seed: the same controller
-    # a config.json from before the drive's steer replays without it (its run's surrogate had none)
-    old = {k: v for k, v in written.items() if k != "drive_steer"}
-    (tmp_path / "old.json").write_text(json.dumps(old))
-    older = _cli("run", "--config", str(tmp_path / "old.json"), "--no-video", "--out", str(tmp_path / "old"))
-    assert older.returncode == 0, older.stdout[-2000:]
-    assert json.loads((tmp_path / "old" / "config.json").read_text())["drive_steer"] is False
-    surrogate = json.loads((tmp_path / "old" / "surrogate.json").read_text())
+    surrogate = json.loads((out / "surrogate.json").read_text())
     assert surrogate["params"]["drive_steer"] == 0.0 and "steer" not in surrogate["report"]["drive"]
-    assert json.loads((out / "surrogate.json").read_text())["params"]["drive_steer"] > 0.2
+    # a run with the drive's steer records it, and its config.json replays with it
+    steered = {**written, "drive_steer": True}
+    (tmp_path / "steered.json").write_text(json.dumps(steered))
+    proc = _cli("run", "--config", str(tmp_path / "steered.json"), "--no-video", "--out", str(tmp_path / "steer"))
+    assert proc.returncode == 0, proc.stdout[-2000:]
+    assert json.loads((tmp_path / "steer" / "config.json").read_text())["drive_steer"] is True
+    surrogate = json.loads((tmp_path / "steer" / "surrogate.json").read_text())
+    assert surrogate["params"]["drive_steer"] == surrogate["report"]["drive"]["steer"]["drive_steer_s"] > 0.2
+    assert "drive's steer: " in proc.stdout
 
 
 def test_sweep_fixed_drives_one_perturbed_case_per_road_and_refuses_a_bad_pair(quick_run):

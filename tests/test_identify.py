@@ -120,14 +120,15 @@ def test_the_cars_drive_steers_its_wheels_into_a_turn_by_slip_times_yaw_rate():
     assert abs(mujoco_drive_steer(30.0, 0.0, periods=3)["angle_per_slip"]) < 1e-6
 
 
-def test_the_default_identification_brings_every_one_step_dr_du_within_15_percent():
-    """The default (the paper's drive, the drive's measured steer of the wheels): the quick
-    identification's one-step ``dR'/du`` is within 15 % of MuJoCo's at every operating point of the
-    report, its yaw inertia within 10 % of the car's; the same parameters without the steer miss at
-    the cornering points (the slip's yaw-rate answer there)."""
-    from dhp.surrogate.identify import compare_jacobians
+def test_the_drive_steer_brings_every_one_step_dr_du_within_15_percent():
+    """``drive_steer=True`` (the paper's drive, the drive's measured steer of the wheels; off by
+    default): the quick identification's one-step ``dR'/du`` is within 15 % of MuJoCo's at every
+    operating point of the report, its yaw inertia within 10 % of the car's; the same parameters
+    without the steer miss at the cornering points (the slip's yaw-rate answer there)."""
+    from dhp.surrogate.identify import DEFAULT_DRIVE_STEER, compare_jacobians
 
-    result, doc = identify(seed=0, quick=True, workers=2)
+    assert DEFAULT_DRIVE_STEER is False
+    result, doc = identify(seed=0, quick=True, workers=2, drive_steer=True)
     assert doc["provenance"]["drive_steer"]
     assert result.params.drive_steer == doc["report"]["drive"]["steer"]["drive_steer_s"]
     assert abs(result.params.yaw_inertia / 1016.0 - 1) < 0.10

@@ -258,7 +258,7 @@ def test_with_candidates_the_tuning_that_drives_the_selection_roads_best_is_kept
 
     monkeypatch.setattr(stages, "tune", seed_zero_weaves)
     config = TuneConfig(passes=1.0, attempts=1, curriculum="envelope", cars=2)
-    assert config.n_candidates == 5 and TuneConfig(curriculum="paper").n_candidates == 1  # the defaults per curriculum
+    assert config.n_candidates == 3 and TuneConfig(curriculum="paper").n_candidates == 1  # the defaults per curriculum
     ctrl, _, _ = stages.tune_stage(BicycleParams(), {"source": "test"}, tmp_path, replace(config, candidates=2))
     tried = ctrl.metadata["training"]["attempts"]
     assert [a["seed"] for a in tried] == [0, 1] and all(a["drives_every_road"] for a in tried)
@@ -290,7 +290,7 @@ def test_the_mixed_curriculum_keeps_the_ten_curves_and_adds_generated_roads(monk
     import dhp.learn.tune as tune_lib
     from tasks.curves import TRAINING_CURVES
 
-    assert TuneConfig().curriculum == "mixed" and TuneConfig().n_candidates == 5
+    assert TuneConfig().curriculum == "mixed" and TuneConfig().n_candidates == 3
     drawn, seen = [], {}
     real_generate, real_loop = tune_lib.generate, tune_lib.train_loop
     monkeypatch.setattr(tune_lib, "generate", lambda seed, *a, **k: drawn.append(seed) or real_generate(seed, *a, **k))
@@ -561,19 +561,3 @@ def test_steering_signs_is_a_controllers_own_and_checked():
         TSKController.from_dict(doc)
     with pytest.raises(ValueError, match="steering_signs must be true or false, got 1"):
         TuneConfig(steering_signs=1)
-
-
-def test_a_configuration_written_before_five_candidates_replays_with_three():
-    """Generated-roads curricula keep the best of 5 candidate tunings by default (3 before): a file
-    without ``default_candidates`` meant 3, and its run is repeated with 3; the paper curriculum
-    keeps one, and an explicit ``candidates`` wins; a bad count is refused by name."""
-    from dhp.app import config as config_lib
-
-    assert TuneConfig().n_candidates == 5 and TuneConfig(curriculum="paper").n_candidates == 1
-    old = TuneConfig(seed=4).to_dict()
-    del old["default_candidates"]
-    assert config_lib.from_dict(old).n_candidates == 3
-    assert config_lib.from_dict(TuneConfig(seed=4).to_dict()).n_candidates == 5
-    assert TuneConfig(candidates=2).n_candidates == 2
-    with pytest.raises(ValueError, match=r"default_candidates must be an integer in \[1, 20\], got 0"):
-        TuneConfig(default_candidates=0)

@@ -20,7 +20,7 @@ from dhp.app import tables
 # dhp.surrogate.identify.DEFAULT_STEERING and DEFAULT_DRIVE_STEER, written out: the CLI starts without
 # importing the models (tests/test_cli.py holds them equal)
 DEFAULT_STEERING = "compliant"
-DEFAULT_DRIVE_STEER = True
+DEFAULT_DRIVE_STEER = False
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
 console = Console(width=None if sys.stdout.isatty() else 140)
@@ -42,8 +42,8 @@ Drive = Annotated[str, typer.Option(
          "delayed (the delay without the give)")]
 DriveSteer = Annotated[bool, typer.Option(
     help="the drive's steer of the front wheels in a turn in the surrogate (the slip times the yaw rate, "
-         "measured from MuJoCo's wheels' answer to a slip step in a steady turn); --no-drive-steer is the "
-         "paper's single-track model")]
+         "measured from MuJoCo's wheels' answer to a slip step in a steady turn: every identification target "
+         "met); --no-drive-steer, the default, is the paper's single-track model")]
 VehicleOption = Annotated[str, typer.Option(
     "--vehicle", help="the MuJoCo car: paper (650 kg), sedan (1500 kg), suv (2100 kg) or a .json file of its fields")]
 Video = Annotated[bool, typer.Option(help="frames of MuJoCo's chase camera in run.rrd (--no-video is faster)")]
@@ -352,8 +352,8 @@ def run(
         help="the surrogate's drive: command (the paper's), give, lagged or delayed (dhpcar identify --help) "
              "[default: command, or the replayed run's]")] = None,
     drive_steer: Annotated[bool | None, typer.Option(
-        help="the drive's steer of the wheels in a turn in the surrogate (dhpcar identify --help) [default: on, or the "
-             "replayed run's: off in a config.json from before the option]")] = None,
+        help="the drive's steer of the wheels in a turn in the surrogate (dhpcar identify --help) [default: off, or "
+             "the replayed run's]")] = None,
 ):
     """The whole pipeline on embedded defaults: identify, tune (U2, and U1 for comparison),
     validate in MuJoCo, record for Rerun.
@@ -379,8 +379,8 @@ def run(
         tyres = tyres or replayed.get("tyres", "magic_formula")
         steering = steering or replayed.get("steering", DEFAULT_STEERING)
         drive = drive or replayed.get("drive", "command")
-        if drive_steer is None:  # a config.json from before the option: without it, as its run was
-            drive_steer = replayed.get("drive_steer", False if replayed else DEFAULT_DRIVE_STEER)
+        if drive_steer is None:  # the replayed run's (a config.json from before the option: off, as it ran)
+            drive_steer = bool(replayed.get("drive_steer", DEFAULT_DRIVE_STEER))
         quick = quick or bool(replayed.get("quick", False))
         check_tyres(tyres)
         check_drive_model(drive, steering)

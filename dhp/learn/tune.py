@@ -77,13 +77,8 @@ class TuneConfig:
     cars: int = 10  # cars on generated roads (envelope and mixed curricula; the paper's: one per curve)
     attempts: int = 3  # tunings tried (seed, seed + 1, ...) until one drives every training road on the surrogate
     # tunings that drive every training road kept as candidates, the best on the selection roads on the
-    # surrogate chosen (tasks.generator.selection_roads); None: 1 with the paper curriculum, else
-    # ``default_candidates``
+    # surrogate chosen (tasks.generator.selection_roads); None: 1 with the paper curriculum, else 3
     candidates: int | None = None
-    # the candidates of a generated-roads curriculum when ``candidates`` is None: 5 since the fifth session
-    # of 2026-12-18 (3 before, which files without the field replay with): the kept tuning's evaluation-set
-    # J over three seed starts 151.4 / 151.4 / 149.6 against 171.1 / 151.4 / 149.6 with 3 (README, Results)
-    default_candidates: int = 5
     roads: tuple[str, ...] = ()  # road files to train on, one car each, not the ten curves: PATH or PATH@SPEED
     prestructure: str = "paper"  # initial_controller's: "paper" (linear in the rule centres), "steady" or "lqr"
     # control periods of steering dead time the tuning assumes at least (a design margin against delays the
@@ -129,8 +124,6 @@ class TuneConfig:
             raise ValueError(f"attempts must be an integer in [1, 20], got {self.attempts!r}")
         if not (self.candidates is None or (isinstance(self.candidates, int) and 1 <= self.candidates <= 20)):
             raise ValueError(f"candidates must be None or an integer in [1, 20], got {self.candidates!r}")
-        if not (isinstance(self.default_candidates, int) and 1 <= self.default_candidates <= 20):
-            raise ValueError(f"default_candidates must be an integer in [1, 20], got {self.default_candidates!r}")
         if not (isinstance(self.cars, int) and 1 <= self.cars <= 1000):
             raise ValueError(f"cars must be an integer in [1, 1000], got {self.cars!r}")
         lo, hi = PASSES_RANGE
@@ -154,10 +147,10 @@ class TuneConfig:
 
     @property
     def n_candidates(self) -> int:
-        """``candidates``, or its default for the curriculum (1 with ``paper``, else ``default_candidates``)."""
+        """``candidates``, or its default for the curriculum (1 with ``paper``, else 3)."""
         if self.candidates is not None:
             return self.candidates
-        return 1 if self.curriculum == "paper" else self.default_candidates
+        return 1 if self.curriculum == "paper" else 3
 
     @property
     def previews(self) -> dict:

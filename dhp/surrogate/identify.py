@@ -10,7 +10,7 @@
    order) and the body's deflection of the wheels, from the commanded and measured angles.
 1c. The drive, measured in MuJoCo from steady states: its delay within a period (a slip step's
    speed response on a straight, ``fit_drive_delay``; the ``DELAYED_DRIVES`` carry it) and its steer
-   of the front wheels in a turn (a slip step's wheel angle, ``fit_drive_steer``; the default).
+   of the front wheels in a turn (a slip step's wheel angle, ``fit_drive_steer``; ``drive_steer=True``).
 2. Fit (``scipy.optimize.least_squares``, bounded, trust-region reflective) of the
    axle Magic Formula coefficients (B, C, D front and rear; B, D drive), drag,
    rolling resistance and yaw inertia. Residual: *multiple shooting*: every record
@@ -505,8 +505,10 @@ def _drive_share(seed: int, quick: bool, indices: list[int], tyres: str, vehicle
 STEERING_MODELS = ("compliant", "servo", "command")
 DEFAULT_STEERING = "compliant"
 # The drive's steer of the wheels in a turn (BicycleParams.drive_steer, measured: fit_drive_steer) in the
-# model; False is the paper's single-track model.
-DEFAULT_DRIVE_STEER = True
+# model; False (the default) is the paper's single-track model. On, every identification target is met,
+# but the tunings on it measured so far trade the evaluation set's J against the sweep's pass rate
+# (README, "The drive steers the wheels").
+DEFAULT_DRIVE_STEER = False
 
 
 def check_steering_model(steering: str) -> str:
@@ -538,7 +540,7 @@ def identify(seed: int = 0, quick: bool = False, tyres: str = "magic_formula", p
     ``"delayed"`` the delay alone. The
     report holds the drive's step response, MuJoCo's against the model's. ``drive_steer``: the
     drive's steer of the wheels in a turn in the model (every steering model), measured
-    (:func:`fit_drive_steer`) before the body is fitted with it; False is the paper's model.
+    (:func:`fit_drive_steer`) before the body is fitted with it; False (the default) is the paper's.
     ``workers``: processes driving the manoeuvres (:func:`drive_manoeuvres`)."""
     import mujoco
 
