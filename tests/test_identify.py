@@ -117,7 +117,8 @@ def test_the_cars_drive_steers_its_wheels_into_a_turn_by_slip_times_yaw_rate():
     slow, fast = (mujoco_drive_steer(v, 4.0)["drive_steer_s"] for v in (20.0, 40.0))
     assert slow < measured["drive_steer_s"] < fast
     assert 0.65 * measured["drive_steer_s"] < slow and fast < 1.35 * measured["drive_steer_s"]
-    assert abs(mujoco_drive_steer(30.0, 0.0, periods=3)["angle_per_slip"]) < 1e-6
+    straight = mujoco_drive_steer(30.0, 0.0, periods=3)
+    assert abs(straight["angle_per_slip"]) < 1e-6 and straight["drive_steer_s"] is None
 
 
 def test_the_drive_steer_brings_every_one_step_dr_du_within_15_percent():

@@ -966,7 +966,8 @@ def mujoco_drive_steer(speed: float, lat_acc: float, tyres: str = "magic_formula
                        periods: int = DRIVE_STEER_PERIODS, eps: float = 1e-3) -> dict:
     """How far MuJoCo's front wheels turn (their mean angle) ``periods`` after a held step of the
     slip command in a steady turn (``lat_acc``) at ``speed``, per unit slip (central differences of
-    ``eps``), with the yaw rate the turn starts from and their ratio, ``drive_steer_s`` (s)."""
+    ``eps``), with the yaw rate the turn starts from and their ratio, ``drive_steer_s`` (s; None on
+    a straight, where there is no yaw rate to divide by)."""
     env, ts, u0, base = _settled(speed, lat_acc, tyres, vehicle)
     physics = env.physics
     rho = float(ts.observation["state"][2])
@@ -981,7 +982,7 @@ def mujoco_drive_steer(speed: float, lat_acc: float, tyres: str = "magic_formula
     gain = (angle(eps) - angle(-eps)) / (2 * eps)
     physics.restore(base)
     return {"speed": speed, "lat_acc": lat_acc, "yaw_rate": rho, "periods": periods,
-            "angle_per_slip": gain, "drive_steer_s": gain / rho}
+            "angle_per_slip": gain, "drive_steer_s": gain / rho if abs(rho) > 1e-4 else None}
 
 
 def fit_drive_steer(tyres: str = "magic_formula", vehicle="paper") -> dict:
