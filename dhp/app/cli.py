@@ -129,7 +129,7 @@ def identify_command(out: Path, seed: int, quick: bool, tyres: str, vehicle, ste
     jac = tables.table("One-step Jacobians: surrogate vs MuJoCo (relative Frobenius error)",
                        ("operating point", "dR'/dR", "dR'/du"))
     for row in rep["jacobian_comparison"]:
-        reached = row.get("lat_acc_reached", row["lat_acc"])  # v rho (older files: the one asked)
+        reached = round(row.get("lat_acc_reached", row["lat_acc"]), 1) + 0.0  # v rho (older files: asked); no -0.0
         jac.add_row(row["point"] + f", {reached:.1f} m/s^2", f"{row['rel_error_dR_dR']:.1%}",
                     f"{row['rel_error_dR_du']:.1%}")
     console.print(jac)
