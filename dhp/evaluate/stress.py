@@ -1,0 +1,106 @@
+"""A tuning's robustness on its own surrogate: the 200-case sweep's kind of stress, in seconds.
+
+Each perturbation scales the tyres' grip and the car's mass (and with it the yaw inertia and the
+axle loads, so every axle's peak force) and delays the steering and the slip commands by whole
+control periods, drawn from the ranges of ``dhp.evaluate.sweep.sample_cases`` (grip 0.6-1.1, mass
+0.8-1.2, each delay 0-100 ms); the controller drives every road under every perturbation, frozen,
+on the surrogate. The delays are first-in-first-out queues on the commands, outside the model, so
+any length can be held (the surrogate's own drive delay is within one period); no Jacobians are
+needed, as nothing learns. Not modelled: the CG shift, the sensor noise, the gusts.
+
+Why (README, Identification, "Why it is not the default"): over eight tunings of one surrogate
+MuJoCo's frozen sweep passes 76-144 of 200 cases, and the selection roads do not tell them apart;
+this score ranks those eight in nearly MuJoCo's order (16 perturbations of the 20 selection roads,
+``stress_sweep``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from dhp.evaluate.rollout import drive_surrogate
+from dhp.learn.cost import PaperCost
+from dhp.learn.tune import make_surrogate
+from dhp.surrogate.bicycle import BicycleParams
+from tasks.interface import CONTROL_TIMESTEP
+
+MAX_DELAY = 0.1  # s: the sweep's steering and drive delays are drawn up to this
+LANE_LIMIT = 1.0  # m: a drive passes within this (the sweep's criterion: no crash, max |y_e| <= 1 m)
+
+
+@dataclass(frozen=True)
+class Stress:
+    """One perturbed car on the surrogate: grip and mass scales, and whole periods of delay."""
+
+    friction: float = 1.0
+    mass_scale: float = 1.0
+    steer_delay: int = 0  # control periods the steering command waits
+    drive_delay: int = 0  # control periods the slip command waits
+
+    def __post_init__(self):
+        for name, lo, hi in (("friction", 0.1, 2.0), ("mass_scale", 0.1, 5.0)):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and lo <= value <= hi):
+                raise ValueError(f"{name} must be in [{lo}, {hi}], got {value!r}")
+        for name in ("steer_delay", "drive_delay"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and 0 <= value <= 50):
+                raise ValueError(f"{name} must be an integer number of control periods in [0, 50], got {value!r}")
+
+    def params(self, params: BicycleParams) -> BicycleParams:
+        """``params`` with this car's mass and grip: the peak forces scale with the load and the grip."""
+        scale = self.friction * self.mass_scale
+
+        def axle(curve):
+            return dataclasses.replace(curve, D=curve.D * scale)
+
+        return dataclasses.replace(params, mass=params.mass * self.mass_scale,
+                                   yaw_inertia=params.yaw_inertia * self.mass_scale, front=axle(params.front),
+                                   rear=axle(params.rear), drive=axle(params.drive))
+
+
+def stresses(count: int, seed: int = 0) -> list[Stress]:
+    """``count`` perturbations from the sweep's ranges, seeded."""
+    if not (isinstance(count, int) and count >= 1):
+        raise ValueError(f"count must be a positive integer, got {count!r}")
+    rng = np.random.default_rng(seed)
+    periods = MAX_DELAY / CONTROL_TIMESTEP
+    return [Stress(friction=float(rng.uniform(0.6, 1.1)), mass_scale=float(rng.uniform(0.8, 1.2)),
+                   steer_delay=int(round(rng.uniform(0.0, periods))), drive_delay=int(round(rng.uniform(0.0, periods))))
+            for _ in range(count)]
+
+
+def delayed(policy_forward, steer: int, drive: int):
+    """``policy_forward`` with its steering command ``steer`` periods late and its slip command
+    ``drive`` periods late (zero until the first command arrives), for a batch of cars."""
+    history = []
+
+    def forward(R, road):
+        u = np.asarray(policy_forward(R, road), dtype=float)
+        history.append(u)
+        out = np.zeros_like(u)
+        for j, lag in enumerate((steer, drive)):
+            if len(history) > lag:
+                out[:, j] = history[-1 - lag][:, j]
+        del history[:-(max(steer, drive) + 1)]
+        return out
+
+    return forward
+
+
+def stress_sweep(controller, params: BicycleParams, previews: dict, curves, perturbations: list[Stress],
+                 cost: str = "U2") -> dict:
+    """Every road of ``curves`` driven by ``controller`` (frozen) under every perturbation, on the
+    surrogate: ``{"drives", "passed", "by_stress": [passed per perturbation]}``; a drive passes when
+    it finishes its road within ``LANE_LIMIT`` of the centre line."""
+    by_stress = []
+    for stress in perturbations:
+        sur = make_surrogate(stress.params(params), **previews, curves=curves)
+        traces = drive_surrogate(sur, delayed(controller.policy, stress.steer_delay, stress.drive_delay),
+                                 PaperCost(cost))
+        by_stress.append(int(sum(tr.status == "finished" and np.max(np.abs(tr.state[:, 3])) <= LANE_LIMIT
+                                 for tr in traces)))
+    return {"drives": len(perturbations) * len(curves), "passed": int(sum(by_stress)), "by_stress": by_stress}
