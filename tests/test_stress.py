@@ -39,8 +39,10 @@ def test_a_stressed_car_has_its_grip_and_load_and_the_draws_keep_the_sweeps_rang
     assert {s.steer_delay for s in drawn} == set(range(6)) == {s.drive_delay for s in drawn}
     with pytest.raises(ValueError, match=r"steer_delay must be an integer number of control periods .* got 1.5"):
         Stress(steer_delay=1.5)
-    with pytest.raises(ValueError, match=r"friction must be in \[0.1, 2.0\], got 0"):
+    with pytest.raises(ValueError, match=r"friction must be a number in \[0.1, 2.0\], got 0"):
         Stress(friction=0.0)
+    with pytest.raises(ValueError, match=r"mass_scale must be a number in \[0.1, 5.0\], got True"):
+        Stress(mass_scale=True)
 
 
 def test_delay_and_less_grip_make_a_controller_fail_roads_it_drives_unstressed(hand_tuned):

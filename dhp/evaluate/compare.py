@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import tasks
 from dhp.evaluate.baselines import ScheduledLQR, untuned
 from dhp.evaluate.optimal import optimal_cost
-from dhp.evaluate.validate import DEFAULT_TAGS, RoadResult, roads, validate
+from dhp.evaluate.validate import DEFAULT_TAGS, RoadResult, mujoco_summary, roads, validate
 from dhp.learn.fuzzy import TSKController
 from dhp.surrogate.bicycle import BicycleParams
 from tasks import vehicles
@@ -35,18 +35,11 @@ def over_lqr_line(j_dhp: float, j_lqr: float) -> bool:
 
 
 def summarise(table: dict, names: list[str]) -> dict:
-    """Per controller over the roads of a comparison (MuJoCo): roads, crashes, roads on the
-    envelope goal, the worst max |y_e| and the worst sustained a_y above U2's steady level, and
-    the summed J; and the roads where DHP's J is over the LQR's line
-    (``LQR_J_FACTOR J_LQR + LQR_J_MARGIN``)."""
-    out = {}
-    for name in names:
-        ms = [row[name]["mujoco"] for row in table.values()]
-        out[name] = {"roads": len(ms), "crashes": int(sum(m["crashed"] for m in ms)),
-                     "meet_envelope_goal": int(sum(m["meets_envelope_goal"] for m in ms)),
-                     "worst_max_abs_ye": max(m["max_abs_ye"] for m in ms),
-                     "worst_lat_acc_over_u2_steady": max(m["lat_acc_over_u2_steady"] for m in ms),
-                     "total_cost": float(sum(m["cost"] for m in ms))}
+    """Per controller over the roads of a comparison (MuJoCo): the validation's figures
+    (``dhp.evaluate.validate.mujoco_summary``: crashes, roads on the envelope goal, the worst max
+    |y_e|, sustained a_y and a_y above U2's steady level, the summed J); and the roads where DHP's J
+    is over the LQR's line (``LQR_J_FACTOR J_LQR + LQR_J_MARGIN``)."""
+    out = {name: mujoco_summary([row[name]["mujoco"] for row in table.values()]) for name in names}
     over = [road for road, row in table.items()
             if over_lqr_line(row["dhp"]["mujoco"]["cost"], row["lqr"]["mujoco"]["cost"])]
     return {"controllers": out, "dhp_over_lqr_line": over,

@@ -56,3 +56,9 @@ def road_metrics(trace: Trace, dt: float) -> dict:
         not m["crashed"] and trace.status == "finished" and m["max_abs_ye"] <= ENVELOPE_LATERAL_ERROR)
     m["meets_envelope_goal"] = bool(m["meets_lateral_goal"] and m["lat_acc_over_u2_steady"] <= LAT_ACC_TOLERANCE)
     return m
+
+
+def passes_sweep(m: dict) -> bool:
+    """The sweep's criterion on a drive's :func:`road_metrics`: no crash, the road finished, max |y_e|
+    within the paper's lane (the paper's lateral-acceleration limit left out: perturbed cars)."""
+    return bool(not m["crashed"] and m["status"] == "finished" and m["max_abs_ye"] <= LATERAL_ERROR_LIMIT)

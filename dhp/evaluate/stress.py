@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dhp import io
+from dhp.evaluate.metrics import passes_sweep, road_metrics
 from dhp.evaluate.rollout import drive_surrogate
 from dhp.learn.cost import PaperCost
 from dhp.learn.tune import make_surrogate
@@ -28,7 +30,6 @@ from dhp.surrogate.bicycle import BicycleParams
 from tasks.interface import CONTROL_TIMESTEP
 
 MAX_DELAY = 0.1  # s: the sweep's steering and drive delays are drawn up to this
-LANE_LIMIT = 1.0  # m: a drive passes within this (the sweep's criterion: no crash, max |y_e| <= 1 m)
 
 
 @dataclass(frozen=True)
@@ -42,9 +43,7 @@ class Stress:
 
     def __post_init__(self):
         for name, lo, hi in (("friction", 0.1, 2.0), ("mass_scale", 0.1, 5.0)):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and lo <= value <= hi):
-                raise ValueError(f"{name} must be in [{lo}, {hi}], got {value!r}")
+            io.number(getattr(self, name), name, lo, hi)
         for name in ("steer_delay", "drive_delay"):
             value = getattr(self, name)
             if not (isinstance(value, int) and 0 <= value <= 50):
@@ -94,13 +93,12 @@ def delayed(policy_forward, steer: int, drive: int):
 def stress_sweep(controller, params: BicycleParams, previews: dict, curves, perturbations: list[Stress],
                  cost: str = "U2") -> dict:
     """Every road of ``curves`` driven by ``controller`` (frozen) under every perturbation, on the
-    surrogate: ``{"drives", "passed", "by_stress": [passed per perturbation]}``; a drive passes when
-    it finishes its road within ``LANE_LIMIT`` of the centre line."""
+    surrogate: ``{"drives", "passed", "by_stress": [passed per perturbation]}``; a drive passes by the
+    sweep's criterion (``dhp.evaluate.metrics.passes_sweep``)."""
     by_stress = []
     for stress in perturbations:
         sur = make_surrogate(stress.params(params), **previews, curves=curves)
         traces = drive_surrogate(sur, delayed(controller.policy, stress.steer_delay, stress.drive_delay),
                                  PaperCost(cost))
-        by_stress.append(int(sum(tr.status == "finished" and np.max(np.abs(tr.state[:, 3])) <= LANE_LIMIT
-                                 for tr in traces)))
+        by_stress.append(int(sum(passes_sweep(road_metrics(tr, CONTROL_TIMESTEP)) for tr in traces)))
     return {"drives": len(perturbations) * len(curves), "passed": int(sum(by_stress)), "by_stress": by_stress}

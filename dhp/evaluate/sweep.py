@@ -39,7 +39,7 @@ import numpy as np
 import tasks
 from dhp.evaluate.adapt import AdaptConfig, adapt_drive
 from dhp.evaluate.baselines import ScheduledLQR
-from dhp.evaluate.metrics import road_metrics
+from dhp.evaluate.metrics import passes_sweep, road_metrics
 from dhp.evaluate.on_surrogate import drives_every_road, evaluate_on_surrogate
 from dhp.evaluate.rollout import drive_many
 from dhp.evaluate.validate import DEFAULT_TAGS
@@ -48,7 +48,6 @@ from dhp.learn.fuzzy import TSKController
 from tasks import vehicles
 from tasks.car import Physics
 from tasks.cost import LAT_ACC_LIMIT
-from tasks.criteria import LATERAL_ERROR_LIMIT
 from tasks.interface import CONTROL_TIMESTEP
 
 SENSOR_NOISE = np.array([0.005, 0.2, 0.005, 0.05, 0.005, 0.2, 0.3])  # std on R at noise 1
@@ -244,7 +243,7 @@ def _case_env(case: Case, ctrl: TSKController, spec, vehicle, previews: dict | N
 
 def _result(case: Case, trace, record: bool) -> dict:
     m = road_metrics(trace, CONTROL_TIMESTEP)
-    m["passed"] = bool(not m["crashed"] and m["status"] == "finished" and m["max_abs_ye"] <= LATERAL_ERROR_LIMIT)
+    m["passed"] = passes_sweep(m)
     out = {"case": asdict(case), "metrics": m}
     if record:
         out["trace"] = trace

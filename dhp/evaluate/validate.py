@@ -167,10 +167,16 @@ def summarise(results: list[RoadResult]) -> dict:
 
 
 def _summary(results: list[RoadResult]) -> dict:
-    mj = [r.metrics["mujoco"] for r in results]
+    figures = mujoco_summary([r.metrics["mujoco"] for r in results])
+    return {"roads": figures.pop("roads"), "passed": int(sum(r.metrics["passed"] for r in results)), **figures}
+
+
+def mujoco_summary(mj: list[dict]) -> dict:
+    """Figures over roads' MuJoCo metrics (``dhp.evaluate.metrics.road_metrics``): roads, roads on
+    the envelope goal, crashes, the worst max |y_e|, sustained a_y and a_y above U2's steady level,
+    and the summed J."""
     return {
-        "roads": len(results),
-        "passed": int(sum(r.metrics["passed"] for r in results)),
+        "roads": len(mj),
         "meet_envelope_goal": int(sum(m["meets_envelope_goal"] for m in mj)),
         "crashes": int(sum(m["crashed"] for m in mj)),
         "worst_max_abs_ye": float(max(m["max_abs_ye"] for m in mj)),
