@@ -82,7 +82,7 @@ def test_the_selection_roads_cover_the_envelope_on_their_own_seeds():
     """The roads tune_stage chooses between tunings on: a grid over the envelope like the evaluation
     set's, from seeds between the curricula's and the evaluation set's, so no road is shared."""
     chosen, held = selection_roads(), evaluation_roads()
-    assert len(chosen) == SELECTION_GRID[0] * SELECTION_GRID[1] == 20
+    assert len(chosen) == SELECTION_GRID[0] * SELECTION_GRID[1] == 80
     assert all(r.name.startswith("select_") for r in chosen)
     rho, v = np.array([sharpest_turn(r) for r in chosen]).T
     assert rho.max() > 0.15 and v.min() < 24 and v.max() > 36

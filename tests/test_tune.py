@@ -243,30 +243,42 @@ def test_a_tuning_that_leaves_the_road_or_diverges_is_tried_again_with_the_next_
 
 def test_with_candidates_the_tuning_that_drives_the_selection_roads_best_is_kept(tmp_path, monkeypatch, hand_tuned):
     """candidates=2: two tunings that drive every training road are scored on the selection roads
-    on the surrogate, and the better one is kept (here seed 1's: seed 0's is made to weave, which
-    costs it on every road), whatever the order."""
+    on the surrogate, and the cheaper one is kept (here seed 1's: seed 0's lateral gain is halved,
+    which keeps it on the goal on more roads at more cost: the goal ranks only equal costs)."""
     from dhp.app import stages
 
     real = stages.tune
 
-    def seed_zero_weaves(params, config, progress=None):
+    def seed_zero_softer(params, config, progress=None):
         result = real(params, config, progress)
         result.controller.gains[:] = hand_tuned.gains
         if config.seed == 0:
-            result.controller.gains[:, 1] *= 1.6  # a stiffer lateral gain: it still drives, with more cost
+            result.controller.gains[:, 1] *= 0.5  # a softer lateral gain: off the goal less often, at more cost
         return result
 
-    monkeypatch.setattr(stages, "tune", seed_zero_weaves)
+    monkeypatch.setattr(stages, "tune", seed_zero_softer)
     config = TuneConfig(passes=1.0, attempts=1, curriculum="envelope", cars=2)
     assert config.n_candidates == 3 and TuneConfig(curriculum="paper").n_candidates == 1  # the defaults per curriculum
     ctrl, _, _ = stages.tune_stage(BicycleParams(), {"source": "test"}, tmp_path, replace(config, candidates=2))
     tried = ctrl.metadata["training"]["attempts"]
     assert [a["seed"] for a in tried] == [0, 1] and all(a["drives_every_road"] for a in tried)
-    scores = [(a["selection"]["roads_missing_goal"], a["selection"]["cost"]) for a in tried]
-    assert scores[1] < scores[0] and ctrl.metadata["seed"] == 1
-    assert all(a["selection"]["roads"] == 20 for a in tried)
+    scores = [(a["selection"]["cost"], a["selection"]["roads_missing_goal"]) for a in tried]
+    assert scores[1][0] < scores[0][0] and scores[1][1] > scores[0][1] and ctrl.metadata["seed"] == 1
+    assert all(a["selection"]["roads"] == 80 for a in tried)
     with pytest.raises(ValueError, match=r"candidates must be None or an integer in \[1, 20\], got 0"):
         TuneConfig(candidates=0)
+
+
+def test_the_selection_ranks_by_cost_before_the_goal():
+    """On the 80 selection roads the cost orders tunings as the evaluation set does in MuJoCo; the
+    roads off the goal (ranked first until 2026-12-18) kept the evaluation set's worst of three."""
+    from dhp.app.stages import selection_rank
+
+    cheaper = {"cost": 214.5, "roads_missing_goal": 25}
+    nearer_the_goal = {"cost": 241.7, "roads_missing_goal": 18}
+    assert selection_rank(cheaper) > selection_rank(nearer_the_goal)
+    equal_cost = {"cost": 214.5, "roads_missing_goal": 24}
+    assert selection_rank(equal_cost) > selection_rank(cheaper)
 
 
 def test_u1_tunings_are_selected_by_the_lane_half_of_the_goal_u2_tunings_by_the_whole(hand_tuned):

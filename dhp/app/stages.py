@@ -68,23 +68,31 @@ def load_surrogate(path: Path | None, label: str | None = None) -> tuple[Bicycle
     return params, provenance
 
 
-# The selection's goal per cost: U2's tunings are ranked by the envelope goal, which holds the
-# lateral acceleration to U2's own steady level; U1 does not price lateral acceleration at all (the
-# paper's contrast: U1 holds more), so its tunings are ranked by the goal's lane half alone. (By
-# the whole goal the U1 tuning that missed it least was one whose cars crawled: J 475 on the
-# selection roads against 1.0, and a contrast on s_curve_10 of 1.2 m/s^2.)
+# The selection's goal per cost, reported beside the cost and ranking tunings of equal cost: U2's
+# is the envelope goal, which holds the lateral acceleration to U2's own steady level; U1 does not
+# price lateral acceleration at all (the paper's contrast: U1 holds more), so its goal is the lane
+# half alone. (Ranked by the whole goal, the U1 tuning that missed it least was one whose cars
+# crawled: J 475 on the selection roads against 1.0.) Tunings are ranked by the cost first: on the
+# 80 selection roads it orders tunings as the evaluation set does in MuJoCo, where the roads off the
+# goal, first until 2026-12-18, kept the worst of three (README, Tuning, "Choosing between tunings").
 SELECTION_GOAL = {"U1": "meets_lateral_goal", "U2": "meets_envelope_goal"}
 
 
 def selection_score(controller: TSKController, params: BicycleParams, config: TuneConfig, specs) -> dict:
     """How a tuning drives the selection roads ``specs`` (``tasks.generator.selection_roads``) on the
-    surrogate (no learning): roads missing the cost's selection goal (``SELECTION_GOAL``) and the
-    total cost under the tuning's own cost."""
+    surrogate (no learning): the total cost under the tuning's own cost (what ranks tunings) and
+    the roads missing the cost's selection goal (``SELECTION_GOAL``, which ranks equal costs)."""
     evaluation = evaluate_on_surrogate(controller, params, config.previews, config.cost, curves=specs)
     metrics = [m for m, _ in evaluation.values()]
     goal = SELECTION_GOAL[config.cost]
     return {"roads": len(specs), "goal": goal, "roads_missing_goal": int(sum(not m[goal] for m in metrics)),
             "cost": float(sum(m["cost"] for m in metrics))}
+
+
+def selection_rank(selection: dict) -> tuple:
+    """The order of :func:`selection_score`'s scores, greater better: the least cost, then the
+    fewest roads off the goal."""
+    return -selection["cost"], -selection["roads_missing_goal"]
 
 
 def kpsi_table(controller: TSKController) -> list[dict]:
@@ -118,7 +126,7 @@ def _attempt(params: BicycleParams, config: TuneConfig, seed: int, curves, selec
     if good and selection_specs is not None:
         selection = selection_score(result.controller, params, config, selection_specs)
         record["selection"] = selection
-        score = (good, -selection["roads_missing_goal"], -selection["cost"])
+        score = (good, *selection_rank(selection))
     return {"record": record, "result": result, "evaluation": evaluation, "score": score, "good": good}
 
 
@@ -257,7 +265,7 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
     is kept; with more, the tunings go on until that many are found (at most ``attempts +
     candidates - 1`` in all) and the one that drives the selection roads
     (``tasks.generator.selection_roads``, training-side seeds) best on the surrogate is kept:
-    fewest roads missing the envelope goal, then the least cost. With no candidate the best
+    the least cost, then the fewest roads missing the selection goal. With no candidate the best
     tried is kept. A tuning that diverges (``TrainingDiverged``) counts as one that failed; if
     every one diverges the last error is raised and nothing is written. Every tuning is reported
     in ``training.attempts``. ``workers`` > 1 trains the candidates that many at a time
