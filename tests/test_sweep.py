@@ -296,3 +296,9 @@ def test_a_case_adapting_made_worse_is_recorded_with_its_frozen_drive_beside(tmp
     table = next(i for i, line in enumerate(header) if line.startswith("| |"))
     assert header[table] == "| | adapting, MuJoCo | frozen controller, MuJoCo |"  # both drives, one panel
     assert f"{adapted['max_abs_ye']:.2f} | {frozen['max_abs_ye']:.2f} |" in header[table + 2]
+    from dhp.app.record import blueprint
+    from tests.test_recording_views import views
+
+    names = [v.name for v in views(blueprint([result], []).root_container)]
+    plots = [str(n) for n in names if str(n).startswith("y_e")]
+    assert plots and all("adapting, MuJoCo red, frozen controller, MuJoCo orange" in n for n in plots), names

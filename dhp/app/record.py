@@ -49,6 +49,7 @@ PLOTTED = ("y_e", "lat_acc", "v", "delta_f")
 PLANTS = {"mujoco": ("MuJoCo", (220, 50, 47)), "surrogate": ("surrogate", (38, 139, 210)),
           "optimal": ("J*", (40, 170, 80)), "frozen": ("frozen controller, MuJoCo", (230, 140, 20))}
 _COLOUR_NAMES = {"mujoco": "red", "surrogate": "blue", "optimal": "green", "frozen": "orange"}
+ADAPTING = "adapting, MuJoCo"  # the MuJoCo drive's name where its frozen drive is shown beside it
 TRAINING_EVERY = 5  # steps between the training lateral errors recorded (0.1 s)
 POSE_EVERY = 2  # steps between the car poses recorded (25 Hz: smooth to the eye, half the bytes)
 
@@ -178,7 +179,7 @@ SWEEP_CRITERION = "the sweep's criterion in MuJoCo (no crash, \\|y_e\\| ≤ 1 m)
 def summary_markdown(r) -> str:
     """The road's figures, as the tab's text panel shows them."""
     m = r.metrics
-    own = "adapting, MuJoCo" if m.get("frozen") else "MuJoCo"  # beside its frozen drive, the drive is the adapting one
+    own = ADAPTING if m.get("frozen") else "MuJoCo"  # beside its frozen drive, the drive is the adapting one
     plants = [(label, m[key]) for key, label in (("mujoco", own), ("surrogate", "surrogate"),
                                                  ("frozen", "frozen controller, MuJoCo")) if m.get(key)]
     rows = [("max \\|y_e\\| (m)", "max_abs_ye", ".2f"), ("sustained a_y (m/s²)", "max_sustained_lat_acc", ".2f"),
@@ -201,7 +202,10 @@ def _road_tab(r) -> rrb.Container:
     name = r.name
     plants = [p for p, trace in (("mujoco", r.mujoco), ("surrogate", r.surrogate), *r.beside.items())
               if trace is not None]
-    key = ", ".join(f"{PLANTS[p][0]} {_COLOUR_NAMES[p]}" for p in plants)
+    def label(plant: str) -> str:
+        return ADAPTING if plant == "mujoco" and "frozen" in r.beside else PLANTS[plant][0]
+
+    key = ", ".join(f"{label(p)} {_COLOUR_NAMES[p]}" for p in plants)
     plots = [rrb.TimeSeriesView(origin=f"validation/{name}", name=f"{sig} ({SIGNALS[sig][2]}): {key}",
                                 contents=[f"+ validation/{name}/{p}/{sig}" for p in plants],
                                 plot_legend=rrb.PlotLegend(visible=False))
@@ -212,7 +216,7 @@ def _road_tab(r) -> rrb.Container:
     # The eye follows the chassis' first geom: tracking needs an entity that draws something.
     scene = rrb.Spatial3DView(
         origin=f"world/{name}", name=f"{name}: " + ", ".join(
-            ["MuJoCo car (solid)"] + [f"{PLANTS[p][0]} (outline)" for p in plants if p != "mujoco"]),
+            [f"{label('mujoco')} car (solid)"] + [f"{label(p)} (outline)" for p in plants if p != "mujoco"]),
         eye_controls=rrb.EyeControls3D(tracking_entity=f"world/{name}/mujoco/chassis/geom_0",
                                        position=[-30.0, -16.0, 12.0], look_target=[0.0, 0.0, 0.0],
                                        eye_up=[0.0, 0.0, 1.0]))
