@@ -282,8 +282,8 @@ def print_tuning(cost: str, result) -> None:
             text = f"seed {a['seed']}: {'crashed' if a['crashed'] else 'worst'} {a['worst_max_abs_ye']:.2f} m"
             if "selection" in a:
                 sel = a["selection"]
-                text += f", {sel['roads_missing_goal']}/{sel['roads']} selection roads off the goal"
-                text += f", J {sel['cost']:.1f}"
+                text += f", J {sel['cost']:.1f} on {sel['roads']} selection roads"
+                text += f" ({sel['roads_missing_goal']} off the goal)"
             return text
         console.print("; ".join(map(line, tried)) + f" on the surrogate; kept seed {ctrl.metadata['seed']}")
     if tried and not any(a.get("drives_every_road") for a in tried):

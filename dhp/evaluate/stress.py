@@ -10,8 +10,8 @@ needed, as nothing learns. Not modelled: the CG shift, the sensor noise, the gus
 
 Why (README, Identification, "Why it is not the default"): over eight tunings of one surrogate
 MuJoCo's frozen sweep passes 76-144 of 200 cases, and the selection roads do not tell them apart;
-this score ranks those eight in nearly MuJoCo's order (16 perturbations of the 20 selection roads,
-``stress_sweep``).
+this score ranks those eight in nearly MuJoCo's order (16 perturbations of the 20 selection roads
+of the time, ``stress_sweep``; there are 80 since).
 """
 
 from __future__ import annotations
