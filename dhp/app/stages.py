@@ -74,7 +74,7 @@ def load_surrogate(path: Path | None, label: str | None = None) -> tuple[Bicycle
 # half alone. (Ranked by the whole goal, the U1 tuning that missed it least was one whose cars
 # crawled: J 475 on the selection roads against 1.0.) Tunings are ranked by the cost first: on the
 # 80 selection roads it orders tunings as the evaluation set does in MuJoCo, where the roads off the
-# goal, first until 2026-12-18, kept the worst of three (README, Tuning, "Choosing between tunings").
+# goal, first until 2026-12-18, kept the worst of three (README, "Choosing between tunings").
 SELECTION_GOAL = {"U1": "meets_lateral_goal", "U2": "meets_envelope_goal"}
 
 
