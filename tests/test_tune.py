@@ -269,6 +269,39 @@ def test_with_candidates_the_tuning_that_drives_the_selection_roads_best_is_kept
         TuneConfig(candidates=0)
 
 
+def test_keep_mean_keeps_the_candidates_mean_controller_and_critic(tmp_path, monkeypatch, hand_tuned):
+    """keep="mean": the controller kept is the mean of the candidates' gains and the critic the
+    mean of their critics' weights (each candidate's own, recorded), and the seeds averaged are
+    recorded; "best" (the default) keeps one candidate's."""
+    from dhp.app import stages
+
+    real, critics = stages.tune, {}
+
+    def two_laws(params, config, progress=None):
+        result = real(params, config, progress)
+        result.controller.gains[:] = hand_tuned.gains
+        result.controller.gains[:, 1] *= 1.0 if config.seed == 0 else 0.8
+        critics[config.seed] = result.critic.weights.copy()
+        return result
+
+    monkeypatch.setattr(stages, "tune", two_laws)
+    config = TuneConfig(passes=1.0, attempts=1, curriculum="envelope", cars=2, candidates=2)
+    assert config.keep == "best"
+    best, _, _ = stages.tune_stage(BicycleParams(), {"source": "test"}, tmp_path / "best", config)
+    assert "mean_of_seeds" not in best.metadata["training"]
+    ctrl, _, _ = stages.tune_stage(BicycleParams(), {"source": "test"}, tmp_path / "mean", replace(config, keep="mean"))
+    assert ctrl.metadata["training"]["mean_of_seeds"] == [0, 1]
+    expected = hand_tuned.gains.copy()
+    expected[:, 1] *= 0.9
+    np.testing.assert_allclose(ctrl.gains, expected)
+    assert not np.allclose(ctrl.gains, best.gains)
+    np.testing.assert_allclose(ctrl.metadata["critic"]["weights"], (critics[0] + critics[1]) / 2)
+    saved = TSKController.load(tmp_path / "mean" / "controller.json")
+    np.testing.assert_allclose(saved.gains, expected)
+    with pytest.raises(ValueError, match=r"keep must be one of \('best', 'mean'\), got 'all'"):
+        TuneConfig(keep="all")
+
+
 def test_the_selection_ranks_by_cost_before_the_goal():
     """On the 80 selection roads the cost orders tunings as the evaluation set does in MuJoCo; the
     roads off the goal (ranked first until 2026-12-18) kept the evaluation set's worst of three."""

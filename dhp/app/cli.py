@@ -285,7 +285,9 @@ def print_tuning(cost: str, result) -> None:
                 text += f", J {sel['cost']:.1f} on {sel['roads']} selection roads"
                 text += f" ({sel['roads_missing_goal']} off the goal)"
             return text
-        console.print("; ".join(map(line, tried)) + f" on the surrogate; kept seed {ctrl.metadata['seed']}")
+        kept = (f"kept the mean of seeds {', '.join(map(str, t['mean_of_seeds']))}" if "mean_of_seeds" in t
+                else f"kept seed {ctrl.metadata['seed']}")
+        console.print("; ".join(map(line, tried)) + f" on the surrogate; {kept}")
     if tried and not any(a.get("drives_every_road") for a in tried):
         console.print(f"[bold red]warning:[/] none of the {len(tried)} tunings drives every training road on the "
                       f"surrogate (seeds {', '.join(str(a['seed']) for a in tried)}); the least bad is kept, and it "

@@ -5,6 +5,7 @@ The CLI (``dhp.app.cli``) is a thin layer over these.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 import json
@@ -275,7 +276,7 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
     if queued is not None and queued.config != config:
         raise ValueError(f"the tunings queued are for another configuration ({queued.config}), not {config}")
     params, curves, selection_specs = queued.prepared if queued is not None else _prepared(params, config)
-    attempts, best, found, diverged = [], None, 0, None
+    attempts, best, good, diverged = [], None, [], None
     tunings = _attempts(params, config, curves, selection_specs, progress, workers, queued)
     for attempt, tuning in enumerate(tunings):
         attempts.append(tuning["record"])
@@ -284,13 +285,22 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
         else:
             if best is None or tuning["score"] > best[0]:
                 best = (tuning["score"], tuning["result"], tuning["evaluation"], tuning["record"]["seed"])
-            found += tuning["good"]
+            if tuning["good"]:
+                good.append(tuning)
+        found = len(good)
         if found == config.n_candidates or (not found and attempt + 1 == config.attempts):
             break
     tunings.close()
     if best is None:  # every tuning diverged: nothing is written
         raise diverged
     _, result, evaluation, seed = best
+    averaged = None
+    if config.keep == "mean" and len(good) > 1:
+        mean = mean_of_tunings([t["result"] for t in good])
+        mean_evaluation = evaluate_on_surrogate(mean.controller, params, config.previews, config.cost, curves=curves)
+        if drives_every_road(mean_evaluation)[0]:  # else the best candidate is kept
+            result, evaluation = mean, mean_evaluation
+            averaged = [t["record"]["seed"] for t in good]
     n_cars = result.y_e.shape[1]  # the cars trained (the mixed curriculum's: the ten curves and the generated roads')
     late = result.late_episodes()
     summary = {
@@ -305,6 +315,8 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
         "rule_visitation": visitation_table(result),
         "attempts": attempts,
     }
+    if averaged is not None:  # the kept controller is the candidates' mean (TuneConfig.keep)
+        summary["mean_of_seeds"] = averaged
     ctrl = result.controller
     ctrl.metadata.update({
         "trained_on": {"surrogate": {k: v for k, v in provenance.items() if k != "vehicle"},
@@ -317,6 +329,18 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
     })
     ctrl.save(out / "controller.json")
     return ctrl, result, evaluation
+
+
+def mean_of_tunings(results: list[TuneResult]) -> TuneResult:
+    """The first tuning's result with the controller's gains and the critic's weights the mean of
+    every tuning's (``TuneConfig.keep = "mean"``); its training record (episodes, traces) stays the
+    first's. The tunings share one structure (antecedents, speed law, critic scales): a mean of
+    consequents is a mean of their control laws."""
+    first = results[0]
+    controller, critic = copy.deepcopy(first.controller), copy.deepcopy(first.critic)
+    controller.gains[:] = np.mean([r.controller.gains for r in results], axis=0)
+    critic.weights[:] = np.mean([r.critic.weights for r in results], axis=0)
+    return dataclasses.replace(first, controller=controller, critic=critic)
 
 
 def tuning_figures(results: dict[str, tuple[TSKController, TuneResult, dict]], out: Path) -> list[Path]:

@@ -54,6 +54,7 @@ CONVERGED_LATERAL_ERROR = 0.5  # m: the paper's "within +/-0.5 m in the latter s
 RESTART_NOISE_CLIP = 1.5
 EXPLORING_END = 50.0  # m: an exploring start is at least this far before its road's end
 CURRICULA = ("paper", "envelope", "mixed")
+KEEP = ("best", "mean")  # TuneConfig.keep
 PASSES_RANGE = (0.0, 1000.0)  # curve durations per car: above 0 (no training writes no controller)
 SNAPSHOT_STEPS = 50  # the Kpsi history and the averaged iterates are taken every this many steps
 STALL_SPEED = SPEED_RANGE[0]  # m/s, the bottom of the task's speed range; slower counts as a crash
@@ -79,6 +80,11 @@ class TuneConfig:
     # tunings that drive every training road kept as candidates, the best on the selection roads on the
     # surrogate chosen (tasks.generator.selection_roads); None: 1 with the paper curriculum, else 3
     candidates: int | None = None
+    # what the tune stage keeps of its candidates: "best" (the one the selection roads rank first) or "mean"
+    # (their gains and critic weights averaged, where that controller drives every training road; else the
+    # best): across seeds the candidates' robustness is a draw and their mean's is not (README, "Cost and
+    # robustness by seed"). Files without it keep the best, as before it existed
+    keep: str = "best"
     roads: tuple[str, ...] = ()  # road files to train on, one car each, not the ten curves: PATH or PATH@SPEED
     prestructure: str = "paper"  # initial_controller's: "paper" (linear in the rule centres), "steady" or "lqr"
     # control periods of steering dead time the tuning assumes at least (a design margin against delays the
@@ -124,6 +130,8 @@ class TuneConfig:
             raise ValueError(f"attempts must be an integer in [1, 20], got {self.attempts!r}")
         if not (self.candidates is None or (isinstance(self.candidates, int) and 1 <= self.candidates <= 20)):
             raise ValueError(f"candidates must be None or an integer in [1, 20], got {self.candidates!r}")
+        if self.keep not in KEEP:
+            raise ValueError(f"keep must be one of {KEEP}, got {self.keep!r}")
         if not (isinstance(self.cars, int) and 1 <= self.cars <= 1000):
             raise ValueError(f"cars must be an integer in [1, 1000], got {self.cars!r}")
         lo, hi = PASSES_RANGE
