@@ -176,11 +176,16 @@ PAPER_CRITERIA = "the paper's criteria in MuJoCo (no crash, \\|y_e\\| ≤ 1 m, s
 SWEEP_CRITERION = "the sweep's criterion in MuJoCo (no crash, \\|y_e\\| ≤ 1 m)"
 
 
+def _mujoco_name(metrics: dict) -> str:
+    """The MuJoCo drive's name in a road's tab: with its frozen drive's figures beside it (an adapting
+    drive's tab), the adapting one."""
+    return ADAPTING if metrics.get("frozen") else PLANTS["mujoco"][0]
+
+
 def summary_markdown(r) -> str:
     """The road's figures, as the tab's text panel shows them."""
     m = r.metrics
-    own = ADAPTING if m.get("frozen") else "MuJoCo"  # beside its frozen drive, the drive is the adapting one
-    plants = [(label, m[key]) for key, label in (("mujoco", own), ("surrogate", "surrogate"),
+    plants = [(label, m[key]) for key, label in (("mujoco", _mujoco_name(m)), ("surrogate", "surrogate"),
                                                  ("frozen", "frozen controller, MuJoCo")) if m.get(key)]
     rows = [("max \\|y_e\\| (m)", "max_abs_ye", ".2f"), ("sustained a_y (m/s²)", "max_sustained_lat_acc", ".2f"),
             ("U2's steady a_y (m/s²)", "u2_steady_lat_acc", ".2f"), ("J (U2, integrated)", "cost", ".2f"),
@@ -203,7 +208,7 @@ def _road_tab(r) -> rrb.Container:
     plants = [p for p, trace in (("mujoco", r.mujoco), ("surrogate", r.surrogate), *r.beside.items())
               if trace is not None]
     def label(plant: str) -> str:
-        return ADAPTING if plant == "mujoco" and "frozen" in r.beside else PLANTS[plant][0]
+        return _mujoco_name(r.metrics) if plant == "mujoco" else PLANTS[plant][0]
 
     key = ", ".join(f"{label(p)} {_COLOUR_NAMES[p]}" for p in plants)
     plots = [rrb.TimeSeriesView(origin=f"validation/{name}", name=f"{sig} ({SIGNALS[sig][2]}): {key}",

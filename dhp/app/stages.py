@@ -287,8 +287,7 @@ def tune_stage(params: BicycleParams, provenance: dict, out: Path, config: TuneC
                 best = (tuning["score"], tuning["result"], tuning["evaluation"], tuning["record"]["seed"])
             if tuning["good"]:
                 good.append(tuning)
-        found = len(good)
-        if found == config.n_candidates or (not found and attempt + 1 == config.attempts):
+        if len(good) == config.n_candidates or (not good and attempt + 1 == config.attempts):
             break
     tunings.close()
     if best is None:  # every tuning diverged: nothing is written
