@@ -8,7 +8,7 @@ import pytest
 from dhp.learn.antecedents import N_RULES
 from dhp.learn.cost import PaperCost
 from dhp.learn.critic import TSKCritic
-from dhp.learn.fuzzy import TSKController, prestructure
+from dhp.learn.fuzzy import TSKController, blend, prestructure
 
 
 def _batch(n=40, seed=0):
@@ -238,3 +238,23 @@ def test_a_transitions_R_is_what_the_next_step_observes(servo, backend):
             np.testing.assert_allclose(tr.R, sur.observe(tr.X, u)[0], rtol=1e-14, atol=1e-15)
         X = tr.X
     assert np.ptp(X[:, 2]) > 0.05  # the cars turned
+
+
+def test_a_blend_acts_as_the_same_mean_of_its_controllers_actions():
+    """fuzzy.blend: the weighted mean of the gains drives the weighted mean of the actions (the rules
+    are linear in their consequents), at every state; one structure only; weights that are not a
+    convex combination refused."""
+    R, road = _batch()
+    a, b = _controller(1), _controller(2)
+    a.metadata["config"] = b.metadata["config"] = {"preview_time": 0.3}
+    mixed = blend([a, b], [0.3, 0.7])
+    np.testing.assert_allclose(mixed.forward(R, road)[0], 0.3 * a.forward(R, road)[0] + 0.7 * b.forward(R, road)[0],
+                               rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(blend([a, b]).gains, (a.gains + b.gains) / 2)
+    assert mixed.metadata == a.metadata and mixed.metadata is not a.metadata
+    b.metadata["config"] = {"preview_time": 0.5}
+    with pytest.raises(ValueError, match="controllers of one structure only; their look-aheads differ"):
+        blend([a, b])
+    for wrong in ([0.5, 0.6], [1.2, -0.2], [1.0]):
+        with pytest.raises(ValueError, match="blend's weights must be 2 non-negative numbers that sum to 1"):
+            blend([a, a], wrong)

@@ -392,6 +392,29 @@ def test_a_design_dead_time_tunes_on_the_surrogate_with_that_much_more_delay():
         TuneConfig(design_dead_time=6)
 
 
+def test_a_design_grip_tunes_on_tyres_with_that_fraction_of_the_grip():
+    """TuneConfig.design_grip: every axle's peak force scaled, the curves' shapes and the rest of the
+    car as identified; the tuning starts from and trains on that car; out of range refused."""
+    from dhp.learn.tune import design_params
+
+    identified = BicycleParams()
+    slippery = design_params(identified, TuneConfig(design_grip=0.8))
+    for axle in ("front", "rear", "drive"):
+        mine, theirs = getattr(slippery, axle), getattr(identified, axle)
+        assert mine.D == pytest.approx(0.8 * theirs.D) and (mine.B, mine.C, mine.E) == (theirs.B, theirs.C, theirs.E)
+    assert (slippery.mass, slippery.yaw_inertia, slippery.drag) == (identified.mass, identified.yaw_inertia,
+                                                                    identified.drag)
+    # the paper's pre-structuring holds a steady turn on the surrogate tuned on: more steer on less grip
+    steer = {grip: tune(identified, TuneConfig(curriculum="paper", passes=0.1, design_grip=grip)).controller.metadata[
+        "prestructure"]["delta_f"] for grip in (1.0, 0.8)}
+    assert steer[0.8] > steer[1.0] > 0
+    for wrong in (0.4, 1.1, "0.8"):
+        with pytest.raises(ValueError, match=r"design_grip must be a fraction of the identified grip in \[0.5, 1.0\]"):
+            TuneConfig(design_grip=wrong)
+    with pytest.raises(ValueError, match=r"grip scale must be in \[0.1, 5.0\], got 0.0"):
+        identified.scaled(grip=0.0)
+
+
 def _attempts_tried(ctrl):
     """A tune stage's ``training.attempts`` without their wall times (which differ run to run)."""
     return [{k: v for k, v in a.items() if k != "wall_time_s"} for a in ctrl.metadata["training"]["attempts"]]

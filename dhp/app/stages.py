@@ -27,7 +27,7 @@ from dhp.evaluate.metrics import road_metrics
 from dhp.evaluate.on_surrogate import drives_every_road, evaluate_on_surrogate
 from dhp.evaluate.rollout import Camera
 from dhp.evaluate.validate import DEFAULT_TAGS, RoadResult, drive_mujoco, mujoco_env, roads, summarise, validate
-from dhp.learn.fuzzy import TSKController
+from dhp.learn.fuzzy import TSKController, blend
 from dhp.learn.train import TrainingDiverged
 from dhp.learn.tune import (
     TuneConfig,
@@ -336,10 +336,9 @@ def mean_of_tunings(results: list[TuneResult]) -> TuneResult:
     first's. The tunings share one structure (antecedents, speed law, critic scales): a mean of
     consequents is a mean of their control laws."""
     first = results[0]
-    controller, critic = copy.deepcopy(first.controller), copy.deepcopy(first.critic)
-    controller.gains[:] = np.mean([r.controller.gains for r in results], axis=0)
+    critic = copy.deepcopy(first.critic)
     critic.weights[:] = np.mean([r.critic.weights for r in results], axis=0)
-    return dataclasses.replace(first, controller=controller, critic=critic)
+    return dataclasses.replace(first, controller=blend([r.controller for r in results]), critic=critic)
 
 
 def tuning_figures(results: dict[str, tuple[TSKController, TuneResult, dict]], out: Path) -> list[Path]:

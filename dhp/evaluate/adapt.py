@@ -67,7 +67,7 @@ from dhp.evaluate.rls import RecursiveLeastSquares, RLSConfig
 from dhp.evaluate.rollout import Recorder, Trace, drive_surrogate
 from dhp.learn.cost import PaperCost
 from dhp.learn.critic import TSKCritic
-from dhp.learn.fuzzy import TSKController
+from dhp.learn.fuzzy import TSKController, blend
 from dhp.learn.train import DHPConfig, TrainingDiverged, dhp_step
 from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, Transition
 from dhp.surrogate.servo import MAX_DEAD_TIME
@@ -108,6 +108,9 @@ class AdaptConfig:
     # more than 0.1 m worse than frozen, against 185 and 189 with 3 and 1 case (README, Robustness). Measured
     # on the main job's bank: another bank's tunings may want another choice (a --drive delayed run's did)
     bank_choice: tuple[int, ...] = (0, 1, 2, 2, 4, 5)
+    # the offline controller's share of the switched controller's gains, the bank's the rest (0: the bank's
+    # controller alone): the bank's tunings hold the dead time and the offline one the grip (README, Robustness)
+    bank_blend: float = 0.0
     # the one-step prediction error (beta rad, y_e m, psi_e rad) the surrogate must miss by, averaged over
     # window, before learning starts (None: from the first step); about 3x the nominal car's worst over the
     # 15 validation roads (0.09 mrad, 0.11 mm, 0.021 mrad); 197 of the 200-case sweep miss by more (README)
@@ -144,6 +147,8 @@ class AdaptConfig:
                 isinstance(d, int) and 0 <= d <= MAX_DEAD_TIME for d in self.bank_choice)):
             raise ValueError(f"bank_choice must be {MAX_DEAD_TIME + 1} dead times in [0, {MAX_DEAD_TIME}] periods, one "
                              f"per measured dead time 0-{MAX_DEAD_TIME}, got {self.bank_choice!r}")
+        if not (isinstance(self.bank_blend, (int, float)) and 0.0 <= self.bank_blend < 1.0):
+            raise ValueError(f"bank_blend must be the offline controller's share in [0, 1), got {self.bank_blend!r}")
         if self.dead_zone is not None and not (len(self.dead_zone) == 3 and all(
                 np.isfinite(z) and z > 0 for z in self.dead_zone)):
             raise ValueError(f"dead_zone must be None or three positive errors (beta rad, y_e m, psi_e rad), "
@@ -340,7 +345,7 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
         recorder.applied(plant.last_applied)
         recorder.observed(plant.ts.observation, env.task.cost)
         if plant.steps == estimate_at and not any(e["kind"] == "switched" for e in events):
-            kind, chosen, detail = _measured(params.servo, plant, config, controller.previews)
+            kind, chosen, detail = _measured(params.servo, plant, config, reference)
             if kind == "switched":
                 ctrl, offline, reference = _taken(chosen)
             elif kind == "frozen":  # the surrogate's derivatives lack this dead time: learning on them would mislead
@@ -414,12 +419,13 @@ def _recognised(library: ModelLibrary | None, own: list, config: AdaptConfig):
                                        f"{config.window:g} s); it drives on, frozen")
 
 
-def _measured(servo, plant: MuJoCoPlant, config: AdaptConfig, previews: dict):
+def _measured(servo, plant: MuJoCoPlant, config: AdaptConfig, offline: TSKController):
     """What the dead time the drive so far measures asks for: ``(kind, controller, detail)`` with
     ``kind`` None (the surrogate's own dead time: the drive goes on as it was), ``"switched"``
     (at least ``config.switch_from`` periods: the bank's controller ``config.bank_choice`` names
-    for it) or ``"frozen"`` (another dead time below ``switch_from``: the offline gains, learning
-    stopped)."""
+    for it, blended with the ``offline`` controller by ``config.bank_blend``) or ``"frozen"``
+    (another dead time below ``switch_from``: the offline gains, learning stopped)."""
+    previews = offline.previews
     dead, errors = servo.fit_dead_time(np.array(plant.commands), np.array(plant.angles))
     detail = (f"dead time {dead} periods measured ({errors[dead] * 1e3:.2f} mrad rms; "
               f"{errors[servo.dead_time] * 1e3:.2f} at the surrogate's {servo.dead_time})")
@@ -433,7 +439,11 @@ def _measured(servo, plant: MuJoCoPlant, config: AdaptConfig, previews: dict):
     if chosen.previews != previews:
         raise ValueError(f"the bank's controller for {tuned_through} periods looks ahead {chosen.previews}, the "
                          f"drive's task {previews}: tune the bank with the run's own settings")
-    return "switched", chosen, detail + f": {bank_file(config.bank, tuned_through)}"
+    detail += f": {bank_file(config.bank, tuned_through)}"
+    if config.bank_blend > 0:
+        chosen = blend([chosen, offline], [1.0 - config.bank_blend, config.bank_blend])
+        detail += f", blended with the offline controller ({config.bank_blend:g} of its gains)"
+    return "switched", chosen, detail
 
 
 _HALF_RANGE = (np.asarray(ACTION_SPEC.maximum) - np.asarray(ACTION_SPEC.minimum)) / 2.0

@@ -16,7 +16,6 @@ of the time, ``stress_sweep``; there are 80 since).
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,14 +50,7 @@ class Stress:
 
     def params(self, params: BicycleParams) -> BicycleParams:
         """``params`` with this car's mass and grip: the peak forces scale with the load and the grip."""
-        scale = self.friction * self.mass_scale
-
-        def axle(curve):
-            return dataclasses.replace(curve, D=curve.D * scale)
-
-        return dataclasses.replace(params, mass=params.mass * self.mass_scale,
-                                   yaw_inertia=params.yaw_inertia * self.mass_scale, front=axle(params.front),
-                                   rear=axle(params.rear), drive=axle(params.drive))
+        return params.scaled(grip=self.friction, mass=self.mass_scale)
 
 
 def stresses(count: int, seed: int = 0) -> list[Stress]:

@@ -44,6 +44,7 @@ Derivatives (analytic, tested against finite differences): ``du/dgains`` is
 
 from __future__ import annotations
 
+import copy
 import math
 from pathlib import Path
 
@@ -327,3 +328,30 @@ def prestructure(delta_star: float, kappa_star: float, rho_star: float = 0.1, v_
         by_speed = dict(zip(speeds.tolist(), (float(slip(v)) for v in speeds)))
         ctrl.gains[:, 3] = [by_speed[v] for v in ctrl.antecedents.v_c.tolist()]
     return ctrl
+
+
+def blend(controllers: list[TSKController], weights: list[float] | None = None) -> TSKController:
+    """The controller whose gains are the ``weights``-weighted mean of ``controllers``' (default:
+    equal weights): the rules' actions are linear in their consequents, so with one structure
+    (antecedents, speed law, look-aheads; another is refused) its action at every state is the
+    same mean of theirs. Its metadata is a copy of the first's."""
+    if not controllers:
+        raise ValueError("blend needs at least one controller")
+    weights = [1.0 / len(controllers)] * len(controllers) if weights is None else list(weights)
+    if len(weights) != len(controllers) or not all(
+            isinstance(w, (int, float)) and math.isfinite(w) and w >= 0 for w in weights) or not (
+            math.isclose(sum(weights), 1.0)):
+        raise ValueError(f"blend's weights must be {len(controllers)} non-negative numbers that sum to 1, "
+                         f"got {weights!r}")
+    first = controllers[0]
+    for other in controllers[1:]:
+        for what, mine, theirs in (
+                ("antecedents", (first.antecedents.sigma_rho, first.antecedents.sigma_v),
+                 (other.antecedents.sigma_rho, other.antecedents.sigma_v)),
+                ("speed law", first.metadata.get("speed_law"), other.metadata.get("speed_law")),
+                ("look-aheads", first.previews, other.previews)):
+            if mine != theirs:
+                raise ValueError(f"blend: controllers of one structure only; their {what} differ "
+                                 f"({mine!r} against {theirs!r})")
+    gains = sum(w * c.gains for w, c in zip(weights, controllers))
+    return TSKController(gains, first.antecedents, copy.deepcopy(first.metadata))

@@ -90,6 +90,9 @@ class TuneConfig:
     # control periods of steering dead time the tuning assumes at least (a design margin against delays the
     # car may have; 0: the surrogate as identified). Needs a surrogate with a servo (design_params)
     design_dead_time: int = 0
+    # the tyres' grip the tuning assumes, as a fraction of the identified grip (a design margin against
+    # slippery cars: every axle's peak force scaled, BicycleParams.scaled); 1: the surrogate as identified
+    design_grip: float = 1.0
     # the probability that a generated road's car starts again at a random point of its road (at the road's
     # target speed) rather than at its start: exploring starts, so that sharp, fast corners are driven into
     # at speed and their rules see them (U2 brakes a car out of them from the road's start); 0: never (the
@@ -118,6 +121,9 @@ class TuneConfig:
         if not (isinstance(self.design_dead_time, int) and 0 <= self.design_dead_time <= MAX_DEAD_TIME):
             raise ValueError(f"design_dead_time must be an integer number of control periods in [0, {MAX_DEAD_TIME}], "
                              f"got {self.design_dead_time!r}")
+        if not (isinstance(self.design_grip, (int, float)) and 0.5 <= self.design_grip <= 1.0):
+            raise ValueError(f"design_grip must be a fraction of the identified grip in [0.5, 1.0], "
+                             f"got {self.design_grip!r}")
         if self.curriculum not in CURRICULA:
             raise ValueError(f"curriculum must be one of {CURRICULA}, got {self.curriculum!r}")
         for road in self.roads:
@@ -209,8 +215,11 @@ class TuneResult:
 
 def design_params(params: BicycleParams, config: TuneConfig) -> BicycleParams:
     """The surrogate a tuning trains on: ``params``, with its servo's dead time raised to
-    ``config.design_dead_time`` control periods if that is longer (a design margin; the controller
-    records these parameters as the ones it was tuned on)."""
+    ``config.design_dead_time`` control periods if that is longer and its grip scaled by
+    ``config.design_grip`` (design margins; the controller records these parameters as the ones it
+    was tuned on)."""
+    if config.design_grip != 1.0:
+        params = params.scaled(grip=config.design_grip)
     if config.design_dead_time == 0:
         return params
     if params.servo is None:

@@ -181,6 +181,21 @@ class BicycleParams:
         drive's."""
         return len(STATE_NAMES) + (0 if self.servo is None else self.servo.n_states) + self.drive_states
 
+    def scaled(self, grip: float = 1.0, mass: float = 1.0) -> BicycleParams:
+        """This car with its tyres' grip scaled by ``grip`` and its mass (with the yaw inertia and so
+        the axle loads) by ``mass``: every axle's peak force ``D`` scales with both, the curves'
+        shapes stay (a perturbed car: ``dhp.evaluate.stress``; a design margin: ``TuneConfig.design_grip``)."""
+        for name, value in (("grip", grip), ("mass", mass)):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and 0.1 <= value <= 5.0):
+                raise ValueError(f"{name} scale must be in [0.1, 5.0], got {value!r}")
+        scale = grip * mass
+
+        def axle(curve):
+            return replace(curve, D=curve.D * scale)
+
+        return replace(self, mass=self.mass * mass, yaw_inertia=self.yaw_inertia * mass, front=axle(self.front),
+                       rear=axle(self.rear), drive=axle(self.drive))
+
     def to_dict(self) -> dict:
         d = asdict(self)
         d["servo"] = None if self.servo is None else self.servo.to_dict()
