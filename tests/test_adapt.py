@@ -323,9 +323,9 @@ def _bank(folder, controller):
 
 def test_with_a_bank_the_drive_measures_the_steering_dead_time_and_switches_to_its_controller(controller, tmp_path):
     """80 ms of steering delay in the case's FIFO: after a second the wheels' measured angles give
-    4 periods, and the bank's controller for 4 periods drives on, frozen (or, with ``bank_blend``, its
-    blend with the offline one); without a delay nothing switches and the drive learns. A bank with a
-    controller missing is refused."""
+    4 periods, and the bank's controller for 4 periods drives on, frozen (with ``bank_biases`` "offline",
+    its feedback with the offline one's steering biases); without a delay nothing switches and the drive
+    learns. A bank with a controller missing is refused."""
     from dataclasses import replace
 
     from dhp.evaluate import sweep
@@ -366,15 +366,14 @@ def test_with_a_bank_the_drive_measures_the_steering_dead_time_and_switches_to_i
         str(Path(bank) / "dead_time_3" / "controller.json"))
     np.testing.assert_array_equal(short.controller.gains[:, 2], 0.9 * controller.gains[:, 2])
     env, applied, sensed = sweep._case_env(case, controller, None, None)
-    blended = adapt_drive(env, controller, params=params, config=replace(config, bank_blend=0.25), applied=applied,
-                          sensed=sensed, critic=TSKCritic(controller.antecedents, r_scale=scales(params.servo.n_states)))
-    (event,) = [e for e in blended.events if e["kind"] == "switched"]  # a quarter the offline gains, the rest 4's
-    assert event["detail"].endswith("blended with the offline controller (0.25 of its gains)")
-    np.testing.assert_allclose(blended.controller.gains[:, 2], 0.85 * controller.gains[:, 2], rtol=1e-12)
-    np.testing.assert_allclose(blended.controller.gains[:, :2], controller.gains[:, :2], rtol=1e-12)
-    for wrong in (-0.1, 1.0, float("nan")):
-        with pytest.raises(ValueError, match=r"bank_blend must be the offline controller's share in \[0, 1\)"):
-            AdaptConfig(bank_blend=wrong)
+    own = adapt_drive(env, controller, params=params, config=replace(config, bank_biases="offline"), applied=applied,
+                      sensed=sensed, critic=TSKCritic(controller.antecedents, r_scale=scales(params.servo.n_states)))
+    (event,) = [e for e in own.events if e["kind"] == "switched"]  # 4's feedback, the offline controller's biases
+    assert event["detail"].endswith("with the offline controller's steering biases")
+    np.testing.assert_array_equal(own.controller.gains[:, 2], 0.8 * controller.gains[:, 2])
+    np.testing.assert_array_equal(own.controller.gains[:, 0], controller.gains[:, 0])
+    with pytest.raises(ValueError, match=r"bank_biases must be one of \('bank', 'offline'\), got 'mine'"):
+        AdaptConfig(bank_biases="mine")
     with pytest.raises(ValueError, match=r"switch_from must be an integer number of periods in \[1, 5\], got 0"):
         AdaptConfig(switch_from=0)
     for wrong in ((0, 1, 2, 3, 4), (0, 1, 2, 3, 4, 6), (0, 1, 2, -1, 4, 5)):

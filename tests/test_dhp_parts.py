@@ -8,7 +8,7 @@ import pytest
 from dhp.learn.antecedents import N_RULES
 from dhp.learn.cost import PaperCost
 from dhp.learn.critic import TSKCritic
-from dhp.learn.fuzzy import TSKController, blend, prestructure
+from dhp.learn.fuzzy import TSKController, blend, grafted, prestructure
 
 
 def _batch(n=40, seed=0):
@@ -258,3 +258,18 @@ def test_a_blend_acts_as_the_same_mean_of_its_controllers_actions():
     for wrong in ([0.5, 0.6], [1.2, -0.2], [1.0]):
         with pytest.raises(ValueError, match="blend's weights must be 2 non-negative numbers that sum to 1"):
             blend([a, a], wrong)
+
+
+def test_a_graft_takes_the_named_consequents_of_its_donor_and_keeps_the_rest():
+    """fuzzy.grafted: the donor's K0 in every rule, every other consequent the controller's own (so
+    its steering at zero errors and zero speed error is the donor's); unknown names refused."""
+    a, b = _controller(1), _controller(2)
+    g = grafted(a, b, ("K0",))
+    np.testing.assert_array_equal(g.gains[:, 0], b.gains[:, 0])
+    np.testing.assert_array_equal(g.gains[:, 1:], a.gains[:, 1:])
+    R, road = _batch()
+    R[:, [3, 4]] = 0.0  # on the road's line, heading along it: the steering is the biases' alone
+    np.testing.assert_allclose(g.forward(R, road)[0][:, 0], b.forward(R, road)[0][:, 0], rtol=1e-12)
+    assert not np.allclose(g.forward(R, road)[0][:, 0], a.forward(R, road)[0][:, 0])
+    with pytest.raises(ValueError, match="consequents to take must be some of"):
+        grafted(a, b, ("K9",))

@@ -40,7 +40,8 @@ one), the drive logs its commands and the wheels' measured angle; after ``estima
 seconds the surrogate's servo fits the dead time to them (:meth:`Servo.fit_dead_time`) and,
 where it differs from the surrogate's own and is at least ``switch_from`` periods, the drive
 goes on with the bank's controller ``bank_choice`` names for that dead time (the one tuned through
-it, but one period short at 3), frozen (event ``switched``):
+it, but one period short at 3), frozen (event ``switched``), with ``bank_biases="offline"`` its
+feedback gains beside the offline controller's steering biases:
 multiple-model adaptation, not a DHP update. A dead time that differs but is shorter goes back
 to the offline gains and stops learning (event ``frozen``): the surrogate's derivatives do not
 hold that delay.
@@ -67,13 +68,14 @@ from dhp.evaluate.rls import RecursiveLeastSquares, RLSConfig
 from dhp.evaluate.rollout import Recorder, Trace, drive_surrogate
 from dhp.learn.cost import PaperCost
 from dhp.learn.critic import TSKCritic
-from dhp.learn.fuzzy import TSKController, blend
+from dhp.learn.fuzzy import TSKController, grafted
 from dhp.learn.train import DHPConfig, TrainingDiverged, dhp_step
 from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, Transition
 from dhp.surrogate.servo import MAX_DEAD_TIME
 from tasks.interface import ACTION_SPEC
 
 DERIVATIVES = ("surrogate", "rls")
+BANK_BIASES = ("bank", "offline")
 
 
 @dataclass(frozen=True)
@@ -108,9 +110,12 @@ class AdaptConfig:
     # more than 0.1 m worse than frozen, against 185 and 189 with 3 and 1 case (README, Robustness). Measured
     # on the main job's bank: another bank's tunings may want another choice (a --drive delayed run's did)
     bank_choice: tuple[int, ...] = (0, 1, 2, 2, 4, 5)
-    # the offline controller's share of the switched controller's gains, the bank's the rest (0: the bank's
-    # controller alone): the bank's tunings hold the dead time and the offline one the grip (README, Robustness)
-    bank_blend: float = 0.0
+    # whose steering biases K0 (each rule's feedforward steer) the switched controller drives with: "offline"
+    # (the offline controller's, the bank's feedback gains beside them) or "bank" (the bank's controller as
+    # tuned). The dead time bounds the feedback loop, not the feedforward; the bank's tunings through a dead
+    # time leave their biases near the pre-structuring and lose low-grip cars to the offline controller
+    # (README, Robustness)
+    bank_biases: str = "bank"
     # the one-step prediction error (beta rad, y_e m, psi_e rad) the surrogate must miss by, averaged over
     # window, before learning starts (None: from the first step); about 3x the nominal car's worst over the
     # 15 validation roads (0.09 mrad, 0.11 mm, 0.021 mrad); 197 of the 200-case sweep miss by more (README)
@@ -147,8 +152,8 @@ class AdaptConfig:
                 isinstance(d, int) and 0 <= d <= MAX_DEAD_TIME for d in self.bank_choice)):
             raise ValueError(f"bank_choice must be {MAX_DEAD_TIME + 1} dead times in [0, {MAX_DEAD_TIME}] periods, one "
                              f"per measured dead time 0-{MAX_DEAD_TIME}, got {self.bank_choice!r}")
-        if not (isinstance(self.bank_blend, (int, float)) and 0.0 <= self.bank_blend < 1.0):
-            raise ValueError(f"bank_blend must be the offline controller's share in [0, 1), got {self.bank_blend!r}")
+        if self.bank_biases not in BANK_BIASES:
+            raise ValueError(f"bank_biases must be one of {BANK_BIASES}, got {self.bank_biases!r}")
         if self.dead_zone is not None and not (len(self.dead_zone) == 3 and all(
                 np.isfinite(z) and z > 0 for z in self.dead_zone)):
             raise ValueError(f"dead_zone must be None or three positive errors (beta rad, y_e m, psi_e rad), "
@@ -423,7 +428,7 @@ def _measured(servo, plant: MuJoCoPlant, config: AdaptConfig, offline: TSKContro
     """What the dead time the drive so far measures asks for: ``(kind, controller, detail)`` with
     ``kind`` None (the surrogate's own dead time: the drive goes on as it was), ``"switched"``
     (at least ``config.switch_from`` periods: the bank's controller ``config.bank_choice`` names
-    for it, blended with the ``offline`` controller by ``config.bank_blend``) or ``"frozen"``
+    for it, with the ``offline`` controller's steering biases if ``config.bank_biases`` says so) or ``"frozen"``
     (another dead time below ``switch_from``: the offline gains, learning stopped)."""
     previews = offline.previews
     dead, errors = servo.fit_dead_time(np.array(plant.commands), np.array(plant.angles))
@@ -440,9 +445,9 @@ def _measured(servo, plant: MuJoCoPlant, config: AdaptConfig, offline: TSKContro
         raise ValueError(f"the bank's controller for {tuned_through} periods looks ahead {chosen.previews}, the "
                          f"drive's task {previews}: tune the bank with the run's own settings")
     detail += f": {bank_file(config.bank, tuned_through)}"
-    if config.bank_blend > 0:
-        chosen = blend([chosen, offline], [1.0 - config.bank_blend, config.bank_blend])
-        detail += f", blended with the offline controller ({config.bank_blend:g} of its gains)"
+    if config.bank_biases == "offline":
+        chosen = grafted(chosen, offline, ("K0",))
+        detail += ", with the offline controller's steering biases"
     return "switched", chosen, detail
 
 

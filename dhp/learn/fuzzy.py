@@ -345,13 +345,32 @@ def blend(controllers: list[TSKController], weights: list[float] | None = None) 
                          f"got {weights!r}")
     first = controllers[0]
     for other in controllers[1:]:
-        for what, mine, theirs in (
-                ("antecedents", (first.antecedents.sigma_rho, first.antecedents.sigma_v),
-                 (other.antecedents.sigma_rho, other.antecedents.sigma_v)),
-                ("speed law", first.metadata.get("speed_law"), other.metadata.get("speed_law")),
-                ("look-aheads", first.previews, other.previews)):
-            if mine != theirs:
-                raise ValueError(f"blend: controllers of one structure only; their {what} differ "
-                                 f"({mine!r} against {theirs!r})")
+        _one_structure("blend", first, other)
     gains = sum(w * c.gains for w, c in zip(weights, controllers))
     return TSKController(gains, first.antecedents, copy.deepcopy(first.metadata))
+
+
+def grafted(controller: TSKController, donor: TSKController, names: tuple[str, ...] = ("K0",)) -> TSKController:
+    """``controller`` with ``donor``'s consequents ``names`` (of ``GAIN_NAMES``) in every rule, the
+    rest its own; one structure only (as :func:`blend`). Its metadata is a copy of ``controller``'s."""
+    unknown = [n for n in names if n not in GAIN_NAMES]
+    if unknown or not names:
+        raise ValueError(f"grafted: consequents to take must be some of {GAIN_NAMES}, got {names!r}")
+    _one_structure("grafted", controller, donor)
+    gains = controller.gains.copy()
+    columns = [GAIN_NAMES.index(n) for n in names]
+    gains[:, columns] = donor.gains[:, columns]
+    return TSKController(gains, controller.antecedents, copy.deepcopy(controller.metadata))
+
+
+def _one_structure(what: str, first: TSKController, other: TSKController) -> None:
+    """Refuses two controllers whose consequents mean different things: other antecedents, speed
+    law or look-aheads."""
+    for part, mine, theirs in (
+            ("antecedents", (first.antecedents.sigma_rho, first.antecedents.sigma_v),
+             (other.antecedents.sigma_rho, other.antecedents.sigma_v)),
+            ("speed law", first.metadata.get("speed_law"), other.metadata.get("speed_law")),
+            ("look-aheads", first.previews, other.previews)):
+        if mine != theirs:
+            raise ValueError(f"{what}: controllers of one structure only; their {part} differ "
+                             f"({mine!r} against {theirs!r})")
