@@ -302,3 +302,24 @@ def test_a_case_adapting_made_worse_is_recorded_with_its_frozen_drive_beside(tmp
     names = [v.name for v in views(blueprint([result], []).root_container)]
     plots = [str(n) for n in names if str(n).startswith("y_e")]
     assert plots and all("adapting, MuJoCo red, frozen controller, MuJoCo orange" in n for n in plots), names
+
+
+def test_the_low_grip_example_picks_the_cases_adapting_made_worse_and_refuses_unknown_ones(tmp_path):
+    """examples.switch_at_low_grip: its default cases are those more than 0.1 m worse adapting than
+    frozen (not those worse by less, nor better); a case the sweep lacks is refused by index."""
+    from dataclasses import asdict
+
+    from dhp.evaluate.sweep import nominal_case
+    from examples.switch_at_low_grip import main, worse_cases
+
+    def case(i, ye):
+        return {"case": {"index": i}, "metrics": {"max_abs_ye": ye}}
+
+    doc = {"cases": [case(0, 0.2), case(1, 0.3), case(2, 0.5)],
+           "adapting": {"cases": [case(0, 0.31), case(1, 0.39), case(2, 0.2)]}}
+    assert worse_cases(doc) == [0]
+    assert worse_cases({"cases": doc["cases"]}) == []  # a frozen sweep: nothing to explain
+    real = tmp_path / "sweep.json"
+    real.write_text(json.dumps({"cases": [{"case": asdict(nominal_case()), "metrics": {}}]}))
+    with pytest.raises(SystemExit, match=r"cases \[7\] are not in .*sweep.json \(0-0\)"):
+        main(["--run", str(tmp_path), "--bank", str(tmp_path), "--sweep", str(real), "--cases", "7"])

@@ -1,0 +1,69 @@
+"""Why a bank switch can harm a low-grip car: the cases an adapting sweep made worse than frozen,
+driven frozen in MuJoCo by the run's controller and by every controller of its bank (as tuned, and
+with the run's steering biases, ``AdaptConfig.bank_biases="offline"``), each at the case's grip
+and again with the grip restored (friction 1.0, every other perturbation as drawn).
+
+    python -m examples.switch_at_low_grip --run RUN --bank RUN/bank --sweep SWEEP/sweep.json [--cases 42,59]
+
+Without ``--cases``: the sweep's cases more than 0.1 m worse adapting than frozen. Prints max |y_e|
+in m ("x": crashed), one row per case and grip; about 20 s for six cases on two cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+from dhp import io
+from dhp.evaluate import sweep
+from dhp.evaluate.adapt import load_bank
+from dhp.learn.fuzzy import TSKController, grafted
+
+
+def drivers(run: Path, bank: str) -> dict[str, TSKController]:
+    """The run's controller, then each bank controller as tuned (``b0``-``b5``) and with the run's
+    steering biases (``b0+``-``b5+``)."""
+    offline = TSKController.load(run / "controller.json")
+    tuned = load_bank(bank)
+    return {"frozen": offline, **{f"b{d}": c for d, c in tuned.items()},
+            **{f"b{d}+": grafted(c, offline, ("K0",)) for d, c in tuned.items()}}
+
+
+def worse_cases(doc: dict, margin: float = 0.1) -> list[int]:
+    """The cases of a sweep.json whose adapting max |y_e| exceeds the frozen one's by ``margin``."""
+    frozen = {c["case"]["index"]: c["metrics"]["max_abs_ye"] for c in doc["cases"]}
+    return [c["case"]["index"] for c in doc.get("adapting", {}).get("cases", [])
+            if c["metrics"]["max_abs_ye"] - frozen[c["case"]["index"]] > margin]
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", type=Path, required=True, help="a run directory (controller.json)")
+    ap.add_argument("--bank", required=True, help="its bank (dhpcar bank --run RUN)")
+    ap.add_argument("--sweep", type=Path, required=True, help="a sweep.json of dhpcar sweep --adapt on that bank")
+    ap.add_argument("--cases", help="case indices, comma-separated [default: the sweep's worse cases]")
+    args = ap.parse_args(argv)
+    doc = io.read_json(args.sweep)
+    by_index = {c["case"]["index"]: sweep.Case(**c["case"]) for c in doc["cases"]}
+    picked = [int(i) for i in args.cases.split(",")] if args.cases else worse_cases(doc)
+    unknown = [i for i in picked if i not in by_index]
+    if unknown:
+        raise SystemExit(f"cases {unknown} are not in {args.sweep} (0-{len(by_index) - 1})")
+    if not picked:
+        raise SystemExit(f"no case of {args.sweep} is more than 0.1 m worse adapting than frozen")
+    cases = [by_index[i] for i in picked]
+    cases += [dataclasses.replace(c, friction=1.0) for c in cases]
+    ctrls = drivers(args.run, args.bank)
+    results = {name: sweep.run_frozen(cases, c.to_dict()) for name, c in ctrls.items()}
+    print("case  grip  delay  " + " ".join(f"{name:>6}" for name in ctrls))
+    for j, case in enumerate(cases):
+        cells = []
+        for name in ctrls:
+            m = results[name][j]["metrics"]
+            cells.append(f"{m['max_abs_ye']:5.2f}" + ("x" if m["crashed"] else " "))
+        print(f"{case.index:4d}  {case.friction:4.2f}  {case.steer_delay * 1e3:3.0f} ms " + " ".join(cells))
+
+
+if __name__ == "__main__":
+    main()
