@@ -112,9 +112,9 @@ class AdaptConfig:
     bank_choice: tuple[int, ...] = (0, 1, 2, 2, 4, 5)
     # whose steering biases K0 (each rule's feedforward steer) the switched controller drives with: "offline"
     # (the offline controller's, the bank's feedback gains beside them) or "bank" (the bank's controller as
-    # tuned). The dead time bounds the feedback loop, not the feedforward; the bank's tunings through a dead
-    # time leave their biases near the pre-structuring and lose low-grip cars to the offline controller
-    # (README, Robustness)
+    # tuned). The dead time bounds the feedback loop, not the feedforward, yet the tunings through a dead time
+    # leave smaller biases and track some low-grip cars wider than the offline controller. It helps the
+    # --drive-steer run's bank and not the default's (README, "The bank at low grip"): an option
     bank_biases: str = "bank"
     # the one-step prediction error (beta rad, y_e m, psi_e rad) the surrogate must miss by, averaged over
     # window, before learning starts (None: from the first step); about 3x the nominal car's worst over the
