@@ -13,7 +13,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 import tasks
-from dhp.app.record import blueprint, record_run
+from dhp.app.record import EYE_START, blueprint, record_run
 from dhp.evaluate.rollout import Camera
 from dhp.evaluate.validate import validate
 
@@ -74,3 +74,28 @@ def test_the_check_sees_an_empty_view(dataset):
     """The query of the old blueprint (a ``*`` mid-path) selects nothing; its fixed form does."""
     assert shown(dataset, ["+ validation/s_curve_03/*/y_e"]) == set()
     assert shown(dataset, ["+ validation/s_curve_03/mujoco/y_e"]) == {"/validation/s_curve_03/mujoco/y_e"}
+
+
+def test_each_3d_view_tracks_a_frame_that_puts_the_eye_tens_of_metres_from_the_car(recorded, dataset):
+    """Rerun starts tracking an entity with the eye at a distance set by its bounding box
+    (``record.EYE_START`` times its half-diagonal, measured in the viewer): each road's 3D view tracks
+    its chassis' eye frame, which the recording holds, centred on the car, and whose points put the eye
+    20-40 m away, as far as the blueprint's own eye position (the chassis geom, tracked before, put it
+    inside the car on every tab but the first)."""
+    import rerun.chunk as rc
+
+    scenes = [v for v in views(recorded[1].root_container) if isinstance(v, rrb.Spatial3DView)]
+    assert len(scenes) == 2
+    chunks = rc.RrdReader(str(recorded[0])).stream().to_chunks()
+    for v in scenes:
+        (tracked,) = v.properties["EyeControls3D"].tracking_entity.as_arrow_array().to_pylist()
+        assert tracked == f"{v.origin}/mujoco/chassis/eye_frame" and shown(dataset, [f"+ {tracked}"])
+        (points,) = [c.to_record_batch().column("Points3D:positions").to_pylist()[0] for c in chunks
+                     if str(c.entity_path) == f"/{tracked}"]
+        points = np.array(points)
+        np.testing.assert_allclose(points.mean(axis=0), 0.0, atol=1e-9)  # centred on the chassis' origin
+        radius = np.linalg.norm(points.max(axis=0) - points.min(axis=0)) / 2
+        eye = v.properties["EyeControls3D"]
+        (position,), (target,) = eye.position.as_arrow_array().to_pylist(), eye.look_target.as_arrow_array().to_pylist()
+        first_tab = np.linalg.norm(np.subtract(position, target))  # where the car is not yet drawn
+        assert 20.0 <= EYE_START * radius <= 40.0 and EYE_START * radius == pytest.approx(first_tab, rel=1e-6)

@@ -50,6 +50,7 @@ def test_recording_verifies_and_holds_what_was_logged(tmp_path, results, hand_tu
     entities = {str(c.entity_path) for c in chunks}
     name = results[0].name
     for expected in (f"/world/{name}/road/centre", f"/world/{name}/mujoco/chassis/geom_0",
+                     f"/world/{name}/mujoco/chassis/eye_frame",
                      f"/world/{name}/mujoco/wheel_fl/geom_1", f"/world/{name}/surrogate/car",
                      f"/validation/{name}/mujoco/y_e", f"/validation/{name}/surrogate/kappa",
                      f"/validation/{name}/mujoco/firing/rule_12", f"/validation/{name}/mujoco/critic/lambda_y_e",

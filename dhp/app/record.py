@@ -6,7 +6,8 @@ Layout of entity paths (they group themselves in the viewer):
   surface just above the viewer's grid, the centre line dashed as MuJoCo draws it
 * ``world/<road>/mujoco/{chassis,wheel_*}``: MuJoCo body poses every ``POSE_EVERY`` steps, drawn with
   the MJCF's own visual geoms (solid; the wheels' rims show them steer and spin)
-  (MuJoCo quaternions are w,x,y,z; Rerun's are x,y,z,w: converted here)
+  (MuJoCo quaternions are w,x,y,z; Rerun's are x,y,z,w: converted here); ``chassis/eye_frame``: two
+  transparent points the 3D view's eye tracks (``EYE_FRAME``)
 * ``world/<road>/surrogate/car``: the surrogate's car, a wireframe outline
 * ``world/<road>/<label>/car`` and ``validation/<road>/<label>/...``: further surrogate
   traces shown beside (``RoadResult.beside``; ``optimal`` in the comparison: J*)
@@ -112,7 +113,25 @@ def car_geoms(vehicle=None) -> dict:
     return out
 
 
+# Where the 3D view's eye sits from the car it follows (m: behind, left, above), about 25 m away.
+EYE_OFFSET = (-21.0, -11.0, 8.5)
+# The eye follows an invisible frame around the chassis. When Rerun starts tracking an entity it moves the
+# eye to a distance set by the entity's bounding box (re_view_spatial's eye: "1.5x the bounding-sphere
+# radius"; the blueprint's position holds only where the entity is not drawn yet, as on the first tab
+# opened), so tracking the chassis itself put the eye inside the 4 m car on every other tab. Measured in the
+# viewer (rrd-screenshot, the pinned rerun-sdk): the eye starts EYE_START times the frame's half-diagonal
+# away. Two transparent points at EYE_FRAME's half-extents (m, the chassis frame) put it EYE_OFFSET's
+# distance away on every tab.
+EYE_START = 4.5
+EYE_FRAME = tuple(float(x) for x in np.array([16.0, 10.0, 6.5]) * np.linalg.norm(EYE_OFFSET)
+                  / (EYE_START * np.linalg.norm([16.0, 10.0, 6.5])))
+
+
 def _mujoco_car(rec, base: str, trace) -> None:
+    if "chassis" in trace.bodies:
+        corner = np.array(EYE_FRAME)
+        rec.log(f"{base}/chassis/eye_frame", rr.Points3D([-corner, corner], colors=[[0, 0, 0, 0]], radii=0.01),
+                static=True)
     for body, pose in trace.bodies.items():
         for j, (kind, size, centre, quat, rgba) in enumerate(car_geoms(trace.vehicle)[body]):
             rgba = [*rgba[:3], 255]
@@ -218,12 +237,12 @@ def _road_tab(r) -> rrb.Container:
     if r.series:
         plots.append(rrb.TimeSeriesView(origin=f"validation/{name}/series", name=", ".join(r.series) + " over time",
                                         plot_legend=rrb.PlotLegend(visible=True)))
-    # The eye follows the chassis' first geom: tracking needs an entity that draws something.
+    # The eye follows the chassis' eye frame (EYE_FRAME): tracking needs an entity that draws something.
     scene = rrb.Spatial3DView(
         origin=f"world/{name}", name=f"{name}: " + ", ".join(
             [f"{label('mujoco')} car (solid)"] + [f"{label(p)} (outline)" for p in plants if p != "mujoco"]),
-        eye_controls=rrb.EyeControls3D(tracking_entity=f"world/{name}/mujoco/chassis/geom_0",
-                                       position=[-30.0, -16.0, 12.0], look_target=[0.0, 0.0, 0.0],
+        eye_controls=rrb.EyeControls3D(tracking_entity=f"world/{name}/mujoco/chassis/eye_frame",
+                                       position=list(EYE_OFFSET), look_target=[0.0, 0.0, 0.0],
                                        eye_up=[0.0, 0.0, 1.0]))
     left = [scene]
     if r.mujoco.frames is not None and len(r.mujoco.frames):
