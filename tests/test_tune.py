@@ -272,7 +272,7 @@ def test_with_candidates_the_tuning_that_drives_the_selection_roads_best_is_kept
 def test_keep_mean_keeps_the_candidates_mean_controller_and_critic(tmp_path, monkeypatch, hand_tuned):
     """keep="mean": the controller kept is the mean of the candidates' gains and the critic the
     mean of their critics' weights (each candidate's own, recorded), and the seeds averaged are
-    recorded; "best" (the default) keeps one candidate's."""
+    recorded (and named in the training figures); "best" (the default) keeps one candidate's."""
     from dhp.app import stages
 
     real, critics = stages.tune, {}
@@ -298,6 +298,9 @@ def test_keep_mean_keeps_the_candidates_mean_controller_and_critic(tmp_path, mon
     np.testing.assert_allclose(ctrl.metadata["critic"]["weights"], (critics[0] + critics[1]) / 2)
     saved = TSKController.load(tmp_path / "mean" / "controller.json")
     np.testing.assert_allclose(saved.gains, expected)
+    # the training figures draw one candidate's training: their name says whose, and what was kept
+    assert stages.training_name("U2", best) == "U2"
+    assert stages.training_name("U2", ctrl) == f"U2, seed {ctrl.metadata['seed']}'s training (the mean of 0, 1 kept)"
     with pytest.raises(ValueError, match=r"keep must be one of \('best', 'mean'\), got 'all'"):
         TuneConfig(keep="all")
 

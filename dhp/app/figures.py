@@ -83,7 +83,7 @@ def rule_visitation(visitation: dict[str, np.ndarray], path: Path) -> Path:
             for (iv, ir), value in np.ndenumerate(grid):
                 ax.text(RHO_CENTRES[ir], V_CENTRES[iv], f"{value:.0f}", ha="center", va="center", fontsize=8,
                         color="white" if value < 0.5 * grid.max() else "black")
-            ax.set_title(f"{name}: {title}")
+            ax.set_title(f"{name}:{chr(10) if len(name) > 12 else ' '}{title}")  # a long name on its own line
             ax.set_xlabel("rule rho_hat centre (rad/s)")
             ax.set_ylabel("rule velocity centre (m/s)")
             fig.colorbar(im, ax=ax, label="s of full firing")

@@ -341,13 +341,24 @@ def mean_of_tunings(results: list[TuneResult]) -> TuneResult:
     return dataclasses.replace(first, controller=blend([r.controller for r in results]), critic=critic)
 
 
+def training_name(cost: str, controller: TSKController) -> str:
+    """A training figure's name for ``cost``: where the controller kept is its candidates' mean
+    (``TuneConfig.keep = "mean"``), the training drawn is one candidate's, and the name says whose."""
+    seeds = controller.metadata.get("training", {}).get("mean_of_seeds")
+    if not seeds:
+        return cost
+    return (f"{cost}, seed {controller.metadata.get('seed')}'s training (the mean of "
+            f"{', '.join(str(s) for s in seeds)} kept)")
+
+
 def tuning_figures(results: dict[str, tuple[TSKController, TuneResult, dict]], out: Path) -> list[Path]:
     """The paper's training figures for the costs that were tuned (U1 and/or U2)."""
+    names = {c: training_name(c, r[0]) for c, r in results.items()}
     paths = [
-        figures.training_lateral_error({c: r[1].y_e for c, r in results.items()}, CONTROL_TIMESTEP,
+        figures.training_lateral_error({names[c]: r[1].y_e for c, r in results.items()}, CONTROL_TIMESTEP,
                                        out / "figures" / "training_lateral_error.png"),
         figures.kpsi_by_velocity({c: r[0].gains for c, r in results.items()}, out / "figures" / "kpsi_by_velocity.png"),
-        figures.rule_visitation({c: r[1].visitation for c, r in results.items()},
+        figures.rule_visitation({names[c]: r[1].visitation for c, r in results.items()},
                                 out / "figures" / "rule_visitation.png"),
     ]
     evaluation = next(iter(results.values()))[2]
