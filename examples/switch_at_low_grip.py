@@ -30,11 +30,10 @@ def drivers(run: Path, bank: str) -> dict[str, TSKController]:
             **{f"b{d}+": grafted(c, offline, ("K0",)) for d, c in tuned.items()}}
 
 
-def worse_cases(doc: dict, margin: float = 0.1) -> list[int]:
-    """The cases of a sweep.json whose adapting max |y_e| exceeds the frozen one's by ``margin``."""
-    frozen = {c["case"]["index"]: c["metrics"]["max_abs_ye"] for c in doc["cases"]}
-    return [c["case"]["index"] for c in doc.get("adapting", {}).get("cases", [])
-            if c["metrics"]["max_abs_ye"] - frozen[c["case"]["index"]] > margin]
+def worse_cases(doc: dict) -> list[int]:
+    """The cases a sweep.json records as more than 0.1 m worse adapting than frozen (its adapting
+    summary's ``cases_worse``, as ``dhpcar sweep --adapt`` writes it); none for a frozen sweep."""
+    return list(doc.get("adapting", {}).get("summary", {}).get("cases_worse", []))
 
 
 def main(argv: list[str] | None = None) -> None:

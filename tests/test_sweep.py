@@ -305,8 +305,9 @@ def test_a_case_adapting_made_worse_is_recorded_with_its_frozen_drive_beside(tmp
 
 
 def test_the_low_grip_example_picks_the_cases_adapting_made_worse_and_refuses_unknown_ones(tmp_path):
-    """examples.switch_at_low_grip: its default cases are those more than 0.1 m worse adapting than
-    frozen (not those worse by less, nor better); a case the sweep lacks is refused by index."""
+    """examples.switch_at_low_grip: its default cases are those the sweep recorded as more than 0.1 m
+    worse adapting than frozen (not those worse by less, nor better); a case the sweep lacks is refused
+    by index."""
     from dataclasses import asdict
 
     from dhp.evaluate.sweep import nominal_case
@@ -316,7 +317,8 @@ def test_the_low_grip_example_picks_the_cases_adapting_made_worse_and_refuses_un
         return {"case": {"index": i}, "metrics": {"max_abs_ye": ye}}
 
     doc = {"cases": [case(0, 0.2), case(1, 0.3), case(2, 0.5)],
-           "adapting": {"cases": [case(0, 0.31), case(1, 0.39), case(2, 0.2)]}}
+           "adapting": {"cases": [case(0, 0.31), case(1, 0.39), case(2, 0.2)],
+                        "summary": {"cases_worse_by_over_0.1_m": 1, "cases_worse": [0]}}}
     assert worse_cases(doc) == [0]
     assert worse_cases({"cases": doc["cases"]}) == []  # a frozen sweep: nothing to explain
     real = tmp_path / "sweep.json"

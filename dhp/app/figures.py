@@ -77,13 +77,14 @@ def rule_visitation(visitation: dict[str, np.ndarray], path: Path) -> Path:
     for row, (name, seconds) in zip(axes, visitation.items()):
         extent = [RHO_CENTRES[0] - 0.05, RHO_CENTRES[-1] + 0.05, V_CENTRES[0] - 2.5, V_CENTRES[-1] + 2.5]
         parts = ((row[0], 0, "steering rules (fire on rho_hat)"), (row[1], 1, "speed rules (rho_ahead)"))
+        sep = "\n" if len(name) > 12 else " "  # a long name (a mean's training: stages.training_name) on its own line
         for ax, part, title in parts:
             grid = np.asarray(seconds)[part].reshape(len(V_CENTRES), len(RHO_CENTRES))
             im = ax.imshow(grid, origin="lower", cmap="viridis", aspect="auto", extent=extent)
             for (iv, ir), value in np.ndenumerate(grid):
                 ax.text(RHO_CENTRES[ir], V_CENTRES[iv], f"{value:.0f}", ha="center", va="center", fontsize=8,
                         color="white" if value < 0.5 * grid.max() else "black")
-            ax.set_title(f"{name}:{chr(10) if len(name) > 12 else ' '}{title}")  # a long name on its own line
+            ax.set_title(f"{name}:{sep}{title}")
             ax.set_xlabel("rule rho_hat centre (rad/s)")
             ax.set_ylabel("rule velocity centre (m/s)")
             fig.colorbar(im, ax=ax, label="s of full firing")

@@ -123,8 +123,8 @@ EYE_OFFSET = (-21.0, -11.0, 8.5)
 # away. Two transparent points at EYE_FRAME's half-extents (m, the chassis frame) put it EYE_OFFSET's
 # distance away on every tab.
 EYE_START = 4.5
-EYE_FRAME = tuple(float(x) for x in np.array([16.0, 10.0, 6.5]) * np.linalg.norm(EYE_OFFSET)
-                  / (EYE_START * np.linalg.norm([16.0, 10.0, 6.5])))
+_EYE_SHAPE = np.array([16.0, 10.0, 6.5])  # the frame's proportions (m, forward, left, up)
+EYE_FRAME = tuple(float(x) for x in _EYE_SHAPE * np.linalg.norm(EYE_OFFSET) / (EYE_START * np.linalg.norm(_EYE_SHAPE)))
 
 
 def _mujoco_car(rec, base: str, trace) -> None:
