@@ -11,7 +11,7 @@ import pytest
 import rerun.chunk as rc
 
 import tasks
-from dhp.evaluate.adapt import AdaptConfig, adapt_drive, with_rates
+from dhp.evaluate.adapt import AdaptConfig, adapt_drive, measured_dead_time, with_rates
 from dhp.learn.fuzzy import TSKController
 from dhp.learn.train import DHPConfig
 
@@ -344,6 +344,7 @@ def test_with_a_bank_the_drive_measures_the_steering_dead_time_and_switches_to_i
         events = [e for e in res.events if e["kind"] == "switched"]
         if switched:
             assert len(events) == 1 and events[0]["detail"].startswith("dead time 4 periods measured")
+            assert measured_dead_time(events[0]) == 4  # as a sweep.json's reader finds it
             assert events[0]["time"] == pytest.approx(1.0, abs=0.05)
             np.testing.assert_array_equal(res.controller.gains[:, 2], 0.8 * controller.gains[:, 2])
             assert np.all(res.gains[-1] == res.gains[60])  # frozen after the switch
@@ -356,6 +357,8 @@ def test_with_a_bank_the_drive_measures_the_steering_dead_time_and_switches_to_i
                        sensed=sensed, critic=TSKCritic(controller.antecedents, r_scale=scales(params.servo.n_states)))
     (event,) = [e for e in late.events if e["kind"] in ("switched", "frozen")]  # 4 periods, below switch_from 5
     assert event["kind"] == "frozen" and "dead time 4 periods measured" in event["detail"]
+    assert measured_dead_time(event) == 4
+    assert measured_dead_time({"kind": "rollback", "detail": "dead time 4 periods measured"}) is None
     np.testing.assert_array_equal(late.controller.gains, controller.gains)  # the offline gains, learning stopped
     env, applied, sensed = sweep._case_env(case, controller, None, None)
     short = adapt_drive(env, controller, params=params, config=replace(config, bank_choice=(0, 1, 2, 3, 3, 5)),
@@ -427,3 +430,29 @@ def test_a_library_model_that_predicts_the_car_better_takes_over(controller, tmp
         AdaptConfig(library=(str(tmp_path / "nowhere.json"),))
     with pytest.raises(ValueError, match=r"library_ratio must be in \(0, 1\], got 0"):
         AdaptConfig(library_ratio=0)
+
+
+def test_the_prediction_example_drives_the_controller_the_switch_took(controller, tmp_path):
+    """examples.predict_the_switch on one switched case: the surrogate told the case's car drives the
+    offline controller and the bank's controller ``bank_choice`` names for the measured dead time: at 5
+    periods (a bank copy of the offline gains) the two predictions are the same drive; at 4 (the bank's
+    heading gains 0.8x) they differ; the frozen drive is told the dead time measured; MuJoCo's figures
+    are the sweep's, inf where it crashed."""
+    from dhp.evaluate.adapt import MEASURED
+    from dhp.evaluate.sweep import make_cases
+    from examples.predict_the_switch import predict
+
+    bank = _bank(tmp_path / "bank", controller)
+    drawn = make_cases(2, seed=0)[1].__dict__
+    rows = {}
+    for dead in (4, 5):
+        event = {"kind": "switched", "detail": MEASURED.format(dead) + " (0.3 mrad rms): the bank's"}
+        doc = {"cases": [{"case": drawn, "metrics": {"crashed": True, "max_abs_ye": 1.6, "passed": False}}],
+               "adapting": {"config": AdaptConfig(bank=bank).to_dict(),
+                            "cases": [{"case": drawn, "metrics": {"crashed": False, "max_abs_ye": 0.3, "passed": True},
+                                       "adapted": {"events": [event]}}]}}
+        (rows[dead],) = predict(doc, "sweep.json", controller)
+    assert rows[5].predicted_bank == rows[5].predicted_frozen
+    assert rows[4].predicted_bank != rows[4].predicted_frozen
+    assert rows[4].predicted_frozen != rows[5].predicted_frozen  # the surrogate is told the dead time measured
+    assert (rows[4].frozen, rows[4].adapting, rows[4].dead_time) == (np.inf, 0.3, 4)

@@ -325,3 +325,46 @@ def test_the_low_grip_example_picks_the_cases_adapting_made_worse_and_refuses_un
     real.write_text(json.dumps({"cases": [{"case": asdict(nominal_case()), "metrics": {}}]}))
     with pytest.raises(SystemExit, match=r"cases \[7\] are not in .*sweep.json \(0-0\)"):
         main(["--run", str(tmp_path), "--bank", str(tmp_path), "--sweep", str(real), "--cases", "7"])
+
+
+def test_the_low_grip_example_takes_one_perturbation_away_at_a_time():
+    """examples.switch_at_low_grip --without: each variant is the case with that one perturbation at the
+    nominal car's value and every other as drawn; an unknown one is refused by name."""
+    from examples.switch_at_low_grip import without
+
+    case = make_cases(3, seed=4)[2]
+    for field, nominal in (("gust", 0.0), ("friction", 1.0), ("cg_shift", 0.0)):
+        taken = without(case, field)
+        assert getattr(taken, field) == nominal != getattr(case, field)
+        assert replace(taken, **{field: getattr(case, field)}) == case
+    with pytest.raises(SystemExit, match="unknown perturbation 'grip'; known: mass_scale, cg_shift, friction"):
+        without(case, "grip")
+
+
+def test_the_prediction_example_reads_the_bank_switches_and_scores_its_rule():
+    """examples.predict_the_switch: only a bank's switches count (not a library's, not a freeze), with
+    the dead time their event measured; the rule switches where the predicted bank beats the predicted
+    frozen drive by the margin, and is scored by MuJoCo's adapting drive where it switches, by the
+    frozen one where not."""
+    import math
+
+    from dhp.evaluate.adapt import MEASURED
+    from examples.predict_the_switch import Switched, crash_table, score, switched_cases
+
+    def case(i, events=()):
+        return {"case": {"index": i}, "metrics": {}, "adapted": {"events": list(events)}}
+
+    doc = {"cases": [case(0), case(1), case(2)],
+           "adapting": {"cases": [
+               case(0, [{"kind": "switched", "detail": MEASURED.format(3) + " (0.2 mrad rms): bank/dead_time_2"}]),
+               case(1, [{"kind": "switched", "detail": "the library's c.json predicts the car"}]),
+               case(2, [{"kind": "frozen", "detail": MEASURED.format(1) + ": below switch_from 3"}])]}}
+    (picked,) = switched_cases(doc)
+    assert picked[0]["case"]["index"] == 0 and picked[2] == 3
+    inf = math.inf
+    rows = [Switched("s", 0, 0.7, 3, 0.5, 0.2, 0.25, 0.40, True, True),  # switched, MuJoCo 0.15 m worse
+            Switched("s", 1, 0.9, 4, inf, 0.3, inf, 0.30, False, True),  # switched, rescued
+            Switched("s", 2, 0.7, 3, 0.3, 0.6, 0.2, 1.20, True, False)]  # switched only with a 0.4 m margin
+    assert score(rows, 0.0) == {"switched": 2, "passed": 3, "worse": 1}
+    assert score(rows, 0.4) == {"switched": 3, "passed": 2, "worse": 2}
+    assert crash_table(rows) == {(True, True): 1, (True, False): 0, (False, True): 0, (False, False): 2}

@@ -424,31 +424,51 @@ def _recognised(library: ModelLibrary | None, own: list, config: AdaptConfig):
                                        f"{config.window:g} s); it drives on, frozen")
 
 
+MEASURED = "dead time {} periods measured"  # how a bank event's detail begins (measured_dead_time reads it)
+
+
+def measured_dead_time(event: dict) -> int | None:
+    """The dead time a bank's ``switched`` or ``frozen`` event (``AdaptResult.events``, as a sweep.json
+    keeps them) measured, in periods; None for any other event (a library's switch, a rollback)."""
+    head, _, tail = MEASURED.partition("{}")
+    detail = event.get("detail", "")
+    if event.get("kind") not in ("switched", "frozen") or not detail.startswith(head):
+        return None
+    digits = detail[len(head):].partition(tail)[0]
+    return int(digits) if digits.isdigit() else None
+
+
+def bank_controller(config: AdaptConfig, dead: int, offline: TSKController) -> tuple[TSKController, str]:
+    """The controller a bank switch takes for a measured dead time of ``dead`` periods: the bank's
+    controller ``config.bank_choice`` names for it, with the ``offline`` controller's steering biases
+    if ``config.bank_biases`` says so; and the words saying which."""
+    tuned_through = config.bank_choice[dead]
+    chosen = load_bank(config.bank)[tuned_through]
+    if chosen.previews != offline.previews:
+        raise ValueError(f"the bank's controller for {tuned_through} periods looks ahead {chosen.previews}, the "
+                         f"drive's task {offline.previews}: tune the bank with the run's own settings")
+    detail = f"{bank_file(config.bank, tuned_through)}"
+    if config.bank_biases == "offline":
+        chosen = grafted(chosen, offline, ("K0",))
+        detail += ", with the offline controller's steering biases"
+    return chosen, detail
+
+
 def _measured(servo, plant: MuJoCoPlant, config: AdaptConfig, offline: TSKController):
     """What the dead time the drive so far measures asks for: ``(kind, controller, detail)`` with
     ``kind`` None (the surrogate's own dead time: the drive goes on as it was), ``"switched"``
-    (at least ``config.switch_from`` periods: the bank's controller ``config.bank_choice`` names
-    for it, with the ``offline`` controller's steering biases if ``config.bank_biases`` says so) or ``"frozen"``
+    (at least ``config.switch_from`` periods: :func:`bank_controller`) or ``"frozen"``
     (another dead time below ``switch_from``: the offline gains, learning stopped)."""
-    previews = offline.previews
     dead, errors = servo.fit_dead_time(np.array(plant.commands), np.array(plant.angles))
-    detail = (f"dead time {dead} periods measured ({errors[dead] * 1e3:.2f} mrad rms; "
+    detail = (f"{MEASURED.format(dead)} ({errors[dead] * 1e3:.2f} mrad rms; "
               f"{errors[servo.dead_time] * 1e3:.2f} at the surrogate's {servo.dead_time})")
     if dead == servo.dead_time:
         return None, None, detail
     if dead < config.switch_from:
         return "frozen", None, detail + (f": below switch_from {config.switch_from}, the offline gains, "
                                          f"learning stopped")
-    tuned_through = config.bank_choice[dead]
-    chosen = load_bank(config.bank)[tuned_through]
-    if chosen.previews != previews:
-        raise ValueError(f"the bank's controller for {tuned_through} periods looks ahead {chosen.previews}, the "
-                         f"drive's task {previews}: tune the bank with the run's own settings")
-    detail += f": {bank_file(config.bank, tuned_through)}"
-    if config.bank_biases == "offline":
-        chosen = grafted(chosen, offline, ("K0",))
-        detail += ", with the offline controller's steering biases"
-    return "switched", chosen, detail
+    chosen, which = bank_controller(config, dead, offline)
+    return "switched", chosen, f"{detail}: {which}"
 
 
 _HALF_RANGE = (np.asarray(ACTION_SPEC.maximum) - np.asarray(ACTION_SPEC.minimum)) / 2.0

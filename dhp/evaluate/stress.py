@@ -82,6 +82,14 @@ def delayed(policy_forward, steer: int, drive: int):
     return forward
 
 
+def stressed_drives(controller, params: BicycleParams, previews: dict, curves, stress: Stress,
+                    cost: str = "U2") -> list:
+    """Every road of ``curves`` driven once by ``controller`` (frozen) on the surrogate of ``params``
+    perturbed by ``stress``: one ``Trace`` per road."""
+    sur = make_surrogate(stress.params(params), **previews, curves=curves)
+    return drive_surrogate(sur, delayed(controller.policy, stress.steer_delay, stress.drive_delay), PaperCost(cost))
+
+
 def stress_sweep(controller, params: BicycleParams, previews: dict, curves, perturbations: list[Stress],
                  cost: str = "U2") -> dict:
     """Every road of ``curves`` driven by ``controller`` (frozen) under every perturbation, on the
@@ -89,8 +97,6 @@ def stress_sweep(controller, params: BicycleParams, previews: dict, curves, pert
     sweep's criterion (``dhp.evaluate.metrics.passes_sweep``)."""
     by_stress = []
     for stress in perturbations:
-        sur = make_surrogate(stress.params(params), **previews, curves=curves)
-        traces = drive_surrogate(sur, delayed(controller.policy, stress.steer_delay, stress.drive_delay),
-                                 PaperCost(cost))
+        traces = stressed_drives(controller, params, previews, curves, stress, cost)
         by_stress.append(int(sum(passes_sweep(road_metrics(tr, CONTROL_TIMESTEP)) for tr in traces)))
     return {"drives": len(perturbations) * len(curves), "passed": int(sum(by_stress)), "by_stress": by_stress}
