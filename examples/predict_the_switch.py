@@ -24,11 +24,11 @@ from dhp.app.config import from_dict
 from dhp.evaluate.adapt import AdaptConfig, bank_controller, measured_dead_time
 from dhp.evaluate.metrics import road_metrics
 from dhp.evaluate.stress import Stress, stressed_drives
+from dhp.evaluate.sweep import WORSE_BY, made_worse
 from dhp.learn.fuzzy import TSKController
 from tasks import road
 from tasks.interface import CONTROL_TIMESTEP
 
-WORSE = 0.1  # m: the sweep's "worse than frozen" (dhp.evaluate.sweep)
 MARGINS = (0.0, 0.1, 0.2)  # m: the rule's margins scored
 
 
@@ -46,6 +46,7 @@ class Switched:
     adapting: float
     frozen_passed: bool
     adapting_passed: bool
+    made_worse: bool  # adapting more than WORSE_BY worse than frozen (the sweep's rule)
 
 
 def worst(metrics: dict) -> float:
@@ -78,16 +79,17 @@ def predict(doc: dict, name: str, offline: TSKController) -> list[Switched]:
         predicted = [worst(road_metrics(stressed_drives(c, params, offline.previews, [road(case["road"])],
                                                         stress)[0], CONTROL_TIMESTEP)) for c in (offline, bank)]
         rows.append(Switched(name, case["index"], case["friction"], dead, *predicted, worst(fr["metrics"]),
-                             worst(ad["metrics"]), fr["metrics"]["passed"], ad["metrics"]["passed"]))
+                             worst(ad["metrics"]), fr["metrics"]["passed"], ad["metrics"]["passed"],
+                             made_worse(fr, ad)))
     return rows
 
 
 def score(rows: list[Switched], margin: float) -> dict:
-    """The rule at ``margin`` on ``rows``: cases switched, passed, and more than ``WORSE`` worse than frozen."""
+    """The rule at ``margin`` on ``rows``: cases switched, passed, and made worse than frozen."""
     picks = [r.predicted_bank < r.predicted_frozen + margin for r in rows]
     return {"switched": sum(picks),
             "passed": sum(r.adapting_passed if p else r.frozen_passed for r, p in zip(rows, picks)),
-            "worse": sum(p and r.adapting - r.frozen > WORSE for r, p in zip(rows, picks))}
+            "worse": sum(p and r.made_worse for r, p in zip(rows, picks))}
 
 
 def crash_table(rows: list[Switched]) -> dict[tuple[bool, bool], int]:
@@ -119,7 +121,7 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit("no case of these sweeps switched to the bank")
     print("sweep / case / grip / dead time (periods) / max |y_e| m: predicted frozen, bank; MuJoCo frozen, adapting")
     for r in rows:
-        if args.all or r.adapting - r.frozen > WORSE:
+        if args.all or r.made_worse:
             print(f"{r.sweep} {r.index:4d} {r.friction:5.2f} {r.dead_time:2d} {_ye(r.predicted_frozen)} "
                   f"{_ye(r.predicted_bank)}   {_ye(r.frozen)} {_ye(r.adapting)}")
     table = crash_table(rows)
@@ -127,12 +129,12 @@ def main(argv: list[str] | None = None) -> None:
           f"neither {table[(False, False)]}, predicted only {table[(True, False)]}, "
           f"MuJoCo only {table[(False, True)]}")
     print(f"always switch (the sweep): {sum(r.adapting_passed for r in rows)} pass, "
-          f"{sum(r.adapting - r.frozen > WORSE for r in rows)} worse by > {WORSE} m; "
+          f"{sum(r.made_worse for r in rows)} worse by > {WORSE_BY} m; "
           f"never switch: {sum(r.frozen_passed for r in rows)} pass")
     for margin in MARGINS:
         s = score(rows, margin)
         print(f"switch where predicted bank < frozen + {margin:.1f} m: {s['switched']} switched, "
-              f"{s['passed']} pass, {s['worse']} worse by > {WORSE} m")
+              f"{s['passed']} pass, {s['worse']} worse by > {WORSE_BY} m")
 
 
 if __name__ == "__main__":

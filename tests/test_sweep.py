@@ -362,9 +362,9 @@ def test_the_prediction_example_reads_the_bank_switches_and_scores_its_rule():
     (picked,) = switched_cases(doc)
     assert picked[0]["case"]["index"] == 0 and picked[2] == 3
     inf = math.inf
-    rows = [Switched("s", 0, 0.7, 3, 0.5, 0.2, 0.25, 0.40, True, True),  # switched, MuJoCo 0.15 m worse
-            Switched("s", 1, 0.9, 4, inf, 0.3, inf, 0.30, False, True),  # switched, rescued
-            Switched("s", 2, 0.7, 3, 0.3, 0.6, 0.2, 1.20, True, False)]  # switched only with a 0.4 m margin
+    rows = [Switched("s", 0, 0.7, 3, 0.5, 0.2, 0.25, 0.40, True, True, True),  # switched, MuJoCo 0.15 m worse
+            Switched("s", 1, 0.9, 4, inf, 0.3, inf, 0.30, False, True, False),  # switched, rescued
+            Switched("s", 2, 0.7, 3, 0.3, 0.6, 0.2, 1.20, True, False, True)]  # switched only with a 0.4 m margin
     assert score(rows, 0.0) == {"switched": 2, "passed": 3, "worse": 1}
     assert score(rows, 0.4) == {"switched": 3, "passed": 2, "worse": 2}
     assert crash_table(rows) == {(True, True): 1, (True, False): 0, (False, True): 0, (False, False): 2}

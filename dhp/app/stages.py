@@ -532,7 +532,7 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
                                       progress=progress, specs=specs, vehicle=vehicle, adapt=adapt)
         change = [a["metrics"]["max_abs_ye"] - f["metrics"]["max_abs_ye"] for a, f in zip(adapted, results)]
         config = sweep_lib.adapt_config(adapt)
-        worse = [f["case"]["index"] for f, c in zip(results, change) if c > 0.1]
+        worse = [f["case"]["index"] for f, a in zip(results, adapted) if sweep_lib.made_worse(f, a)]
         doc["adapting"] = {"summary": {**sweep_lib.summarise(adapted), "worst_max_abs_ye_change": float(max(change)),
                                        "cases_worse_by_over_0.1_m": len(worse), "cases_worse": worse,
                                        **sweep_lib.adapt_events(adapted)},

@@ -417,6 +417,15 @@ def _on_pool(work, cases: list, columns: tuple, workers: int, progress) -> list:
     return results
 
 
+WORSE_BY = 0.1  # m of max |y_e|: an adapting drive this much worse than the frozen one is a case made worse
+
+
+def made_worse(frozen: dict, adapting: dict) -> bool:
+    """Whether one case's adapting drive (its result, as ``run_cases`` returns it) is more than
+    ``WORSE_BY`` worse than its frozen drive in max |y_e| (issue 18's "never worse than frozen")."""
+    return adapting["metrics"]["max_abs_ye"] - frozen["metrics"]["max_abs_ye"] > WORSE_BY
+
+
 DELAY_BINS = ((0.0, 0.025), (0.025, 0.05), (0.05, 0.075), (0.075, 0.1))  # s, steering delay
 
 
