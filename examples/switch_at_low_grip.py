@@ -81,4 +81,7 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except (FileNotFoundError, ValueError) as e:  # a missing or bad file: its message, not a traceback
+        raise SystemExit(f"error: {e}") from None
