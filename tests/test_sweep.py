@@ -368,3 +368,25 @@ def test_the_prediction_example_reads_the_bank_switches_and_scores_its_rule():
     assert score(rows, 0.0) == {"switched": 2, "passed": 3, "worse": 1}
     assert score(rows, 0.4) == {"switched": 3, "passed": 2, "worse": 2}
     assert crash_table(rows) == {(True, True): 1, (True, False): 0, (False, True): 0, (False, False): 2}
+
+
+def test_the_bank_choice_example_scores_every_choice_per_dead_time():
+    """examples.bank_choices: a choice names a controller per measured dead time of 3-5 periods; its
+    cases pass and are made worse as that controller drove them, the cases no switch touched as their
+    sweep drove them; the ranking puts the fewest cases worse first, then the most passing."""
+    from examples.bank_choices import ranked, tally
+
+    def m(ye, passed=True):
+        return {"max_abs_ye": ye, "passed": passed, "crashed": not passed}
+
+    sweeps = {"s": {"own": {"3": "b2", "4": "b4", "5": "b5"},
+                    "rows": [{"index": 1, "dead": 3, "frozen": m(0.3), "adapting": m(0.5),
+                              "b2": m(0.5), "b3": m(0.35), "b4": m(1.6, False), "b5": m(0.2)},
+                             {"index": 2, "dead": 5, "frozen": m(1.6, False), "adapting": m(0.4),
+                              "b2": m(1.6, False), "b3": m(1.55, False), "b4": m(0.6), "b5": m(0.4)}],
+                    "others": [{"frozen": m(0.2), "adapting": m(0.4)}, {"frozen": m(0.9), "adapting": m(0.8)}]}}
+    assert tally(sweeps, {3: "b2", 4: "b4", 5: "b5"}) == [(4, 2)]  # case 1 and the first other worse
+    assert tally(sweeps, {3: "b3", 4: "b2", 5: "b2"}) == [(3, 1)]  # case 2 crashes as frozen does: not worse
+    best = ranked(sweeps, ["b2", "b3", "b4", "b5"])
+    assert best[0][:2] == (1, 4) and best[0][2][0] in ("b3", "b5") and best[0][2][2] in ("b4", "b5")
+    assert [r[0] for r in best] == sorted(r[0] for r in best) and len(best) == 4 ** 3

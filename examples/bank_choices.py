@@ -1,0 +1,129 @@
+"""Is there a bank choice that leaves no case worse than frozen? Every case adapting sweeps switched to
+their bank, driven frozen in MuJoCo from the start by each of the bank's controllers (1-5 periods, as
+tuned and with the run's steering biases); then every choice of one of them per measured dead time of
+3, 4 and 5 periods (``AdaptConfig.bank_choice``, with ``bank_biases`` per dead time) scored on the
+sweeps: cases passing and cases more than 0.1 m worse than frozen (the cases a choice does not touch
+count as their sweep drove them).
+
+    python -m examples.bank_choices --run RUN --bank RUN/bank --sweep S0/sweep.json [S1/sweep.json ...]
+        [--save drives.json] [--drives drives.json] [--best 10]
+
+The switched drive starts after a second on the road's first straight; a drive from the start is its
+stand-in, and the script prints how far the sweep's own choice driven so stands from the sweep's
+adapting drives. About 2 minutes per sweep on two cores (``--save`` keeps the drives, ``--drives``
+scores saved ones again).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+from pathlib import Path
+
+import numpy as np
+
+from dhp import io
+from dhp.evaluate import sweep
+from dhp.evaluate.sweep import made_worse
+from dhp.learn.fuzzy import TSKController
+from examples.predict_the_switch import switched_cases
+from examples.switch_at_low_grip import drivers
+
+CHOSEN = (3, 4, 5)  # the measured dead times a choice is made for (switch_from 3: below it, no switch)
+
+
+def candidates(run: Path, bank: str) -> dict[str, TSKController]:
+    """The bank's controllers by name: ``b1``-``b5`` as tuned, ``b1+``-``b5+`` with the run's steering
+    biases (``examples.switch_at_low_grip.drivers`` without the frozen one and the 0-period ones)."""
+    return {name: c for name, c in drivers(run, bank).items() if name not in ("frozen", "b0", "b0+")}
+
+
+def drives(doc: dict, controllers: dict[str, TSKController]) -> dict:
+    """One sweep's switched cases driven by every controller: ``{"own", "rows", "others"}``: ``own`` the
+    controller the sweep's own choice names per dead time; a row per switched case (its index, measured
+    dead time, frozen and adapting metrics, and each controller's); ``others`` the cases it did not
+    switch (their frozen and adapting metrics)."""
+    rows = switched_cases(doc)
+    cases = [sweep.Case(**fr["case"]) for fr, _, _ in rows]
+    driven = {name: [r["metrics"] for r in sweep.run_cases(cases, c)] for name, c in controllers.items()}
+    switched = {fr["case"]["index"] for fr, _, _ in rows}
+    config = doc["adapting"]["config"]
+    own = f"b{{}}{'+' if config.get('bank_biases', 'bank') == 'offline' else ''}"
+    return {"own": {str(d): own.format(config["bank_choice"][d]) for d in CHOSEN},  # the sweep's own choice
+            "rows": [{"index": fr["case"]["index"], "dead": dead, "frozen": fr["metrics"], "adapting": ad["metrics"],
+                      **{name: driven[name][k] for name in controllers}} for k, (fr, ad, dead) in enumerate(rows)],
+            "others": [{"frozen": fr["metrics"], "adapting": ad["metrics"]} for fr, ad in
+                       zip(doc["cases"], doc["adapting"]["cases"]) if fr["case"]["index"] not in switched]}
+
+
+def _worse(metrics: dict, frozen: dict) -> bool:
+    return made_worse({"metrics": frozen}, {"metrics": metrics})
+
+
+def tally(sweeps: dict[str, dict], choice: dict[int, str]) -> list[tuple[int, int]]:
+    """``(passed, worse)`` per sweep with ``choice`` (measured dead time -> controller name)."""
+    out = []
+    for s in sweeps.values():
+        passed = sum(o["adapting"]["passed"] for o in s["others"])
+        worse = sum(_worse(o["adapting"], o["frozen"]) for o in s["others"])
+        for r in s["rows"]:
+            m = r[choice[r["dead"]]] if r["dead"] in choice else r["adapting"]
+            passed += m["passed"]
+            worse += _worse(m, r["frozen"])
+        out.append((passed, worse))
+    return out
+
+
+def ranked(sweeps: dict[str, dict], names: list[str]) -> list[tuple[int, int, tuple[str, ...], list]]:
+    """Every choice of one controller per dead time of ``CHOSEN``: ``(worse, passed, choice, per sweep)``,
+    fewest cases worse first, then most passing."""
+    out = []
+    for choice in itertools.product(names, repeat=len(CHOSEN)):
+        per = tally(sweeps, dict(zip(CHOSEN, choice)))
+        out.append((sum(w for _, w in per), sum(p for p, _ in per), choice, per))
+    return sorted(out, key=lambda r: (r[0], -r[1]))
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", type=Path, required=True, help="a run directory (controller.json)")
+    ap.add_argument("--bank", help="its bank (dhpcar bank --run RUN); needed unless --drives")
+    ap.add_argument("--sweep", type=Path, nargs="*", default=[],
+                    help="sweep.json files of dhpcar sweep --adapt on that bank")
+    ap.add_argument("--save", type=Path, help="write the drives to this JSON file")
+    ap.add_argument("--drives", type=Path, help="score the drives a --save wrote instead of driving")
+    ap.add_argument("--best", type=int, default=10, help="choices printed [default: 10]")
+    args = ap.parse_args(argv)
+    if args.drives:
+        sweeps = io.read_json(args.drives)
+    else:
+        if not (args.bank and args.sweep):
+            raise SystemExit("--bank and --sweep are needed (or --drives with a file --save wrote)")
+        controllers = candidates(args.run, args.bank)
+        sweeps = {}
+        for path in args.sweep:
+            doc = io.read_json(path)
+            print(f"{path}: driving its switched cases with {len(controllers)} controllers", flush=True)
+            sweeps[str(path)] = drives(doc, controllers)
+        if args.save:
+            io.write_json(args.save, sweeps)
+    names = [k for k in next(iter(sweeps.values()))["rows"][0] if k.startswith("b")]
+    gaps = [abs(r[s["own"][str(r["dead"])]]["max_abs_ye"] - r["adapting"]["max_abs_ye"]) for s in sweeps.values()
+            for r in s["rows"] if not r["adapting"]["crashed"]]
+    print(f"each sweep's own choice driven from the start against its adapting drives: |max |y_e| gap| median "
+          f"{np.median(gaps):.3f} m, 95 % {np.quantile(gaps, 0.95):.3f}, max {np.max(gaps):.3f} ({len(gaps)} drives)")
+    for name, s in sweeps.items():
+        (passed, worse), = tally({name: s}, {int(d): c for d, c in s["own"].items()})
+        print(f"{name}, its own choice {s['own']}: {passed} pass, {worse} worse")
+    for worse, passed, choice, per in ranked(sweeps, names)[:args.best]:
+        print(f"{dict(zip(CHOSEN, choice))}: {passed} pass, {worse} worse; per sweep {per}")
+    hopeless = [(name, r["index"]) for name, s in sweeps.items() for r in s["rows"]
+                if all(_worse(r[n], r["frozen"]) for n in names)]
+    print(f"cases every controller leaves more than 0.1 m worse than frozen: {hopeless or 'none'}")
+
+
+if __name__ == "__main__":
+    try:
+        main()
+    except (FileNotFoundError, ValueError) as e:  # a missing or bad file: its message, not a traceback
+        raise SystemExit(f"error: {e}") from None
