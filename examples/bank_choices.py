@@ -23,7 +23,9 @@ from pathlib import Path
 import numpy as np
 
 from dhp import io
+from dhp.app.config import from_dict
 from dhp.evaluate import sweep
+from dhp.evaluate.adapt import AdaptConfig
 from dhp.evaluate.sweep import made_worse
 from dhp.learn.fuzzy import TSKController
 from examples.predict_the_switch import switched_cases
@@ -47,9 +49,9 @@ def drives(doc: dict, controllers: dict[str, TSKController]) -> dict:
     cases = [sweep.Case(**fr["case"]) for fr, _, _ in rows]
     driven = {name: [r["metrics"] for r in sweep.run_cases(cases, c)] for name, c in controllers.items()}
     switched = {fr["case"]["index"] for fr, _, _ in rows}
-    config = doc["adapting"]["config"]
-    own = f"b{{}}{'+' if config.get('bank_biases', 'bank') == 'offline' else ''}"
-    return {"own": {str(d): own.format(config["bank_choice"][d]) for d in CHOSEN},  # the sweep's own choice
+    config = from_dict(doc["adapting"]["config"], AdaptConfig)
+    own = {str(d): f"b{config.bank_choice[d]}" + ("+" if config.bank_biases[d] == "offline" else "") for d in CHOSEN}
+    return {"own": own,  # the controller the sweep's own choice names per dead time
             "rows": [{"index": fr["case"]["index"], "dead": dead, "frozen": fr["metrics"], "adapting": ad["metrics"],
                       **{name: driven[name][k] for name in controllers}} for k, (fr, ad, dead) in enumerate(rows)],
             "others": [{"frozen": fr["metrics"], "adapting": ad["metrics"]} for fr, ad in

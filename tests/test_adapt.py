@@ -375,8 +375,11 @@ def test_with_a_bank_the_drive_measures_the_steering_dead_time_and_switches_to_i
     assert event["detail"].endswith("with the offline controller's steering biases")
     np.testing.assert_array_equal(own.controller.gains[:, 2], 0.8 * controller.gains[:, 2])
     np.testing.assert_array_equal(own.controller.gains[:, 0], controller.gains[:, 0])
-    with pytest.raises(ValueError, match=r"bank_biases must be one of \('bank', 'offline'\), got 'mine'"):
+    with pytest.raises(ValueError, match=r"bank_biases must be one of \('bank', 'offline'\), or 6 of them .*got 'mine'"):
         AdaptConfig(bank_biases="mine")
+    with pytest.raises(ValueError, match=r"or 6 of them \(one per measured dead time 0-5\), got \('bank', 'offline'\)"):
+        AdaptConfig(bank_biases=("bank", "offline"))
+    assert AdaptConfig(bank_biases="offline").bank_biases == ("offline",) * 6  # one word for every dead time
     with pytest.raises(ValueError, match=r"switch_from must be an integer number of periods in \[1, 5\], got 0"):
         AdaptConfig(switch_from=0)
     for wrong in ((0, 1, 2, 3, 4), (0, 1, 2, 3, 4, 6), (0, 1, 2, -1, 4, 5)):

@@ -107,8 +107,8 @@ def from_dict(d: dict, cls=TuneConfig):
         kind = fields[name]
         if dataclasses.is_dataclass(kind):
             values[name] = from_dict(value, kind)
-        elif typing.get_origin(kind) is tuple:
-            values[name] = tuple(value)
+        elif typing.get_origin(kind) is tuple:  # a single word for a tuple: one value (the dataclass may widen it)
+            values[name] = (value,) if isinstance(value, str) else tuple(value)
         else:
             values[name] = value
     try:

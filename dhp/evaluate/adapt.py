@@ -40,8 +40,8 @@ one), the drive logs its commands and the wheels' measured angle; after ``estima
 seconds the surrogate's servo fits the dead time to them (:meth:`Servo.fit_dead_time`) and,
 where it differs from the surrogate's own and is at least ``switch_from`` periods, the drive
 goes on with the bank's controller ``bank_choice`` names for that dead time (the one tuned through
-it, but one period short at 3), frozen (event ``switched``), with ``bank_biases="offline"`` its
-feedback gains beside the offline controller's steering biases:
+it, but one period short at 3), frozen (event ``switched``), where ``bank_biases`` says "offline" for
+that dead time its feedback gains beside the offline controller's steering biases:
 multiple-model adaptation, not a DHP update. A dead time that differs but is shorter goes back
 to the offline gains and stops learning (event ``frozen``): the surrogate's derivatives do not
 hold that delay.
@@ -114,8 +114,9 @@ class AdaptConfig:
     # (the offline controller's, the bank's feedback gains beside them) or "bank" (the bank's controller as
     # tuned). The dead time bounds the feedback loop, not the feedforward, yet the tunings through a dead time
     # leave smaller biases and track some low-grip cars wider than the offline controller. It helps the
-    # --drive-steer run's bank and not the default's (README, "The bank at low grip"): an option
-    bank_biases: str = "bank"
+    # --drive-steer run's bank and not the default's (README, "The bank at low grip"): an option. One per
+    # measured dead time 0-5 (as bank_choice), or one word for all
+    bank_biases: tuple[str, ...] = ("bank",) * (MAX_DEAD_TIME + 1)
     # the one-step prediction error (beta rad, y_e m, psi_e rad) the surrogate must miss by, averaged over
     # window, before learning starts (None: from the first step); about 3x the nominal car's worst over the
     # 15 validation roads (0.09 mrad, 0.11 mm, 0.021 mrad); 197 of the 200-case sweep miss by more (README)
@@ -152,8 +153,13 @@ class AdaptConfig:
                 isinstance(d, int) and 0 <= d <= MAX_DEAD_TIME for d in self.bank_choice)):
             raise ValueError(f"bank_choice must be {MAX_DEAD_TIME + 1} dead times in [0, {MAX_DEAD_TIME}] periods, one "
                              f"per measured dead time 0-{MAX_DEAD_TIME}, got {self.bank_choice!r}")
-        if self.bank_biases not in BANK_BIASES:
-            raise ValueError(f"bank_biases must be one of {BANK_BIASES}, got {self.bank_biases!r}")
+        biases = (self.bank_biases,) if isinstance(self.bank_biases, str) else tuple(self.bank_biases)
+        if len(biases) == 1:  # one word for every dead time
+            biases *= MAX_DEAD_TIME + 1
+        if not (len(biases) == MAX_DEAD_TIME + 1 and all(b in BANK_BIASES for b in biases)):
+            raise ValueError(f"bank_biases must be one of {BANK_BIASES}, or {MAX_DEAD_TIME + 1} of them (one per "
+                             f"measured dead time 0-{MAX_DEAD_TIME}), got {self.bank_biases!r}")
+        object.__setattr__(self, "bank_biases", biases)
         if self.dead_zone is not None and not (len(self.dead_zone) == 3 and all(
                 np.isfinite(z) and z > 0 for z in self.dead_zone)):
             raise ValueError(f"dead_zone must be None or three positive errors (beta rad, y_e m, psi_e rad), "
@@ -441,14 +447,14 @@ def measured_dead_time(event: dict) -> int | None:
 def bank_controller(config: AdaptConfig, dead: int, offline: TSKController) -> tuple[TSKController, str]:
     """The controller a bank switch takes for a measured dead time of ``dead`` periods: the bank's
     controller ``config.bank_choice`` names for it, with the ``offline`` controller's steering biases
-    if ``config.bank_biases`` says so; and the words saying which."""
+    if ``config.bank_biases`` says so for that dead time; and the words saying which."""
     tuned_through = config.bank_choice[dead]
     chosen = load_bank(config.bank)[tuned_through]
     if chosen.previews != offline.previews:
         raise ValueError(f"the bank's controller for {tuned_through} periods looks ahead {chosen.previews}, the "
                          f"drive's task {offline.previews}: tune the bank with the run's own settings")
     detail = f"{bank_file(config.bank, tuned_through)}"
-    if config.bank_biases == "offline":
+    if config.bank_biases[dead] == "offline":
         chosen = grafted(chosen, offline, ("K0",))
         detail += ", with the offline controller's steering biases"
     return chosen, detail
