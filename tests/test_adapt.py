@@ -366,7 +366,7 @@ def test_with_a_bank_the_drive_measures_the_steering_dead_time_and_switches_to_i
                         critic=TSKCritic(controller.antecedents, r_scale=scales(params.servo.n_states)))
     (event,) = [e for e in short.events if e["kind"] == "switched"]  # 4 periods measured, the 3-period one named
     assert "dead time 4 periods measured" in event["detail"] and event["detail"].endswith(
-        str(Path(bank) / "dead_time_3" / "controller.json"))
+        f"{Path(bank) / 'dead_time_3' / 'controller.json'}, with the offline controller's steering biases")
     np.testing.assert_array_equal(short.controller.gains[:, 2], 0.9 * controller.gains[:, 2])
     env, applied, sensed = sweep._case_env(case, controller, None, None)
     own = adapt_drive(env, controller, params=params, config=replace(config, bank_biases="offline"), applied=applied,
@@ -375,7 +375,7 @@ def test_with_a_bank_the_drive_measures_the_steering_dead_time_and_switches_to_i
     assert event["detail"].endswith("with the offline controller's steering biases")
     np.testing.assert_array_equal(own.controller.gains[:, 2], 0.8 * controller.gains[:, 2])
     np.testing.assert_array_equal(own.controller.gains[:, 0], controller.gains[:, 0])
-    with pytest.raises(ValueError, match=r"bank_biases must be one of \('bank', 'offline'\), or 6 of them .*got 'mine'"):
+    with pytest.raises(ValueError, match=r"bank_biases must be one of \('bank', 'offline'\), or 6 .*got 'mine'"):
         AdaptConfig(bank_biases="mine")
     with pytest.raises(ValueError, match=r"or 6 of them \(one per measured dead time 0-5\), got \('bank', 'offline'\)"):
         AdaptConfig(bank_biases=("bank", "offline"))
@@ -459,3 +459,31 @@ def test_the_prediction_example_drives_the_controller_the_switch_took(controller
     assert rows[4].predicted_bank != rows[4].predicted_frozen
     assert rows[4].predicted_frozen != rows[5].predicted_frozen  # the surrogate is told the dead time measured
     assert (rows[4].frozen, rows[4].adapting, rows[4].dead_time) == (np.inf, 0.3, 4)
+
+
+def test_the_default_switch_keeps_the_offline_biases_at_3_and_4_periods_measured(controller, tmp_path):
+    """``bank_biases`` per measured dead time: by default the bank's controller for a measured 3 or 4
+    periods drives with the offline controller's steering biases K0 beside its own feedback gains, at 5
+    with its own; one word sets all six; a config file written before the field existed replays with the
+    bank's own biases everywhere (as it drove then)."""
+    from dhp.app.config import from_dict
+    from dhp.evaluate.adapt import bank_controller
+
+    folder = tmp_path / "bank"
+    for d in range(6):
+        ctrl = TSKController(controller.gains.copy(), controller.antecedents, dict(controller.metadata))
+        ctrl.gains[:, 0] *= 0.5  # the bank's smaller biases
+        ctrl.gains[:, 1] *= 1.0 + 0.1 * d  # each dead time's own feedback
+        (folder / f"dead_time_{d}").mkdir(parents=True)
+        ctrl.save(folder / f"dead_time_{d}" / "controller.json")
+    config = AdaptConfig(bank=str(folder))
+    for dead, tuned_through, own_biases in ((3, 2, True), (4, 4, True), (5, 5, False)):
+        chosen, detail = bank_controller(config, dead, controller)
+        np.testing.assert_array_equal(chosen.gains[:, 1], controller.gains[:, 1] * (1.0 + 0.1 * tuned_through))
+        expected = controller.gains[:, 0] * (1.0 if own_biases else 0.5)
+        np.testing.assert_array_equal(chosen.gains[:, 0], expected)
+        assert ("offline controller's steering biases" in detail) == own_biases
+    old = from_dict({k: v for k, v in config.to_dict().items() if k != "bank_biases"}, AdaptConfig)
+    assert old.bank_biases == ("bank",) * 6
+    chosen, _ = bank_controller(old, 4, controller)
+    np.testing.assert_array_equal(chosen.gains[:, 0], 0.5 * controller.gains[:, 0])

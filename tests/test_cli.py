@@ -114,7 +114,7 @@ def test_bank_tunes_one_controller_per_dead_time_with_the_runs_settings_and_adap
     assert AdaptConfig(bank=str(bank)).bank == str(bank)
     assert f"--set bank={bank}" in " ".join(proc.stdout.split())
     assert "--adapt-set bank_choice=0,1,2,3,4,5" in " ".join(proc.stdout.split())  # the choices to check
-    assert "--adapt-set bank_biases=offline" in " ".join(proc.stdout.split())
+    assert "--adapt-set bank_biases=bank" in " ".join(proc.stdout.split())
     before = bank_file(str(bank), 3).read_bytes()
     again = _cli("bank", "--run", str(out), "--out", str(bank), "--quick")
     assert again.returncode == 2 and "not empty" in again.stdout

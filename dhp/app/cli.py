@@ -677,9 +677,10 @@ def bank(
                 print_tuning("U2", result)
     console.print(f"bank finished in {time.perf_counter() - start:.0f} s; wrote {final} (use it with "
                   f"dhpcar adapt --run {run_dir} --set bank={final}, or sweep --adapt --adapt-set bank={final}; "
-                  f"which controller each measured dead time takes, AdaptConfig.bank_choice, was chosen on the "
-                  f"main job's bank: compare yours with --adapt-set bank_choice=0,1,2,3,4,5 --out DIR, and the "
-                  f"run's steering biases with --adapt-set bank_biases=offline)")
+                  f"which controller each measured dead time takes, AdaptConfig.bank_choice, and with whose "
+                  f"steering biases, bank_biases, were chosen on the main job's bank: compare yours with "
+                  f"--adapt-set bank_choice=0,1,2,3,4,5 --adapt-set bank_biases=bank --out DIR, or score every "
+                  f"choice with python -m examples.bank_choices)")
 
 
 @app.command()

@@ -14,6 +14,7 @@ import dataclasses
 import types
 import typing
 
+from dhp.evaluate.adapt import AdaptConfig
 from dhp.learn.train import DHPConfig
 from dhp.learn.tune import TuneConfig
 
@@ -90,7 +91,7 @@ def _set(obj, path: list[str], value: str, key: str, known: list[str]):
 
 # Fields whose default changed after files without them were written: such a file meant the value
 # before the field existed, so it replays with that value, not with today's default.
-BEFORE_ADDED = {TuneConfig: {"exploring_starts": 0.0, "speed_law": "paper"}}
+BEFORE_ADDED = {TuneConfig: {"exploring_starts": 0.0, "speed_law": "paper"}, AdaptConfig: {"bank_biases": "bank"}}
 
 
 def from_dict(d: dict, cls=TuneConfig):

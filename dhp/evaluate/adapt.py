@@ -110,13 +110,16 @@ class AdaptConfig:
     # more than 0.1 m worse than frozen, against 185 and 189 with 3 and 1 case (README, Robustness). Measured
     # on the main job's bank: another bank's tunings may want another choice (a --drive delayed run's did)
     bank_choice: tuple[int, ...] = (0, 1, 2, 2, 4, 5)
-    # whose steering biases K0 (each rule's feedforward steer) the switched controller drives with: "offline"
-    # (the offline controller's, the bank's feedback gains beside them) or "bank" (the bank's controller as
-    # tuned). The dead time bounds the feedback loop, not the feedforward, yet the tunings through a dead time
-    # leave smaller biases and track some low-grip cars wider than the offline controller. It helps the
-    # --drive-steer run's bank and not the default's (README, "The bank at low grip"): an option. One per
-    # measured dead time 0-5 (as bank_choice), or one word for all
-    bank_biases: tuple[str, ...] = ("bank",) * (MAX_DEAD_TIME + 1)
+    # whose steering biases K0 (each rule's feedforward steer) the switched controller drives with, one per
+    # measured dead time 0-5 (as bank_choice; one word sets all six): "offline" (the offline controller's,
+    # the bank's feedback gains beside them) or "bank" (the bank's controller as tuned). The dead time bounds
+    # the feedback loop, not the feedforward, yet the tunings through a dead time leave smaller biases and
+    # track some low-grip cars wider than the offline controller. The offline ones at a measured 3 and 4
+    # periods since the eighth session of 2026-12-18 (all "bank" before): of the 1000 choices of a bank
+    # controller and biases at 3, 4 and 5 periods scored on six 200-case sweeps (examples.bank_choices), the
+    # least harmful beside bank_choice; on the sweeps at seeds 6 and 7, not chosen on, 1 case more than
+    # 0.1 m worse than frozen against 3, the same passing (README, Robustness)
+    bank_biases: tuple[str, ...] = ("bank", "bank", "bank", "offline", "offline", "bank")
     # the one-step prediction error (beta rad, y_e m, psi_e rad) the surrogate must miss by, averaged over
     # window, before learning starts (None: from the first step); about 3x the nominal car's worst over the
     # 15 validation roads (0.09 mrad, 0.11 mm, 0.021 mrad); 197 of the 200-case sweep miss by more (README)
