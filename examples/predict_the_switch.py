@@ -1,15 +1,16 @@
 """Could a prediction decide a bank switch? Every case an adapting sweep switched to its bank, driven
 again on the surrogate told the case's car (its tyre grip, mass, the dead time the drive measured and
-the drive delay, whole periods) by the run's controller and by the controller the switch took; then the
-rule "switch only where the surrogate predicts the bank's max |y_e| below the frozen one's plus a
-margin" scored against what MuJoCo measured, frozen and adapting, on the same cases.
+the drive delay, whole periods; with ``--cg`` its CG shift too) by the run's controller and by the
+controller the switch took; then the rule "switch only where the surrogate predicts the bank's max
+|y_e| below the frozen one's plus a margin" scored against what MuJoCo measured, frozen and adapting,
+on the same cases.
 
     python -m examples.predict_the_switch --run RUN --sweep SWEEP/sweep.json [SWEEP2/sweep.json ...]
 
 The sweeps must be ``dhpcar sweep --adapt --adapt-set bank=...`` runs of RUN's controller (their
 adapting config names the bank, its choice and biases). A case the rule does not switch is scored by
 the frozen drive (without a switch the adapting drive goes on with the offline gains). Not told: the
-CG shift, the sensor noise and the gusts. About 1 s per switched case.
+sensor noise and the gusts (nor, without ``--cg``, the CG shift). About 1 s per switched case.
 """
 
 from __future__ import annotations
@@ -66,15 +67,17 @@ def switched_cases(doc: dict) -> list[tuple[dict, dict, int]]:
     return out
 
 
-def predict(doc: dict, name: str, offline: TSKController) -> list[Switched]:
-    """Every switched case of one sweep.json, predicted on ``offline``'s surrogate."""
+def predict(doc: dict, name: str, offline: TSKController, told_cg: bool = False) -> list[Switched]:
+    """Every switched case of one sweep.json, predicted on ``offline``'s surrogate (told the case's CG
+    shift too with ``told_cg``)."""
     config = from_dict(doc["adapting"]["config"], AdaptConfig)
     params = offline.surrogate_params()
     rows = []
     for fr, ad, dead in switched_cases(doc):
         case = fr["case"]
         stress = Stress(friction=case["friction"], mass_scale=case["mass_scale"], steer_delay=dead,
-                        drive_delay=int(round(case["drive_delay"] / CONTROL_TIMESTEP)))
+                        drive_delay=int(round(case["drive_delay"] / CONTROL_TIMESTEP)),
+                        cg_shift=case["cg_shift"] if told_cg else 0.0)
         bank, _ = bank_controller(config, dead, offline)
         predicted = [worst(road_metrics(stressed_drives(c, params, offline.previews, [road(case["road"])],
                                                         stress)[0], CONTROL_TIMESTEP)) for c in (offline, bank)]
@@ -109,6 +112,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--run", type=Path, required=True, help="a run directory (controller.json)")
     ap.add_argument("--sweep", type=Path, nargs="+", required=True, help="sweep.json files of dhpcar sweep --adapt")
     ap.add_argument("--all", action="store_true", help="print every switched case, not only those made worse")
+    ap.add_argument("--cg", action="store_true", help="tell the surrogate each case's CG shift too")
     args = ap.parse_args(argv)
     offline = TSKController.load(args.run / "controller.json")
     rows = []
@@ -116,7 +120,7 @@ def main(argv: list[str] | None = None) -> None:
         doc = io.read_json(path)
         if not doc.get("adapting", {}).get("config", {}).get("bank"):
             raise SystemExit(f"{path}: not an adapting sweep with a bank (dhpcar sweep --adapt --adapt-set bank=DIR)")
-        rows += predict(doc, str(path), offline)
+        rows += predict(doc, str(path), offline, told_cg=args.cg)
     if not rows:
         raise SystemExit("no case of these sweeps switched to the bank")
     print("sweep / case / grip / dead time (periods) / max |y_e| m: predicted frozen, bank; MuJoCo frozen, adapting")

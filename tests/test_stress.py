@@ -56,4 +56,27 @@ def test_delay_and_less_grip_make_a_controller_fail_roads_it_drives_unstressed(h
     assert hard["drives"] == 4 and hard["passed"] < 4
     both = stress_sweep(hand_tuned, BicycleParams(), previews, curves, [Stress(), Stress(friction=0.6, steer_delay=5)])
     assert both["by_stress"] == [calm["passed"], hard["passed"]]
-    assert dataclasses.asdict(Stress()) == {"friction": 1.0, "mass_scale": 1.0, "steer_delay": 0, "drive_delay": 0}
+    assert dataclasses.asdict(Stress()) == {"friction": 1.0, "mass_scale": 1.0, "steer_delay": 0, "drive_delay": 0,
+                                            "cg_shift": 0.0}
+
+
+def test_a_cg_shift_moves_the_axle_loads_with_the_cg_and_is_refused_past_half_an_arm():
+    """``Stress.cg_shift`` (``BicycleParams.scaled``): 0.16 m forward shortens l_f and lengthens l_b by it,
+    each axle's peak force follows its static load (front and drive x (l_b + s) / l_b, rear x (l_f - s) / l_f,
+    so the total stays), the yaw inertia stays; with peak forces proportional to load, the linear understeer
+    gradient does not move (a property of the bicycle model, not of the shift); a shift past half the
+    shorter arm is refused by name and range."""
+    p = BicycleParams()
+    q = Stress(cg_shift=0.16).params(p)
+    assert (q.l_f, q.l_b) == pytest.approx((p.l_f - 0.16, p.l_b + 0.16))
+    assert q.front.D == pytest.approx(p.front.D * (p.l_b + 0.16) / p.l_b)
+    assert q.drive.D == pytest.approx(p.drive.D * (p.l_b + 0.16) / p.l_b)
+    assert q.rear.D == pytest.approx(p.rear.D * (p.l_f - 0.16) / p.l_f)
+    assert q.front.D + q.rear.D == pytest.approx(p.front.D + p.rear.D)  # the car's weight, redistributed
+    assert q.yaw_inertia == p.yaw_inertia and q.mass == p.mass
+    assert q.understeer_gradient == pytest.approx(p.understeer_gradient)
+    assert Stress(cg_shift=-0.1, friction=0.8).params(p).rear.D == pytest.approx(p.rear.D * 0.8 * 1.35 / 1.25)
+    with pytest.raises(ValueError, match=r"cg_shift must be in \[-0.625, 0.625\] m .*got 0.7"):
+        p.scaled(cg_shift=0.7)
+    with pytest.raises(ValueError, match=r"cg_shift must be a number in \[-0.5, 0.5\], got 0.9"):
+        Stress(cg_shift=0.9)

@@ -6,7 +6,8 @@ control periods, drawn from the ranges of ``dhp.evaluate.sweep.sample_cases`` (g
 0.8-1.2, each delay 0-100 ms); the controller drives every road under every perturbation, frozen,
 on the surrogate. The delays are first-in-first-out queues on the commands, outside the model, so
 any length can be held (the surrogate's own drive delay is within one period); no Jacobians are
-needed, as nothing learns. Not modelled: the CG shift, the sensor noise, the gusts.
+needed, as nothing learns. A CG shift can be given (``Stress.cg_shift``: the axle loads move, the
+sensors stay at the CG) and is not drawn; not modelled: the sensor noise, the gusts.
 
 Why (README, Identification, "Why it is not the default"): over eight tunings of one surrogate
 MuJoCo's frozen sweep passes 76-144 of 200 cases, and the selection roads do not tell them apart;
@@ -33,15 +34,16 @@ MAX_DELAY = 0.1  # s: the sweep's steering and drive delays are drawn up to this
 
 @dataclass(frozen=True)
 class Stress:
-    """One perturbed car on the surrogate: grip and mass scales, and whole periods of delay."""
+    """One perturbed car on the surrogate: grip and mass scales, a CG shift, and whole periods of delay."""
 
     friction: float = 1.0
     mass_scale: float = 1.0
     steer_delay: int = 0  # control periods the steering command waits
     drive_delay: int = 0  # control periods the slip command waits
+    cg_shift: float = 0.0  # m, + forward (BicycleParams.scaled); the score's own draws leave it at 0
 
     def __post_init__(self):
-        for name, lo, hi in (("friction", 0.1, 2.0), ("mass_scale", 0.1, 5.0)):
+        for name, lo, hi in (("friction", 0.1, 2.0), ("mass_scale", 0.1, 5.0), ("cg_shift", -0.5, 0.5)):
             io.number(getattr(self, name), name, lo, hi)
         for name in ("steer_delay", "drive_delay"):
             value = getattr(self, name)
@@ -50,7 +52,7 @@ class Stress:
 
     def params(self, params: BicycleParams) -> BicycleParams:
         """``params`` with this car's mass and grip: the peak forces scale with the load and the grip."""
-        return params.scaled(grip=self.friction, mass=self.mass_scale)
+        return params.scaled(grip=self.friction, mass=self.mass_scale, cg_shift=self.cg_shift)
 
 
 def stresses(count: int, seed: int = 0) -> list[Stress]:

@@ -181,20 +181,28 @@ class BicycleParams:
         drive's."""
         return len(STATE_NAMES) + (0 if self.servo is None else self.servo.n_states) + self.drive_states
 
-    def scaled(self, grip: float = 1.0, mass: float = 1.0) -> BicycleParams:
-        """This car with its tyres' grip scaled by ``grip`` and its mass (with the yaw inertia and so
-        the axle loads) by ``mass``: every axle's peak force ``D`` scales with both, the curves'
-        shapes stay (a perturbed car: ``dhp.evaluate.stress``; a design margin: ``TuneConfig.design_grip``)."""
+    def scaled(self, grip: float = 1.0, mass: float = 1.0, cg_shift: float = 0.0) -> BicycleParams:
+        """This car with its tyres' grip scaled by ``grip``, its mass (with the yaw inertia and so the
+        axle loads) by ``mass``, and its CG moved ``cg_shift`` m forward along the wheelbase (the load
+        moves with it: the front axle carries ``(l_b + shift) / l_b`` of its load, the rear ``(l_f -
+        shift) / l_f``; the yaw inertia stays, as the MuJoCo sweep's shifted chassis keeps its own):
+        every axle's peak force ``D`` scales with its load and the grip, the curves' shapes stay (a
+        perturbed car: ``dhp.evaluate.stress``; a design margin: ``TuneConfig.design_grip``)."""
         for name, value in (("grip", grip), ("mass", mass)):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and 0.1 <= value <= 5.0):
                 raise ValueError(f"{name} scale must be in [0.1, 5.0], got {value!r}")
-        scale = grip * mass
+        reach = 0.5 * min(self.l_f, self.l_b)
+        if not (isinstance(cg_shift, (int, float)) and math.isfinite(cg_shift) and abs(cg_shift) <= reach):
+            raise ValueError(f"cg_shift must be in [{-reach:g}, {reach:g}] m (half the shorter of l_f and l_b), "
+                             f"got {cg_shift!r}")
+        front_load, rear_load = (self.l_b + cg_shift) / self.l_b, (self.l_f - cg_shift) / self.l_f
 
-        def axle(curve):
-            return replace(curve, D=curve.D * scale)
+        def axle(curve, load):
+            return replace(curve, D=curve.D * grip * mass * load)
 
-        return replace(self, mass=self.mass * mass, yaw_inertia=self.yaw_inertia * mass, front=axle(self.front),
-                       rear=axle(self.rear), drive=axle(self.drive))
+        return replace(self, mass=self.mass * mass, yaw_inertia=self.yaw_inertia * mass, l_f=self.l_f - cg_shift,
+                       l_b=self.l_b + cg_shift, front=axle(self.front, front_load), rear=axle(self.rear, rear_load),
+                       drive=axle(self.drive, front_load))
 
     def to_dict(self) -> dict:
         d = asdict(self)
