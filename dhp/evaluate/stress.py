@@ -6,8 +6,9 @@ control periods, drawn from the ranges of ``dhp.evaluate.sweep.sample_cases`` (g
 0.8-1.2, each delay 0-100 ms); the controller drives every road under every perturbation, frozen,
 on the surrogate. The delays are first-in-first-out queues on the commands, outside the model, so
 any length can be held (the surrogate's own drive delay is within one period); no Jacobians are
-needed, as nothing learns. A CG shift can be given (``Stress.cg_shift``: the axle loads move, the
-sensors stay at the CG) and is not drawn; not modelled: the sensor noise, the gusts.
+needed, as nothing learns. A CG shift can be given (``Stress.cg_shift``: the axle loads move; the
+states stay the CG's, where MuJoCo's sensors stay at the geometric centre) and is not drawn; not
+modelled: the sensor noise, the gusts.
 
 Why (README, Identification, "Why it is not the default"): over eight tunings of one surrogate
 MuJoCo's frozen sweep passes 76-144 of 200 cases, and the selection roads do not tell them apart;
