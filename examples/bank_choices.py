@@ -1,9 +1,10 @@
-"""Is there a bank choice that leaves no case worse than frozen? Every case adapting sweeps switched to
-their bank, driven frozen in MuJoCo from the start by each of the bank's controllers (1-5 periods, as
-tuned and with the run's steering biases); then every choice of one of them per measured dead time of
-3, 4 and 5 periods (``AdaptConfig.bank_choice``, with ``bank_biases`` per dead time) scored on the
-sweeps: cases passing and cases more than 0.1 m worse than frozen (the cases a choice does not touch
-count as their sweep drove them).
+"""Every bank choice per measured dead time scored on adapting sweeps: does one leave no case worse?
+
+Every case adapting sweeps switched to their bank, driven frozen in MuJoCo from the start by each of
+the bank's controllers (1-5 periods, as tuned and with the run's steering biases); then every choice
+of one of them per measured dead time of 3, 4 and 5 periods (``AdaptConfig.bank_choice``, with
+``bank_biases`` per dead time) scored on the sweeps: cases passing and cases more than 0.1 m worse
+than frozen (the cases a choice does not touch count as their sweep drove them).
 
     python -m examples.bank_choices --run RUN --bank RUN/bank --sweep S0/sweep.json [S1/sweep.json ...]
         [--save drives.json] [--drives drives.json] [--best 10]

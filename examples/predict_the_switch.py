@@ -1,9 +1,10 @@
-"""Could a prediction decide a bank switch? Every case an adapting sweep switched to its bank, driven
-again on the surrogate told the case's car (its tyre grip, mass, the dead time the drive measured and
-the drive delay, whole periods; with ``--cg`` its CG shift too) by the run's controller and by the
-controller the switch took; then the rule "switch only where the surrogate predicts the bank's max
-|y_e| below the frozen one's plus a margin" scored against what MuJoCo measured, frozen and adapting,
-on the same cases.
+"""Could a prediction decide a bank switch? The surrogate told each switched case's car, against MuJoCo.
+
+Every case an adapting sweep switched to its bank, driven again on the surrogate told the case's car
+(its tyre grip, mass, the dead time the drive measured and the drive delay, whole periods; with
+``--cg`` its CG shift too) by the run's controller and by the controller the switch took; then the
+rule "switch only where the surrogate predicts the bank's max |y_e| below the frozen one's plus a
+margin" scored against what MuJoCo measured, frozen and adapting, on the same cases.
 
     python -m examples.predict_the_switch --run RUN --sweep SWEEP/sweep.json [SWEEP2/sweep.json ...]
 

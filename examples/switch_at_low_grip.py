@@ -1,8 +1,10 @@
-"""Why a bank switch can harm a low-grip car: the cases an adapting sweep made worse than frozen,
-driven frozen in MuJoCo by the run's controller and by every controller of its bank (as tuned, and
-with the run's steering biases, ``AdaptConfig.bank_biases="offline"``), each as drawn and again
-with one perturbation taken away (by default the low grip: friction 1.0, every other perturbation as
-drawn; ``--without gust,cg_shift`` takes each of those away in turn instead).
+"""Why a bank switch can harm a low-grip car: the cases an adapting sweep made worse, taken apart.
+
+The cases an adapting sweep made worse than frozen, driven frozen in MuJoCo by the run's controller
+and by every controller of its bank (as tuned, and with the run's steering biases, ``b0+``-``b5+``),
+each as drawn and again with one perturbation taken away (by default the low grip: friction 1.0,
+every other perturbation as drawn; ``--without gust,cg_shift`` takes each of those away in turn
+instead).
 
     python -m examples.switch_at_low_grip --run RUN --bank RUN/bank --sweep SWEEP/sweep.json [--cases 42,59]
         [--without friction,gust,cg_shift,sensor_noise]
