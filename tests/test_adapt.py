@@ -487,3 +487,32 @@ def test_the_default_switch_keeps_the_offline_biases_at_3_and_4_periods_measured
     assert old.bank_biases == ("bank",) * 6
     chosen, _ = bank_controller(old, 4, controller)
     np.testing.assert_array_equal(chosen.gains[:, 0], 0.5 * controller.gains[:, 0])
+
+
+def test_the_bank_choice_example_drives_each_switched_case_with_every_bank_controller(controller, tmp_path):
+    """examples.bank_choices.drives: a sweep's switched cases driven in MuJoCo by each bank controller
+    (here the stand-in bank, 0.8x heading gains at 4 periods), each drive the one ``run_cases`` gives
+    that controller; the sweep's own choice named per dead time; the unswitched cases kept aside."""
+    from dhp.evaluate import sweep
+    from dhp.evaluate.adapt import MEASURED, load_bank
+    from examples.bank_choices import candidates, drives
+
+    run = tmp_path / "run"
+    run.mkdir()
+    controller.save(run / "controller.json")
+    bank = _bank(tmp_path / "bank", controller)
+    cases = [c.__dict__ for c in sweep.make_cases(3, seed=0)[1:]]
+    placeholder = {"crashed": False, "max_abs_ye": 0.2, "passed": True}
+    switched = {"kind": "switched", "detail": MEASURED.format(4) + " (0.3 mrad rms): the bank's"}
+    doc = {"cases": [{"case": c, "metrics": placeholder} for c in cases],
+           "adapting": {"config": AdaptConfig(bank=bank).to_dict(),
+                        "cases": [{"case": cases[0], "metrics": placeholder, "adapted": {"events": [switched]}},
+                                  {"case": cases[1], "metrics": placeholder, "adapted": {"events": []}}]}}
+    ctrls = candidates(run, bank)
+    assert sorted(ctrls) == sorted([f"b{d}" for d in range(1, 6)] + [f"b{d}+" for d in range(1, 6)])
+    out = drives(doc, {name: ctrls[name] for name in ("b3", "b4")})
+    assert out["own"] == {"3": "b2+", "4": "b4+", "5": "b5"}  # the default choice and biases
+    (row,) = out["rows"]
+    assert (row["index"], row["dead"]) == (cases[0]["index"], 4) and len(out["others"]) == 1
+    again = sweep.run_cases([sweep.Case(**cases[0])], load_bank(bank)[4], workers=1)[0]["metrics"]
+    assert row["b4"] == again and row["b3"] != row["b4"]
