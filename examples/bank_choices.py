@@ -30,7 +30,7 @@ from dhp.evaluate.adapt import AdaptConfig
 from dhp.evaluate.sweep import made_worse
 from dhp.learn.fuzzy import TSKController
 from examples.predict_the_switch import switched_cases
-from examples.switch_at_low_grip import drivers
+from examples.switch_at_low_grip import bank_name, drivers
 
 CHOSEN = (3, 4, 5)  # the measured dead times a choice is made for (switch_from 3: below it, no switch)
 
@@ -38,7 +38,8 @@ CHOSEN = (3, 4, 5)  # the measured dead times a choice is made for (switch_from 
 def candidates(run: Path, bank: str) -> dict[str, TSKController]:
     """The bank's controllers by name: ``b1``-``b5`` as tuned, ``b1+``-``b5+`` with the run's steering
     biases (``examples.switch_at_low_grip.drivers`` without the frozen one and the 0-period ones)."""
-    return {name: c for name, c in drivers(run, bank).items() if name not in ("frozen", "b0", "b0+")}
+    return {name: c for name, c in drivers(run, bank).items()
+            if name not in ("frozen", bank_name(0, False), bank_name(0, True))}
 
 
 def drives(doc: dict, controllers: dict[str, TSKController]) -> dict:
@@ -51,7 +52,7 @@ def drives(doc: dict, controllers: dict[str, TSKController]) -> dict:
     driven = {name: [r["metrics"] for r in sweep.run_cases(cases, c)] for name, c in controllers.items()}
     switched = {fr["case"]["index"] for fr, _, _ in rows}
     config = from_dict(doc["adapting"]["config"], AdaptConfig)
-    own = {str(d): f"b{config.bank_choice[d]}" + ("+" if config.bank_biases[d] == "offline" else "") for d in CHOSEN}
+    own = {str(d): bank_name(config.bank_choice[d], config.bank_biases[d] == "offline") for d in CHOSEN}
     return {"own": own,  # the controller the sweep's own choice names per dead time
             "rows": [{"index": fr["case"]["index"], "dead": dead, "frozen": fr["metrics"], "adapting": ad["metrics"],
                       **{name: driven[name][k] for name in controllers}} for k, (fr, ad, dead) in enumerate(rows)],

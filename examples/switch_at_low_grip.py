@@ -26,13 +26,19 @@ from dhp.evaluate.sweep import FIXED_RANGES, nominal_case
 from dhp.learn.fuzzy import TSKController, grafted
 
 
+def bank_name(tuned_through: int, run_biases: bool) -> str:
+    """A bank controller's name in these examples: ``b3`` as tuned through 3 periods, ``b3+`` with the
+    run's steering biases."""
+    return f"b{tuned_through}" + ("+" if run_biases else "")
+
+
 def drivers(run: Path, bank: str) -> dict[str, TSKController]:
     """The run's controller, then each bank controller as tuned (``b0``-``b5``) and with the run's
     steering biases (``b0+``-``b5+``)."""
     offline = TSKController.load(run / "controller.json")
     tuned = load_bank(bank)
-    return {"frozen": offline, **{f"b{d}": c for d, c in tuned.items()},
-            **{f"b{d}+": grafted(c, offline, ("K0",)) for d, c in tuned.items()}}
+    return {"frozen": offline, **{bank_name(d, False): c for d, c in tuned.items()},
+            **{bank_name(d, True): grafted(c, offline, ("K0",)) for d, c in tuned.items()}}
 
 
 def worse_cases(doc: dict) -> list[int]:

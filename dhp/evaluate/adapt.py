@@ -456,7 +456,7 @@ def bank_controller(config: AdaptConfig, dead: int, offline: TSKController) -> t
     if chosen.previews != offline.previews:
         raise ValueError(f"the bank's controller for {tuned_through} periods looks ahead {chosen.previews}, the "
                          f"drive's task {offline.previews}: tune the bank with the run's own settings")
-    detail = f"{bank_file(config.bank, tuned_through)}"
+    detail = str(bank_file(config.bank, tuned_through))
     if config.bank_biases[dead] == "offline":
         chosen = grafted(chosen, offline, ("K0",))
         detail += ", with the offline controller's steering biases"

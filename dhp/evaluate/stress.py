@@ -52,7 +52,8 @@ class Stress:
                 raise ValueError(f"{name} must be an integer number of control periods in [0, 50], got {value!r}")
 
     def params(self, params: BicycleParams) -> BicycleParams:
-        """``params`` with this car's mass and grip: the peak forces scale with the load and the grip."""
+        """``params`` with this car's mass, grip and CG shift (``BicycleParams.scaled``): each axle's
+        peak force scales with its load and the grip."""
         return params.scaled(grip=self.friction, mass=self.mass_scale, cg_shift=self.cg_shift)
 
 
