@@ -418,6 +418,24 @@ def test_a_design_grip_tunes_on_tyres_with_that_fraction_of_the_grip():
         identified.scaled(grip=0.0)
 
 
+def test_a_design_cg_shift_tunes_on_the_car_with_its_load_moved():
+    """TuneConfig.design_cg_shift: the car tuned on has its CG that far forward (BicycleParams.scaled:
+    shorter l_f, each axle's peak force with its load), and the same grip; both design changes combine;
+    out of range, or not a number, refused with the range."""
+    from dhp.learn.tune import design_params
+
+    identified = BicycleParams()
+    nose_heavy = design_params(identified, TuneConfig(design_cg_shift=0.2))
+    assert nose_heavy == identified.scaled(cg_shift=0.2)
+    assert nose_heavy.l_f == pytest.approx(identified.l_f - 0.2) and nose_heavy.front.D > identified.front.D
+    assert design_params(identified, TuneConfig(design_cg_shift=-0.1, design_grip=0.9)) == identified.scaled(
+        grip=0.9, cg_shift=-0.1)
+    assert design_params(identified, TuneConfig()) == identified
+    for wrong in (0.6, -0.51, float("nan"), "0.1"):
+        with pytest.raises(ValueError, match=r"design_cg_shift must be in \[-0.5, 0.5\] m"):
+            TuneConfig(design_cg_shift=wrong)
+
+
 def _attempts_tried(ctrl):
     """A tune stage's ``training.attempts`` without their wall times (which differ run to run)."""
     return [{k: v for k, v in a.items() if k != "wall_time_s"} for a in ctrl.metadata["training"]["attempts"]]

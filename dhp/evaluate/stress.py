@@ -27,7 +27,7 @@ from dhp.evaluate.metrics import passes_sweep, road_metrics
 from dhp.evaluate.rollout import drive_surrogate
 from dhp.learn.cost import PaperCost
 from dhp.learn.tune import make_surrogate
-from dhp.surrogate.bicycle import BicycleParams
+from dhp.surrogate.bicycle import MAX_CG_SHIFT, BicycleParams
 from tasks.interface import CONTROL_TIMESTEP
 
 MAX_DELAY = 0.1  # s: the sweep's steering and drive delays are drawn up to this
@@ -44,7 +44,8 @@ class Stress:
     cg_shift: float = 0.0  # m, + forward (BicycleParams.scaled); the score's own draws leave it at 0
 
     def __post_init__(self):
-        for name, lo, hi in (("friction", 0.1, 2.0), ("mass_scale", 0.1, 5.0), ("cg_shift", -0.5, 0.5)):
+        ranges = (("friction", 0.1, 2.0), ("mass_scale", 0.1, 5.0), ("cg_shift", -MAX_CG_SHIFT, MAX_CG_SHIFT))
+        for name, lo, hi in ranges:
             io.number(getattr(self, name), name, lo, hi)
         for name in ("steer_delay", "drive_delay"):
             value = getattr(self, name)

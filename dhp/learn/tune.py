@@ -37,7 +37,7 @@ from dhp.learn.critic import scales as critic_scales
 from dhp.learn.fuzzy import SPEED_LAWS, TSKController, prestructure
 from dhp.learn.lq import steering_gains
 from dhp.learn.train import DHPConfig, train_loop
-from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, steady_turn
+from dhp.surrogate.bicycle import MAX_CG_SHIFT, BicycleParams, Roads, Surrogate, steady_turn
 from dhp.surrogate.servo import MAX_DEAD_TIME
 from tasks.cost import LAT_ACC_LIMIT, check_cost
 from tasks.criteria import sustained_lat_acc
@@ -93,6 +93,9 @@ class TuneConfig:
     # the tyres' grip the tuning assumes, as a fraction of the identified grip (a design margin against
     # slippery cars: every axle's peak force scaled, BicycleParams.scaled); 1: the surrogate as identified
     design_grip: float = 1.0
+    # m, the CG the tuning assumes, moved forward along the wheelbase from the identified one (a car loaded
+    # nose- or tail-heavy whose CG its user knows: BicycleParams.scaled's axle loads); 0: as identified
+    design_cg_shift: float = 0.0
     # the probability that a generated road's car starts again at a random point of its road (at the road's
     # target speed) rather than at its start: exploring starts, so that sharp, fast corners are driven into
     # at speed and their rules see them (U2 brakes a car out of them from the road's start); 0: never (the
@@ -124,6 +127,10 @@ class TuneConfig:
         if not (isinstance(self.design_grip, (int, float)) and 0.5 <= self.design_grip <= 1.0):
             raise ValueError(f"design_grip must be a fraction of the identified grip in [0.5, 1.0], "
                              f"got {self.design_grip!r}")
+        if not (isinstance(self.design_cg_shift, (int, float)) and math.isfinite(self.design_cg_shift)
+                and abs(self.design_cg_shift) <= MAX_CG_SHIFT):
+            raise ValueError(f"design_cg_shift must be in [{-MAX_CG_SHIFT}, {MAX_CG_SHIFT}] m (forward "
+                             f"of the identified CG), got {self.design_cg_shift!r}")
         if self.curriculum not in CURRICULA:
             raise ValueError(f"curriculum must be one of {CURRICULA}, got {self.curriculum!r}")
         for road in self.roads:
@@ -216,10 +223,10 @@ class TuneResult:
 def design_params(params: BicycleParams, config: TuneConfig) -> BicycleParams:
     """The surrogate a tuning trains on: ``params``, with its servo's dead time raised to
     ``config.design_dead_time`` control periods if that is longer and its grip scaled by
-    ``config.design_grip`` (design margins; the controller records these parameters as the ones it
-    was tuned on)."""
-    if config.design_grip != 1.0:
-        params = params.scaled(grip=config.design_grip)
+    ``config.design_grip`` and its CG moved ``config.design_cg_shift`` m forward (design margins and
+    a known loading; the controller records these parameters as the ones it was tuned on)."""
+    if config.design_grip != 1.0 or config.design_cg_shift != 0.0:
+        params = params.scaled(grip=config.design_grip, cg_shift=config.design_cg_shift)
     if config.design_dead_time == 0:
         return params
     if params.servo is None:

@@ -101,6 +101,7 @@ from tasks.vehicles import Vehicle
 STATE_FRENET = ("beta", "v", "rho", "s", "y_e", "psi_e")
 STATE_WORLD = ("beta", "v", "rho", "psi", "x0", "y0")
 ACTION = ("delta_f", "kappa")
+MAX_CG_SHIFT = 0.5  # m: a perturbed or designed CG moves at most this far along the wheelbase (Stress, TuneConfig)
 MAX_DRIVE_STATES = 1  # the drive's states at most (BicycleParams.drive_states): its last slip command
 _G = 9.81
 _STATIC_AXLE_LOAD = 650.0 * _G / 2  # N: what the default peaks are scaled by
