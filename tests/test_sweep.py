@@ -390,3 +390,31 @@ def test_the_bank_choice_example_scores_every_choice_per_dead_time():
     best = ranked(sweeps, ["b2", "b3", "b4", "b5"])
     assert best[0][:2] == (1, 4) and best[0][2][0] in ("b3", "b5") and best[0][2][2] in ("b4", "b5")
     assert [r[0] for r in best] == sorted(r[0] for r in best) and len(best) == 4 ** 3
+
+
+def test_the_switched_by_car_example_bins_each_bank_switch_by_cg_shift_and_grip():
+    """examples.switched_by_car: only bank switches count; each lands in its CG bin (shifts beyond
+    the draw in the end bins) and grip class; made worse and better by the sweep's 0.1 m rule, both
+    ways, and only the worse ones listed."""
+    from dhp.evaluate.adapt import MEASURED
+    from examples.switched_by_car import CG_BINS, bins, cg_bin
+
+    assert [cg_bin(s) for s in (-0.5, -0.2, -0.05, 0.0, 0.1, 0.199, 0.2, 0.5)] == [0, 0, 1, 2, 3, 3, 3, 3]
+
+    def case(i, cg, grip, ye, passed=True, switched=None):
+        events = [{"kind": "switched", "detail": MEASURED.format(switched) + ": bank/dead_time_2"}] if switched else []
+        return {"case": {"index": i, "cg_shift": cg, "friction": grip, "gust": 500.0},
+                "metrics": {"max_abs_ye": ye, "passed": passed}, "adapted": {"events": events}}
+
+    frozen = [case(0, 0.15, 0.7, 0.5), case(1, 0.15, 0.7, 1.55, False), case(2, -0.15, 0.9, 0.3),
+              case(3, 0.0, 0.7, 0.3)]
+    adapting = [case(0, 0.15, 0.7, 0.65, switched=3), case(1, 0.15, 0.7, 0.4, switched=4),
+                case(2, -0.15, 0.9, 0.35, switched=3), case(3, 0.0, 0.7, 0.9)]  # 3 not switched: not counted
+    table, worse = bins({"s": {"cases": frozen, "adapting": {"cases": adapting}}})
+    assert len(table) == 2 * len(CG_BINS) and sum(b.switched for b in table) == 3
+    forward_low = next(b for b in table if b.cg == (0.1, 0.2) and b.low_grip)
+    assert (forward_low.switched, forward_low.frozen_passed, forward_low.adapting_passed) == (2, 1, 2)
+    assert (forward_low.worse, forward_low.better) == (1, 1)
+    rear_high = next(b for b in table if b.cg == (-0.2, -0.1) and not b.low_grip)
+    assert (rear_high.switched, rear_high.worse, rear_high.better) == (1, 0, 0)
+    assert [(w[0], w[1], w[5]) for w in worse] == [("s", 0, 3)]
