@@ -29,6 +29,7 @@ from dhp.evaluate import sweep
 from dhp.evaluate.adapt import AdaptConfig
 from dhp.evaluate.sweep import made_worse
 from dhp.learn.fuzzy import TSKController
+from examples import command_line
 from examples.predict_the_switch import switched_cases
 from examples.switch_at_low_grip import bank_name, drivers
 
@@ -127,7 +128,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    try:
-        main()
-    except (FileNotFoundError, ValueError) as e:  # a missing or bad file: its message, not a traceback
-        raise SystemExit(f"error: {e}") from None
+    command_line(main)

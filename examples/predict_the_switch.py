@@ -28,6 +28,7 @@ from dhp.evaluate.metrics import road_metrics
 from dhp.evaluate.stress import Stress, stressed_drives
 from dhp.evaluate.sweep import WORSE_BY, made_worse
 from dhp.learn.fuzzy import TSKController
+from examples import command_line
 from tasks import road
 from tasks.interface import CONTROL_TIMESTEP
 
@@ -143,7 +144,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    try:
-        main()
-    except (FileNotFoundError, ValueError) as e:  # a missing or bad file: its message, not a traceback
-        raise SystemExit(f"error: {e}") from None
+    command_line(main)

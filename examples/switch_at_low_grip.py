@@ -24,6 +24,7 @@ from dhp.evaluate import sweep
 from dhp.evaluate.adapt import load_bank
 from dhp.evaluate.sweep import FIXED_RANGES, nominal_case
 from dhp.learn.fuzzy import TSKController, grafted
+from examples import command_line
 
 
 def bank_name(tuned_through: int, run_biases: bool) -> str:
@@ -89,7 +90,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    try:
-        main()
-    except (FileNotFoundError, ValueError) as e:  # a missing or bad file: its message, not a traceback
-        raise SystemExit(f"error: {e}") from None
+    command_line(main)

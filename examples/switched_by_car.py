@@ -17,6 +17,7 @@ from pathlib import Path
 
 from dhp import io
 from dhp.evaluate.sweep import WORSE_BY, made_worse
+from examples import command_line
 from examples.predict_the_switch import switched_cases
 
 CG_BINS = ((-0.2, -0.1), (-0.1, 0.0), (0.0, 0.1), (0.1, 0.2))  # m, the sweep's draw in four
@@ -81,7 +82,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    try:
-        main()
-    except (FileNotFoundError, ValueError) as e:  # a missing or bad file: its message, not a traceback
-        raise SystemExit(f"error: {e}") from None
+    command_line(main)

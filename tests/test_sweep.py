@@ -2,6 +2,7 @@
 
 import json
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -418,3 +419,22 @@ def test_the_switched_by_car_example_bins_each_bank_switch_by_cg_shift_and_grip(
     rear_high = next(b for b in table if b.cg == (-0.2, -0.1) and not b.low_grip)
     assert (rear_high.switched, rear_high.worse, rear_high.better) == (1, 0, 0)
     assert [(w[0], w[1], w[5]) for w in worse] == [("s", 0, 3)]
+
+
+@pytest.mark.parametrize("example, args", [
+    ("switched_by_car", ["MISSING/sweep.json"]),
+    ("bank_choices", ["--run", "MISSING", "--drives", "MISSING/drives.json"]),
+    ("predict_the_switch", ["--run", "MISSING", "--sweep", "MISSING/sweep.json"]),
+    ("switch_at_low_grip", ["--run", "MISSING", "--bank", "MISSING/bank", "--sweep", "MISSING/sweep.json"]),
+])
+def test_the_bank_examples_answer_a_missing_file_with_its_name(tmp_path, example, args):
+    """Run as a user runs them (``python -m examples.NAME``): a missing file ends the example with exit
+    status 1 and one line naming the file, no traceback (``examples.command_line``)."""
+    import subprocess
+    import sys
+
+    missing = str(tmp_path / "nowhere")
+    done = subprocess.run([sys.executable, "-m", f"examples.{example}", *[a.replace("MISSING", missing) for a in args]],
+                          capture_output=True, text=True, cwd=Path(__file__).parents[1], timeout=300)
+    assert done.returncode == 1, done.stderr
+    assert done.stderr.startswith("error: ") and missing in done.stderr and "Traceback" not in done.stderr
