@@ -426,8 +426,9 @@ def test_the_switched_by_car_example_bins_each_bank_switch_by_cg_shift_and_grip(
     ("bank_choices", ["--run", "MISSING", "--drives", "MISSING/drives.json"]),
     ("predict_the_switch", ["--run", "MISSING", "--sweep", "MISSING/sweep.json"]),
     ("switch_at_low_grip", ["--run", "MISSING", "--bank", "MISSING/bank", "--sweep", "MISSING/sweep.json"]),
+    ("noise_draws", ["--run", "MISSING", "--sweep", "MISSING/sweep.json"]),
 ])
-def test_the_bank_examples_answer_a_missing_file_with_its_name(tmp_path, example, args):
+def test_the_sweep_examples_answer_a_missing_file_with_its_name(tmp_path, example, args):
     """Run as a user runs them (``python -m examples.NAME``): a missing file ends the example with exit
     status 1 and one line naming the file, no traceback (``examples.command_line``)."""
     import subprocess
@@ -438,3 +439,27 @@ def test_the_bank_examples_answer_a_missing_file_with_its_name(tmp_path, example
                           capture_output=True, text=True, cwd=Path(__file__).parents[1], timeout=300)
     assert done.returncode == 1, done.stderr
     assert done.stderr.startswith("error: ") and missing in done.stderr and "Traceback" not in done.stderr
+
+
+def test_the_noise_draws_example_picks_the_nearly_worse_cases_and_judges_them_on_the_mean():
+    """examples.noise_draws: the cases whose adapting drive ended more than ``over`` above frozen, as
+    the sweep drew them; each draw changes the noise seed alone (the first is the case itself); a case
+    is worse on the mean of its draws only where the means differ by more than the sweep's 0.1 m."""
+    from examples.noise_draws import draws, nearly_worse, verdict
+
+    base = {"road": "s_curve_04", "mass_scale": 1.0, "cg_shift": 0.1, "friction": 0.7, "steer_delay": 0.06,
+            "drive_delay": 0.0, "sensor_noise": 1.0, "gust": 0.0, "seed": 7}
+
+    def pair(i, frozen, adapting):
+        case = {"case": {**base, "index": i}}
+        return {**case, "metrics": {"max_abs_ye": frozen}}, {**case, "metrics": {"max_abs_ye": adapting}}
+
+    pairs = [pair(0, 0.50, 0.52), pair(1, 0.50, 0.55), pair(2, 1.52, 0.30)]
+    doc = {"cases": [f for f, _ in pairs], "adapting": {"cases": [a for _, a in pairs]}}
+    (picked,) = nearly_worse(doc, 0.03)
+    assert picked.index == 1 and picked.cg_shift == 0.1 and picked.seed == 7
+    assert [c.seed for c in draws(picked, 3)] == [7, 8, 9]
+    assert {replace(c, seed=7) for c in draws(picked, 3)} == {picked}
+    noisy = verdict([0.6, 0.9, 0.6], [0.75, 0.75, 0.75])  # worse by > 0.1 on two draws, +0.05 on the mean
+    assert noisy["worse_draws"] == 2 and noisy["mean_change"] == pytest.approx(0.05) and not noisy["worse_on_the_mean"]
+    assert verdict([0.6, 0.6], [0.8, 0.65])["worse_on_the_mean"]
