@@ -316,6 +316,17 @@ def test_sweep_fixed_drives_one_perturbed_case_per_road_and_refuses_a_bad_pair(q
     assert fixed_perturbation(["mass_scale=1.2", " friction = 0.8"]) == {"mass_scale": 1.2, "friction": 0.8}
 
 
+@pytest.mark.parametrize("args, message", [
+    (["--noise-draws", "3"], "--noise-draws 3 judges adapting against frozen: give --adapt too"),
+    (["--adapt", "--noise-draws", "1"], "--noise-draws must be 0 (off) or at least 2 draws, got 1"),
+    (["--adapt", "--noise-draws", "101"], "less than or equal to 100"),
+])
+def test_sweep_noise_draws_are_refused_without_adapting_or_out_of_range(tmp_path, args, message):
+    proc = _cli("sweep", "--run", "tests/data", "--cases", "2", "--out", str(tmp_path / "sweep"), *args)
+    assert proc.returncode == 2 and message in proc.stdout + proc.stderr, proc.stdout[-1000:]
+    assert not (tmp_path / "sweep" / "sweep.json").exists()
+
+
 def test_sweep_out_writes_beside_the_run_and_leaves_its_own_results(quick_run, tmp_path):
     """``--out``: two settings of one run side by side; the run's own sweep.json is not touched,
     and a file as the folder is refused (sweep and adapt) before anything is driven."""

@@ -1,7 +1,7 @@
 """The robustness sweep (``dhp.evaluate.sweep``): seeded cases, perturbations that act, parallel = serial."""
 
 import json
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -441,25 +441,52 @@ def test_the_sweep_examples_answer_a_missing_file_with_its_name(tmp_path, exampl
     assert done.stderr.startswith("error: ") and missing in done.stderr and "Traceback" not in done.stderr
 
 
-def test_the_noise_draws_example_picks_the_nearly_worse_cases_and_judges_them_on_the_mean():
-    """examples.noise_draws: the cases whose adapting drive ended more than ``over`` above frozen, as
-    the sweep drew them; each draw changes the noise seed alone (the first is the case itself); a case
-    is worse on the mean of its draws only where the means differ by more than the sweep's 0.1 m."""
-    from examples.noise_draws import draws, nearly_worse, verdict
+def test_judged_over_noise_draws_a_case_is_worse_only_on_the_mean():
+    """sweep.over_draws: a case is worse on the mean of its draws only where the means differ by more
+    than the sweep's 0.1 m, however many single draws are; sweep.noise_draws changes the noise seed
+    alone, the first draw being the case itself; case_of reads a result's case back."""
+    from dhp.evaluate.sweep import case_of, noise_draws, over_draws
 
-    base = {"road": "s_curve_04", "mass_scale": 1.0, "cg_shift": 0.1, "friction": 0.7, "steer_delay": 0.06,
-            "drive_delay": 0.0, "sensor_noise": 1.0, "gust": 0.0, "seed": 7}
-
-    def pair(i, frozen, adapting):
-        case = {"case": {**base, "index": i}}
-        return {**case, "metrics": {"max_abs_ye": frozen}}, {**case, "metrics": {"max_abs_ye": adapting}}
-
-    pairs = [pair(0, 0.50, 0.52), pair(1, 0.50, 0.55), pair(2, 1.52, 0.30)]
-    doc = {"cases": [f for f, _ in pairs], "adapting": {"cases": [a for _, a in pairs]}}
-    (picked,) = nearly_worse(doc, 0.03)
-    assert picked.index == 1 and picked.cg_shift == 0.1 and picked.seed == 7
-    assert [c.seed for c in draws(picked, 3)] == [7, 8, 9]
-    assert {replace(c, seed=7) for c in draws(picked, 3)} == {picked}
-    noisy = verdict([0.6, 0.9, 0.6], [0.75, 0.75, 0.75])  # worse by > 0.1 on two draws, +0.05 on the mean
+    noisy = over_draws([0.6, 0.9, 0.6], [0.75, 0.75, 0.75])  # worse by > 0.1 on two draws, +0.05 on the mean
     assert noisy["worse_draws"] == 2 and noisy["mean_change"] == pytest.approx(0.05) and not noisy["worse_on_the_mean"]
-    assert verdict([0.6, 0.6], [0.8, 0.65])["worse_on_the_mean"]
+    assert over_draws([0.6, 0.6], [0.8, 0.65])["worse_on_the_mean"]
+    case = make_cases(3, 5)[2]
+    assert case_of(json.loads(json.dumps({"case": asdict(case)}))) == case
+    draws = noise_draws(case, 3)
+    assert draws[0] == case and [c.seed for c in draws] == [case.seed, case.seed + 1, case.seed + 2]
+    assert {replace(c, seed=case.seed) for c in draws} == {case}
+
+
+def test_a_sweep_judges_its_nearly_worse_cases_again_over_noise_draws(tmp_path):
+    """judge_over_draws in MuJoCo: the picked cases are those adapting ended more than ``over`` worse;
+    draw 0 of each is the sweep's own drive, to the bit, both ways; another draw drives another noise;
+    sweep_stage(noise_draws=N) writes the judgement into sweep.json and the summary, and refuses it
+    without adapting."""
+    from dhp.app.stages import sweep_stage
+    from dhp.evaluate.adapt import AdaptConfig
+    from dhp.evaluate.sweep import judge_over_draws
+    from dhp.learn.fuzzy import TSKController
+
+    ctrl = TSKController.load("tests/data/controller.json")
+    cases = [c for c in make_cases(4, 5) if c.sensor_noise > 0.1][:2]
+    frozen = run_cases(cases, ctrl, workers=2)
+    adapting = run_cases(cases, ctrl, workers=2, adapt=AdaptConfig())
+    judged = judge_over_draws(frozen, adapting, ctrl, AdaptConfig(), 2, over=-10.0, workers=2)  # every case
+    assert [c["index"] for c in judged["cases"]] == [c.index for c in cases]
+    for row, f, a in zip(judged["cases"], frozen, adapting):
+        assert row["frozen"][0] == f["metrics"]["max_abs_ye"] and row["adapting"][0] == a["metrics"]["max_abs_ye"]
+        assert row["mean_change"] == pytest.approx(np.mean(row["adapting"]) - np.mean(row["frozen"]))
+    assert any(row["frozen"][1] != row["frozen"][0] for row in judged["cases"])  # the noise moved a drive
+    assert judge_over_draws(frozen, adapting, ctrl, AdaptConfig(), 2, over=10.0)["cases"] == []
+    with pytest.raises(ValueError, match=r"noise draws must be an integer in \[2, 100\], got 1"):
+        judge_over_draws(frozen, adapting, ctrl, AdaptConfig(), 1)
+    with pytest.raises(ValueError, match="noise_draws=3 judges adapting against frozen over noise draws: it needs"):
+        sweep_stage(ctrl, tmp_path, 2, noise_draws=3)
+    _, summary = sweep_stage(ctrl, tmp_path, 2, seed=5, workers=2, adapt=True, noise_draws=2)
+    doc = json.loads((tmp_path / "sweep.json").read_text())
+    over = summary["adapting"]["over_noise_draws"]
+    picked = [f["case"]["index"] for f, a in zip(doc["cases"], doc["adapting"]["cases"])
+              if a["metrics"]["max_abs_ye"] - f["metrics"]["max_abs_ye"] > 0.03]
+    assert [c["index"] for c in doc["adapting"]["noise_draws"]["cases"]] == picked
+    assert over["draws"] == 2 and over["judged"] == len(picked)
+    assert over == doc["adapting"]["summary"]["over_noise_draws"]

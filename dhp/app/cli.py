@@ -536,6 +536,9 @@ def sweep(
     references: Annotated[bool, typer.Option(
         help="drive every case also with the scheduled LQR and with the LQR told the case's car (designed "
              "through its steering delay, lateral limit scaled by its friction), side by side")] = False,
+    noise_draws: Annotated[int, typer.Option(
+        min=0, max=100, help="with --adapt: the cases adapting ended more than 0.03 m worse driven again both ways "
+                             "over N sensor-noise draws, 'worse than frozen' judged on the mean (0: off)")] = 0,
     fixed: Annotated[list[str] | None, typer.Option(
         "--fixed", help="KEY=VALUE (repeatable): one case per road, all with this perturbation, instead of random "
                         "cases; keys mass_scale, cg_shift, friction, steer_delay, drive_delay, sensor_noise, gust "
@@ -557,6 +560,10 @@ def sweep(
         perturbation = fixed_perturbation(fixed)
         if adapt_set and not adapt:
             raise ValueError("--adapt-set configures --adapt's online learning: give --adapt too")
+        if noise_draws and not adapt:
+            raise ValueError(f"--noise-draws {noise_draws} judges adapting against frozen: give --adapt too")
+        if noise_draws == 1:
+            raise ValueError("--noise-draws must be 0 (off) or at least 2 draws, got 1")
         adapting = config_lib.apply(AdaptConfig(), adapt_set) if adapt else False
         ctrl = TSKController.load(run_dir / "controller.json")
         out = results_folder(out, run_dir)
@@ -564,7 +571,7 @@ def sweep(
             results, summary = sweep_stage(ctrl, out, cases, seed, workers=workers, ray_address=ray_address,
                                            progress=update, tags=tuple(roads or DEFAULT_TAGS), specs=specs,
                                            vehicle=car, adapt=adapting, fixed=perturbation, reidentify=reidentify,
-                                           references=references)
+                                           references=references, noise_draws=noise_draws)
     tables.print_sweep(console, results, summary)
     console.print(f"pass rate {summary['pass_rate']:.0%}; worst max |y_e| {summary['worst_max_abs_ye']:.2f} m, "
                   f"worst sustained a_y {summary['worst_sustained_lat_acc']:.1f} m/s^2; wrote {out / 'sweep.json'}")

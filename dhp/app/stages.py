@@ -506,7 +506,7 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
                 ray_address: str | None = None, progress=None,
                 tags: tuple[str, ...] = DEFAULT_TAGS, specs: list | None = None,
                 vehicle=None, adapt: bool | AdaptConfig = False, fixed: dict | None = None,
-                reidentify: int = 0, references: bool = False) -> tuple[list[dict], dict]:
+                reidentify: int = 0, references: bool = False, noise_draws: int = 0) -> tuple[list[dict], dict]:
     """Run ``cases`` seeded cases on the roads of ``tags`` (or on ``specs``, e.g. road files') with
     ``vehicle`` (default: the controller's own car), write ``sweep.json`` and record the
     worst three again, with their traces, in ``sweep.rrd`` (adapting, also the cases adapting made more than
@@ -514,13 +514,17 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
     results and the summary.
     ``adapt``: every case is driven again with the controller learning online
     (``dhp.evaluate.adapt``; ``True`` or an ``AdaptConfig``), and ``sweep.json`` holds both modes
-    side by side (``adapting``, with its configuration).
+    side by side (``adapting``, with its configuration); with ``noise_draws`` (2 or more) the cases adapting
+    ended more than 0.03 m worse are driven again both ways over that many sensor-noise draws and
+    judged on the mean (:func:`dhp.evaluate.sweep.judge_over_draws`; ``adapting.noise_draws``).
     ``fixed``: instead of random cases, one case per road with this perturbation
     (:func:`dhp.evaluate.sweep.fixed_cases`). ``reidentify``: the first that many cases also
     re-identified (their car identified, a controller tuned on it, driven:
     :func:`dhp.evaluate.sweep.reidentify_case`), side by side in ``sweep.json``
     (``reidentified``). ``references``: every case is also driven by the scheduled LQR and by the
     LQR told the case's car (:data:`dhp.evaluate.sweep.DRIVERS`; ``references``)."""
+    if noise_draws and not adapt:
+        raise ValueError(f"noise_draws={noise_draws} judges adapting against frozen over noise draws: it needs adapt")
     case_list = (sweep_lib.fixed_cases(fixed, tags, specs) if fixed else sweep_lib.make_cases(cases, seed, tags, specs))
     results = sweep_lib.run_cases(case_list, controller, workers=workers, ray_address=ray_address,
                                   progress=progress, specs=specs, vehicle=vehicle)
@@ -537,6 +541,14 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
                                        "cases_worse_by_over_0.1_m": len(worse), "cases_worse": worse,
                                        **sweep_lib.adapt_events(adapted)},
                            "config": config.to_dict(), "cases": adapted}
+        if noise_draws:
+            judged = sweep_lib.judge_over_draws(results, adapted, controller, config, noise_draws, workers=workers,
+                                                ray_address=ray_address, specs=specs, vehicle=vehicle,
+                                                progress=progress)
+            doc["adapting"]["noise_draws"] = judged
+            doc["adapting"]["summary"]["over_noise_draws"] = {
+                "draws": noise_draws, "over": judged["over"], "judged": len(judged["cases"]),
+                "cases_worse_on_the_mean": judged["worse"]}
         summary["adapting"] = doc["adapting"]["summary"]
     if references:  # the same cases driven by the LQR and by the LQR told each car, side by side
         doc["references"] = {}

@@ -135,6 +135,12 @@ def print_sweep(console, results: list[dict], summary: dict) -> None:
         console.print(f"adapting: the dead zone opened on {adapting['dead_zone_opened']} of {adapting['cases']} "
                       f"cases; cases with each event: {events}; {adapting['cases_worse_by_over_0.1_m']} more than "
                       f"0.1 m worse than frozen (worst {adapting['worst_max_abs_ye_change']:+.2f} m{which})")
+        judged = adapting.get("over_noise_draws")
+        if judged:
+            worse_mean = judged["cases_worse_on_the_mean"]
+            console.print(f"over {judged['draws']} sensor-noise draws each ({judged['judged']} cases that ended more "
+                          f"than {judged['over']:g} m worse): {len(worse_mean)} more than 0.1 m worse on the mean"
+                          + (f" (cases {', '.join(map(str, worse_mean))})" if worse_mean else ""))
     again = summary.get("reidentified")
     if again:
         console.print(f"re-identified (the first {again['cases'] + again['failed']} cases, each car identified and a "

@@ -426,6 +426,57 @@ def made_worse(frozen: dict, adapting: dict) -> bool:
     return adapting["metrics"]["max_abs_ye"] - frozen["metrics"]["max_abs_ye"] > WORSE_BY
 
 
+NEARLY_WORSE = 0.03  # m of max |y_e|: cases adapting ended this much worse are judged again over noise draws
+
+
+def case_of(result: dict) -> Case:
+    """The case a result (as :func:`run_cases` returns it and ``sweep.json`` holds it) was driven for."""
+    return Case(**{name: result["case"][name] for name in Case.__dataclass_fields__})
+
+
+def noise_draws(case: Case, n: int) -> list[Case]:
+    """``case`` with its sensor-noise seed + 0 .. ``n`` - 1 (the first is the case itself), the rest of
+    the car as drawn."""
+    return [replace(case, seed=case.seed + k) for k in range(n)]
+
+
+def over_draws(frozen: list[float], adapting: list[float]) -> dict:
+    """One case's max |y_e| over its noise draws, frozen and adapting: on how many draws adapting is
+    more than ``WORSE_BY`` worse, and the means' difference (worse on the mean past ``WORSE_BY``)."""
+    frozen, adapting = np.asarray(frozen, float), np.asarray(adapting, float)
+    change = float(adapting.mean() - frozen.mean())
+    return {"frozen": frozen.tolist(), "adapting": adapting.tolist(),
+            "worse_draws": int(np.sum(adapting - frozen > WORSE_BY)), "mean_change": change,
+            "worse_on_the_mean": change > WORSE_BY}
+
+
+def judge_over_draws(frozen: list[dict], adapting: list[dict], controller: TSKController, adapt: AdaptConfig,
+                     draws: int, over: float = NEARLY_WORSE, workers: int = 2, ray_address: str | None = None,
+                     specs: list | None = None, vehicle=None, progress=None) -> dict:
+    """Issue 18's "never worse than frozen", judged on the mean of sensor-noise draws: every case whose
+    adapting drive ended more than ``over`` worse than its frozen one (results as :func:`run_cases`
+    returns them, in the same order) driven again frozen and adapting over ``draws`` noise seeds
+    (:func:`noise_draws`). Returns ``{"draws", "over", "cases": [{"index", **over_draws(...)}], "worse":
+    [the indices worse on the mean]}``."""
+    if not (isinstance(draws, int) and 2 <= draws <= 100):
+        raise ValueError(f"noise draws must be an integer in [2, 100], got {draws!r}")
+    picked = [case_of(f) for f, a in zip(frozen, adapting)
+              if a["metrics"]["max_abs_ye"] - f["metrics"]["max_abs_ye"] > over]
+    cases = [c for case in picked for c in noise_draws(case, draws)]
+    again = []
+    if cases:
+        common = {"workers": workers, "ray_address": ray_address, "specs": specs, "vehicle": vehicle,
+                  "progress": progress}
+        f = run_cases(cases, controller, **common)
+        a = run_cases(cases, controller, adapt=adapt, **common)
+        for i, case in enumerate(picked):
+            rows = slice(i * draws, (i + 1) * draws)
+            again.append({"index": case.index, **over_draws([r["metrics"]["max_abs_ye"] for r in f[rows]],
+                                                            [r["metrics"]["max_abs_ye"] for r in a[rows]])})
+    return {"draws": draws, "over": over, "cases": again,
+            "worse": [v["index"] for v in again if v["worse_on_the_mean"]]}
+
+
 DELAY_BINS = ((0.0, 0.025), (0.025, 0.05), (0.05, 0.075), (0.075, 0.1))  # s, steering delay
 
 
