@@ -15,6 +15,7 @@ from dhp.evaluate.sweep import (
     fixed_cases,
     make_cases,
     nominal_case,
+    over_draws,
     reidentify_case,
     run_case,
     run_cases,
@@ -278,7 +279,8 @@ def test_a_case_adapting_made_worse_is_recorded_with_its_frozen_drive_beside(tmp
 
     ctrl = TSKController.load("tests/data/controller.json")
     case = make_cases(3, 5)[1]
-    (result,) = side_by_side([case], ctrl, True, tasks.road)
+    judged = over_draws([0.5, 0.6], [0.75, 0.85])  # the case judged over two noise draws, as the stage passes it
+    (result,) = side_by_side([case], ctrl, True, tasks.road, draws={case.index: judged, case.index + 1: None})
     assert result.group == "adapting worse than frozen" and "learning_from" in result.metrics
     frozen = run_case(case, ctrl.to_dict())["metrics"]
     adapted = run_case(case, ctrl.to_dict(), adapt=True)["metrics"]
@@ -297,6 +299,10 @@ def test_a_case_adapting_made_worse_is_recorded_with_its_frozen_drive_beside(tmp
     table = next(i for i, line in enumerate(header) if line.startswith("| |"))
     assert header[table] == "| | adapting, MuJoCo | frozen controller, MuJoCo |"  # both drives, one panel
     assert f"{adapted['max_abs_ye']:.2f} | {frozen['max_abs_ye']:.2f} |" in header[table + 2]
+    summary = next(c for c in chunks if str(c.entity_path) == f"/summary/{name}").to_record_batch()
+    (text,) = summary.column("TextDocument:text").to_pylist()[0]
+    assert ("over 2 sensor-noise draws: frozen 0.50-0.60 m, adapting 0.75-0.85 m; adapting more than 0.1 m worse "
+            "on 2, +0.25 m on the mean (**worse on the mean**)") in text
     from dhp.app.record import blueprint
     from tests.test_recording_views import views
 

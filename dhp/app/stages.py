@@ -586,14 +586,17 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
                 for w in worst]
     if adapt:  # the cases adapting made worse than frozen (at most three, the worst first), both drives
         shown = sorted(worse, key=lambda i: -change[i])[:WORSE_RECORDED]  # a case's index is its place in case_list
-        recorded += side_by_side([case_list[i] for i in shown], controller, adapt, spec_of, vehicle)
+        draws = {row["index"]: row for row in doc["adapting"].get("noise_draws", {}).get("cases", ())}
+        recorded += side_by_side([case_list[i] for i in shown], controller, adapt, spec_of, vehicle, draws)
     record_run(out / "sweep.rrd", recorded, controller)
     return results, summary
 
 
-def side_by_side(cases: list, controller: TSKController, adapt, spec_of, vehicle=None) -> list[RoadResult]:
+def side_by_side(cases: list, controller: TSKController, adapt, spec_of, vehicle=None,
+                 draws: dict | None = None) -> list[RoadResult]:
     """Each case driven again adapting (``adapt``: True or an ``AdaptConfig``) with its frozen drive beside
-    it (orange), as the sweep's recording shows the cases adapting made worse."""
+    it (orange), as the sweep's recording shows the cases adapting made worse; ``draws``: a case index's
+    judgement over noise draws (``dhp.evaluate.sweep.judge_over_draws``' rows), shown in its summary."""
     out = []
     for case in cases:
         spec = spec_of(case.road)
@@ -602,6 +605,7 @@ def side_by_side(cases: list, controller: TSKController, adapt, spec_of, vehicle
         m = adapted["metrics"]
         out.append(RoadResult(f"case_{case.index:03d}_{case.road}_adapting", spec.track, adapted["trace"], None,
                               {"mujoco": m, "frozen": frozen["metrics"], "passed": m["passed"],
-                               "criteria": SWEEP_CRITERION, **adapted["adapted"]},
+                               "criteria": SWEEP_CRITERION, **adapted["adapted"],
+                               **({"over_noise_draws": draws[case.index]} if case.index in (draws or {}) else {})},
                               beside={"frozen": frozen["trace"]}, group="adapting worse than frozen"))
     return out

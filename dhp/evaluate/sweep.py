@@ -445,7 +445,7 @@ def over_draws(frozen: list[float], adapting: list[float]) -> dict:
     more than ``WORSE_BY`` worse, and the means' difference (worse on the mean past ``WORSE_BY``)."""
     frozen, adapting = np.asarray(frozen, float), np.asarray(adapting, float)
     change = float(adapting.mean() - frozen.mean())
-    return {"frozen": frozen.tolist(), "adapting": adapting.tolist(),
+    return {"frozen": frozen.tolist(), "adapting": adapting.tolist(), "worse_by": WORSE_BY,
             "worse_draws": int(np.sum(adapting - frozen > WORSE_BY)), "mean_change": change,
             "worse_on_the_mean": change > WORSE_BY}
 
