@@ -301,8 +301,8 @@ def test_a_case_adapting_made_worse_is_recorded_with_its_frozen_drive_beside(tmp
     assert f"{adapted['max_abs_ye']:.2f} | {frozen['max_abs_ye']:.2f} |" in header[table + 2]
     summary = next(c for c in chunks if str(c.entity_path) == f"/summary/{name}").to_record_batch()
     (text,) = summary.column("TextDocument:text").to_pylist()[0]
-    assert ("over 2 sensor-noise draws: frozen 0.50-0.60 m, adapting 0.75-0.85 m; adapting more than 0.1 m worse "
-            "on 2, +0.25 m on the mean (**worse on the mean**)") in text
+    assert text.startswith("**worse on the mean of 2 sensor-noise draws** (+0.25 m): frozen 0.50-0.60 m, adapting "
+                           "0.75-0.85 m, more than 0.1 m worse on 2 of them\n")  # first: the tab's verdict
     from dhp.app.record import blueprint
     from tests.test_recording_views import views
 

@@ -214,18 +214,18 @@ def summary_markdown(r) -> str:
     lines.append(f"| status | {m['mujoco']['status']} |")
     criteria = m.get("criteria", PAPER_CRITERIA)
     lines += ["", f"**{'passes' if m['passed'] else 'fails'}** {criteria}"]
-    draws = m.get("over_noise_draws")  # the case again over sensor-noise draws (dhp.evaluate.sweep.judge_over_draws)
-    if draws:
-        frozen, adapting = draws["frozen"], draws["adapting"]
-        verdict = "worse" if draws["worse_on_the_mean"] else "not worse"
-        lines += ["", f"over {len(frozen)} sensor-noise draws: frozen {min(frozen):.2f}-{max(frozen):.2f} m, adapting "
-                      f"{min(adapting):.2f}-{max(adapting):.2f} m; adapting more than {draws['worse_by']:g} m worse on "
-                      f"{draws['worse_draws']}, {draws['mean_change']:+.2f} m on the mean (**{verdict} on the mean**)"]
     if "learning_from" in m:  # an adapting drive (dhp.evaluate.adapt): first, when learning started and what happened
         start = m["learning_from"]
         lines = ["the surrogate predicts the car within the dead zone: nothing learned" if start is None
                  else f"the dead zone opened at {start:.2f} s (the surrogate misses the car)",
                  *[f"* {e['kind']} at {e['time']:.2f} s: {e['detail']}" for e in m.get("events", ())], "", *lines]
+    draws = m.get("over_noise_draws")  # the case again over sensor-noise draws (dhp.evaluate.sweep.judge_over_draws)
+    if draws:  # first: the verdict the tab is there for
+        frozen, adapting = draws["frozen"], draws["adapting"]
+        verdict = "worse" if draws["worse_on_the_mean"] else "not worse"
+        lines = [f"**{verdict} on the mean of {len(frozen)} sensor-noise draws** ({draws['mean_change']:+.2f} m): "
+                 f"frozen {min(frozen):.2f}-{max(frozen):.2f} m, adapting {min(adapting):.2f}-{max(adapting):.2f} m, "
+                 f"more than {draws['worse_by']:g} m worse on {draws['worse_draws']} of them", "", *lines]
     return "\n".join(lines)
 
 
