@@ -49,7 +49,7 @@ def drives(doc: dict, controllers: dict[str, TSKController]) -> dict:
     dead time, frozen and adapting metrics, and each controller's); ``others`` the cases it did not
     switch (their frozen and adapting metrics)."""
     rows = switched_cases(doc)
-    cases = [sweep.Case(**fr["case"]) for fr, _, _ in rows]
+    cases = [sweep.case_of(fr) for fr, _, _ in rows]
     driven = {name: [r["metrics"] for r in sweep.run_cases(cases, c)] for name, c in controllers.items()}
     switched = {fr["case"]["index"] for fr, _, _ in rows}
     config = from_dict(doc["adapting"]["config"], AdaptConfig)

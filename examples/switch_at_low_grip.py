@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> None:
                          f"[default: friction]")
     args = ap.parse_args(argv)
     doc = io.read_json(args.sweep)
-    by_index = {c["case"]["index"]: sweep.Case(**c["case"]) for c in doc["cases"]}
+    by_index = {c["case"]["index"]: sweep.case_of(c) for c in doc["cases"]}
     picked = [int(i) for i in args.cases.split(",")] if args.cases else worse_cases(doc)
     unknown = [i for i in picked if i not in by_index]
     if unknown:

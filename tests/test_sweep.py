@@ -280,7 +280,7 @@ def test_a_case_adapting_made_worse_is_recorded_with_its_frozen_drive_beside(tmp
     ctrl = TSKController.load("tests/data/controller.json")
     case = make_cases(3, 5)[1]
     judged = over_draws([0.5, 0.6], [0.75, 0.85])  # the case judged over two noise draws, as the stage passes it
-    (result,) = side_by_side([case], ctrl, True, tasks.road, draws={case.index: judged, case.index + 1: None})
+    (result,) = side_by_side([case], ctrl, True, tasks.road, draws={case.index: judged})
     assert result.group == "adapting worse than frozen" and "learning_from" in result.metrics
     frozen = run_case(case, ctrl.to_dict())["metrics"]
     adapted = run_case(case, ctrl.to_dict(), adapt=True)["metrics"]
@@ -488,6 +488,9 @@ def test_a_sweep_judges_its_nearly_worse_cases_again_over_noise_draws(tmp_path):
         judge_over_draws(frozen, adapting, ctrl, AdaptConfig(), 1)
     with pytest.raises(ValueError, match="noise_draws=3 judges adapting against frozen over noise draws: it needs"):
         sweep_stage(ctrl, tmp_path, 2, noise_draws=3)
+    with pytest.raises(ValueError, match=r"noise draws must be an integer in \[2, 100\], got 1"):
+        sweep_stage(ctrl, tmp_path, 2, adapt=True, noise_draws=1)  # refused up front: nothing written
+    assert not (tmp_path / "sweep.json").exists()
     _, summary = sweep_stage(ctrl, tmp_path, 2, seed=5, workers=2, adapt=True, noise_draws=2)
     doc = json.loads((tmp_path / "sweep.json").read_text())
     over = summary["adapting"]["over_noise_draws"]

@@ -525,6 +525,8 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
     LQR told the case's car (:data:`dhp.evaluate.sweep.DRIVERS`; ``references``)."""
     if noise_draws and not adapt:
         raise ValueError(f"noise_draws={noise_draws} judges adapting against frozen over noise draws: it needs adapt")
+    if noise_draws:  # refused before the sweep is driven, not after
+        sweep_lib.check_noise_draws(noise_draws)
     case_list = (sweep_lib.fixed_cases(fixed, tags, specs) if fixed else sweep_lib.make_cases(cases, seed, tags, specs))
     results = sweep_lib.run_cases(case_list, controller, workers=workers, ray_address=ray_address,
                                   progress=progress, specs=specs, vehicle=vehicle)

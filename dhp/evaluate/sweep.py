@@ -450,6 +450,13 @@ def over_draws(frozen: list[float], adapting: list[float]) -> dict:
             "worse_on_the_mean": change > WORSE_BY}
 
 
+def check_noise_draws(draws) -> int:
+    """``draws``, if it is a number of sensor-noise draws to judge a case over (2-100), else a ValueError."""
+    if not (isinstance(draws, int) and 2 <= draws <= 100):
+        raise ValueError(f"noise draws must be an integer in [2, 100], got {draws!r}")
+    return draws
+
+
 def judge_over_draws(frozen: list[dict], adapting: list[dict], controller: TSKController, adapt: AdaptConfig,
                      draws: int, over: float = NEARLY_WORSE, workers: int = 2, ray_address: str | None = None,
                      specs: list | None = None, vehicle=None, progress=None) -> dict:
@@ -458,8 +465,7 @@ def judge_over_draws(frozen: list[dict], adapting: list[dict], controller: TSKCo
     returns them, in the same order) driven again frozen and adapting over ``draws`` noise seeds
     (:func:`noise_draws`). Returns ``{"draws", "over", "cases": [{"index", **over_draws(...)}], "worse":
     [the indices worse on the mean]}``."""
-    if not (isinstance(draws, int) and 2 <= draws <= 100):
-        raise ValueError(f"noise draws must be an integer in [2, 100], got {draws!r}")
+    check_noise_draws(draws)
     picked = [case_of(f) for f, a in zip(frozen, adapting)
               if a["metrics"]["max_abs_ye"] - f["metrics"]["max_abs_ye"] > over]
     cases = [c for case in picked for c in noise_draws(case, draws)]
