@@ -123,6 +123,34 @@ def test_sweep_drives_each_case_frozen_and_adapting_side_by_side(tmp_path):
     assert all(c["adapted"]["updates"] == 0 for c, o in zip(adapting["cases"], opened) if not o)
 
 
+def test_a_sweep_adapting_and_re_identifying_records_the_cases_adapting_made_worse(tmp_path):
+    """All three modes in one sweep, with cases adapting made worse (online DHP unguarded and fast: on
+    seed 5's first three cases it takes two more than 0.1 m wide): sweep.json holds the three modes and
+    the recording a tab for each worse case, the worst first. (Re-identifying once replaced the adapting
+    drives' changes the recording sorts by with its own, and the stage failed after sweep.json.)"""
+    import rerun.chunk as rc
+
+    from dhp.app.stages import sweep_stage
+    from dhp.evaluate.adapt import AdaptConfig, with_rates
+    from dhp.learn.fuzzy import TSKController
+
+    ctrl = TSKController.load("tests/data/controller.json")
+    reckless = replace(with_rates(AdaptConfig(), actor_lr=5e-3, trust_gain_step=1.0), rollback_margin=None,
+                       action_trust=None, dead_zone=None, rollback_factor=1e6, rollback_lateral_error=1.5)
+    _, summary = sweep_stage(ctrl, tmp_path, 3, seed=5, workers=2, adapt=reckless, reidentify=1)
+    doc = json.loads((tmp_path / "sweep.json").read_text())
+    change = [a["metrics"]["max_abs_ye"] - f["metrics"]["max_abs_ye"] for f, a in zip(doc["cases"],
+                                                                                    doc["adapting"]["cases"])]
+    worse = sorted((i for i, c in enumerate(change) if c > 0.1), key=lambda i: -change[i])
+    assert len(worse) >= 2 and summary["adapting"]["cases_worse"] == sorted(worse)
+    assert summary["reidentified"]["cases"] + summary["reidentified"]["failed"] == 1
+    assert (tmp_path / "figures" / "sweep_by_delay.png").exists()
+    paths = {str(p) for c in rc.RrdReader(str(tmp_path / "sweep.rrd")).stream().to_chunks()
+             for p in [c.entity_path] if p.endswith("_adapting/mujoco/y_e")}
+    cases = doc["cases"]
+    assert paths == {f"/validation/case_{i:03d}_{cases[i]['case']['road']}_adapting/mujoco/y_e" for i in worse}
+
+
 def test_a_fixed_perturbation_is_one_case_per_road_and_bad_ones_are_named():
     cases = fixed_cases({"mass_scale": 1.2, "friction": 0.8}, tags=("evaluation",))
     import tasks

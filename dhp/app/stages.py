@@ -75,7 +75,7 @@ def load_surrogate(path: Path | None, label: str | None = None) -> tuple[Bicycle
 # half alone. (Ranked by the whole goal, the U1 tuning that missed it least was one whose cars
 # crawled: J 475 on the selection roads against 1.0.) Tunings are ranked by the cost first: on the
 # 80 selection roads it orders tunings as the evaluation set does in MuJoCo, where the roads off the
-# goal, first until 2026-12-18, kept the worst of three (README, "Choosing between tunings").
+# goal, first until 2026-12-18, kept the worst of three (docs/TUNING.md, "Choosing between tunings").
 SELECTION_GOAL = {"U1": "meets_lateral_goal", "U2": "meets_envelope_goal"}
 
 
@@ -539,6 +539,8 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
         change = [a["metrics"]["max_abs_ye"] - f["metrics"]["max_abs_ye"] for a, f in zip(adapted, results)]
         config = sweep_lib.adapt_config(adapt)
         worse = [f["case"]["index"] for f, a in zip(results, adapted) if sweep_lib.made_worse(f, a)]
+        # recorded at the end, both drives: at most three, the worst first (a case's index is its place in case_list)
+        shown = sorted(worse, key=lambda i: -change[i])[:WORSE_RECORDED]
         doc["adapting"] = {"summary": {**sweep_lib.summarise(adapted), "worst_max_abs_ye_change": float(max(change)),
                                        "cases_worse_by_over_0.1_m": len(worse), "cases_worse": worse,
                                        **sweep_lib.adapt_events(adapted)},
@@ -566,11 +568,11 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
                                            vehicle=vehicle)
         done = [r for r in again if "failed" not in r]
         frozen = {r["case"]["index"]: r["metrics"] for r in results}
-        change = [r["metrics"]["max_abs_ye"] - frozen[r["case"]["index"]]["max_abs_ye"] for r in done]
+        moved = [r["metrics"]["max_abs_ye"] - frozen[r["case"]["index"]]["max_abs_ye"] for r in done]
         frozen_passed = int(sum(frozen[c.index]["passed"] for c in subset))
         doc["reidentified"] = {"summary": {**(sweep_lib.summarise(done) if done else {"cases": 0}),
                                            "failed": len(again) - len(done), "frozen_passed_on_these": frozen_passed,
-                                           "worst_max_abs_ye_change": float(max(change)) if change else None},
+                                           "worst_max_abs_ye_change": float(max(moved)) if moved else None},
                                "cases": again}
         summary["reidentified"] = doc["reidentified"]["summary"]
     io.write_json(out / "sweep.json", doc)
@@ -586,8 +588,7 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
                            w["trace"], None, {"mujoco": w["metrics"], "passed": w["metrics"]["passed"],
                                               "criteria": SWEEP_CRITERION}, group="worst cases")
                 for w in worst]
-    if adapt:  # the cases adapting made worse than frozen (at most three, the worst first), both drives
-        shown = sorted(worse, key=lambda i: -change[i])[:WORSE_RECORDED]  # a case's index is its place in case_list
+    if adapt:  # the cases adapting made worse than frozen, both drives
         draws = {row["index"]: row for row in doc["adapting"].get("noise_draws", {}).get("cases", ())}
         recorded += side_by_side([case_list[i] for i in shown], controller, adapt, spec_of, vehicle, draws)
     record_run(out / "sweep.rrd", recorded, controller)
