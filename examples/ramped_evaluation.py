@@ -7,7 +7,7 @@ between pieces instead of stepping, driven in MuJoCo by the run's controller and
 Prints, per transition time, how many roads each holds within U2's steady level + 0.2 m/s² (the
 issue's goal), the worst excess, crashes, ΣJ and the roads over the J line (J_DHP > 2 J_LQR + 0.1);
 with ``--optimal`` J* (the best U2 trajectory found on the surrogate, 1 s knots, 10 iterations;
-about a minute per road) and its own sustained a_y on the named roads. Why (README, the envelope
+about a minute per road) and its own sustained a_y on the named roads. Why (docs/TUNING.md, the envelope
 section's "The two goals conflict on gentle roads"): on the roads as generated, with curvature
 steps, the LQR meets the goal on 20 of 40 and U2's own optimum misses it on five of eight; this
 tells the road's step from the controller and from the cost.

@@ -149,7 +149,7 @@ def turns_of(spec: RoadSpec) -> list[tuple[float, float]]:
 EVALUATION_SEED = 100_000  # evaluation roads draw seeds from here on; training draws below it
 EVALUATION_GRID = (8, 5)  # |rho_hat| x speed cells, one road each (40 roads)
 SELECTION_SEED = 90_000  # selection roads (training side) draw seeds from here; curricula draw below it
-SELECTION_GRID = (8, 10)  # 80 roads (20 did not tell tunings apart: README, "Choosing between tunings")
+SELECTION_GRID = (8, 10)  # 80 roads (20 did not tell tunings apart: docs/TUNING.md, "Choosing between tunings")
 
 
 def _grid_roads(first_seed: int, grid: tuple[int, int], prefix: str, envelope: Envelope) -> tuple[RoadSpec, ...]:

@@ -104,7 +104,7 @@ def test_the_cars_drive_steers_its_wheels_into_a_turn_by_slip_times_yaw_rate():
     tight: three times the turn); per unit of yaw rate the turn grows with the speed (0.31 / 0.41 /
     0.46 s at 20 / 30 / 40 m/s), and ``drive_steer``, measured at 30 m/s, is within 35 % of it at
     the report's two speeds; on a straight the wheels do not turn. What ``drive_steer`` puts in the
-    surrogate (README's Identification)."""
+    surrogate (docs/IDENTIFICATION.md)."""
     from dhp.surrogate.identify import fit_drive_steer, mujoco_drive_steer
 
     measured = fit_drive_steer()
@@ -140,7 +140,7 @@ def test_the_drive_steer_brings_every_one_step_dr_du_within_15_percent():
 
 
 def test_the_delayed_drive_brings_every_one_step_dr_du_within_15_percent():
-    """``drive="delayed"`` (the drive's measured delay without the give, README's Identification):
+    """``drive="delayed"`` (the drive's measured delay without the give, docs/IDENTIFICATION.md):
     the quick identification carries the measured 2.2 ms and fits no give, and its one-step
     ``dR'/du`` is within 15 % of MuJoCo's at every operating point of the report; the same
     parameters with the delay taken out miss by 5 points more on the straights (the first

@@ -136,7 +136,7 @@ def test_u1_runs_sharp_fast_curves_at_higher_lateral_acceleration_than_u2(full_r
 
 @pytest.mark.slow
 @pytest.mark.xfail(reason="not met yet (issue 16): on the surrogate s_curve_05, 06, 08, 09 and 10 end 0.28-0.40 "
-                          "m/s^2 above U2's steady level, the curvature steps' transient (README, the envelope)",
+                          "m/s^2 above U2's steady level, the curvature steps' transient (docs/TUNING.md)",
                    strict=False)
 def test_u2_keeps_sustained_lateral_acceleration_near_u2s_own_steady_level_on_every_curve(full_runs):
     """The envelope goal, decided in issue 16 (the fixed 4.7 m/s^2 before it is above what U2's own

@@ -295,7 +295,7 @@ def print_tuning(cost: str, result) -> None:
         config = ctrl.metadata.get("config", {})
         if config.get("curriculum") == "paper" and not config.get("steering_signs", False):
             console.print("on the ten curves alone, --set steering_signs=true --set prestructure=steady keeps every "
-                          "heading gain at its stabilising sign (README, \"The steering gains' sign\")")
+                          "heading gain at its stabilising sign (docs/TUNING.md, \"The steering gains' sign\")")
 
 
 @app.command()

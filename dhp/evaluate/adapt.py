@@ -34,7 +34,7 @@ remaining noise of the Jacobians could only make it worse (README, Online DHP). 
 above judge only a learning drive.
 
 Estimate and switch (``AdaptConfig.bank``): online DHP on the surrogate's derivatives cannot
-learn a steering dead time the surrogate does not have (README, Robustness). With a bank of
+learn a steering dead time the surrogate does not have (docs/ROBUSTNESS.md). With a bank of
 controllers tuned offline through 0-5 periods of dead time (``dhpcar bank`` writes
 one), the drive logs its commands and the wheels' measured angle; after ``estimate_after``
 seconds the surrogate's servo fits the dead time to them (:meth:`Servo.fit_dead_time`) and,
@@ -90,7 +90,7 @@ class AdaptConfig:
     # m, |y_e| this far above the offline controller's expected |y_e| there: the same (None: off)
     rollback_margin: float | None = 0.03
     # after each update the adapted action within this fraction of each action's half-range of the
-    # offline one's at the new state (None: off); both guards measured on the 200-case sweep, README
+    # offline one's at the new state (None: off); both guards measured on the 200-case sweep, docs/ROBUSTNESS.md
     action_trust: float | None = 0.005
     window: float = 1.0  # s, the running cost's window
     derivatives: str = "surrogate"  # dR'/dR, dR'/du: the surrogate's at the measured state, or "rls" (dhp.evaluate.rls)
@@ -101,13 +101,13 @@ class AdaptConfig:
     estimate_after: float = 1.0  # s of driving the dead time is fitted over
     # periods: from here the bank's controller drives; a shorter measured one (not the surrogate's) freezes.
     # 3 since the "u2" speed law became the default (2026-12-18; 4 before): its frozen controller holds
-    # 50-75 ms of delay less well, and from 3 the 200-case sweep passes 185 against 166 (README, Robustness)
+    # 50-75 ms of delay less well, and from 3 the 200-case sweep passes 185 against 166 (docs/ROBUSTNESS.md)
     switch_from: int = 3
     # the bank's controller each measured dead time of 0-5 periods switches to (by the dead time it was tuned
     # through): one period short at 3 since 2026-12-18. Through 3 periods DHP trains only at the discount 0.8
     # (tune.DEAD_TIME_DISCOUNT) and tunes a softer loop than the 2-period one (0.85), which holds 3 periods on
     # every sweep case and tracks low-grip cars better: 200 cases at seeds 0 and 1, 184 and 190 pass, none
-    # more than 0.1 m worse than frozen, against 185 and 189 with 3 and 1 case (README, Robustness). Measured
+    # more than 0.1 m worse than frozen, against 185 and 189 with 3 and 1 case (docs/ROBUSTNESS.md). Measured
     # on the main job's bank: another bank's tunings may want another choice (a --drive delayed run's did)
     bank_choice: tuple[int, ...] = (0, 1, 2, 2, 4, 5)
     # whose steering biases K0 (each rule's feedforward steer) the switched controller drives with, one per
@@ -118,7 +118,7 @@ class AdaptConfig:
     # periods since the eighth session of 2026-12-18 (all "bank" before): of the 1000 choices of a bank
     # controller and biases at 3, 4 and 5 periods scored on six 200-case sweeps (examples.bank_choices), the
     # least harmful beside bank_choice; on the sweeps at seeds 6 and 7, not chosen on, 1 case more than
-    # 0.1 m worse than frozen against 3, the same passing (README, Robustness)
+    # 0.1 m worse than frozen against 3, the same passing (docs/ROBUSTNESS.md)
     bank_biases: tuple[str, ...] = ("bank", "bank", "bank", "offline", "offline", "bank")
     # the one-step prediction error (beta rad, y_e m, psi_e rad) the surrogate must miss by, averaged over
     # window, before learning starts (None: from the first step); about 3x the nominal car's worst over the

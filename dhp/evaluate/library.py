@@ -1,7 +1,7 @@
 """Which model predicts the car: a library of controllers, each with the surrogate it was tuned on.
 
 Online DHP learns through its surrogate's derivatives, so it cannot bridge a plant the surrogate
-does not describe (the ``contact`` tyres, README: Online DHP). Multiple-model adaptation can: every
+does not describe (the ``contact`` tyres, docs/ROBUSTNESS.md: Online DHP). Multiple-model adaptation can: every
 model of a library predicts every control period of the drive from MuJoCo's measured state and
 the command actually sent, beside the drive's own surrogate, and the controller of the model that
 predicts the car best takes over (``AdaptConfig.library``, :func:`dhp.evaluate.adapt.adapt_drive`).

@@ -10,7 +10,7 @@ needed, as nothing learns. A CG shift can be given (``Stress.cg_shift``: the axl
 states stay the CG's, where MuJoCo's sensors stay at the geometric centre) and is not drawn; not
 modelled: the sensor noise, the gusts.
 
-Why (README, Identification, "Why it is not the default"): over eight tunings of one surrogate
+Why (docs/IDENTIFICATION.md, "Why it is not the default"): over eight tunings of one surrogate
 MuJoCo's frozen sweep passes 76-144 of 200 cases, and the selection roads do not tell them apart;
 this score ranks those eight in nearly MuJoCo's order (16 perturbations of the 20 selection roads
 of the time, ``stress_sweep``; there are 80 since).

@@ -96,7 +96,7 @@ def mujoco_traces(controller, road_specs, cost, tyres, car, previews, camera, wo
     all of them as one batch in this process (the physics on ``workers`` threads). Otherwise
     the roads are split between ``workers`` processes, each driving its share as a batch (the
     task's Python per car costs as much as the physics: processes give 1.6x on two cores where
-    threads give 1.15x, README Speed). With a camera the processes are spawned, not forked:
+    threads give 1.15x, docs/SPEED.md). With a camera the processes are spawned, not forked:
     a forked child's first offscreen (EGL) context can hang on the one its parent holds. The
     same traces and frames either way: every drive is deterministic and its own."""
     if workers <= 1 or len(road_specs) < POOL_ROADS:

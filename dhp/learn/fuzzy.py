@@ -18,7 +18,7 @@ the paper's input with left and right turns folded together (its rules at negati
     kappa_i   = Kkap_i + Kv_i  * v_e + Kvdot_i * v_dot
 
 **The speed law's structure** (``metadata["speed_law"]``, a choice where the paper's speed rules
-droop: README, "the envelope"): ``"paper"`` is the consequent above (a controller file without
+droop: docs/TUNING.md, "the envelope"): ``"paper"`` is the consequent above (a controller file without
 ``speed_law`` has it; U1's tunings keep it). ``"u2"`` (the U2 tunings' default since 2026-12-18)
 measures the speed error from U2's own speed for the road ahead instead of the target,
 ``v - v_ref`` with ``v_ref`` U2's steady optimum in a turn of the preview's sharpest curvature
@@ -136,12 +136,12 @@ class TSKController:
         ``steering_signs`` every steering rule's ``Ky`` and ``Kpsi`` at most 0: the car is steered
         back towards the road, never away from it (a tuning that learned ``Kpsi`` of +2 to +4 in the
         rules of right turns at 20-25 m/s used the heading error's offset in the turn as a
-        feedforward, and crashed: README, "The steering gains' sign"). With the ``"u2"`` speed law
+        feedforward, and crashed: docs/TUNING.md, "The steering gains' sign"). With the ``"u2"`` speed law
         each speed rule's error gain ``Kv`` at most 0 (a car slower than U2's speed for the
         turn ahead is never braked harder for it: tunings that learned ``Kv > 0`` in the sharp rules
         braked cars to a standstill), each slip bias at least -0.05 and each ``Kvdot`` at most 0.03
         (the runaways' biases reached -0.37 and their ``Kvdot`` 0.24, a positive feedback of the
-        car's deceleration; the tunings that drive keep well inside: README, the envelope). The
+        car's deceleration; the tunings that drive keep well inside: docs/TUNING.md, the envelope). The
         paper's law constrains no speed gain."""
         if self.steering_signs:
             np.minimum(self.gains[:, 1:3], 0.0, out=self.gains[:, 1:3])

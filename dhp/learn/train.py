@@ -24,7 +24,7 @@ and nothing but the next step reads them. DHP takes them as exogenous, as ``v_e`
 ``v_dot``: their columns of ``dR'/dR`` and rows of ``dR'/du`` are zeroed here (the model's own
 Jacobians stay exact), so the action's effect through them (the drive delay's 11 % of a slip
 step, a period late) is not propagated and their costate is zero. Measured on the drive-delay
-surrogate (README, Identification): through them, learned or computed
+surrogate (README, Identification; docs/IDENTIFICATION.md): through them, learned or computed
 (``gamma sum_r lambda'_r dR'_r/dR_q``), 2 of 15 tuning seeds drive every training road; taken
 as exogenous, 11 of 15 (the default surrogate: 6 of 10).
 

@@ -73,7 +73,7 @@ class TuneConfig:
     average_from: float = 0.5  # the controller is the mean iterate after this fraction of training (1 = last)
     # "mixed" (the default): the paper's ten curves and ``cars`` more cars on generated roads, a new one per
     # pass; "paper": the ten curves alone (or the road files of ``roads``), as the paper trains;
-    # "envelope": generated roads alone (it loses the paper's U1/U2 contrast on s_curve_10; README)
+    # "envelope": generated roads alone (it loses the paper's U1/U2 contrast on s_curve_10; docs/TUNING.md)
     curriculum: str = "mixed"
     cars: int = 10  # cars on generated roads (envelope and mixed curricula; the paper's: one per curve)
     attempts: int = 3  # tunings tried (seed, seed + 1, ...) until one drives every training road on the surrogate
@@ -82,8 +82,8 @@ class TuneConfig:
     candidates: int | None = None
     # what the tune stage keeps of its candidates: "best" (the one the selection roads rank first) or "mean"
     # (their gains and critic weights averaged, where that controller drives every training road; else the
-    # best): across seeds the candidates' robustness is a draw and their mean's is not (README, "Cost and
-    # robustness by seed"). Files without it keep the best, as before it existed
+    # best): across seeds the candidates' robustness is a draw and their mean's is not
+    # (docs/IDENTIFICATION.md, "Cost and robustness by seed"). Files without it keep the best, as before it existed
     keep: str = "best"
     roads: tuple[str, ...] = ()  # road files to train on, one car each, not the ten curves: PATH or PATH@SPEED
     prestructure: str = "paper"  # initial_controller's: "paper" (linear in the rule centres), "steady" or "lqr"
@@ -99,20 +99,20 @@ class TuneConfig:
     # the probability that a generated road's car starts again at a random point of its road (at the road's
     # target speed) rather than at its start: exploring starts, so that sharp, fast corners are driven into
     # at speed and their rules see them (U2 brakes a car out of them from the road's start); 0: never (the
-    # default until it won on the evaluation set, README "Exploring starts"; files without it replay with 0)
+    # default until it won on the evaluation set, docs/TUNING.md "Exploring starts"; files without it replay with 0)
     exploring_starts: float = 0.3
     # the critic's consequents also read the speed rules' look-ahead rho_ahead (``TSKCritic.preview``): without
     # it lambda_v on a straight cannot tell a turn ahead from none; off: the paper's (on, it tells them apart but
-    # leaves the evaluation roads slowed for nothing as many: README, the envelope's droop)
+    # leaves the evaluation roads slowed for nothing as many: docs/TUNING.md, the envelope's droop)
     critic_preview: bool = False
     # the speed rules' structure (dhp.learn.fuzzy): "u2" (the default since 2026-12-18: the speed error measured
     # from U2's speed for the turn ahead, the gentle rule rows' slip biases held at the steady slip; it removes the
-    # envelope's droop, README) or "paper"; U2's tunings only (a U1 tuning keeps the paper's)
+    # envelope's droop, docs/TUNING.md) or "paper"; U2's tunings only (a U1 tuning keeps the paper's)
     speed_law: str = "u2"
     # every steering rule's Ky and Kpsi held at most 0 after each step (TSKController.constrain): steered towards
     # the road, never away. Off by default: on the paper's ten curves (--curriculum paper) on the default surrogate
     # 4 of 4 U2 seeds drive every curve with it against 2 of 4, but the mixed default's evaluation set is no better
-    # with it (README, "The steering gains' sign")
+    # with it (docs/TUNING.md, "The steering gains' sign")
     steering_signs: bool = False
     dhp: DHPConfig = field(default_factory=DHPConfig)
 

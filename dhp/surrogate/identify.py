@@ -75,7 +75,7 @@ FITTED = (
 # wheels' speed servo gives way, ``BicycleParams.drive_give_speed`` fitted beside ``FITTED``),
 # "lagged" (the give, and each slip command reaching the tyres ``BicycleParams.drive_delay`` into
 # its period, measured from MuJoCo's step response: :func:`fit_drive_delay`; needs a steering servo)
-# or "delayed" (the delay without the give: every identification target met, README).
+# or "delayed" (the delay without the give: every identification target met, docs/IDENTIFICATION.md).
 DRIVE_MODELS = ("command", "give", "lagged", "delayed")
 GIVE_DRIVES = ("give", "lagged")  # the drive models that fit the give
 DELAYED_DRIVES = ("lagged", "delayed")  # the drive models that carry the measured delay (a state beside a servo's)
@@ -507,7 +507,7 @@ DEFAULT_STEERING = "compliant"
 # The drive's steer of the wheels in a turn (BicycleParams.drive_steer, measured: fit_drive_steer) in the
 # model; False (the default) is the paper's single-track model. On, every identification target is met,
 # but the tunings on it measured so far trade the evaluation set's J against the sweep's pass rate
-# (README, "The drive steers the wheels").
+# (docs/IDENTIFICATION.md, "The drive steers the wheels").
 DEFAULT_DRIVE_STEER = False
 
 
@@ -750,7 +750,7 @@ def delayed_drive(record: Record, share: float) -> Record:
 
 # -- the wheels pushed off the servo's angle by the body: compliance ------------------------
 
-COMPLIANCE_NOW: tuple[str, ...] = ()  # features with a coefficient on the period's own value (README: none)
+COMPLIANCE_NOW: tuple[str, ...] = ()  # features on the period's own value (none: docs/IDENTIFICATION.md)
 COMPLIANCE_DECAYS = tuple(np.round(np.arange(0.0, 0.951, 0.05), 2))  # the lag's decay per period, searched
 
 
