@@ -129,8 +129,10 @@ def test_a_sweep_adapting_and_re_identifying_records_the_cases_adapting_made_wor
     the recording a tab for each worse case, the worst first. (Re-identifying once replaced the adapting
     drives' changes the recording sorts by with its own, and the stage failed after sweep.json.)"""
     import rerun.chunk as rc
+    from rich.console import Console
 
     from dhp.app.stages import sweep_stage
+    from dhp.app.tables import print_sweep, sweep_modes
     from dhp.evaluate.adapt import AdaptConfig, with_rates
     from dhp.learn.fuzzy import TSKController
 
@@ -144,6 +146,15 @@ def test_a_sweep_adapting_and_re_identifying_records_the_cases_adapting_made_wor
     worse = sorted((i for i, c in enumerate(change) if c > 0.1), key=lambda i: -change[i])
     assert len(worse) >= 2 and summary["adapting"]["cases_worse"] == sorted(worse)
     assert summary["reidentified"]["cases"] + summary["reidentified"]["failed"] == 1
+    modes = sweep_modes(summary)  # what the table and figure show: three modes, the re-identified one over 1 case
+    assert list(modes) == ["frozen", "adapting", "re-identified"]
+    assert [sum(b["cases"] for b in modes[m]) for m in modes] == [3, 3, 1]
+    assert sum(b["passed"] for b in modes["re-identified"]) == summary["reidentified"]["passed"]
+    console = Console(record=True, width=200)
+    print_sweep(console, [], summary)
+    row = next(line for line in console.export_text().splitlines() if line.strip("│ ").startswith("all"))
+    assert row.replace("│", " ").split()[1:] == ["3", str(summary["passed"]), str(summary["adapting"]["passed"]),
+                                                  f"{summary['reidentified']['passed']}/1"]
     assert (tmp_path / "figures" / "sweep_by_delay.png").exists()
     paths = {str(p) for c in rc.RrdReader(str(tmp_path / "sweep.rrd")).stream().to_chunks()
              for p in [c.entity_path] if p.endswith("_adapting/mujoco/y_e")}

@@ -205,7 +205,8 @@ def steering_servo(example: dict, path: Path) -> Path:
 
 def sweep_by_delay(modes: dict[str, list[dict]], path: Path) -> Path:
     """The robustness sweep's pass rate per steering-delay bin, one bar per mode (frozen, adapting,
-    the references: ``dhp.evaluate.sweep.by_steering_delay`` rows each), its count on top."""
+    the references, the re-identified cases: ``dhp.evaluate.sweep.by_steering_delay`` rows each), its
+    count on top (passed / cases where a mode's bin holds fewer cases than the first mode's)."""
     names = list(modes)
     bins = modes[names[0]]
     per_bin = max(1.3, 1.4 * len(names) / 3)  # inches: room for the bars, and for the two-line tick labels
@@ -217,9 +218,10 @@ def sweep_by_delay(modes: dict[str, list[dict]], path: Path) -> Path:
         rate = [100.0 * b["passed"] / b["cases"] if b["cases"] else 0.0 for b in rows]
         passed, cases = sum(b["passed"] for b in rows), sum(b["cases"] for b in rows)
         bars = ax.bar(x + (j - (len(names) - 1) / 2) * width, rate, width * 0.95, label=f"{name}: {passed} / {cases}")
-        for bar, b in zip(bars, rows):
-            ax.text(bar.get_x() + bar.get_width() / 2, bar.get_height() + 1, str(b["passed"]), ha="center",
-                    va="bottom", fontsize=7)
+        for bar, b, whole in zip(bars, rows, bins):
+            count = str(b["passed"]) if b["cases"] == whole["cases"] else f"{b['passed']}/{b['cases']}"
+            ax.text(bar.get_x() + bar.get_width() / 2, bar.get_height() + 1, count, ha="center", va="bottom",
+                    fontsize=7)
     ax.set_xticks(x, [f"{b['steer_delay_ms'][0]:.0f}-{b['steer_delay_ms'][1]:.0f} ms\n({b['cases']} cases)"
                       for b in bins])
     ax.axhline(90.0, color="k", ls=":", lw=0.8)

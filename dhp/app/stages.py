@@ -18,7 +18,7 @@ import numpy as np
 
 import tasks
 from dhp import io
-from dhp.app import figures
+from dhp.app import figures, tables
 from dhp.app.record import SWEEP_CRITERION, record_run
 from dhp.evaluate import compare as compare_lib
 from dhp.evaluate import sweep as sweep_lib
@@ -576,10 +576,8 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
                                "cases": again}
         summary["reidentified"] = doc["reidentified"]["summary"]
     io.write_json(out / "sweep.json", doc)
-    modes = {"frozen": summary, **({_adapting_label(doc["adapting"]["config"]): summary["adapting"]}
-                                   if "adapting" in summary else {}), **summary.get("references", {})}
-    figures.sweep_by_delay({name: mode["by_steering_delay"] for name, mode in modes.items()},
-                           out / "figures" / "sweep_by_delay.png")
+    label = _adapting_label(doc["adapting"]["config"]) if adapt else "adapting"
+    figures.sweep_by_delay(tables.sweep_modes(summary, label), out / "figures" / "sweep_by_delay.png")
     by_name = {s.name: s for s in specs or ()}
     spec_of = lambda name: by_name.get(name) or tasks.road(name)  # noqa: E731
     worst = [sweep_lib.run_case(case_list[i], controller.to_dict(), record=True, spec=spec_of(case_list[i].road),

@@ -103,6 +103,17 @@ def print_adapt(console, doc: dict) -> None:
                       f"{max(r['kept']['metrics']['max_abs_ye'] for r in rows):.2f} m")
 
 
+def sweep_modes(summary: dict, adapting: str = "adapting") -> dict[str, list[dict]]:
+    """A sweep summary's modes by the names its table and figure give them (``adapting``: the adapting
+    mode's), each its passes per steering-delay bin (``dhp.evaluate.sweep.by_steering_delay``): frozen,
+    adapting, the references, and the re-identified cases (the sweep's first N: their bins hold fewer)."""
+    modes = {"frozen": summary, **({adapting: summary["adapting"]} if "adapting" in summary else {}),
+             **summary.get("references", {})}
+    if "by_steering_delay" in summary.get("reidentified", {}):  # none when every re-identification failed
+        modes["re-identified"] = summary["reidentified"]  # "passed/cases" in the table, "21 / 24" in the figure
+    return {name: mode["by_steering_delay"] for name, mode in modes.items()}
+
+
 def print_sweep(console, results: list[dict], summary: dict) -> None:
     """The robustness sweep's cases (``dhp.evaluate.sweep``), failures in red."""
     t = table(f"Robustness sweep: {summary['passed']}/{summary['cases']} cases within 1 m, no crash",
@@ -115,17 +126,21 @@ def print_sweep(console, results: list[dict], summary: dict) -> None:
                   f"{c['sensor_noise']:.2f}", f"{c['gust']:.0f}", f"{m['max_abs_ye']:.2f}",
                   f"{m['max_sustained_lat_acc']:.1f}", m["status"] if m["passed"] else f"[red]{m['status']}[/]")
     console.print(t)
-    modes = {"adapting": summary.get("adapting"), **summary.get("references", {})}
-    modes = {name: {tuple(b["steer_delay_ms"]): b["passed"] for b in mode["by_steering_delay"]}
-             for name, mode in modes.items() if mode}
+    modes = sweep_modes(summary)
+    del modes["frozen"]
     bins = table("Pass rate by steering delay: " + " / ".join(("frozen", *modes)),
                  ("steering delay ms", "cases", "frozen", *modes))
-    for b in summary["by_steering_delay"]:
-        key = tuple(b["steer_delay_ms"])
+
+    def passes(rows: list[dict], cases: int | None = None) -> str:  # "passed/cases" where a mode has fewer cases
+        passed, held = sum(b["passed"] for b in rows), sum(b["cases"] for b in rows)
+        return str(passed) if held == cases else f"{passed}/{held}"
+
+    for k, b in enumerate(summary["by_steering_delay"]):
+        key = b["steer_delay_ms"]
         bins.add_row(f"{key[0]:.0f}-{key[1]:.0f}", str(b["cases"]), str(b["passed"]),
-                     *(str(mode[key]) for mode in modes.values()))
+                     *(passes([mode[k]], b["cases"]) for mode in modes.values()))
     bins.add_row("all", str(summary["cases"]), str(summary["passed"]),
-                 *(str(sum(mode.values())) for mode in modes.values()))
+                 *(passes(mode, summary["cases"]) for mode in modes.values()))
     console.print(bins)
     adapting = summary.get("adapting")
     if adapting and "dead_zone_opened" in adapting:
