@@ -391,6 +391,33 @@ def test_with_a_bank_the_drive_measures_the_steering_dead_time_and_switches_to_i
         AdaptConfig(bank=bank)
 
 
+def test_a_bank_blend_mixes_the_switched_controller_with_the_offline_one(controller, tmp_path):
+    """``bank_blend``: at a share w for a measured dead time the switched gains are w of the bank's
+    controller (its biases as ``bank_biases`` says) and 1 - w of the offline one's; 1 is the bank's alone,
+    0 the offline controller; one number sets every dead time; anything outside [0, 1] is refused."""
+    from dhp.evaluate.adapt import bank_controller
+    from dhp.learn.fuzzy import grafted
+
+    bank = _bank(tmp_path / "bank", controller)  # its 4-period controller's heading gains 0.8x the offline's
+    offline = TSKController(controller.gains.copy(), controller.antecedents, dict(controller.metadata))
+    offline.gains[:, 0] += 0.01  # steering biases that differ from the bank's, so that the graft shows
+    alone, words = bank_controller(AdaptConfig(bank=bank), 4, offline)
+    assert np.array_equal(alone.gains, grafted(TSKController.load(Path(bank) / "dead_time_4" / "controller.json"),
+                                               offline).gains) and "blended" not in words  # bank_biases: offline
+    config = AdaptConfig(bank=bank, bank_blend=(1.0, 1.0, 1.0, 1.0, 0.25, 1.0))
+    mixed, words = bank_controller(config, 4, offline)
+    np.testing.assert_allclose(mixed.gains, 0.25 * alone.gains + 0.75 * offline.gains, rtol=0, atol=1e-12)
+    assert words.endswith("blended 0.25 of it with 0.75 of the offline controller")
+    assert np.array_equal(bank_controller(config, 5, offline)[0].gains,  # 5 periods: the bank's alone
+                          TSKController.load(Path(bank) / "dead_time_5" / "controller.json").gains)
+    none, _ = bank_controller(AdaptConfig(bank=bank, bank_blend=0.0), 4, offline)
+    assert np.array_equal(none.gains, offline.gains)
+    assert AdaptConfig(bank_blend=0.5).bank_blend == (0.5,) * 6
+    for wrong in (1.5, -0.1, float("nan"), (0.5, 0.5), True):
+        with pytest.raises(ValueError, match=r"bank_blend must be a share in \[0, 1\], or 6 of them"):
+            AdaptConfig(bank_blend=wrong)
+
+
 def test_a_library_model_that_predicts_the_car_better_takes_over(controller, tmp_path):
     """A car on tyres of 0.7 friction: when the dead zone opens, the library's model with tyres of
     0.7 predicts it better than the drive's own surrogate, and that model's controller drives on,

@@ -68,7 +68,7 @@ from dhp.evaluate.rls import RecursiveLeastSquares, RLSConfig
 from dhp.evaluate.rollout import Recorder, Trace, drive_surrogate
 from dhp.learn.cost import PaperCost
 from dhp.learn.critic import TSKCritic
-from dhp.learn.fuzzy import TSKController, grafted
+from dhp.learn.fuzzy import TSKController, blend, grafted
 from dhp.learn.train import DHPConfig, TrainingDiverged, dhp_step
 from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate, Transition
 from dhp.surrogate.servo import MAX_DEAD_TIME
@@ -120,6 +120,12 @@ class AdaptConfig:
     # least harmful beside bank_choice; on the sweeps at seeds 6 and 7, not chosen on, 1 case more than
     # 0.1 m worse than frozen against 3, the same passing (docs/ROBUSTNESS.md)
     bank_biases: tuple[str, ...] = ("bank", "bank", "bank", "offline", "offline", "bank")
+    # the bank controller's share of the switched drive's gains, one per measured dead time 0-5 (one number
+    # sets all six): w * the bank's (its biases as bank_biases says) + (1 - w) * the offline controller's; a
+    # TSK controller's actions are linear in its gains, so this blends the two control laws. 1: the bank's
+    # alone (the default). Measured at 0.5 for 3 and 4 periods on the sweeps at seeds 0-7: 1347 of 1600 pass
+    # against 1494, 3 cases more than 0.1 m worse as with 1, two of them new (docs/NOTES.md, Switching to a bank)
+    bank_blend: tuple[float, ...] = (1.0,) * 6
     # the one-step prediction error (beta rad, y_e m, psi_e rad) the surrogate must miss by, averaged over
     # window, before learning starts (None: from the first step); about 3x the nominal car's worst over the
     # 15 validation roads (0.09 mrad, 0.11 mm, 0.021 mrad); 197 of the 200-case sweep miss by more (README)
@@ -163,6 +169,14 @@ class AdaptConfig:
             raise ValueError(f"bank_biases must be one of {BANK_BIASES}, or {MAX_DEAD_TIME + 1} of them (one per "
                              f"measured dead time 0-{MAX_DEAD_TIME}), got {self.bank_biases!r}")
         object.__setattr__(self, "bank_biases", biases)
+        shares = (self.bank_blend,) if isinstance(self.bank_blend, (int, float)) else tuple(self.bank_blend)
+        if len(shares) == 1:  # one share for every dead time
+            shares *= MAX_DEAD_TIME + 1
+        if not (len(shares) == MAX_DEAD_TIME + 1 and all(
+                isinstance(w, (int, float)) and not isinstance(w, bool) and 0.0 <= w <= 1.0 for w in shares)):
+            raise ValueError(f"bank_blend must be a share in [0, 1], or {MAX_DEAD_TIME + 1} of them (one per measured "
+                             f"dead time 0-{MAX_DEAD_TIME}), got {self.bank_blend!r}")
+        object.__setattr__(self, "bank_blend", tuple(float(w) for w in shares))
         if self.dead_zone is not None and not (len(self.dead_zone) == 3 and all(
                 np.isfinite(z) and z > 0 for z in self.dead_zone)):
             raise ValueError(f"dead_zone must be None or three positive errors (beta rad, y_e m, psi_e rad), "
@@ -450,7 +464,8 @@ def measured_dead_time(event: dict) -> int | None:
 def bank_controller(config: AdaptConfig, dead: int, offline: TSKController) -> tuple[TSKController, str]:
     """The controller a bank switch takes for a measured dead time of ``dead`` periods: the bank's
     controller ``config.bank_choice`` names for it, with the ``offline`` controller's steering biases
-    if ``config.bank_biases`` says so for that dead time; and the words saying which."""
+    if ``config.bank_biases`` says so for that dead time, blended with the ``offline`` controller by
+    ``config.bank_blend``'s share for it; and the words saying which."""
     tuned_through = config.bank_choice[dead]
     chosen = load_bank(config.bank)[tuned_through]
     if chosen.previews != offline.previews:
@@ -460,6 +475,10 @@ def bank_controller(config: AdaptConfig, dead: int, offline: TSKController) -> t
     if config.bank_biases[dead] == "offline":
         chosen = grafted(chosen, offline, ("K0",))
         detail += ", with the offline controller's steering biases"
+    share = config.bank_blend[dead]
+    if share < 1.0:  # the two control laws blended (the actions are linear in the gains)
+        chosen = blend([chosen, offline], [share, 1.0 - share])
+        detail += f", blended {share:g} of it with {1.0 - share:g} of the offline controller"
     return chosen, detail
 
 
