@@ -152,9 +152,11 @@ def test_a_sweep_adapting_and_re_identifying_records_the_cases_adapting_made_wor
     assert sum(b["passed"] for b in modes["re-identified"]) == summary["reidentified"]["passed"]
     console = Console(record=True, width=200)
     print_sweep(console, [], summary)
-    row = next(line for line in console.export_text().splitlines() if line.strip("│ ").startswith("all"))
-    assert row.replace("│", " ").split()[1:] == ["3", str(summary["passed"]), str(summary["adapting"]["passed"]),
-                                                  f"{summary['reidentified']['passed']}/1"]
+    rows = {line.replace("│", " ").split()[0]: line.replace("│", " ").split()[1:]
+            for line in console.export_text().splitlines() if line.startswith("│")}
+    assert rows["all"] == ["3", str(summary["passed"]), str(summary["adapting"]["passed"]),
+                           f"{summary['reidentified']['passed']}/1"]
+    assert rows["25-50"][0] == "1" and rows["25-50"][-1] == "-"  # case 2 (43 ms) was not re-identified
     assert (tmp_path / "figures" / "sweep_by_delay.png").exists()
     paths = {str(p) for c in rc.RrdReader(str(tmp_path / "sweep.rrd")).stream().to_chunks()
              for p in [c.entity_path] if p.endswith("_adapting/mujoco/y_e")}

@@ -219,6 +219,8 @@ def sweep_by_delay(modes: dict[str, list[dict]], path: Path) -> Path:
         passed, cases = sum(b["passed"] for b in rows), sum(b["cases"] for b in rows)
         bars = ax.bar(x + (j - (len(names) - 1) / 2) * width, rate, width * 0.95, label=f"{name}: {passed} / {cases}")
         for bar, b, whole in zip(bars, rows, bins):
+            if not b["cases"]:  # none of this mode's cases in the bin (the re-identified subset): no bar, no count
+                continue
             count = str(b["passed"]) if b["cases"] == whole["cases"] else f"{b['passed']}/{b['cases']}"
             ax.text(bar.get_x() + bar.get_width() / 2, bar.get_height() + 1, count, ha="center", va="bottom",
                     fontsize=7)

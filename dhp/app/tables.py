@@ -133,7 +133,7 @@ def print_sweep(console, results: list[dict], summary: dict) -> None:
 
     def passes(rows: list[dict], cases: int | None = None) -> str:  # "passed/cases" where a mode has fewer cases
         passed, held = sum(b["passed"] for b in rows), sum(b["cases"] for b in rows)
-        return str(passed) if held == cases else f"{passed}/{held}"
+        return str(passed) if held == cases else f"{passed}/{held}" if held else "-"
 
     for k, b in enumerate(summary["by_steering_delay"]):
         key = b["steer_delay_ms"]
