@@ -40,6 +40,7 @@ def _is_lead(name: str, page_text: str) -> bool:
     """Whether a page has a paragraph or part by that name, in any case: in a heading or a bold or
     italic span, or opening a line or a list item."""
     wanted = _flat(name).lower()
+    page_text = re.sub(r'<a id="[^"]*"></a>', "", page_text)  # an anchor opening a paragraph is not its text
     inside = (re.findall(r"^#+ (.*)$", page_text, re.M) + re.findall(r"\*\*(.+?)\*\*", page_text, re.S)
               + re.findall(r"(?<![*\w])\*([^*\s][^*]*)\*(?![*\w])", page_text))
     opening = re.findall(r"^[*\s]*(.+)$", page_text, re.M)
@@ -48,21 +49,34 @@ def _is_lead(name: str, page_text: str) -> bool:
 
 
 def test_every_relative_link_and_image_resolves():
+    """Each file a link or an image names is there, and so is the anchor a link into a page names."""
     missing = []
     for page in PAGES:
         for target in re.findall(r"\]\(([^)\s]+)\)", page.read_text()):
-            path = target.split("#")[0]
-            if path and not path.startswith(("http://", "https://")) and not (page.parent / path).exists():
+            path, _, anchor = target.partition("#")
+            if not path or path.startswith(("http://", "https://")):
+                continue
+            there = page.parent / path
+            if not there.exists() or (anchor and anchor not in _anchors(there.read_text())):
                 missing.append(f"{page.relative_to(ROOT)} -> {target}")
     assert not missing, missing
 
 
-def test_every_contents_anchor_of_the_readme_names_a_heading():
-    text = (ROOT / "README.md").read_text()
+def _anchors(text: str) -> set[str]:
+    """What a ``#...`` link can land on in a page: its headings (as GitHub makes their slugs) and its
+    ``<a id="...">`` tags."""
     slugs = {re.sub(r"[^\w\- ]", "", h.strip().lower()).replace(" ", "-") for h in re.findall(r"^#+ (.*)$", text, re.M)}
-    anchors = re.findall(r"\]\(#([^)]+)\)", text)
-    assert anchors, "the README has its contents list"
-    assert sorted(set(anchors) - slugs) == []
+    return slugs | set(re.findall(r'<a id="([^"]+)"></a>', text))
+
+
+def test_every_in_page_link_lands_on_a_heading_or_an_anchor():
+    lost = []
+    for page in PAGES:
+        text = page.read_text()
+        lost += [f"{page.relative_to(ROOT)} -> #{a}" for a in re.findall(r"\]\(#([^)]+)\)", text)
+                 if a not in _anchors(text)]
+    assert re.findall(r"\]\(#([^)]+)\)", (ROOT / "README.md").read_text()), "the README has its contents list"
+    assert lost == []
 
 
 def test_every_docs_file_named_exists():
@@ -111,9 +125,10 @@ def test_the_readme_commands_table_names_every_command_and_only_real_options():
 
 @pytest.mark.parametrize("name", ["TUNING.md", "IDENTIFICATION.md", "ROBUSTNESS.md", "SPEED.md"])
 def test_each_measurements_file_lists_its_own_paragraphs(name):
-    """The contents list at the top of each file moved out of the README names every bold lead below it."""
+    """The contents list at the top of each file moved out of the README names and links every bold
+    lead below it, each lead opened by its anchor."""
     text = (ROOT / "docs" / name).read_text()
     head, body = text.split("\n## ", 1)
-    leads = [m.rstrip(".:") for m in re.findall(r"^\*\*(.+?)\*\*", "## " + body, re.M)
+    leads = [(a, m.rstrip(".:")) for a, m in re.findall(r'^(?:<a id="([^"]*)"></a>)?\*\*(.+?)\*\*', body, re.M)
              if m[:1].isupper() or m[:1] in "`0123456789"]
-    assert leads and all(f"  * {lead}" in head for lead in leads)
+    assert leads and all(a and f"  * [{lead}](#{a})" in head for a, lead in leads)
