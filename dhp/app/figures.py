@@ -137,15 +137,19 @@ def lateral_acceleration(traces: dict[str, dict[str, object]], path: Path) -> Pa
             else:
                 row[0].plot([], [], label=f"{name} (crashed within 1 s)")
             row[1].plot(tr.time, tr.state[:, 1], label=name)
-        row[0].axhline(4.5, color="k", ls="--", lw=0.8)  # the paper's limit
-        row[0].axhline(4.7, color="k", ls=":", lw=0.8)  # with the issues' tolerance
+        row[0].axhline(4.5, color="k", ls="--", lw=0.8, label="4.5: the paper's limit")
+        row[0].axhline(4.7, color="k", ls=":", lw=0.8, label="4.7: with the tolerance")
         row[0].set_ylabel("|1 s mean a_y| (m/s^2)")
         row[0].set_title(f"{curve}: sustained lateral acceleration")
         row[1].set_ylabel("v (m/s)")
         row[1].set_title(f"{curve}: speed")
-        row[0].legend(fontsize=8, loc="lower center")
     axes[-1, 0].set_xlabel("time (s)")
     axes[-1, 1].set_xlabel("time (s)")
+    labelled = {}  # one legend above the panels (inside one it covered the curves), every row's lines once
+    for ax in axes[:, 0]:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            labelled.setdefault(label, handle)
+    fig.legend(labelled.values(), labelled.keys(), loc="outside upper center", ncol=len(labelled), fontsize=8)
     return _save(fig, path)
 
 
