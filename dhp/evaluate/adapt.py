@@ -162,20 +162,10 @@ class AdaptConfig:
                 isinstance(d, int) and 0 <= d <= MAX_DEAD_TIME for d in self.bank_choice)):
             raise ValueError(f"bank_choice must be {MAX_DEAD_TIME + 1} dead times in [0, {MAX_DEAD_TIME}] periods, one "
                              f"per measured dead time 0-{MAX_DEAD_TIME}, got {self.bank_choice!r}")
-        biases = (self.bank_biases,) if isinstance(self.bank_biases, str) else tuple(self.bank_biases)
-        if len(biases) == 1:  # one word for every dead time
-            biases *= MAX_DEAD_TIME + 1
-        if not (len(biases) == MAX_DEAD_TIME + 1 and all(b in BANK_BIASES for b in biases)):
-            raise ValueError(f"bank_biases must be one of {BANK_BIASES}, or {MAX_DEAD_TIME + 1} of them (one per "
-                             f"measured dead time 0-{MAX_DEAD_TIME}), got {self.bank_biases!r}")
-        object.__setattr__(self, "bank_biases", biases)
-        shares = (self.bank_blend,) if isinstance(self.bank_blend, (int, float)) else tuple(self.bank_blend)
-        if len(shares) == 1:  # one share for every dead time
-            shares *= MAX_DEAD_TIME + 1
-        if not (len(shares) == MAX_DEAD_TIME + 1 and all(
-                isinstance(w, (int, float)) and not isinstance(w, bool) and 0.0 <= w <= 1.0 for w in shares)):
-            raise ValueError(f"bank_blend must be a share in [0, 1], or {MAX_DEAD_TIME + 1} of them (one per measured "
-                             f"dead time 0-{MAX_DEAD_TIME}), got {self.bank_blend!r}")
+        object.__setattr__(self, "bank_biases", _per_dead_time(
+            self.bank_biases, str, "bank_biases", f"one of {BANK_BIASES}", lambda b: b in BANK_BIASES))
+        shares = _per_dead_time(self.bank_blend, (int, float), "bank_blend", "a share in [0, 1]",
+                                lambda w: isinstance(w, (int, float)) and not isinstance(w, bool) and 0.0 <= w <= 1.0)
         object.__setattr__(self, "bank_blend", tuple(float(w) for w in shares))
         if self.dead_zone is not None and not (len(self.dead_zone) == 3 and all(
                 np.isfinite(z) and z > 0 for z in self.dead_zone)):
@@ -199,6 +189,19 @@ class AdaptConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def _per_dead_time(value, single, name: str, allowed: str, ok: Callable[[object], bool]) -> tuple:
+    """A setting given per measured dead time 0-``MAX_DEAD_TIME``, as a tuple of one entry each: a
+    ``single`` one (an instance of that type) stands for all of them; refused, naming ``name`` and what
+    is ``allowed``, unless every entry is ``ok``."""
+    entries = (value,) if isinstance(value, single) else tuple(value)
+    if len(entries) == 1:
+        entries *= MAX_DEAD_TIME + 1
+    if not (len(entries) == MAX_DEAD_TIME + 1 and all(ok(e) for e in entries)):
+        raise ValueError(f"{name} must be {allowed}, or {MAX_DEAD_TIME + 1} of them (one per measured dead time "
+                         f"0-{MAX_DEAD_TIME}), got {value!r}")
+    return entries
 
 
 def bank_file(bank: str, dead_time: int) -> Path:
