@@ -48,20 +48,6 @@ def _is_lead(name: str, page_text: str) -> bool:
             or any(_flat(line).lower().startswith(wanted) for line in opening))
 
 
-def test_every_relative_link_and_image_resolves():
-    """Each file a link or an image names is there, and so is the anchor a link into a page names."""
-    missing = []
-    for page in PAGES:
-        for target in re.findall(r"\]\(([^)\s]+)\)", page.read_text()):
-            path, _, anchor = target.partition("#")
-            if not path or path.startswith(("http://", "https://")):
-                continue
-            there = page.parent / path
-            if not there.exists() or (anchor and anchor not in _anchors(there.read_text())):
-                missing.append(f"{page.relative_to(ROOT)} -> {target}")
-    assert not missing, missing
-
-
 def _anchors(text: str) -> set[str]:
     """What a ``#...`` link can land on in a page: its headings (as GitHub makes their slugs) and its
     ``<a id="...">`` tags."""
@@ -69,14 +55,20 @@ def _anchors(text: str) -> set[str]:
     return slugs | set(re.findall(r'<a id="([^"]+)"></a>', text))
 
 
-def test_every_in_page_link_lands_on_a_heading_or_an_anchor():
-    lost = []
+def test_every_relative_link_and_image_resolves():
+    """Each file a link or an image names is there, and so is the anchor a link names, in its own page
+    (``#...``: the README's contents list, each docs file's) or in another."""
+    missing = []
     for page in PAGES:
-        text = page.read_text()
-        lost += [f"{page.relative_to(ROOT)} -> #{a}" for a in re.findall(r"\]\(#([^)]+)\)", text)
-                 if a not in _anchors(text)]
+        for target in re.findall(r"\]\(([^)\s]+)\)", page.read_text()):
+            path, _, anchor = target.partition("#")
+            if path.startswith(("http://", "https://")):
+                continue
+            there = page.parent / path if path else page
+            if not there.exists() or (anchor and anchor not in _anchors(there.read_text())):
+                missing.append(f"{page.relative_to(ROOT)} -> {target}")
     assert re.findall(r"\]\(#([^)]+)\)", (ROOT / "README.md").read_text()), "the README has its contents list"
-    assert lost == []
+    assert not missing, missing
 
 
 def test_every_docs_file_named_exists():
