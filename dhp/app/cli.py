@@ -543,12 +543,17 @@ def sweep(
         "--fixed", help="KEY=VALUE (repeatable): one case per road, all with this perturbation, instead of random "
                         "cases; keys mass_scale, cg_shift, friction, steer_delay, drive_delay, sensor_noise, gust "
                         "(e.g. --fixed mass_scale=1.2 --fixed friction=0.8)")] = None,
+    observer: Annotated[float | None, typer.Option(
+        help="every drive sees its state through a state observer of this gain in (0, 1]: the surrogate's "
+             "prediction plus the gain times the sensors' miss of it (1: the sensors as they read) [default: "
+             "none]")] = None,
     out: ResultsOut = None,
 ):
     """Robustness sweep over perturbed MuJoCo cars and roads; writes sweep.json and sweep.rrd."""
     from dhp.app import config as config_lib
     from dhp.app.stages import sweep_stage
     from dhp.evaluate.adapt import AdaptConfig
+    from dhp.evaluate.observer import check_gain
     from dhp.evaluate.validate import DEFAULT_TAGS
     from dhp.learn.fuzzy import TSKController
     from tasks import vehicles
@@ -564,6 +569,8 @@ def sweep(
             raise ValueError(f"--noise-draws {noise_draws} judges adapting against frozen: give --adapt too")
         if noise_draws == 1:
             raise ValueError("--noise-draws must be 0 (off) or at least 2 draws, got 1")
+        if observer is not None:
+            check_gain(observer)
         adapting = config_lib.apply(AdaptConfig(), adapt_set) if adapt else False
         ctrl = TSKController.load(run_dir / "controller.json")
         out = results_folder(out, run_dir)
@@ -571,7 +578,7 @@ def sweep(
             results, summary = sweep_stage(ctrl, out, cases, seed, workers=workers, ray_address=ray_address,
                                            progress=update, tags=tuple(roads or DEFAULT_TAGS), specs=specs,
                                            vehicle=car, adapt=adapting, fixed=perturbation, reidentify=reidentify,
-                                           references=references, noise_draws=noise_draws)
+                                           references=references, noise_draws=noise_draws, observer=observer)
     tables.print_sweep(console, results, summary)
     console.print(f"pass rate {summary['pass_rate']:.0%}; worst max |y_e| {summary['worst_max_abs_ye']:.2f} m, "
                   f"worst sustained a_y {summary['worst_sustained_lat_acc']:.1f} m/s^2; wrote {out / 'sweep.json'}")

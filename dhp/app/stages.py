@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import hashlib
 import json
 import time
@@ -24,6 +25,7 @@ from dhp.evaluate import compare as compare_lib
 from dhp.evaluate import sweep as sweep_lib
 from dhp.evaluate.adapt import AdaptConfig, adapt_drives, keep_best
 from dhp.evaluate.metrics import road_metrics
+from dhp.evaluate.observer import check_gain
 from dhp.evaluate.on_surrogate import drives_every_road, evaluate_on_surrogate
 from dhp.evaluate.rollout import Camera
 from dhp.evaluate.validate import DEFAULT_TAGS, RoadResult, drive_mujoco, mujoco_env, roads, summarise, validate
@@ -506,7 +508,8 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
                 ray_address: str | None = None, progress=None,
                 tags: tuple[str, ...] = DEFAULT_TAGS, specs: list | None = None,
                 vehicle=None, adapt: bool | AdaptConfig = False, fixed: dict | None = None,
-                reidentify: int = 0, references: bool = False, noise_draws: int = 0) -> tuple[list[dict], dict]:
+                reidentify: int = 0, references: bool = False, noise_draws: int = 0,
+                observer: float | None = None) -> tuple[list[dict], dict]:
     """Run ``cases`` seeded cases on the roads of ``tags`` (or on ``specs``, e.g. road files') with
     ``vehicle`` (default: the controller's own car), write ``sweep.json`` and record the
     worst three again, with their traces, in ``sweep.rrd`` (adapting, also the cases adapting made more than
@@ -522,20 +525,25 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
     re-identified (their car identified, a controller tuned on it, driven:
     :func:`dhp.evaluate.sweep.reidentify_case`), side by side in ``sweep.json``
     (``reidentified``). ``references``: every case is also driven by the scheduled LQR and by the
-    LQR told the case's car (:data:`dhp.evaluate.sweep.DRIVERS`; ``references``)."""
+    LQR told the case's car (:data:`dhp.evaluate.sweep.DRIVERS`; ``references``). ``observer``: every
+    drive of every mode sees its state through a state observer of this gain
+    (:mod:`dhp.evaluate.observer`; ``sweep.json``'s ``observer``), or None: the sensors as they read."""
     if noise_draws and not adapt:
         raise ValueError(f"noise_draws={noise_draws} judges adapting against frozen over noise draws: it needs adapt")
     if noise_draws:  # refused before the sweep is driven, not after
         sweep_lib.check_noise_draws(noise_draws)
+    if observer is not None:
+        check_gain(observer)
     case_list = (sweep_lib.fixed_cases(fixed, tags, specs) if fixed else sweep_lib.make_cases(cases, seed, tags, specs))
-    results = sweep_lib.run_cases(case_list, controller, workers=workers, ray_address=ray_address,
-                                  progress=progress, specs=specs, vehicle=vehicle)
+    common = {"workers": workers, "ray_address": ray_address, "progress": progress, "specs": specs,
+              "vehicle": vehicle, "observer": observer}  # every run_cases of the sweep
+    results = sweep_lib.run_cases(case_list, controller, **common)
     summary = sweep_lib.summarise(results)
     car = controller.vehicle if vehicle is None else vehicle
-    doc = {"summary": summary, "seed": seed, "vehicle": car.to_dict(), "fixed": dict(fixed or {}), "cases": results}
+    doc = {"summary": summary, "seed": seed, "vehicle": car.to_dict(), "fixed": dict(fixed or {}),
+           "observer": observer, "cases": results}
     if adapt:
-        adapted = sweep_lib.run_cases(case_list, controller, workers=workers, ray_address=ray_address,
-                                      progress=progress, specs=specs, vehicle=vehicle, adapt=adapt)
+        adapted = sweep_lib.run_cases(case_list, controller, adapt=adapt, **common)
         change = [a["metrics"]["max_abs_ye"] - f["metrics"]["max_abs_ye"] for a, f in zip(adapted, results)]
         config = sweep_lib.adapt_config(adapt)
         worse = [f["case"]["index"] for f, a in zip(results, adapted) if sweep_lib.made_worse(f, a)]
@@ -546,9 +554,7 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
                                        **sweep_lib.adapt_events(adapted)},
                            "config": config.to_dict(), "cases": adapted}
         if noise_draws:
-            judged = sweep_lib.judge_over_draws(results, adapted, controller, config, noise_draws, workers=workers,
-                                                ray_address=ray_address, specs=specs, vehicle=vehicle,
-                                                progress=progress)
+            judged = sweep_lib.judge_over_draws(results, adapted, controller, config, noise_draws, **common)
             doc["adapting"]["noise_draws"] = judged
             doc["adapting"]["summary"]["over_noise_draws"] = {
                 "draws": noise_draws, "over": judged["over"], "judged": len(judged["cases"]),
@@ -557,15 +563,14 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
     if references:  # the same cases driven by the LQR and by the LQR told each car, side by side
         doc["references"] = {}
         for driver in ("lqr", "lqr_told", "lqr_told_static"):
-            driven = sweep_lib.run_cases(case_list, controller, workers=workers, ray_address=ray_address,
-                                         progress=progress, specs=specs, vehicle=vehicle, driver=driver)
+            driven = sweep_lib.run_cases(case_list, controller, driver=driver, **common)
             doc["references"][driver] = {"summary": sweep_lib.summarise(driven), "about": sweep_lib.DRIVERS[driver],
                                          "cases": driven}
         summary["references"] = {name: ref["summary"] for name, ref in doc["references"].items()}
     if reidentify:
         subset = case_list[:reidentify]
         again = sweep_lib.reidentify_cases(subset, controller, workers=workers, progress=progress, specs=specs,
-                                           vehicle=vehicle)
+                                           vehicle=vehicle, observer=observer)
         done = [r for r in again if "failed" not in r]
         frozen = {r["case"]["index"]: r["metrics"] for r in results}
         moved = [r["metrics"]["max_abs_ye"] - frozen[r["case"]["index"]]["max_abs_ye"] for r in done]
@@ -581,28 +586,30 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
     by_name = {s.name: s for s in specs or ()}
     spec_of = lambda name: by_name.get(name) or tasks.road(name)  # noqa: E731
     worst = [sweep_lib.run_case(case_list[i], controller.to_dict(), record=True, spec=spec_of(case_list[i].road),
-                                vehicle=vehicle) for i in summary["worst_cases"]]
+                                vehicle=vehicle, observer=observer) for i in summary["worst_cases"]]
     recorded = [RoadResult(f"case_{w['case']['index']:03d}_{w['case']['road']}", spec_of(w["case"]["road"]).track,
                            w["trace"], None, {"mujoco": w["metrics"], "passed": w["metrics"]["passed"],
                                               "criteria": SWEEP_CRITERION}, group="worst cases")
                 for w in worst]
     if adapt:  # the cases adapting made worse than frozen, both drives
         draws = {row["index"]: row for row in doc["adapting"].get("noise_draws", {}).get("cases", ())}
-        recorded += side_by_side([case_list[i] for i in shown], controller, adapt, spec_of, vehicle, draws)
+        recorded += side_by_side([case_list[i] for i in shown], controller, adapt, spec_of, vehicle, draws, observer)
     record_run(out / "sweep.rrd", recorded, controller)
     return results, summary
 
 
 def side_by_side(cases: list, controller: TSKController, adapt, spec_of, vehicle=None,
-                 draws: dict | None = None) -> list[RoadResult]:
+                 draws: dict | None = None, observer: float | None = None) -> list[RoadResult]:
     """Each case driven again adapting (``adapt``: True or an ``AdaptConfig``) with its frozen drive beside
     it (orange), as the sweep's recording shows the cases adapting made worse; ``draws``: a case index's
-    judgement over noise draws (``dhp.evaluate.sweep.judge_over_draws``' rows), shown in its summary."""
+    judgement over noise draws (``dhp.evaluate.sweep.judge_over_draws``' rows), shown in its summary;
+    ``observer``: the sweep's (:func:`sweep_stage`)."""
     out = []
     for case in cases:
         spec = spec_of(case.road)
-        frozen = sweep_lib.run_case(case, controller.to_dict(), record=True, spec=spec, vehicle=vehicle)
-        adapted = sweep_lib.run_case(case, controller.to_dict(), record=True, spec=spec, vehicle=vehicle, adapt=adapt)
+        drive = functools.partial(sweep_lib.run_case, case, controller.to_dict(), record=True, spec=spec,
+                                  vehicle=vehicle, observer=observer)
+        frozen, adapted = drive(), drive(adapt=adapt)
         m = adapted["metrics"]
         out.append(RoadResult(f"case_{case.index:03d}_{case.road}_adapting", spec.track, adapted["trace"], None,
                               {"mujoco": m, "frozen": frozen["metrics"], "passed": m["passed"],

@@ -64,6 +64,7 @@ from pathlib import Path
 import numpy as np
 
 from dhp.evaluate.library import PREDICTED, ModelLibrary, ServoReading, frenet, score
+from dhp.evaluate.observer import Observer
 from dhp.evaluate.rls import RecursiveLeastSquares, RLSConfig
 from dhp.evaluate.rollout import Recorder, Trace, drive_surrogate
 from dhp.learn.cost import PaperCost
@@ -228,11 +229,13 @@ class MuJoCoPlant:
     the true state to the measured one, once per step (sensor noise; default: exact). With
     ``log_steering`` (a surrogate with a servo), each step's steering command and the wheels'
     measured mean angle after it are kept (``commands``, ``angles``: what a bank measures the
-    dead time from)."""
+    dead time from). With an ``observer`` (:class:`dhp.evaluate.observer.Observer`) the state the
+    controller and DHP see is its estimate from the measurement; the surrogate's one-step miss
+    (what the dead zone judges) is still the measurement's."""
 
     def __init__(self, env, surrogate: Surrogate, applied: Callable[[np.ndarray], np.ndarray] | None = None,
                  sensed: Callable[[np.ndarray], np.ndarray] | None = None, rls: RLSConfig | None = None,
-                 log_steering: bool = False, library: ModelLibrary | None = None):
+                 log_steering: bool = False, library: ModelLibrary | None = None, observer: Observer | None = None):
         if log_steering and surrogate.servo is None:
             raise ValueError("logging the steering needs a surrogate with a servo (its measured wheel angle)")
         self.env, self.sur = env, surrogate
@@ -246,12 +249,15 @@ class MuJoCoPlant:
         # the servo's (and a drive delay's) states as MuJoCo has them
         self.reading = ServoReading(surrogate.servo, surrogate.params.drive_states)
         self.library = library  # other models predicting every period beside the surrogate (dhp.evaluate.library)
+        self.observer = observer
         self._reached(env.reset())
 
     def _reached(self, ts) -> None:
         """A new time step: its measured state and the servo's states, read once."""
         self.ts = ts
-        self.measured = np.asarray(self.sensed(ts.observation["state"]), dtype=float).copy()
+        self.raw = np.asarray(self.sensed(ts.observation["state"]), dtype=float).copy()  # what the sensors read
+        self.measured = self.raw if self.observer is None else self.observer.estimate(
+            self.raw, ts.observation["progress"][0], self.env.physics)
         self.servo_state = self.reading.read(self.env.physics, self.measured)
 
     def _body(self) -> list[float]:
@@ -271,6 +277,8 @@ class MuJoCoPlant:
 
     def step(self, X, u, jac: bool = False) -> Transition:
         model = self.sur.step(self.frenet(), u, jac=True)  # the derivatives only
+        if self.observer is not None:
+            self.observer.sent(u[0])
         R_before = self._R()[0]
         self.last_applied = np.asarray(self.applied(u[0]), dtype=float)  # once per step: it may hold state
         self.reading.sent(u[0], model.X)
@@ -282,7 +290,7 @@ class MuJoCoPlant:
             self.angles.append(float(self.servo_state[1]))  # the wheels' mean angle, as the reading has it
         self.steps += 1
         R_after = self._R()
-        self.prediction_error = model.R[0, PREDICTED] - R_after[0, PREDICTED]
+        self.prediction_error = model.R[0, PREDICTED] - self.raw[PREDICTED]
         if self.library is not None:
             self.library.measured(R_after[0])
         dR_dR, dR_du = model.dR_dR, model.dR_du
@@ -317,12 +325,14 @@ class AdaptResult:
 
 def adapt_drive(env, controller: TSKController, params: BicycleParams | None = None, cost: str = "U2",
                 config: AdaptConfig = AdaptConfig(), applied=None, critic: TSKCritic | None = None,
-                reference: TSKController | None = None, sensed=None) -> AdaptResult:
+                reference: TSKController | None = None, sensed=None, observer: float | None = None) -> AdaptResult:
     """Drive one episode of ``env`` (a ``tasks`` environment) with ``controller`` learning online
     (see the module docstring); ``params``: the surrogate for the derivatives (default: the one
     the controller was tuned on). To go on from an earlier drive, pass its ``controller`` and
     ``critic`` with ``reference`` the offline controller (what a rollback returns to and what
-    the running cost is compared with; default: ``controller``)."""
+    the running cost is compared with; default: ``controller``). ``observer``: the gain of an
+    observer (:class:`dhp.evaluate.observer.Observer`, on the same surrogate) between the sensors
+    and the controller, or None: the measurement as it is."""
     reference = reference or controller
     offline = reference.gains.copy()
     ctrl = TSKController(controller.gains.copy(), controller.antecedents, dict(controller.metadata))
@@ -342,7 +352,9 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
     expected_ye = np.abs(ahead.state[:, 3])
     library = _library(config, controller.previews, spec_track, speed, window)
     plant = MuJoCoPlant(env, sur, applied, sensed, rls=config.rls if config.derivatives == "rls" else None,
-                        log_steering=config.bank is not None, library=library)
+                        log_steering=config.bank is not None, library=library,
+                        observer=None if observer is None else Observer(params, spec_track, speed,
+                                                                        controller.previews, observer))
     recorder = Recorder(env)
     gains, events, recent, missed = [], [], [], []
     adapting, updates, step = True, 0, 0
@@ -384,6 +396,8 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
             if kind is not None:
                 adapting = False
                 events.append({"time": step * dt, "kind": kind, "detail": detail})
+                if kind == "switched" and plant.observer is not None:  # its model takes the dead time measured
+                    plant.observer = plant.observer.with_dead_time(measured_dead_time(events[-1]))
         gains.append(ctrl.gains.copy())
         step += 1
         recent.append(env.task.cost)

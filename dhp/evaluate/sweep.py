@@ -40,6 +40,7 @@ import tasks
 from dhp.evaluate.adapt import AdaptConfig, adapt_drive
 from dhp.evaluate.baselines import ScheduledLQR
 from dhp.evaluate.metrics import passes_sweep, road_metrics
+from dhp.evaluate.observer import Observer, check_gain
 from dhp.evaluate.on_surrogate import drives_every_road, evaluate_on_surrogate
 from dhp.evaluate.rollout import drive_many
 from dhp.evaluate.validate import DEFAULT_TAGS
@@ -128,18 +129,20 @@ def adapt_config(adapt: bool | AdaptConfig) -> AdaptConfig | None:
 
 
 def run_case(case: Case, controller: dict, record: bool = False, spec=None, vehicle=None,
-             adapt: bool | AdaptConfig = False, driver: str | Callable = "dhp") -> dict:
+             adapt: bool | AdaptConfig = False, driver: str | Callable = "dhp", observer: float | None = None) -> dict:
     """Drive one case in MuJoCo on ``spec`` (default: the registered road ``case.road``) with the car
     ``vehicle`` perturbed (default: the one the controller's surrogate was identified on); returns
     its metrics (and the trace when ``record``). ``adapt``: the controller learns while it drives
     (``dhp.evaluate.adapt``; an ``AdaptConfig``, or ``True`` for the default one), through the same
-    delays, noise and gusts. ``driver``: who drives it frozen (``DRIVERS``)."""
+    delays, noise and gusts. ``driver``: who drives it frozen (``DRIVERS``). ``observer``: the gain
+    of a state observer between the sensors and the controller (``dhp.evaluate.observer``), either
+    way, or None: the measurement as it is."""
     config = adapt_config(adapt)
     if config is None:
-        return run_frozen([case], controller, record, [spec], vehicle, driver)[0]
+        return run_frozen([case], controller, record, [spec], vehicle, driver, observer)[0]
     ctrl = TSKController.from_dict(controller)
     env, applied, sensed = _case_env(case, ctrl, spec, vehicle)
-    res = adapt_drive(env, ctrl, applied=applied, sensed=sensed, config=config)
+    res = adapt_drive(env, ctrl, applied=applied, sensed=sensed, config=config, observer=observer)
     out = _result(case, res.trace, record)
     out["adapted"] = {"learning_from": res.learning_from, "updates": res.updates, "events": res.events}
     return out
@@ -207,18 +210,20 @@ def _told_design(params, dead_time: int, static: bool) -> ScheduledLQR:
 
 
 def run_frozen(cases: list[Case], controller: dict, record: bool = False, specs: list | None = None,
-               vehicle=None, driver: str | Callable = "dhp") -> list[dict]:
+               vehicle=None, driver: str | Callable = "dhp", observer: float | None = None) -> list[dict]:
     """:func:`run_case` without learning for every case, the cars driven together (one batch,
     :func:`~dhp.evaluate.rollout.drive_many`: one controller call per control step for each
     driver, all of its cars at once); the same results as case by case. ``driver``: who drives
-    (``DRIVERS``)."""
+    (``DRIVERS``); ``observer``: see :func:`run_case` (one per car, on the controller's surrogate)."""
     ctrl = TSKController.from_dict(controller)
     drivers = case_drivers(driver, ctrl, cases)
-    cars = [_case_env(case, ctrl, spec, vehicle, d.previews)
-            for case, spec, d in zip(cases, specs or [None] * len(cases), drivers)]
+    specs = [spec or tasks.road(case.road) for case, spec in zip(cases, specs or [None] * len(cases))]
+    cars = [_case_env(case, ctrl, spec, vehicle, d.previews) for case, spec, d in zip(cases, specs, drivers)]
+    observers = [None if observer is None else Observer(ctrl.surrogate_params(), spec.track, spec.speed, d.previews,
+                                                        observer) for spec, d in zip(specs, drivers)]
 
     def act(observations, which):
-        R = np.array([cars[i][2](obs["state"]) for i, obs in zip(which, observations)])
+        R = np.array([_sensed(cars[i], observers[i], obs) for i, obs in zip(which, observations)])
         road = np.array([obs["road"] for obs in observations])
         u = np.empty((len(which), 2))
         groups = collections.defaultdict(list)  # the cars of each driver object
@@ -226,9 +231,22 @@ def run_frozen(cases: list[Case], controller: dict, record: bool = False, specs:
             groups[id(drivers[i])].append(row)
         for rows in groups.values():
             u[rows] = drivers[which[rows[0]]].policy(R[rows], road[rows])
+        for i, u_i in zip(which, u):
+            if observers[i] is not None:
+                observers[i].sent(u_i)
         return [cars[i][1](u_i) for i, u_i in zip(which, u)]
     traces = drive_many([env for env, _, _ in cars], act)
     return [_result(case, trace, record) for case, trace in zip(cases, traces)]
+
+
+def _sensed(car: tuple, observer: Observer | None, observation) -> np.ndarray:
+    """What a car's controller sees of its state: the sensors' reading of it (``car`` as
+    :func:`_case_env` returns it), through ``observer`` where there is one."""
+    env, _, sensed = car
+    measured = sensed(observation["state"])
+    if observer is None:
+        return measured
+    return observer.estimate(measured, observation["progress"][0], env.physics)
 
 
 def _case_env(case: Case, ctrl: TSKController, spec, vehicle, previews: dict | None = None):
@@ -285,7 +303,8 @@ def perturbed_car(case: Case, car, track, seed: int | None = None):
 REIDENTIFY_SEEDS = 3  # tunings tried on a re-identified surrogate until one drives its training roads
 
 
-def reidentify_case(case: Case, controller: dict, spec=None, vehicle=None, quick: bool = True) -> dict:
+def reidentify_case(case: Case, controller: dict, spec=None, vehicle=None, quick: bool = True,
+                    observer: float | None = None) -> dict:
     """The third mode: identify the case's car (the identification manoeuvres driven on it, with its
     delays, noise and gusts; ``quick``: the reduced set), tune a controller on that surrogate with
     the given controller's configuration (one tuning; the next seed, up to ``REIDENTIFY_SEEDS``, if
@@ -295,7 +314,7 @@ def reidentify_case(case: Case, controller: dict, spec=None, vehicle=None, quick
     their held-out NRMSE, the identified steering path (servo lag and dead time, and the
     compliance, in the surrogate when the given controller's surrogate had them) and the
     tuning's seed (``identified``), or ``{"case", "identified", "failed"}`` when every tuning
-    diverged."""
+    diverged. ``observer``: see :func:`run_case` (the drive's, on the re-identified surrogate)."""
     from dhp.learn.train import TrainingDiverged
     from dhp.learn.tune import TuneConfig, training_roads, tune
     from dhp.surrogate import identify as ident
@@ -339,7 +358,7 @@ def reidentify_case(case: Case, controller: dict, spec=None, vehicle=None, quick
     _, tuned, config, seed = best
     tuned.metadata["config"] = config.to_dict()
     tuned.metadata["trained_on"] = {"params": fitted.params.to_dict(), "vehicle": car.to_dict()}
-    out = run_case(case, tuned.to_dict(), spec=spec, vehicle=car)
+    out = run_case(case, tuned.to_dict(), spec=spec, vehicle=car, observer=observer)
     out["identified"] = {**identified, "tuning_seed": seed}
     return out
 
@@ -349,12 +368,14 @@ FROZEN_BATCH = 10  # frozen cases driven together in one task of the pool
 
 def run_cases(cases: list[Case], controller: TSKController, workers: int = 2, ray_address: str | None = None,
               progress=None, specs: list | None = None, vehicle=None, adapt: bool | AdaptConfig = False,
-              driver: str | Callable = "dhp") -> list[dict]:
+              driver: str | Callable = "dhp", observer: float | None = None) -> list[dict]:
     """All cases in parallel (Ray if installed, a case per task; else a process pool, the frozen
     cases ``FROZEN_BATCH`` at a time as one batch, :func:`run_frozen`), in case order; ``specs``:
     the roads the cases name when they are not registered ones; ``vehicle``: see :func:`run_case`;
     ``driver``: who drives the frozen cases (``DRIVERS``, or see :func:`case_drivers`; a reference
-    never adapts)."""
+    never adapts); ``observer``: see :func:`run_case`."""
+    if observer is not None:
+        check_gain(observer)
     payload = controller.to_dict()
     spec_of = _specs_of(cases, specs)
     if not callable(driver) and driver not in DRIVERS:
@@ -368,7 +389,8 @@ def run_cases(cases: list[Case], controller: TSKController, workers: int = 2, ra
     if ray is not None:
         ray.init(address=ray_address, ignore_reinit_error=True, log_to_driver=False)
         remote = ray.remote(run_case)
-        futures = [remote.remote(c, payload, False, s, vehicle, adapt, driver) for c, s in zip(cases, spec_of)]
+        futures = [remote.remote(c, payload, False, s, vehicle, adapt, driver, observer)
+                   for c, s in zip(cases, spec_of)]
         results = []
         for i, f in enumerate(futures):
             results.append(ray.get(f))
@@ -380,23 +402,23 @@ def run_cases(cases: list[Case], controller: TSKController, workers: int = 2, ra
                          "pip install 'dhp-car[ray]'")
     n = len(cases)
     if adapt_config(adapt) is not None:  # every car learns on its own: a case per task
-        return _on_pool(run_case, cases, ([payload] * n, [False] * n, spec_of, [vehicle] * n, [adapt] * n), workers,
-                        progress)
+        return _on_pool(run_case, cases, ([payload] * n, [False] * n, spec_of, [vehicle] * n, [adapt] * n,
+                                          ["dhp"] * n, [observer] * n), workers, progress)
     # frozen: the cases in batches of FROZEN_BATCH cars, a batch per task
     batches = [list(range(k, min(k + FROZEN_BATCH, n))) for k in range(0, n, FROZEN_BATCH)]
     k = len(batches)
     done = _on_pool(run_frozen, [[cases[i] for i in b] for b in batches],
                     ([payload] * k, [False] * k, [[spec_of[i] for i in b] for b in batches], [vehicle] * k,
-                     [driver] * k), workers, progress)
+                     [driver] * k, [observer] * k), workers, progress)
     return [result for batch in done for result in batch]
 
 
 def reidentify_cases(cases: list[Case], controller: TSKController, workers: int = 2, progress=None,
-                     specs: list | None = None, vehicle=None) -> list[dict]:
+                     specs: list | None = None, vehicle=None, observer: float | None = None) -> list[dict]:
     """:func:`reidentify_case` for every case, on a process pool, in case order."""
     n = len(cases)
-    return _on_pool(reidentify_case, cases, ([controller.to_dict()] * n, _specs_of(cases, specs), [vehicle] * n),
-                    workers, progress)
+    return _on_pool(reidentify_case, cases, ([controller.to_dict()] * n, _specs_of(cases, specs), [vehicle] * n,
+                                             [True] * n, [observer] * n), workers, progress)
 
 
 def _specs_of(cases: list[Case], specs: list | None) -> list:
@@ -459,12 +481,12 @@ def check_noise_draws(draws) -> int:
 
 def judge_over_draws(frozen: list[dict], adapting: list[dict], controller: TSKController, adapt: AdaptConfig,
                      draws: int, over: float = NEARLY_WORSE, workers: int = 2, ray_address: str | None = None,
-                     specs: list | None = None, vehicle=None, progress=None) -> dict:
+                     specs: list | None = None, vehicle=None, progress=None, observer: float | None = None) -> dict:
     """Issue 18's "never worse than frozen", judged on the mean of sensor-noise draws: every case whose
     adapting drive ended more than ``over`` worse than its frozen one (results as :func:`run_cases`
     returns them, in the same order) driven again frozen and adapting over ``draws`` noise seeds
     (:func:`noise_draws`). Returns ``{"draws", "over", "cases": [{"index", **over_draws(...)}], "worse":
-    [the indices worse on the mean]}``."""
+    [the indices worse on the mean]}``. ``observer``: the sweep's (:func:`run_case`), both ways."""
     check_noise_draws(draws)
     picked = [case_of(f) for f, a in zip(frozen, adapting)
               if a["metrics"]["max_abs_ye"] - f["metrics"]["max_abs_ye"] > over]
@@ -472,7 +494,7 @@ def judge_over_draws(frozen: list[dict], adapting: list[dict], controller: TSKCo
     again = []
     if cases:
         common = {"workers": workers, "ray_address": ray_address, "specs": specs, "vehicle": vehicle,
-                  "progress": progress}
+                  "progress": progress, "observer": observer}
         f = run_cases(cases, controller, **common)
         a = run_cases(cases, controller, adapt=adapt, **common)
         for i, case in enumerate(picked):
