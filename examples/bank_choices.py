@@ -50,7 +50,8 @@ def drives(doc: dict, controllers: dict[str, TSKController]) -> dict:
     switch (their frozen and adapting metrics)."""
     rows = switched_cases(doc)
     cases = [sweep.case_of(fr) for fr, _, _ in rows]
-    driven = {name: [r["metrics"] for r in sweep.run_cases(cases, c)] for name, c in controllers.items()}
+    driven = {name: [r["metrics"] for r in sweep.run_cases(cases, c, observer=doc.get("observer"))]
+              for name, c in controllers.items()}
     switched = {fr["case"]["index"] for fr, _, _ in rows}
     config = from_dict(doc["adapting"]["config"], AdaptConfig)
     own = {str(d): bank_name(config.bank_choice[d], config.bank_biases[d] == "offline") for d in CHOSEN}

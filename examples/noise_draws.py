@@ -41,7 +41,8 @@ def main(argv: list[str] | None = None) -> None:
         if "adapting" not in doc:
             raise SystemExit(f"{path}: not an adapting sweep (dhpcar sweep --adapt)")
         config = from_dict(doc["adapting"]["config"], AdaptConfig)
-        judged = judge_over_draws(doc["cases"], doc["adapting"]["cases"], controller, config, args.draws, args.over)
+        judged = judge_over_draws(doc["cases"], doc["adapting"]["cases"], controller, config, args.draws, args.over,
+                                  observer=doc.get("observer"))  # the sweep's (none in files from before it)
         for row in judged["cases"]:
             print(f"{path} case {row['index']}: frozen {' '.join(f'{x:.2f}' for x in row['frozen'])} | adapting "
                   f"{' '.join(f'{x:.2f}' for x in row['adapting'])} | worse by > {WORSE_BY} m on "

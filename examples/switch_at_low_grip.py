@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> None:
     cases = drawn + [without(c, f) for f in fields for c in drawn]
     labels = ["drawn"] * len(drawn) + [f"no {f}" for f in fields for _ in drawn]
     ctrls = drivers(args.run, args.bank)
-    results = {name: sweep.run_frozen(cases, c.to_dict()) for name, c in ctrls.items()}
+    results = {name: sweep.run_frozen(cases, c.to_dict(), observer=doc.get("observer")) for name, c in ctrls.items()}
     print("case  grip  delay  variant          " + " ".join(f"{name:>6}" for name in ctrls))
     for j, case in enumerate(cases):
         cells = []

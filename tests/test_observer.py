@@ -94,6 +94,15 @@ def test_a_sweep_through_an_observer_drives_every_mode_through_it_and_says_so(ct
     adapted = {r["case"]["index"]: r for r in doc["adapting"]["cases"]}
     again = run_cases(cases, ctrl, adapt=True, observer=0.5)
     assert [adapted[c.index]["metrics"] for c in cases] == [a["metrics"] for a in again]
+    # judged again over noise draws (as examples.noise_draws does with a sweep.json's "observer"): draw 0 is
+    # the sweep's own drive both ways, to the bit, only through the same observer
+    from dhp.evaluate.adapt import AdaptConfig
+    from dhp.evaluate.sweep import judge_over_draws
+
+    rows = ([by_index[c.index] for c in cases], [adapted[c.index] for c in cases])
+    judged = judge_over_draws(*rows, ctrl, AdaptConfig(), 2, over=-10.0, observer=doc["observer"])
+    assert [r["frozen"][0] for r in judged["cases"]] == [by_index[c.index]["metrics"]["max_abs_ye"] for c in cases]
+    assert [r["adapting"][0] for r in judged["cases"]] == [adapted[c.index]["metrics"]["max_abs_ye"] for c in cases]
 
 
 def test_the_sweep_command_refuses_a_bad_gain_in_one_line(tmp_path):
