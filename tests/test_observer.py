@@ -166,3 +166,14 @@ def test_a_measured_dead_time_goes_into_the_observers_model(ctrl, tmp_path, monk
                                 applied=applied, sensed=sensed, observer=0.5, critic=critic)
     (event,) = [e for e in res.events if e["kind"] == "switched"]
     assert adapt_lib.measured_dead_time(event) == 4 and retimings == [4]
+
+
+def test_the_sweep_command_drives_through_the_observer_it_is_given(tmp_path):
+    done = dhpcar_in_process("sweep", "--run", "tests/data", "--cases", "2", "--seed", "5", "--observer", "0.5",
+                             "--out", tmp_path)
+    assert done.returncode == 0, done.stdout
+    assert "every drive through a state observer of gain 0.5" in done.stdout
+    doc = json.loads((tmp_path / "sweep.json").read_text())
+    assert doc["observer"] == 0.5
+    again = run_cases(make_cases(2, 5), TSKController.load(CONTROLLER), observer=0.5)
+    assert [r["metrics"] for r in doc["cases"]] == [r["metrics"] for r in again]

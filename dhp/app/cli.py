@@ -580,8 +580,9 @@ def sweep(
                                            vehicle=car, adapt=adapting, fixed=perturbation, reidentify=reidentify,
                                            references=references, noise_draws=noise_draws, observer=observer)
     tables.print_sweep(console, results, summary)
-    console.print(f"pass rate {summary['pass_rate']:.0%}; worst max |y_e| {summary['worst_max_abs_ye']:.2f} m, "
-                  f"worst sustained a_y {summary['worst_sustained_lat_acc']:.1f} m/s^2; wrote {out / 'sweep.json'}")
+    through = "" if observer is None else f" (every drive through a state observer of gain {observer:g})"
+    console.print(f"pass rate {summary['pass_rate']:.0%}{through}; worst max |y_e| {summary['worst_max_abs_ye']:.2f} "
+                  f"m, worst sustained a_y {summary['worst_sustained_lat_acc']:.1f} m/s^2; wrote {out / 'sweep.json'}")
 
 
 def results_folder(out: Path | None, run_dir: Path) -> Path:
