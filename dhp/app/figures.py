@@ -207,10 +207,11 @@ def steering_servo(example: dict, path: Path) -> Path:
     return _save(fig, path)
 
 
-def sweep_by_delay(modes: dict[str, list[dict]], path: Path) -> Path:
+def sweep_by_delay(modes: dict[str, list[dict]], path: Path, observer: float | None = None) -> Path:
     """The robustness sweep's pass rate per steering-delay bin, one bar per mode (frozen, adapting,
     the references, the re-identified cases: ``dhp.evaluate.sweep.by_steering_delay`` rows each), its
-    count on top (passed / cases where a mode's bin holds fewer cases than the first mode's)."""
+    count on top (passed / cases where a mode's bin holds fewer cases than the first mode's); the title
+    says so where every drive went through a state observer of gain ``observer``."""
     names = list(modes)
     bins = modes[names[0]]
     per_bin = max(1.3, 1.4 * len(names) / 3)  # inches: room for the bars, and for the two-line tick labels
@@ -234,7 +235,8 @@ def sweep_by_delay(modes: dict[str, list[dict]], path: Path) -> Path:
     ax.set_ylim(0, 112)
     ax.set_ylabel("cases passed (%): within 1 m, no crash")
     ax.set_xlabel("steering delay")
-    ax.set_title("Robustness sweep by steering delay (dotted: 90 %)")
+    through = "" if observer is None else f"\nevery drive through a state observer (gain {observer:g})"
+    ax.set_title(f"Robustness sweep by steering delay (dotted: 90 %){through}")
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="passed, all delays", title_fontsize=8)
     return _save(fig, path)
 

@@ -582,7 +582,7 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
         summary["reidentified"] = doc["reidentified"]["summary"]
     io.write_json(out / "sweep.json", doc)
     label = _adapting_label(doc["adapting"]["config"]) if adapt else "adapting"
-    figures.sweep_by_delay(tables.sweep_modes(summary, label), out / "figures" / "sweep_by_delay.png")
+    figures.sweep_by_delay(tables.sweep_modes(summary, label), out / "figures" / "sweep_by_delay.png", observer)
     by_name = {s.name: s for s in specs or ()}
     spec_of = lambda name: by_name.get(name) or tasks.road(name)  # noqa: E731
     worst = [sweep_lib.run_case(case_list[i], controller.to_dict(), record=True, spec=spec_of(case_list[i].road),
