@@ -6,6 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+import rerun.chunk as rc
 
 import tasks
 from dhp.evaluate.observer import Observer
@@ -177,3 +178,10 @@ def test_the_sweep_command_drives_through_the_observer_it_is_given(tmp_path):
     assert doc["observer"] == 0.5
     again = run_cases(make_cases(2, 5), TSKController.load(CONTROLLER), observer=0.5)
     assert [r["metrics"] for r in doc["cases"]] == [r["metrics"] for r in again]
+    # the recording's worst-case tabs say so in their summary panels, read back from sweep.rrd
+    chunks = rc.RrdReader(str(tmp_path / "sweep.rrd")).stream().to_chunks()
+    panels = [c for c in chunks if str(c.entity_path).startswith("/summary/case_")]
+    assert panels
+    for panel in panels:
+        (text,) = panel.to_record_batch().column("TextDocument:text").to_pylist()[0]
+        assert "every drive through a state observer of gain 0.5" in text

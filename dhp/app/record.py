@@ -219,6 +219,8 @@ def summary_markdown(r) -> str:
         lines = ["the surrogate predicts the car within the dead zone: nothing learned" if start is None
                  else f"the dead zone opened at {start:.2f} s (the surrogate misses the car)",
                  *[f"* {e['kind']} at {e['time']:.2f} s: {e['detail']}" for e in m.get("events", ())], "", *lines]
+    if m.get("observer") is not None:  # a sweep's drives through a state observer (dhp.evaluate.observer)
+        lines += ["", f"every drive through a state observer of gain {m['observer']:g}"]
     draws = m.get("over_noise_draws")  # the case again over sensor-noise draws (dhp.evaluate.sweep.judge_over_draws)
     if draws:  # first: the verdict the tab is there for
         frozen, adapting = draws["frozen"], draws["adapting"]

@@ -589,7 +589,7 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
                                 vehicle=vehicle, observer=observer) for i in summary["worst_cases"]]
     recorded = [RoadResult(f"case_{w['case']['index']:03d}_{w['case']['road']}", spec_of(w["case"]["road"]).track,
                            w["trace"], None, {"mujoco": w["metrics"], "passed": w["metrics"]["passed"],
-                                              "criteria": SWEEP_CRITERION}, group="worst cases")
+                                              "criteria": SWEEP_CRITERION, "observer": observer}, group="worst cases")
                 for w in worst]
     if adapt:  # the cases adapting made worse than frozen, both drives
         draws = {row["index"]: row for row in doc["adapting"].get("noise_draws", {}).get("cases", ())}
@@ -613,7 +613,7 @@ def side_by_side(cases: list, controller: TSKController, adapt, spec_of, vehicle
         m = adapted["metrics"]
         out.append(RoadResult(f"case_{case.index:03d}_{case.road}_adapting", spec.track, adapted["trace"], None,
                               {"mujoco": m, "frozen": frozen["metrics"], "passed": m["passed"],
-                               "criteria": SWEEP_CRITERION, **adapted["adapted"],
+                               "criteria": SWEEP_CRITERION, "observer": observer, **adapted["adapted"],
                                **({"over_noise_draws": draws[case.index]} if case.index in (draws or {}) else {})},
                               beside={"frozen": frozen["trace"]}, group="adapting worse than frozen"))
     return out
