@@ -213,14 +213,14 @@ def summary_markdown(r) -> str:
     lines += [f"| {title} | " + " | ".join(f"{pm[key]:{fmt}}" for _, pm in plants) + " |" for title, key, fmt in rows]
     lines.append(f"| status | {m['mujoco']['status']} |")
     criteria = m.get("criteria", PAPER_CRITERIA)
-    lines += ["", f"**{'passes' if m['passed'] else 'fails'}** {criteria}"]
+    # a sweep's drives through a state observer (dhp.evaluate.observer): said on the verdict's line
+    through = "" if m.get("observer") is None else f"; every drive through a state observer of gain {m['observer']:g}"
+    lines += ["", f"**{'passes' if m['passed'] else 'fails'}** {criteria}{through}"]
     if "learning_from" in m:  # an adapting drive (dhp.evaluate.adapt): first, when learning started and what happened
         start = m["learning_from"]
         lines = ["the surrogate predicts the car within the dead zone: nothing learned" if start is None
                  else f"the dead zone opened at {start:.2f} s (the surrogate misses the car)",
                  *[f"* {e['kind']} at {e['time']:.2f} s: {e['detail']}" for e in m.get("events", ())], "", *lines]
-    if m.get("observer") is not None:  # a sweep's drives through a state observer (dhp.evaluate.observer)
-        lines += ["", f"every drive through a state observer of gain {m['observer']:g}"]
     draws = m.get("over_noise_draws")  # the case again over sensor-noise draws (dhp.evaluate.sweep.judge_over_draws)
     if draws:  # first: the verdict the tab is there for
         frozen, adapting = draws["frozen"], draws["adapting"]
