@@ -553,7 +553,7 @@ def sweep(
     from dhp.app import config as config_lib
     from dhp.app.stages import sweep_stage
     from dhp.evaluate.adapt import AdaptConfig
-    from dhp.evaluate.observer import check_gain
+    from dhp.evaluate.observer import check_gain, described
     from dhp.evaluate.validate import DEFAULT_TAGS
     from dhp.learn.fuzzy import TSKController
     from tasks import vehicles
@@ -580,7 +580,7 @@ def sweep(
                                            vehicle=car, adapt=adapting, fixed=perturbation, reidentify=reidentify,
                                            references=references, noise_draws=noise_draws, observer=observer)
     tables.print_sweep(console, results, summary)
-    through = "" if observer is None else f" (every drive through a state observer of gain {observer:g})"
+    through = "" if observer is None else f" ({described(observer)})"
     console.print(f"pass rate {summary['pass_rate']:.0%}{through}; worst max |y_e| {summary['worst_max_abs_ye']:.2f} "
                   f"m, worst sustained a_y {summary['worst_sustained_lat_acc']:.1f} m/s^2; wrote {out / 'sweep.json'}")
 

@@ -12,6 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from dhp.evaluate.observer import described  # noqa: E402
 from dhp.learn.antecedents import RHO_CENTRES, V_CENTRES  # noqa: E402
 
 
@@ -235,7 +236,7 @@ def sweep_by_delay(modes: dict[str, list[dict]], path: Path, observer: float | N
     ax.set_ylim(0, 112)
     ax.set_ylabel("cases passed (%): within 1 m, no crash")
     ax.set_xlabel("steering delay")
-    through = "" if observer is None else f"\nevery drive through a state observer (gain {observer:g})"
+    through = "" if observer is None else f"\n{described(observer)}"
     ax.set_title(f"Robustness sweep by steering delay (dotted: 90 %){through}")
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="passed, all delays", title_fontsize=8)
     return _save(fig, path)

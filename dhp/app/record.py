@@ -36,6 +36,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from dhp.evaluate.observer import described
 from dhp.evaluate.rollout import RECORDED_BODIES
 from tasks import vehicles
 from tasks.car import CENTRE_DASH, CENTRE_GAP, LANE_HALF_WIDTH, ROAD_HALF_WIDTH
@@ -214,7 +215,7 @@ def summary_markdown(r) -> str:
     lines.append(f"| status | {m['mujoco']['status']} |")
     criteria = m.get("criteria", PAPER_CRITERIA)
     # a sweep's drives through a state observer (dhp.evaluate.observer): said on the verdict's line
-    through = "" if m.get("observer") is None else f"; every drive through a state observer of gain {m['observer']:g}"
+    through = "" if m.get("observer") is None else f"; {described(m['observer'])}"
     lines += ["", f"**{'passes' if m['passed'] else 'fails'}** {criteria}{through}"]
     if "learning_from" in m:  # an adapting drive (dhp.evaluate.adapt): first, when learning started and what happened
         start = m["learning_from"]

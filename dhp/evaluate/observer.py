@@ -39,6 +39,12 @@ def check_gain(gain) -> float:
     return float(gain)
 
 
+def described(gain: float | None) -> str:
+    """How a sweep's outputs (its printed line, figure and recording) say that every drive went
+    through an observer of ``gain``; "" for none."""
+    return "" if gain is None else f"every drive through a state observer of gain {gain:g}"
+
+
 class Observer:
     """One car's estimate of ``R`` (see the module docstring): :meth:`estimate` at every measurement,
     :meth:`sent` with every command."""
