@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from dhp.learn.fuzzy import TSKController
-from dhp.surrogate.bicycle import Roads, Surrogate
+from dhp.surrogate.bicycle import Roads, Surrogate, Transition
 from dhp.surrogate.servo import COMPLIANCE_STATES
 
 PREDICTED = [0, 3, 4]  # R's beta, y_e, psi_e: the states a model's one-step miss is judged on
@@ -70,6 +70,16 @@ def frenet(body: list[float], servo_state: np.ndarray) -> np.ndarray:
     return np.array([body + ([servo_state[1], *servo_state] if len(servo_state) else [])])
 
 
+def predict_one(model: Surrogate, reading: ServoReading, physics, measured: np.ndarray, body: list[float],
+                u: np.ndarray) -> Transition:
+    """One model's period from a measured state (``body`` as :func:`frenet` takes it; the servo's
+    states read from ``physics`` as ``reading`` has them, ``measured`` the task's state for a
+    compliance's first lag) under the command ``u`` (1, 2); the reading follows the period."""
+    step = model.step(frenet(body, reading.read(physics, measured)), u)
+    reading.sent(u[0], step.X)
+    return step
+
+
 class ModelLibrary:
     """The library's models predicting one drive (see the module docstring): ``controllers`` by
     name, each model its controller's surrogate on the drive's road."""
@@ -87,10 +97,7 @@ class ModelLibrary:
     def predict(self, physics, measured: np.ndarray, body: list[float], u: np.ndarray) -> None:
         """Before a period: each model's next state from the measured one under the command ``u``."""
         for name, model in self.models.items():
-            reading = self.readings[name]
-            step = model.step(frenet(body, reading.read(physics, measured)), u)
-            reading.sent(u[0], step.X)
-            self._predicted[name] = step.R[0, PREDICTED]
+            self._predicted[name] = predict_one(model, self.readings[name], physics, measured, body, u).R[0, PREDICTED]
 
     def measured(self, R_after: np.ndarray) -> None:
         """After the period: each model's miss of the measured next state ``R_after`` (M,)."""

@@ -25,7 +25,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from dhp.evaluate.library import ServoReading, frenet
+from dhp.evaluate.library import ServoReading, predict_one
 from dhp.surrogate.bicycle import BicycleParams, Roads, Surrogate
 from dhp.surrogate.servo import MAX_DEAD_TIME
 
@@ -57,8 +57,7 @@ class Observer:
         self.predicted = None  # the surrogate's R (7,) for the coming measurement
         self.innovation = np.zeros(STATES)  # the last measurement minus its prediction
         self.commands = np.zeros(MAX_DEAD_TIME)  # the last steering commands sent, newest first
-        self._X = None  # the model's state at the last estimate
-        self._last = None  # (the body [beta, v, rho, s, y_e, psi_e], the physics) at the last estimate
+        self._last = None  # the last estimate, its body [beta, v, rho, s, y_e, psi_e] and the car's physics
 
     def with_dead_time(self, dead_time: int) -> Observer:
         """This observer with its model's steering dead time ``dead_time`` periods (a measured one): the
@@ -74,10 +73,7 @@ class Observer:
         out.predicted, out.innovation, out.commands = self.predicted, self.innovation, self.commands.copy()
         out.reading.lag, out.reading.slip = self.reading.lag, self.reading.slip
         out.reading.waiting = self.commands[:dead_time].copy()
-        if self._last is not None:  # the model's state now, with the commands waiting
-            body, physics = self._last
-            out._last = self._last
-            out._X = frenet(body, out.reading.read(physics, np.asarray(body)[[0, 1, 2]]))
+        out._last = self._last
         return out
 
     def estimate(self, measured: np.ndarray, progress: float, physics) -> np.ndarray:
@@ -89,17 +85,15 @@ class Observer:
         else:
             self.innovation = measured - self.predicted
             R = self.predicted + self.gain * self.innovation
-        body = [R[0], R[1], R[2], float(progress), R[3], R[4]]
-        self._X = frenet(body, self.reading.read(physics, R))
-        self._last = (body, physics)
+        self._last = (R, [R[0], R[1], R[2], float(progress), R[3], R[4]], physics)
         return R
 
     def sent(self, u: np.ndarray) -> None:
         """The command ``u`` (2,) sent after the last estimate: the surrogate predicts the next ``R``."""
-        if self._X is None:
+        if self._last is None:
             raise RuntimeError("Observer.sent before the first estimate")
+        R, body, physics = self._last
         u = np.asarray(u, dtype=float)
-        model = self.sur.step(self._X, u[None], jac=False)
-        self.reading.sent(u, model.X)
+        model = predict_one(self.sur, self.reading, physics, R, body, u[None])
         self.commands = np.concatenate([[u[0]], self.commands[:-1]])
         self.predicted = model.R[0, :STATES].copy()
