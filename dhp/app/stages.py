@@ -25,7 +25,6 @@ from dhp.evaluate import compare as compare_lib
 from dhp.evaluate import sweep as sweep_lib
 from dhp.evaluate.adapt import AdaptConfig, adapt_drives, keep_best
 from dhp.evaluate.metrics import road_metrics
-from dhp.evaluate.observer import check_gain
 from dhp.evaluate.on_surrogate import drives_every_road, evaluate_on_surrogate
 from dhp.evaluate.rollout import Camera
 from dhp.evaluate.validate import DEFAULT_TAGS, RoadResult, drive_mujoco, mujoco_env, roads, summarise, validate
@@ -532,8 +531,6 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
         raise ValueError(f"noise_draws={noise_draws} judges adapting against frozen over noise draws: it needs adapt")
     if noise_draws:  # refused before the sweep is driven, not after
         sweep_lib.check_noise_draws(noise_draws)
-    if observer is not None:
-        check_gain(observer)
     case_list = (sweep_lib.fixed_cases(fixed, tags, specs) if fixed else sweep_lib.make_cases(cases, seed, tags, specs))
     common = {"workers": workers, "ray_address": ray_address, "progress": progress, "specs": specs,
               "vehicle": vehicle, "observer": observer}  # every run_cases of the sweep
