@@ -13,12 +13,11 @@ from dhp.evaluate.observer import Observer
 from dhp.evaluate.sweep import make_cases, nominal_case, perturbed_car, run_cases, run_frozen
 from dhp.learn.critic import TSKCritic, scales
 from dhp.learn.fuzzy import TSKController
-from tasks.interface import CONTROL_TIMESTEP
+from tasks.interface import CONTROL_TIMESTEP, STEER_RATE
 from tests.conftest import dhpcar_in_process
 
 CONTROLLER = "tests/data/controller.json"
 NOISY = replace(nominal_case("s_curve_04"), sensor_noise=1.0, seed=3)  # the sweep's largest sensor noise
-SLEW = 1.0  # rad/s, the steering servo's slew limit (tasks.car)
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +62,7 @@ def test_the_observer_takes_the_noise_off_the_steering_command(ctrl):
     raw, observed = (run_frozen([NOISY], ctrl.to_dict(), record=True, observer=g)[0] for g in (None, 0.5))
 
     def over_slew(result):
-        return float(np.mean(np.abs(np.diff(result["trace"].action[:, 0])) / CONTROL_TIMESTEP > SLEW))
+        return float(np.mean(np.abs(np.diff(result["trace"].action[:, 0])) / CONTROL_TIMESTEP > STEER_RATE))
 
     assert over_slew(raw) > 0.1
     assert over_slew(observed) < 0.2 * over_slew(raw)
