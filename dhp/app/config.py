@@ -91,7 +91,8 @@ def _set(obj, path: list[str], value: str, key: str, known: list[str]):
 
 # Fields whose default changed after files without them were written: such a file meant the value
 # before the field existed, so it replays with that value, not with today's default.
-BEFORE_ADDED = {TuneConfig: {"exploring_starts": 0.0, "speed_law": "paper"}, AdaptConfig: {"bank_biases": "bank"}}
+BEFORE_ADDED = {TuneConfig: {"exploring_starts": 0.0, "speed_law": "paper"},
+                AdaptConfig: {"bank_biases": "bank", "grip_speed": False}}
 
 
 def from_dict(d: dict, cls=TuneConfig):

@@ -244,8 +244,12 @@ def _road_tab(r) -> rrb.Container:
                                 contents=[f"+ validation/{name}/{p}/{sig}" for p in plants],
                                 plot_legend=rrb.PlotLegend(visible=False))
              for sig in PLOTTED]
-    if r.series:
-        plots.append(rrb.TimeSeriesView(origin=f"validation/{name}/series", name=", ".join(r.series) + " over time",
+    views: dict = {}  # a series' view: its third entry names one of its own, else the rest share one
+    for key, value in r.series.items():
+        views.setdefault(value[2] if len(value) > 2 else None, []).append(key)
+    for view, keys in views.items():
+        plots.append(rrb.TimeSeriesView(origin=f"validation/{name}/series", name=view or ", ".join(keys) + " over time",
+                                        contents=[f"+ validation/{name}/series/{key}" for key in keys],
                                         plot_legend=rrb.PlotLegend(visible=True)))
     # The eye follows the chassis' eye frame (EYE_FRAME): tracking needs an entity that draws something.
     scene = rrb.Spatial3DView(
@@ -307,7 +311,7 @@ def record_run(path: Path, results, controller, critic=None, training: dict | No
             for plant, trace in (("mujoco", r.mujoco), ("surrogate", r.surrogate), *r.beside.items()):
                 if trace is not None:
                     _signals(rec, f"validation/{r.name}/{plant}", trace, plant)
-            for key, (t, values) in r.series.items():
+            for key, (t, values, *_) in r.series.items():
                 _series(rec, f"validation/{r.name}/series/{key}", t, values)
             if r.mujoco.frames is not None:
                 _camera(rec, f"camera/{r.name}", r.mujoco)

@@ -446,7 +446,8 @@ def adapt_stage(controller: TSKController, out: Path, specs: list, tyres: str = 
                                   "passed": m_adapt["passed"], "learning_from": res.learning_from,
                                   "events": res.events}, beside={"frozen": frozen}, group="adapting",
                                   series={"dKy": (t, effective[:, 1]), "dKpsi": (t, effective[:, 2]),
-                                          "dKv": (t, effective[:, 4])}))
+                                          "dKv": (t, effective[:, 4]),
+                                          **({} if res.grip is None else {"grip": (t, res.grip, GRIP_VIEW)})}))
         if progress is not None:
             progress((i + 1) / len(specs))
     doc = {"roads": rows, "config": config.to_dict(), "drives": drives, "tyres": tyres,
@@ -497,6 +498,8 @@ def compare_stage(run_dir: Path, quick: bool = False, optimal: bool = True, prog
 def _adapting_label(config: dict) -> str:
     """The adapting mode as the sweep's figure names it: with what it may switch to."""
     extra = [what for what, key in (("a bank", "bank"), ("a library", "library")) if config.get(key)]
+    if config.get("bank") and config.get("grip_speed"):
+        extra[0] += " slowing for the grip"
     return "adapting" + (f" (with {' and '.join(extra)})" if extra else "")
 
 
@@ -595,6 +598,17 @@ def sweep_stage(controller: TSKController, out: Path, cases: int, seed: int = 0,
     return results, summary
 
 
+GRIP_VIEW = "tyre grip estimated (of the surrogate's)"
+
+
+def _grip_series(adapted: dict) -> dict:
+    """An adapting drive's grip estimate over time for its recording (``AdaptConfig.grip_speed``), or none."""
+    if "grip" not in adapted:
+        return {}
+    grip = adapted["grip"]
+    return {"grip": (adapted["trace"].time[1:len(grip) + 1], grip, GRIP_VIEW)}
+
+
 def side_by_side(cases: list, controller: TSKController, adapt, spec_of, vehicle=None,
                  draws: dict | None = None, observer: float | None = None) -> list[RoadResult]:
     """Each case driven again adapting (``adapt``: True or an ``AdaptConfig``) with its frozen drive beside
@@ -612,5 +626,6 @@ def side_by_side(cases: list, controller: TSKController, adapt, spec_of, vehicle
                               {"mujoco": m, "frozen": frozen["metrics"], "passed": m["passed"],
                                "criteria": SWEEP_CRITERION, "observer": observer, **adapted["adapted"],
                                **({"over_noise_draws": draws[case.index]} if case.index in (draws or {}) else {})},
-                              beside={"frozen": frozen["trace"]}, group="adapting worse than frozen"))
+                              beside={"frozen": frozen["trace"]}, group="adapting worse than frozen",
+                              series=_grip_series(adapted)))
     return out

@@ -63,6 +63,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dhp.evaluate.grip import GripEstimate
 from dhp.evaluate.library import PREDICTED, ModelLibrary, ServoReading, frenet, score
 from dhp.evaluate.observer import Observer
 from dhp.evaluate.rls import RecursiveLeastSquares, RLSConfig
@@ -136,6 +137,12 @@ class AdaptConfig:
     # library_ratio of the drive's own surrogate's miss (dhp.evaluate.library); None: no library
     library: tuple[str, ...] | None = None
     library_ratio: float = 0.5
+    # after a switch to the bank, its speed law slows for the tyres' grip estimated while driving
+    # (dhp.evaluate.grip; TSKController.grip: U2's lateral level times the grip), taking a new estimate only
+    # where the car neither turns nor brakes (grip.STEADY); without a bank it does nothing. On since the
+    # twelfth session: the eight 200-case sweeps pass 1507 adapting against 1494, none more than 0.1 m worse
+    # than frozen against 3 (docs/ROBUSTNESS.md, "Slowing down for the grip measured")
+    grip_speed: bool = True
 
     def __post_init__(self):
         if self.derivatives not in DERIVATIVES:
@@ -181,6 +188,8 @@ class AdaptConfig:
             if missing or not self.library:
                 raise ValueError(f"library: controller files needed (dhpcar run writes RUN/controller.json); "
                                  f"missing {', '.join(missing) or 'all'}")
+        if not isinstance(self.grip_speed, bool):
+            raise ValueError(f"grip_speed must be true or false, got {self.grip_speed!r}")
         if self.bank is not None:
             missing = [str(bank_file(self.bank, d)) for d in range(MAX_DEAD_TIME + 1)
                        if not bank_file(self.bank, d).is_file()]
@@ -321,6 +330,8 @@ class AdaptResult:
     updates: int  # gain updates made
     critic: TSKCritic  # the critic at the end (to go on from in a later drive)
     learning_from: float | None = None  # s, when the dead zone let learning start (None: it never did)
+    # (T,) the tyres' grip estimated after each step (NaN before it is); None without grip_speed and a bank
+    grip: np.ndarray | None = None
 
 
 def adapt_drive(env, controller: TSKController, params: BicycleParams | None = None, cost: str = "U2",
@@ -360,6 +371,8 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
     adapting, updates, step = True, 0, 0
     learning_from = 0.0 if config.dead_zone is None else None
     estimate_at = int(round(config.estimate_after / dt)) if config.bank is not None else None
+    grip = GripEstimate(params) if config.grip_speed and config.bank is not None else None
+    grips, banked = [], False  # the estimate after each step; whether the bank's controller drives
 
     recorder.observed(plant.ts.observation, env.task.cost)
     while not plant.ts.last():
@@ -391,6 +404,7 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
             kind, chosen, detail = _measured(params.servo, plant, config, reference)
             if kind == "switched":
                 ctrl, offline, reference = _taken(chosen)
+                banked = True
             elif kind == "frozen":  # the surrogate's derivatives lack this dead time: learning on them would mislead
                 ctrl.gains[:] = offline
             if kind is not None:
@@ -398,6 +412,18 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
                 events.append({"time": step * dt, "kind": kind, "detail": detail})
                 if kind == "switched" and plant.observer is not None:  # its model takes the dead time measured
                     plant.observer = plant.observer.with_dead_time(measured_dead_time(events[-1]))
+        if grip is not None:
+            physics = env.physics
+            grip.add(plant.raw, float(np.mean(physics.steering_angles())), float(plant.last_applied[1]),
+                     physics.path_accelerations())
+            estimate = grip.value
+            grips.append(np.nan if estimate is None else estimate)
+            if banked and estimate is not None and grip.steady:  # a new speed asks no margin of the tyres here
+                if not any(e["kind"] == "grip" for e in events):
+                    events.append({"time": step * dt, "kind": "grip",
+                                   "detail": f"tyre grip {estimate:.2f} of the surrogate's estimated: the bank's "
+                                             f"speed law holds U2's lateral level times it from here"})
+                ctrl.grip = estimate
         gains.append(ctrl.gains.copy())
         step += 1
         recent.append(env.task.cost)
@@ -428,7 +454,8 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
                             {**controller.metadata, "adapted": {"updates": updates, "events": events,
                                                                 "learning_from": learning_from,
                                                                 "config": config.to_dict()}})
-    return AdaptResult(trace, np.asarray(gains), events, adapted, updates, critic, learning_from)
+    return AdaptResult(trace, np.asarray(gains), events, adapted, updates, critic, learning_from,
+                       None if grip is None else np.asarray(grips))
 
 
 def _taken(chosen: TSKController) -> tuple[TSKController, np.ndarray, TSKController]:

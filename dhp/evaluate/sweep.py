@@ -145,6 +145,8 @@ def run_case(case: Case, controller: dict, record: bool = False, spec=None, vehi
     res = adapt_drive(env, ctrl, applied=applied, sensed=sensed, config=config, observer=observer)
     out = _result(case, res.trace, record)
     out["adapted"] = {"learning_from": res.learning_from, "updates": res.updates, "events": res.events}
+    if record and res.grip is not None:  # the tyres' grip estimated after each step (AdaptConfig.grip_speed)
+        out["grip"] = res.grip
     return out
 
 

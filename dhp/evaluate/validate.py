@@ -37,7 +37,9 @@ class RoadResult:
     metrics: dict
     beside: dict = field(default_factory=dict)  # more surrogate traces to show with these (name -> Trace)
     group: str = "roads"  # what the recording groups it under (its tab)
-    series: dict = field(default_factory=dict)  # more signals to plot: name -> (time (T,), values (T,))
+    # more signals to plot: name -> (time (T,), values (T,)), sharing one view, or (time, values, a view's
+    # name) in a view of their own
+    series: dict = field(default_factory=dict)
 
 
 QUICK_ROADS = ("s_curve_01", "s_curve_10", "held_multi_curve_v30")

@@ -78,6 +78,9 @@ class TSKController:
         if not np.all(np.isfinite(self.gains)):
             raise ValueError("controller gains must be finite")
         self.metadata = dict(metadata or {})
+        # the tyres' grip the "u2" speed law slows for, relative to the surrogate's (speed_reference); 1 as
+        # tuned. Not part of a controller file: an adapting drive sets it from its estimate (dhp.evaluate.grip)
+        self.grip = 1.0
 
     # -- evaluation ------------------------------------------------------------------
 
@@ -152,9 +155,13 @@ class TSKController:
 
     def speed_reference(self, v_hat: np.ndarray, k_sharp: np.ndarray) -> np.ndarray:
         """The speed the speed consequents' error is measured from: the target ``v_hat``
-        (``"paper"``), or U2's speed for the sharpest turn ahead (``"u2"``)."""
+        (``"paper"``), or U2's speed for the sharpest turn ahead (``"u2"``); on tyres of
+        :attr:`grip` less than the surrogate's, U2's speed for a turn ``1 / grip`` as sharp (U2's
+        lateral level 4.5 m/s² times the grip, as the told LQR's speed law holds it)."""
         v_hat = np.asarray(v_hat, dtype=float)
-        return u2_steady_speeds(k_sharp, v_hat) if self.speed_law == "u2" else v_hat
+        if self.speed_law != "u2":
+            return v_hat
+        return u2_steady_speeds(np.asarray(k_sharp, dtype=float) / self.grip, v_hat)
 
     def _speed_regressor(self, R: np.ndarray, road: np.ndarray) -> np.ndarray:
         """``R`` with its ``v_e`` column replaced by the speed consequents' error (a copy where it differs)."""
