@@ -11,8 +11,8 @@ least-squares grip over the periods so far:
 
 * on the straight, from the acceleration along the path alone (the slip that holds the car's speed
   against the drag says how much force the tyres give per slip: the slip-slope method of tyre
-  friction estimation); biased by a car's mass, since the drag does not scale with it (a car 19 %
-  heavier on 0.72 of the grip reads 0.93);
+  friction estimation); it reads the grip times the car's mass scale, since the drag does not scale
+  with the mass (a car 19 % heavier on 0.72 of the grip reads 0.93; docs/ROBUSTNESS.md);
 * in a turn (``MIN_LATERAL`` or more across the path, by the accelerometer: the sideslip's noise alone
   gives the model 1 m/s² on a straight), from both: the lateral rows outweigh the straight's, and in
   them the mass drops out (the peaks scale with the load, ``BicycleParams.scaled``) and the CG shift
