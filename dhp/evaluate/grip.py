@@ -54,7 +54,6 @@ class GripEstimate:
         self._half = self.params.scaled(grip=0.5)
         self._ma = 0.0  # the rows' (measured - intercept) * slope, summed
         self._mm = 0.0  # their slope^2, summed
-        self.periods = 0  # periods counted
         self._recent = collections.deque(maxlen=AVERAGED)  # the last periods' measurements
         self.steady = False  # the last period neither turned nor changed speed by STEADY or more
 
@@ -79,7 +78,6 @@ class GripEstimate:
         rows = slice(None) if turning else slice(0, 1)
         self._ma += float(measured[rows] @ slope[rows])
         self._mm += float(slope[rows] @ slope[rows])
-        self.periods += 1
 
     @property
     def value(self) -> float | None:
