@@ -33,8 +33,8 @@ def u2(controller):
 
 
 def _estimates(controller, perturbation: dict, road: str = "s_curve_04", until: float = 6.0) -> dict:
-    """The estimate after 1 s (the straight before the first turn) and at ``until`` s of a frozen drive
-    of the car ``perturbation`` makes (sensor noise as given), beside its straight-road periods."""
+    """The estimate after 1 s (on the straight before the first turn) and after ``until`` s of a frozen
+    drive of the car ``perturbation`` makes (its sensor noise as given)."""
     (case,) = sweep.fixed_cases(perturbation, specs=[tasks.road(road)])
     env, applied, sensed = sweep._case_env(case, controller, None, None)
     grip = GripEstimate(controller.surrogate_params())
