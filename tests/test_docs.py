@@ -58,14 +58,16 @@ def _anchors(text: str) -> set[str]:
 def test_every_relative_link_and_image_resolves():
     """Each file a link or an image names is there, and so is the anchor a link names, in its own page
     (``#...``: the README's contents list, each docs file's) or in another."""
-    missing = []
+    missing, anchors = [], {}  # a page's anchors, read once
     for page in PAGES:
         for target in re.findall(r"\]\(([^)\s]+)\)", page.read_text()):
             path, _, anchor = target.partition("#")
             if path.startswith(("http://", "https://")):
                 continue
-            there = page.parent / path if path else page
-            if not there.exists() or (anchor and anchor not in _anchors(there.read_text())):
+            there = (page.parent / path if path else page).resolve()
+            if there.exists() and anchor and there not in anchors:
+                anchors[there] = _anchors(there.read_text())
+            if not there.exists() or (anchor and anchor not in anchors[there]):
                 missing.append(f"{page.relative_to(ROOT)} -> {target}")
     assert re.findall(r"\]\(#([^)]+)\)", (ROOT / "README.md").read_text()), "the README has its contents list"
     assert not missing, missing
