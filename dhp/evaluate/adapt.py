@@ -412,10 +412,8 @@ def adapt_drive(env, controller: TSKController, params: BicycleParams | None = N
                 events.append({"time": step * dt, "kind": kind, "detail": detail})
                 if kind == "switched" and plant.observer is not None:  # its model takes the dead time measured
                     plant.observer = plant.observer.with_dead_time(measured_dead_time(events[-1]))
-        if grip is not None:
-            physics = env.physics
-            grip.add(plant.raw, float(np.mean(physics.steering_angles())), float(plant.last_applied[1]),
-                     physics.path_accelerations())
+        if grip is not None:  # (a bank: the plant logs the wheels' angle each step)
+            grip.add(plant.raw, plant.angles[-1], float(plant.last_applied[1]), env.physics.path_accelerations())
             estimate = grip.value
             grips.append(np.nan if estimate is None else estimate)
             if banked and estimate is not None and grip.steady:  # a new speed asks no margin of the tyres here

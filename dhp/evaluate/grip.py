@@ -36,7 +36,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from dhp.surrogate.bicycle import BicycleParams, frenet_derivatives
+from dhp.surrogate.bicycle import BicycleParams, body_accelerations
 
 MIN_LATERAL = 1.5  # m/s^2: across the path, by the accelerometer: a turn, whose lateral row counts
 READY = 10.0  # (m/s^2)^2: the rows' squared slopes summed before the estimate is given
@@ -65,10 +65,9 @@ class GripEstimate:
         beta, v, rho, wheel_angle, slip, *acceleration = np.mean(self._recent, axis=0)
         X = np.array([[beta, v, rho, 0.0, 0.0, 0.0]])
         u = np.array([[wheel_angle, slip]])
-        full, half = (frenet_derivatives(p, X, u, np.zeros(1), False)[0][0] for p in (self.params, self._half))
         # (v_dot, a_n) = intercept + grip * slope: every tyre force scales with the grip
-        at_full = np.array([full[1], v * (full[0] + rho)])
-        slope = 2.0 * (at_full - np.array([half[1], v * (half[0] + rho)]))
+        at_full, at_half = (body_accelerations(p, X, u)[0] for p in (self.params, self._half))
+        slope = 2.0 * (at_full - at_half)
         measured = np.asarray(acceleration, dtype=float) - (at_full - slope)
         if not (np.all(np.isfinite(slope)) and np.all(np.isfinite(measured))):
             return

@@ -336,6 +336,14 @@ def frenet_derivatives(p: BicycleParams, X, u, curvature, jac=False, backend: st
     return _stack(outputs, jac)
 
 
+def body_accelerations(p: BicycleParams, X, u, backend: str = "compiled") -> np.ndarray:
+    """``[v_dot, v (beta_dot + rho)]`` (N, 2), m/s²: the single-track body's acceleration along and
+    across its path (positive to the left), as ``Physics.path_accelerations`` measures MuJoCo's, at
+    states ``X`` (N, 6; its road coordinates do not enter) under ``u`` (N, 2: the wheel angle, the slip)."""
+    xdot, _ = frenet_derivatives(p, X, u, np.zeros(len(X)), False, backend)
+    return np.column_stack([xdot[:, 1], X[:, 1] * (xdot[:, 0] + X[:, 2])])
+
+
 def world_derivatives(p: BicycleParams, X, u, jac=False, backend: str = "compiled"):
     """``X_dot`` (N, 6) for ``X = [beta, v, rho, psi, x0, y0]``; with ``jac`` also (N, 6, 8)."""
     if _check_backend(backend) == "compiled":
@@ -634,8 +642,7 @@ class Surrogate:
         """``v (beta_dot + rho)`` (N,), m/s^2, positive to the left (``u`` the action being held).
         The body's own: the road's curvature does not enter, so the rows may be any states of
         this surrogate's model (one car's history, say), not only one per car."""
-        xdot, _ = self._f(X[:, :6], self._body_action(X, u), np.zeros(len(X)), False)
-        return X[:, 1] * (xdot[:, 0] + X[:, 2])
+        return body_accelerations(self.params, X[:, :6], self._body_action(X, u), self.backend)[:, 1]
 
     def frenet_step(self, X, u, jac: bool = False):
         """One control period of the single-track body in Frenet coordinates (``u[:, 0]`` its
