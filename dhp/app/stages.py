@@ -497,9 +497,8 @@ def compare_stage(run_dir: Path, quick: bool = False, optimal: bool = True, prog
 
 def _adapting_label(config: dict) -> str:
     """The adapting mode as the sweep's figure names it: with what it may switch to."""
-    extra = [what for what, key in (("a bank", "bank"), ("a library", "library")) if config.get(key)]
-    if config.get("bank") and config.get("grip_speed"):
-        extra[0] += " slowing for the grip"
+    bank = "a bank slowing for the grip" if config.get("grip_speed") else "a bank"
+    extra = [what for what, key in ((bank, "bank"), ("a library", "library")) if config.get(key)]
     return "adapting" + (f" (with {' and '.join(extra)})" if extra else "")
 
 
