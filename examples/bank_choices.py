@@ -7,18 +7,24 @@ of one of them per measured dead time of 3, 4 and 5 periods (``AdaptConfig.bank_
 than frozen (the cases a choice does not touch count as their sweep drove them).
 
     python -m examples.bank_choices --run RUN --bank RUN/bank --sweep S0/sweep.json [S1/sweep.json ...]
-        [--save drives.json] [--drives drives.json] [--best 10]
+        [--save drives.json] [--drives drives.json] [--best 10] [--adapting]
 
 The switched drive starts after a second on the road's first straight; a drive from the start is its
 stand-in, and the script prints how far the sweep's own choice driven so stands from the sweep's
 adapting drives. About 2 minutes per sweep on two cores (``--save`` keeps the drives, ``--drives``
-scores saved ones again).
+scores saved ones again). With ``--adapting`` each controller's drive is the case's adapting drive
+itself, its switch taking that controller (the sweep's own adapting configuration otherwise: the
+grip's speed law, the first second frozen, the guards), so the scores are what a sweep with that
+choice gives; about ten times as long (the choice for a ``--drive-steer`` run's bank was made so:
+docs/ROBUSTNESS.md, "The configurations that meet the identification targets").
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
+import re
 from pathlib import Path
 
 import numpy as np
@@ -43,17 +49,49 @@ def candidates(run: Path, bank: str) -> dict[str, TSKController]:
             if name not in ("frozen", bank_name(0, False), bank_name(0, True))}
 
 
-def drives(doc: dict, controllers: dict[str, TSKController]) -> dict:
+def choosing(config: AdaptConfig, dead: int, name: str) -> AdaptConfig:
+    """``config`` with its switch at a measured ``dead`` periods taking the bank controller ``name``
+    (``b3``: tuned through 3 periods, as tuned; ``b3+``: with the run's steering biases), unblended."""
+    found = re.fullmatch(r"b(\d)(\+?)", name)
+    if found is None:
+        raise ValueError(f"a bank controller's name is b<dead time> or b<dead time>+, got {name!r}")
+    def at(values: tuple, value) -> tuple:
+        return tuple(value if d == dead else v for d, v in enumerate(values))
+    return dataclasses.replace(config, bank_choice=at(config.bank_choice, int(found[1])),
+                               bank_biases=at(config.bank_biases, "offline" if found[2] else "bank"),
+                               bank_blend=at(config.bank_blend, 1.0))
+
+
+def _adapting_drives(rows: list, cases: list, config: AdaptConfig, offline: TSKController, names,
+                     observer) -> dict[str, list[dict]]:
+    """Each switched case's adapting drive from ``offline`` with its switch taking each of ``names``."""
+    driven = {name: [None] * len(rows) for name in names}
+    for dead in sorted({d for _, _, d in rows}):
+        at = [k for k, (_, _, d) in enumerate(rows) if d == dead]
+        for name in names:
+            done = sweep.run_cases([cases[k] for k in at], offline, adapt=choosing(config, dead, name),
+                                   observer=observer)
+            for k, r in zip(at, done):
+                driven[name][k] = r["metrics"]
+    return driven
+
+
+def drives(doc: dict, controllers: dict[str, TSKController], adapting_from: TSKController | None = None) -> dict:
     """One sweep's switched cases driven by every controller: ``{"own", "rows", "others"}``: ``own`` the
     controller the sweep's own choice names per dead time; a row per switched case (its index, measured
     dead time, frozen and adapting metrics, and each controller's); ``others`` the cases it did not
-    switch (their frozen and adapting metrics)."""
+    switch (their frozen and adapting metrics). Each controller's drive is a frozen one from the start,
+    or with ``adapting_from`` (the run's controller) the case's adapting drive from it under the sweep's
+    configuration, its switch taking that controller (:func:`choosing`)."""
     rows = switched_cases(doc)
     cases = [sweep.case_of(fr) for fr, _, _ in rows]
-    driven = {name: [r["metrics"] for r in sweep.run_cases(cases, c, observer=doc.get("observer"))]
-              for name, c in controllers.items()}
-    switched = {fr["case"]["index"] for fr, _, _ in rows}
     config = from_dict(doc["adapting"]["config"], AdaptConfig)
+    if adapting_from is None:
+        driven = {name: [r["metrics"] for r in sweep.run_cases(cases, c, observer=doc.get("observer"))]
+                  for name, c in controllers.items()}
+    else:
+        driven = _adapting_drives(rows, cases, config, adapting_from, list(controllers), doc.get("observer"))
+    switched = {fr["case"]["index"] for fr, _, _ in rows}
     own = {str(d): bank_name(config.bank_choice[d], config.bank_biases[d] == "offline") for d in CHOSEN}
     return {"own": own,  # the controller the sweep's own choice names per dead time
             "rows": [{"index": fr["case"]["index"], "dead": dead, "frozen": fr["metrics"], "adapting": ad["metrics"],
@@ -99,6 +137,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--save", type=Path, help="write the drives to this JSON file")
     ap.add_argument("--drives", type=Path, help="score the drives a --save wrote instead of driving")
     ap.add_argument("--best", type=int, default=10, help="choices printed [default: 10]")
+    ap.add_argument("--adapting", action="store_true",
+                    help="drive each case adapting, its switch taking each controller (about 10x as long)")
     args = ap.parse_args(argv)
     if args.drives:
         sweeps = io.read_json(args.drives)
@@ -106,17 +146,20 @@ def main(argv: list[str] | None = None) -> None:
         if not (args.bank and args.sweep):
             raise SystemExit("--bank and --sweep are needed (or --drives with a file --save wrote)")
         controllers = candidates(args.run, args.bank)
+        offline = TSKController.load(args.run / "controller.json") if args.adapting else None
         sweeps = {}
         for path in args.sweep:
             doc = io.read_json(path)
-            print(f"{path}: driving its switched cases with {len(controllers)} controllers", flush=True)
-            sweeps[str(path)] = drives(doc, controllers)
+            how = "adapting, switching to each of" if args.adapting else "with"
+            print(f"{path}: driving its switched cases {how} {len(controllers)} controllers", flush=True)
+            sweeps[str(path)] = drives(doc, controllers, offline)
         if args.save:
             io.write_json(args.save, sweeps)
     names = [k for k in next(iter(sweeps.values()))["rows"][0] if k.startswith("b")]
     gaps = [abs(r[s["own"][str(r["dead"])]]["max_abs_ye"] - r["adapting"]["max_abs_ye"]) for s in sweeps.values()
             for r in s["rows"] if not r["adapting"]["crashed"]]
-    print(f"each sweep's own choice driven from the start against its adapting drives: |max |y_e| gap| median "
+    print(f"each sweep's own choice as driven here against the sweep's adapting drives (none with --adapting): "
+          f"|max |y_e| gap| median "
           f"{np.median(gaps):.3f} m, 95 % {np.quantile(gaps, 0.95):.3f}, max {np.max(gaps):.3f} ({len(gaps)} drives)")
     for name, s in sweeps.items():
         (passed, worse), = tally({name: s}, {int(d): c for d, c in s["own"].items()})

@@ -543,3 +543,46 @@ def test_the_bank_choice_example_drives_each_switched_case_with_every_bank_contr
     assert (row["index"], row["dead"]) == (cases[0]["index"], 4) and len(out["others"]) == 1
     again = sweep.run_cases([sweep.Case(**cases[0])], load_bank(bank)[4], workers=1)[0]["metrics"]
     assert row["b4"] == again and row["b3"] != row["b4"]
+
+
+def test_the_bank_choice_example_drives_each_case_adapting_with_every_choice_at_its_dead_time(tmp_path):
+    """examples.bank_choices ``--adapting``: ``choosing`` names one bank controller for one measured
+    dead time and leaves the others; each switched case's adapting drive then takes that controller at
+    its switch. The sweep's own choice gives the sweep's adapting drive to the bit; another choice
+    another controller (the stand-in bank's heading gains 0.9x at 3 periods, 0.8x at 4)."""
+    from dhp.evaluate import sweep
+    from dhp.learn.critic import TSKCritic, scales
+    from dhp.surrogate.bicycle import BicycleParams
+    from examples.bank_choices import candidates, choosing, drives
+
+    stored = json.loads((Path(__file__).parent / "data" / "identified_compliant_params.json").read_text())
+    servo = BicycleParams.from_dict(stored["params"]).servo
+    base = TSKController.load(CONTROLLER)
+    ctrl = TSKController(base.gains.copy(), base.antecedents,  # a surrogate with the servo: the bank measures
+                         {**base.metadata, "trained_on": {**base.metadata["trained_on"], "params": stored["params"]},
+                          "critic": TSKCritic(base.antecedents, r_scale=scales(servo.n_states)).to_dict()})
+    run = tmp_path / "run"
+    run.mkdir()
+    ctrl.save(run / "controller.json")
+    bank = _bank(tmp_path / "bank", ctrl)
+    config = AdaptConfig(bank=bank)
+    chosen = choosing(config, 4, "b3+")
+    assert chosen.bank_choice == (0, 1, 2, 2, 3, 5) and chosen.bank_biases[4] == "offline"
+    assert chosen.bank_biases[:4] == config.bank_biases[:4] and chosen.bank_blend == config.bank_blend
+    assert choosing(config, 4, "b4").bank_biases[4] == "bank"
+    with pytest.raises(ValueError, match="b<dead time> or b<dead time>\\+, got 'frozen'"):
+        choosing(config, 4, "frozen")
+
+    (case,) = sweep.fixed_cases({"steer_delay": 0.08, "sensor_noise": 1.0}, specs=[tasks.road("s_curve_04")])
+    own = sweep.run_cases([case], ctrl, adapt=config, workers=1)[0]
+    assert [e["detail"][:28] for e in own["adapted"]["events"] if e["kind"] == "switched"] == [
+        "dead time 4 periods measured"]
+    doc = {"cases": [{"case": case.__dict__, "metrics": own["metrics"]}],
+           "adapting": {"config": config.to_dict(),
+                        "cases": [{"case": case.__dict__, "metrics": own["metrics"], "adapted": own["adapted"]}]}}
+    controllers = candidates(run, bank)
+    out = drives(doc, {name: controllers[name] for name in ("b3", "b4+")}, adapting_from=ctrl)
+    (row,) = out["rows"]
+    assert out["own"]["4"] == "b4+" and row["dead"] == 4
+    assert row["b4+"] == own["metrics"]  # the sweep's own choice: its adapting drive
+    assert row["b3"]["max_abs_ye"] != own["metrics"]["max_abs_ye"]  # the 3-period controller drove on
