@@ -15,7 +15,7 @@ adapting drives. About 2 minutes per sweep on two cores (``--save`` keeps the dr
 scores saved ones again). With ``--adapting`` each controller's drive is the case's adapting drive
 itself, its switch taking that controller (the sweep's own adapting configuration otherwise: the
 grip's speed law, the first second frozen, the guards), so the scores are what a sweep with that
-choice gives; about ten times as long (the choice for a ``--drive-steer`` run's bank was made so:
+choice gives; about 3 minutes per sweep (the choice for a ``--drive-steer`` run's bank was made so:
 docs/ROBUSTNESS.md, "The configurations that meet the identification targets").
 """
 
@@ -138,7 +138,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--drives", type=Path, help="score the drives a --save wrote instead of driving")
     ap.add_argument("--best", type=int, default=10, help="choices printed [default: 10]")
     ap.add_argument("--adapting", action="store_true",
-                    help="drive each case adapting, its switch taking each controller (about 10x as long)")
+                    help="drive each case adapting, its switch taking each controller (about 3 min per sweep)")
     args = ap.parse_args(argv)
     if args.drives:
         sweeps = io.read_json(args.drives)
