@@ -8,7 +8,8 @@
 4. the validation wall time (the tuned controller on all 15 roads, MuJoCo + surrogate);
 5. the MuJoCo drives one by one, as a batch and as batches on a process pool (``batch.py``);
 6. the chase camera's CPU time per frame by the ground's rendering grid (``camera.py``);
-7. the numba kernels' first compile, ``dhpcar warm`` on one process and on two (``compile.py``).
+7. the numba kernels' first compile, ``dhpcar warm`` on one process and on two (``compile.py``);
+8. the ``"u2"`` speed law's reference for one MuJoCo step, floats against arrays (``speed_law.py``).
 
 Figures that vary from run to run are medians of repeats or ratios measured side
 by side in this one run.
@@ -29,6 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import batch as batch_bench  # noqa: E402
 import camera as camera_bench  # noqa: E402
 import compile as compile_bench  # noqa: E402
+import speed_law as speed_law_bench  # noqa: E402
 import surrogate as surrogate_bench  # noqa: E402
 import task_loop  # noqa: E402
 
@@ -82,6 +84,8 @@ def main(argv: list[str] | None = None) -> None:
     camera_bench.main(["--frames", "10", "--repeats", "1"] if args.quick else [])
     print()
     compile_bench.main([])
+    print()
+    speed_law_bench.main(["--calls", "2000", "--repeats", "1"] if args.quick else [])
 
 
 if __name__ == "__main__":

@@ -83,9 +83,12 @@ def u2_steady_speed(curvature: float, v_hat: float) -> float:
                         xtol=1e-10))
 
 
+_W_V = float(U1_WEIGHTS[5])  # the speed error's weight, a Python float: numpy's scalar is slower to multiply
+
+
 def _steady_u2_slope(v, k, v_hat):
     """d/dv of the steady U2 above its threshold (:func:`u2_steady_speed`), and its own derivative."""
-    w_v = U1_WEIGHTS[5]
+    w_v = _W_V
     slope = -2.0 * w_v * (v_hat - v) + 4.0 * LAT_ACC_WEIGHT * k * v * (v * v * k - LAT_ACC_LIMIT)
     return slope, 2.0 * w_v + 4.0 * LAT_ACC_WEIGHT * k * (3.0 * v * v * k - LAT_ACC_LIMIT)
 
@@ -94,8 +97,31 @@ def u2_steady_speeds(curvature: np.ndarray, v_hat: np.ndarray) -> np.ndarray:
     """:func:`u2_steady_speed` elementwise, for arrays (the ``"u2"`` speed law's reference, every
     control step): Newton from ``v_hat`` on the same derivative, which is convex and rising on
     ``[sqrt(4.5 / |k|), v_hat]``, so the iterates fall monotonically onto its root; ``v_hat``
-    where the turn asks at most 4.5 m/s² at it."""
+    where the turn asks at most 4.5 m/s² at it. One element (a MuJoCo drive's step) goes through
+    the same iteration on Python floats, equal to the bit and without numpy's per-call overhead
+    (``benchmarks/speed_law.py``)."""
     k, v_hat = np.broadcast_arrays(np.abs(np.asarray(curvature, dtype=float)), np.asarray(v_hat, dtype=float))
+    if k.size == 1:
+        return np.full(k.shape, _u2_steady_speed_newton(float(k.flat[0]), float(v_hat.flat[0])))
+    return _u2_steady_speeds_newton(k, v_hat)
+
+
+def _u2_steady_speed_newton(k: float, v_hat: float) -> float:
+    """:func:`_u2_steady_speeds_newton` for one ``|k|`` and ``v_hat``, on Python floats."""
+    if not v_hat * v_hat * k > LAT_ACC_LIMIT:
+        return v_hat
+    x = v_hat
+    for _ in range(60):
+        slope, curve = _steady_u2_slope(x, k, v_hat)
+        step = slope / curve
+        x = x - step
+        if abs(step) < 1e-12:
+            break
+    return x
+
+
+def _u2_steady_speeds_newton(k: np.ndarray, v_hat: np.ndarray) -> np.ndarray:
+    """The Newton iteration of :func:`u2_steady_speeds` on arrays of ``|k|`` and ``v_hat`` (one shape)."""
     slows = v_hat * v_hat * k > LAT_ACC_LIMIT
     v = v_hat.copy()
     if not slows.any():

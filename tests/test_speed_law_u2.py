@@ -46,6 +46,26 @@ def test_u2_steady_speeds_are_the_scalar_optimum_elementwise():
     np.testing.assert_array_equal(u2_steady_speeds(np.zeros(3), 30.0), 30.0)
 
 
+def test_one_element_takes_the_float_path_equal_to_the_bit_in_every_shape():
+    """A MuJoCo drive asks ``u2_steady_speeds`` one element a step: the Python-float iteration it goes
+    through gives the array iteration's result to the bit (straights, turns either way, turns too sharp
+    for the target, NaN passed through), in the shape it was given; a batch stays within 1e-12 of it."""
+    from tasks.cost import _u2_steady_speeds_newton
+
+    rng = np.random.default_rng(7)
+    k = np.concatenate([[0.0, -0.0, 1e-9, 0.02, -0.02, np.nan], rng.uniform(-0.03, 0.03, 300)])
+    v_hat = np.concatenate([[30.0, 20.0, 40.0, 40.0, 22.0, 30.0], rng.uniform(15.0, 45.0, 300)])
+    one = np.array([u2_steady_speeds(np.array([ki]), np.array([vi]))[0] for ki, vi in zip(k, v_hat)])
+    arrays = np.array([_u2_steady_speeds_newton(np.abs(np.array([ki])), np.array([vi]))[0]
+                       for ki, vi in zip(k, v_hat)])
+    np.testing.assert_array_equal(one, arrays)
+    assert np.sum(one < v_hat - 1e-6) > 100  # most of the turns slow: the iteration ran
+    np.testing.assert_allclose(u2_steady_speeds(k, v_hat), one, rtol=0, atol=1e-12)
+    for shape in ((), (1,), (1, 1)):
+        out = u2_steady_speeds(np.full(shape, 0.02), np.full(shape, 40.0))
+        assert out.shape == shape and out.item() == one[3]
+
+
 def test_u2_derivatives_match_finite_differences_and_the_numpy_reference():
     ctrl = _u2(_controller())
     R, road = _batch()
