@@ -11,15 +11,16 @@ and each figure is its fastest round (a neighbour's load only ever slows a round
 from __future__ import annotations
 
 import argparse
-import math
 import sys
-import time
 from pathlib import Path
 from unittest import mock
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from task_loop import fastest_in_turns  # noqa: E402
 
 import tasks.cost as cost  # noqa: E402
 from dhp.learn.fuzzy import TSKController  # noqa: E402
@@ -32,16 +33,6 @@ def _arrays(curvature, v_hat):
     """The one-element call as it went before: broadcast, then the array iteration."""
     k, v = np.broadcast_arrays(np.abs(np.asarray(curvature, dtype=float)), np.asarray(v_hat, dtype=float))
     return cost._u2_steady_speeds_newton(k, v)
-
-
-def _fastest(fns: dict, repeats: int) -> dict:
-    best = {name: math.inf for name in fns}
-    for _ in range(repeats):
-        for name, fn in fns.items():
-            t = time.perf_counter()
-            fn()
-            best[name] = min(best[name], time.perf_counter() - t)
-    return best
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -67,7 +58,7 @@ def main(argv: list[str] | None = None) -> None:
                     ctrl.policy(R, road)
         return run
 
-    best = _fastest({"floats": calls(cost.u2_steady_speeds), "arrays": calls(_arrays),
+    best = fastest_in_turns({"floats": calls(cost.u2_steady_speeds), "arrays": calls(_arrays),
                      "policy floats": policies(cost.u2_steady_speeds), "policy arrays": policies(_arrays)},
                     args.repeats)
     print(f"u2_steady_speeds, one element, {n} calls, the fastest of {args.repeats} rounds in turns")

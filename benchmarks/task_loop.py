@@ -28,7 +28,7 @@ import tasks  # noqa: E402
 from tasks.car import ACTUATIONS, TYRE_MODES  # noqa: E402
 
 
-def _fastest_in_turns(fns: dict, repeats: int) -> dict:
+def fastest_in_turns(fns: dict, repeats: int) -> dict:
     """Each of ``fns`` timed ``repeats`` times, taking turns; the fastest time of each."""
     best = {name: math.inf for name in fns}
     for _ in range(repeats):
@@ -83,7 +83,7 @@ def measure(env, speed, seconds, repeats):
         for _ in range(n_control):
             env.step(action)
 
-    best = _fastest_in_turns({"raw": raw, "physics": stepped, "task": task_loop}, repeats)
+    best = fastest_in_turns({"raw": raw, "physics": stepped, "task": task_loop}, repeats)
     return {name: seconds / t for name, t in best.items()}
 
 
