@@ -59,8 +59,8 @@ def main(argv: list[str] | None = None) -> None:
         return run
 
     best = fastest_in_turns({"floats": calls(cost.u2_steady_speeds), "arrays": calls(_arrays),
-                     "policy floats": policies(cost.u2_steady_speeds), "policy arrays": policies(_arrays)},
-                    args.repeats)
+                             "policy floats": policies(cost.u2_steady_speeds), "policy arrays": policies(_arrays)},
+                            args.repeats)
     print(f"u2_steady_speeds, one element, {n} calls, the fastest of {args.repeats} rounds in turns")
     print(f"{'':>22} {'floats us':>10} {'arrays us':>10} {'arrays/floats':>14}")
     for label, a, b, m in (("the call", "floats", "arrays", n), ("policy (one step)", "policy floats",
