@@ -108,33 +108,29 @@ def u2_steady_speeds(curvature: np.ndarray, v_hat: np.ndarray) -> np.ndarray:
 
 def _u2_steady_speed_newton(k: float, v_hat: float) -> float:
     """:func:`_u2_steady_speeds_newton` for one ``|k|`` and ``v_hat``, on Python floats."""
-    if not v_hat * v_hat * k > LAT_ACC_LIMIT:
-        return v_hat
-    x = v_hat
-    for _ in range(60):
-        slope, curve = _steady_u2_slope(x, k, v_hat)
-        step = slope / curve
-        x = x - step
-        if abs(step) < 1e-12:
-            break
-    return x
+    return _newton(k, v_hat, abs) if v_hat * v_hat * k > LAT_ACC_LIMIT else v_hat
 
 
 def _u2_steady_speeds_newton(k: np.ndarray, v_hat: np.ndarray) -> np.ndarray:
     """The Newton iteration of :func:`u2_steady_speeds` on arrays of ``|k|`` and ``v_hat`` (one shape)."""
     slows = v_hat * v_hat * k > LAT_ACC_LIMIT
     v = v_hat.copy()
-    if not slows.any():
-        return v
-    kk, vh, x = k[slows], v_hat[slows], v_hat[slows].copy()
+    if slows.any():
+        v[slows] = _newton(k[slows], v_hat[slows], lambda step: np.max(np.abs(step)))
+    return v
+
+
+def _newton(k, v_hat, largest):
+    """Newton from ``v_hat`` on the steady U2's slope, for turns that slow the car (floats, or arrays of
+    one shape), until the ``largest`` of its steps falls below 1e-12."""
+    x = v_hat
     for _ in range(60):
-        slope, curve = _steady_u2_slope(x, kk, vh)
+        slope, curve = _steady_u2_slope(x, k, v_hat)
         step = slope / curve
         x = x - step
-        if np.max(np.abs(step)) < 1e-12:
+        if largest(step) < 1e-12:
             break
-    v[slows] = x
-    return v
+    return x
 
 
 def limit_speed(k_sharp: np.ndarray, v_hat: np.ndarray, limit: float = LAT_ACC_LIMIT) -> np.ndarray:
