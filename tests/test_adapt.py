@@ -310,6 +310,20 @@ def test_the_action_trust_region_holds_the_adapted_action_near_the_offline_one(c
         AdaptConfig(rollback_margin=-0.1)
 
 
+def with_stored_servo(controller: TSKController) -> TSKController:
+    """``controller`` tuned, as its metadata says, on the stored compliant surrogate (the default's
+    steering servo: what a bank measures the dead time with), with a critic of that surrogate's R."""
+    from dhp.learn.critic import TSKCritic, scales
+    from dhp.surrogate.bicycle import BicycleParams
+
+    stored = json.loads((Path(__file__).parent / "data" / "identified_compliant_params.json").read_text())
+    servo = BicycleParams.from_dict(stored["params"]).servo
+    return TSKController(controller.gains.copy(), controller.antecedents,
+                         {**controller.metadata,
+                          "trained_on": {**controller.metadata["trained_on"], "params": stored["params"]},
+                          "critic": TSKCritic(controller.antecedents, r_scale=scales(servo.n_states)).to_dict()})
+
+
 def _bank(folder, controller):
     """A stand-in bank: the controller for every dead time, its heading gains 0.8x for 4 periods
     and 0.9x for 3 (so that which one drives can be told apart)."""
@@ -551,16 +565,9 @@ def test_the_bank_choice_example_drives_each_case_adapting_with_every_choice_at_
     its switch. The sweep's own choice gives the sweep's adapting drive to the bit; another choice
     another controller (the stand-in bank's heading gains 0.9x at 3 periods, 0.8x at 4)."""
     from dhp.evaluate import sweep
-    from dhp.learn.critic import TSKCritic, scales
-    from dhp.surrogate.bicycle import BicycleParams
     from examples.bank_choices import candidates, choosing, drives
 
-    stored = json.loads((Path(__file__).parent / "data" / "identified_compliant_params.json").read_text())
-    servo = BicycleParams.from_dict(stored["params"]).servo
-    base = TSKController.load(CONTROLLER)
-    ctrl = TSKController(base.gains.copy(), base.antecedents,  # a surrogate with the servo: the bank measures
-                         {**base.metadata, "trained_on": {**base.metadata["trained_on"], "params": stored["params"]},
-                          "critic": TSKCritic(base.antecedents, r_scale=scales(servo.n_states)).to_dict()})
+    ctrl = with_stored_servo(TSKController.load(CONTROLLER))  # a surrogate with the servo: the bank measures
     run = tmp_path / "run"
     run.mkdir()
     ctrl.save(run / "controller.json")

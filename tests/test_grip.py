@@ -5,6 +5,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from test_adapt import with_stored_servo
 
 import tasks
 from dhp.evaluate import sweep
@@ -30,6 +31,14 @@ def u2(controller):
     """The test controller with the "u2" speed law (the main job's), the one ``grip`` slows."""
     ctrl = TSKController(controller.gains.copy(), controller.antecedents, dict(controller.metadata))
     return with_speed_law(ctrl, controller.surrogate_params(), "u2")
+
+
+def _same_bank(folder, controller: TSKController):
+    """A stand-in bank holding ``controller`` for every dead time; its folder."""
+    for d in range(6):
+        (folder / f"dead_time_{d}").mkdir(parents=True)
+        controller.save(folder / f"dead_time_{d}" / "controller.json")
+    return folder
 
 
 def _estimates(controller, perturbation: dict, road: str = "s_curve_04", until: float = 6.0) -> dict:
@@ -101,10 +110,7 @@ def test_after_a_switch_the_bank_drives_slower_on_a_slippery_car(u2, tmp_path):
     (event ``grip``) slows its speed law; without ``grip_speed`` the same drive keeps the tuned speeds, and
     where nothing switches the option changes nothing, step for step."""
     params = replace(u2.surrogate_params(), servo=identified_example())
-    bank = tmp_path / "bank"
-    for d in range(6):
-        (bank / f"dead_time_{d}").mkdir(parents=True)
-        u2.save(bank / f"dead_time_{d}" / "controller.json")
+    bank = _same_bank(tmp_path / "bank", u2)
 
     def drive(delay, grip_speed):
         (case,) = sweep.fixed_cases({"steer_delay": delay, "friction": 0.75}, specs=[tasks.road(ROAD)])
@@ -147,27 +153,16 @@ def test_the_adapt_stage_records_the_grip_estimate(u2, tmp_path):
     """``dhpcar adapt --set bank=DIR`` on a controller whose surrogate has the steering servo (the default's,
     stored): the estimate after each step goes into the recording beside the gains' changes, inside the
     allowed range (NaN before it is given)."""
-    import json
-    from pathlib import Path
-
     import rerun.chunk as rc
     from typer.testing import CliRunner
 
     import dhp.app.cli as cli
-    from dhp.surrogate.bicycle import BicycleParams
 
-    stored = json.loads((Path(__file__).parent / "data" / "identified_compliant_params.json").read_text())
-    servo = BicycleParams.from_dict(stored["params"]).servo
-    critic = TSKCritic(u2.antecedents, r_scale=scales(servo.n_states)).to_dict()  # a critic of that R
-    ctrl = TSKController(u2.gains.copy(), u2.antecedents,
-                         {**u2.metadata, "trained_on": {**u2.metadata["trained_on"], "params": stored["params"]},
-                          "critic": critic})
+    ctrl = with_stored_servo(u2)
     run = tmp_path / "run"
     run.mkdir()
     ctrl.save(run / "controller.json")
-    for d in range(6):
-        (run / "bank" / f"dead_time_{d}").mkdir(parents=True)
-        ctrl.save(run / "bank" / f"dead_time_{d}" / "controller.json")
+    _same_bank(run / "bank", ctrl)
     result = CliRunner().invoke(cli.app, ["adapt", "--run", str(run), "--road", "examples/roads/hairpin.json",
                                           "--set", f"bank={run / 'bank'}"])
     assert result.exit_code == 0, result.output
