@@ -150,6 +150,10 @@ def main(argv: list[str] | None = None) -> None:
         sweeps = {}
         for path in args.sweep:
             doc = io.read_json(path)
+            own_bank = doc["adapting"]["config"].get("bank")
+            if args.adapting and (own_bank is None or Path(own_bank).resolve() != Path(args.bank).resolve()):
+                raise SystemExit(f"--adapting drives each case as its sweep did, with the sweep's own bank: "
+                                 f"{path} switched to {own_bank}, --bank names {args.bank}")
             how = "adapting, switching to each of" if args.adapting else "with"
             print(f"{path}: driving its switched cases {how} {len(controllers)} controllers", flush=True)
             sweeps[str(path)] = drives(doc, controllers, offline)

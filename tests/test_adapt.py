@@ -563,9 +563,11 @@ def test_the_bank_choice_example_drives_each_case_adapting_with_every_choice_at_
     """examples.bank_choices ``--adapting``: ``choosing`` names one bank controller for one measured
     dead time and leaves the others; each switched case's adapting drive then takes that controller at
     its switch. The sweep's own choice gives the sweep's adapting drive to the bit; another choice
-    another controller (the stand-in bank's heading gains 0.9x at 3 periods, 0.8x at 4)."""
+    another controller (the stand-in bank's heading gains 0.9x at 3 periods, 0.8x at 4). A --bank other
+    than the sweep's own is refused, naming both (the drives switch to the sweep's)."""
+    from dhp import io
     from dhp.evaluate import sweep
-    from examples.bank_choices import candidates, choosing, drives
+    from examples.bank_choices import candidates, choosing, drives, main
 
     ctrl = with_stored_servo(TSKController.load(CONTROLLER))  # a surrogate with the servo: the bank measures
     run = tmp_path / "run"
@@ -593,3 +595,8 @@ def test_the_bank_choice_example_drives_each_case_adapting_with_every_choice_at_
     assert out["own"]["4"] == "b4+" and row["dead"] == 4
     assert row["b4+"] == own["metrics"]  # the sweep's own choice: its adapting drive
     assert row["b3"]["max_abs_ye"] != own["metrics"]["max_abs_ye"]  # the 3-period controller drove on
+    io.write_json(tmp_path / "sweep.json", doc)
+    other = _bank(tmp_path / "other", ctrl)
+    refused = "with the sweep's own bank: .*sweep.json switched to .*bank, --bank names .*other"
+    with pytest.raises(SystemExit, match=refused):
+        main(["--run", str(run), "--bank", other, "--sweep", str(tmp_path / "sweep.json"), "--adapting"])
